@@ -1,0 +1,113 @@
+"""The one ``Requests`` table every demand source produces and every simulator consumes.
+
+Columns (one row per ride request, one passenger each):
+
+=================  =======  =========================================================
+request_id         int64    unique within the table
+t_submit_s         float64  seconds after the day's local midnight
+origin_node        int32    network node index (0-based position in ``points.csv``)
+dest_node          int32    network node index
+origin_zone        int16    Manhattan zone index 0..68 (ascending LocationID)
+dest_zone          int16    Manhattan zone index
+date               str      local calendar date, ``YYYY-MM-DD``
+=================  =======  =========================================================
+
+Rows are sorted by (t_submit_s, request_id): the controller processes requests in that order.
+The table's provenance (real TLC records or the calibrated synthetic generator) travels with it in
+``DataFrame.attrs`` and in the parquet file's metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ridepool_sumo.data.errors import DataError
+
+COLUMNS: dict[str, str] = {
+    "request_id": "int64",
+    "t_submit_s": "float64",
+    "origin_node": "int32",
+    "dest_node": "int32",
+    "origin_zone": "int16",
+    "dest_zone": "int16",
+    "date": "str",
+}
+_META_KEY = b"ridepool_sumo.demand"
+
+
+def make_requests(columns: dict[str, np.ndarray], provenance: dict) -> pd.DataFrame:
+    """Build a sorted Requests table with the canonical dtypes and attached provenance."""
+    df = pd.DataFrame({c: columns[c] for c in COLUMNS})
+    df = df.astype({c: t for c, t in COLUMNS.items() if t != "str"})
+    df["date"] = df["date"].astype(str)
+    df = df.sort_values(["t_submit_s", "request_id"], kind="stable").reset_index(drop=True)
+    df.attrs["provenance"] = provenance
+    return df
+
+
+def validate_requests(df: pd.DataFrame, n_nodes: int, n_zones: int, source: str | Path = "requests") -> pd.DataFrame:
+    """Check schema and ranges; raise :class:`DataError` naming the first bad row and column."""
+    missing = [c for c in COLUMNS if c not in df.columns]
+    if missing:
+        raise DataError(source, f"missing column(s) {missing}; a Requests table has {list(COLUMNS)}")
+    checks = [
+        ("t_submit_s", lambda s: np.isfinite(s) & (s >= 0), "submission time must be a finite number >= 0"),
+        ("origin_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
+        ("dest_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
+        ("origin_zone", lambda s: (s >= 0) & (s < n_zones), f"zone index must be in 0..{n_zones - 1}"),
+        ("dest_zone", lambda s: (s >= 0) & (s < n_zones), f"zone index must be in 0..{n_zones - 1}"),
+    ]
+    for col, ok, message in checks:
+        values = pd.to_numeric(df[col], errors="coerce").to_numpy(dtype=float)
+        good = ok(np.nan_to_num(values, nan=-1.0)) & ~np.isnan(values)
+        if not good.all():
+            i = int(np.flatnonzero(~good)[0])
+            raise DataError(source, f"{message}, got {df[col].iloc[i]!r}", row=i, column=col)
+    dup = df["request_id"].duplicated()
+    if dup.any():
+        i = int(np.flatnonzero(dup.to_numpy())[0])
+        raise DataError(source, f"duplicate request_id {df['request_id'].iloc[i]}", row=i, column="request_id")
+    out = make_requests({c: df[c].to_numpy() for c in COLUMNS}, dict(df.attrs.get("provenance", {})))
+    return out
+
+
+def save_requests(df: pd.DataFrame, path: Path) -> None:
+    """Write atomically as parquet, provenance in the file metadata."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    meta = dict(table.schema.metadata or {})
+    meta[_META_KEY] = json.dumps(df.attrs.get("provenance", {}), sort_keys=True).encode()
+    table = table.replace_schema_metadata(meta)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_requests(path: Path, n_nodes: int, n_zones: int) -> pd.DataFrame:
+    """Read a Requests parquet (or CSV) file and validate it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"demand file not found: {path}")
+    if path.suffix.lower() == ".csv":
+        df, provenance = pd.read_csv(path), {"source": "csv", "file": str(path)}
+    else:
+        table = pq.read_table(path)
+        raw = (table.schema.metadata or {}).get(_META_KEY)
+        provenance = json.loads(raw) if raw else {"source": "parquet", "file": str(path)}
+        df = table.to_pandas()
+    df.attrs["provenance"] = provenance
+    return validate_requests(df, n_nodes, n_zones, source=path)

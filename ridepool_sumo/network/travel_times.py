@@ -1,0 +1,148 @@
+"""All-pairs travel-time oracle: dense times, next hops and path lengths, cached on disk.
+
+Planning asks for millions of node-to-node times per simulated hour, so they are precomputed as a
+dense float32 matrix ``time_s[from, to]`` (67 MB for Manhattan). Dijkstra runs once from every node
+on the *reversed* graph: its distance row for target ``j`` is the column ``time(·, j)`` and its
+predecessor row is the first hop of every node towards ``j``, so one all-pairs run yields both the
+times and a next-hop table for moving vehicles along paths. Path lengths in metres follow from the
+next-hop table by dynamic programming. Tables are cached under a hash of the graph and edge times,
+so the static simulator and SUMO refreshes with recurring edge times reload in well under a second.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from ridepool_sumo.data.roads import RoadNetwork
+from ridepool_sumo.paths import cache_dir
+
+log = logging.getLogger(__name__)
+_TABLES = ("time_s", "next_hop", "dist_m")
+_CACHE_FORMAT = "tt-v1"
+
+
+@numba.njit(cache=True, parallel=True)
+def _path_lengths(time_s: np.ndarray, next_hop: np.ndarray, indptr, indices, edge_len) -> np.ndarray:
+    """dist[i, j] = len(i, h) + dist[h, j] with h = next_hop[i, j], filled in order of time to j."""
+    n = time_s.shape[0]
+    dist = np.zeros((n, n), dtype=np.float32)
+    for j in numba.prange(n):
+        order = np.argsort(time_s[:, j])
+        for i in order:
+            if i == j:
+                continue
+            h = next_hop[i, j]
+            length = 0.0
+            for k in range(indptr[i], indptr[i + 1]):
+                if indices[k] == h:
+                    length = edge_len[k]
+                    break
+            dist[i, j] = length + dist[h, j]
+    return dist
+
+
+class TravelTimes:
+    """Shortest travel times, next hops and path lengths between all node pairs of a network.
+
+    ``time_s[i, j]`` (float32, s), ``next_hop[i, j]`` (int32, -1 on the diagonal), ``dist_m[i, j]``
+    (float32, metres along the time-shortest path). ``refresh`` swaps in new edge times in place.
+    """
+
+    def __init__(self, network: RoadNetwork, edge_times_s: np.ndarray | None = None, use_cache: bool = True):
+        self.network = network
+        self.use_cache = use_cache
+        order = np.lexsort((network.edge_to, network.edge_from))
+        self._csr_order = order
+        self.csr_indptr = np.searchsorted(network.edge_from[order], np.arange(network.n_nodes + 1)).astype(np.int64)
+        self.csr_to = network.edge_to[order].astype(np.int32)
+        self.csr_length_m = network.length_m[order].astype(np.float64)
+        self.refresh(network.time_s if edge_times_s is None else edge_times_s)
+
+    # -- building -------------------------------------------------------------------------------
+    def refresh(self, edge_times_s: np.ndarray) -> None:
+        """Rebuild (or reload from cache) for new edge times, e.g. SUMO-measured ones."""
+        edge_times_s = np.asarray(edge_times_s, dtype=np.float64)
+        if edge_times_s.shape != (self.network.n_edges,):
+            raise ValueError(f"expected {self.network.n_edges} edge times, got shape {edge_times_s.shape}")
+        if not np.all(np.isfinite(edge_times_s)) or (edge_times_s <= 0).any():
+            raise ValueError("edge times must be finite and positive")
+        self.edge_times_s = edge_times_s
+        self.csr_time_s = edge_times_s[self._csr_order]
+        self.key = self._cache_key(edge_times_s)
+        folder = cache_dir() / "travel_times" / self.key if self.use_cache else None
+        if folder is not None and all((folder / f"{t}.npy").is_file() for t in _TABLES):
+            tables = {t: np.load(folder / f"{t}.npy") for t in _TABLES}
+            log.info("travel times loaded from cache %s", folder)
+        else:
+            tables = self._compute(edge_times_s)
+            if folder is not None:
+                _save_atomically(folder, tables)
+        self.time_s: np.ndarray = tables["time_s"]
+        self.next_hop: np.ndarray = tables["next_hop"]
+        self.dist_m: np.ndarray = tables["dist_m"]
+
+    def _cache_key(self, edge_times_s: np.ndarray) -> str:
+        h = hashlib.sha256(_CACHE_FORMAT.encode())
+        for arr in (self.network.edge_from, self.network.edge_to, self.network.length_m, edge_times_s):
+            h.update(np.ascontiguousarray(arr).tobytes())
+        return h.hexdigest()[:24]
+
+    def _compute(self, edge_times_s: np.ndarray) -> dict[str, np.ndarray]:
+        net = self.network
+        reverse = sp.csr_matrix((edge_times_s, (net.edge_to, net.edge_from)), shape=(net.n_nodes, net.n_nodes))
+        dist_rev, pred_rev = dijkstra(reverse, directed=True, return_predecessors=True)
+        if not np.isfinite(dist_rev).all():
+            raise ValueError("road network is not strongly connected: some node pairs have no path")
+        time_s = np.ascontiguousarray(dist_rev.T, dtype=np.float32)
+        next_hop = np.ascontiguousarray(pred_rev.T, dtype=np.int32)
+        next_hop[next_hop < 0] = -1
+        dist_m = _path_lengths(time_s, next_hop, self.csr_indptr, self.csr_to, self.csr_length_m)
+        return {"time_s": time_s, "next_hop": next_hop, "dist_m": dist_m}
+
+    # -- queries --------------------------------------------------------------------------------
+    @property
+    def n_nodes(self) -> int:
+        return self.network.n_nodes
+
+    def times(self, origins: np.ndarray, destinations: np.ndarray) -> np.ndarray:
+        """Vectorized lookup of ``time_s[origins, destinations]`` (broadcasting)."""
+        return self.time_s[origins, destinations]
+
+    def path(self, origin: int, destination: int) -> list[int]:
+        """Node indices of the shortest path, both ends included."""
+        nodes = [int(origin)]
+        while nodes[-1] != destination:
+            nodes.append(int(self.next_hop[nodes[-1], destination]))
+        return nodes
+
+    def edge_time(self, u: int, v: int) -> float:
+        for k in range(self.csr_indptr[u], self.csr_indptr[u + 1]):
+            if self.csr_to[k] == v:
+                return float(self.csr_time_s[k])
+        raise KeyError(f"no edge {u}->{v}")
+
+
+def _save_atomically(folder: Path, tables: dict[str, np.ndarray]) -> None:
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
+    try:
+        for name, arr in tables.items():
+            np.save(tmp / f"{name}.npy", arr)
+        if folder.exists():  # another process finished first; its tables are identical
+            shutil.rmtree(tmp)
+        else:
+            os.replace(tmp, folder)
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not folder.exists():
+            raise

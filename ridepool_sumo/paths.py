@@ -1,0 +1,128 @@
+"""Where input data and generated artifacts live.
+
+One resolver for the data directory (``--data-dir`` > ``$RIDEPOOL_DATA`` > ``../shared/data`` beside
+the checkout) and one for the cache of generated artifacts (``$RIDEPOOL_CACHE`` > ``~/.cache``).
+Every input file is declared once in :data:`DATA_FILES` with what it is for and where its public
+original lives, so that a missing file produces an error a user can act on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+DATA_ENV = "RIDEPOOL_DATA"
+CACHE_ENV = "RIDEPOOL_CACHE"
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+_NETWORK_ORIGIN = (
+    "the Alonso-Mora et al. (2017) Manhattan network, GitHub wallarelvo/nyc-taxi-analysis, "
+    "data/nyc-graph/*.csv"
+)
+_ZONES_ORIGIN = "NYC TLC taxi zones (taxi_zones.zip), https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page"
+_TRIPS_ORIGIN = "NYC TLC trip record data, https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page"
+
+
+@dataclass(frozen=True)
+class DataFile:
+    relpath: str
+    purpose: str
+    origin: str
+
+
+DATA_FILES: dict[str, DataFile] = {
+    f.relpath: f
+    for f in [
+        DataFile("manhattan/points.csv", "road network node coordinates", _NETWORK_ORIGIN),
+        DataFile("manhattan/edges.csv", "road network directed links", _NETWORK_ORIGIN),
+        DataFile("manhattan/week.csv", "hourly weekday link travel times", _NETWORK_ORIGIN),
+        DataFile("manhattan/sat.csv", "hourly Saturday link travel times", _NETWORK_ORIGIN),
+        DataFile("manhattan/sun.csv", "hourly Sunday link travel times", _NETWORK_ORIGIN),
+        DataFile(
+            "manhattan/node_zone.csv",
+            "independently computed node->zone map (used to cross-check)",
+            _NETWORK_ORIGIN + " + TLC taxi zones",
+        ),
+        DataFile(
+            "taxi_zones/manhattan_zones_wgs84.geojson",
+            "Manhattan taxi-zone polygons (WGS84)",
+            _ZONES_ORIGIN + " (reprojected to EPSG:4326)",
+        ),
+        DataFile("taxi_zones/taxi_zone_lookup.csv", "taxi-zone id -> borough/name lookup", _ZONES_ORIGIN),
+        DataFile(
+            "trips/tlc_yellow_2024H1_sample10k.parquet",
+            "10k-trip sample of 2024 yellow-taxi records (shares, OD prior)",
+            _TRIPS_ORIGIN + " (yellow, Jan-Jun 2024)",
+        ),
+        DataFile(
+            "trips/yellow_2024-01_04_daily_pickups_citywide.csv",
+            "real daily citywide yellow pickup counts",
+            _TRIPS_ORIGIN + " (daily counts of the yellow month files)",
+        ),
+        DataFile(
+            "trips/yellow_2024-01_04_hourly_pickups_citywide.csv",
+            "real hourly citywide yellow pickup counts",
+            _TRIPS_ORIGIN + " (hourly counts of the yellow month files)",
+        ),
+        DataFile(
+            "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv",
+            "real hourly pickups of the 20 busiest zones, Feb-Mar 2024",
+            _TRIPS_ORIGIN + " (zone-hour counts of the yellow month files)",
+        ),
+        DataFile(
+            "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv",
+            "per-day paper learning/test set labels for February 2024",
+            "derived in shared/data from the daily citywide counts",
+        ),
+    ]
+}
+
+
+class DataFileMissing(FileNotFoundError):
+    """An input file is not where the data directory says it should be."""
+
+
+def default_data_dir() -> Path:
+    return PROJECT_ROOT.parent / "shared" / "data"
+
+
+def resolve_data_dir(cli_value: str | os.PathLike[str] | None = None) -> Path:
+    """The data directory: the CLI value, else ``$RIDEPOOL_DATA``, else ``../shared/data``."""
+    if cli_value:
+        return Path(cli_value).expanduser().resolve()
+    env = os.environ.get(DATA_ENV)
+    if env:
+        return Path(env).expanduser().resolve()
+    return default_data_dir()
+
+
+def data_file(data_dir: Path, relpath: str) -> Path:
+    """Path of a declared input file, or :class:`DataFileMissing` saying what it is and where to get it."""
+    path = Path(data_dir) / relpath
+    if path.is_file():
+        return path
+    info = DATA_FILES.get(relpath)
+    what = f" ({info.purpose})" if info else ""
+    where = f"\n  public original: {info.origin}" if info else ""
+    raise DataFileMissing(
+        f"missing input file {path}{what}.{where}\n"
+        f"  set the data directory with --data-dir or ${DATA_ENV} (now: {data_dir})"
+    )
+
+
+def cache_dir() -> Path:
+    """Directory for generated artifacts (travel-time tables, SUMO nets); created on demand."""
+    env = os.environ.get(CACHE_ENV)
+    root = Path(env).expanduser() if env else Path.home() / ".cache" / "ridepool-sumo"
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def sha256_of(path: Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
