@@ -1,0 +1,43 @@
+"""Small real inputs for tests: random strongly connected road graphs and their travel times."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ridepool_sumo.data.roads import RoadNetwork
+from ridepool_sumo.network import TravelTimes
+
+
+def random_network(n_nodes: int, seed: int, extra_edges: int | None = None, extent_m: float = 3000.0) -> RoadNetwork:
+    """A strongly connected random directed graph: a ring through all nodes plus random chords."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, extent_m, n_nodes)
+    y = rng.uniform(0, extent_m, n_nodes)
+    perm = rng.permutation(n_nodes)
+    pairs = {(int(perm[k]), int(perm[(k + 1) % n_nodes])) for k in range(n_nodes)}
+    for _ in range(extra_edges if extra_edges is not None else 2 * n_nodes):
+        u, v = (int(a) for a in rng.integers(0, n_nodes, 2))
+        if u != v:
+            pairs.add((u, v))
+    pairs = sorted(pairs)
+    e_from = np.array([p[0] for p in pairs], dtype=np.int32)
+    e_to = np.array([p[1] for p in pairs], dtype=np.int32)
+    length = np.maximum(1.0, np.hypot(x[e_from] - x[e_to], y[e_from] - y[e_to]))
+    time = np.round(length / rng.uniform(5, 12, len(pairs)), 1) + 1.0
+    return RoadNetwork(
+        node_id=np.arange(1, n_nodes + 1),
+        lat=40.75 + y / 111_000,
+        lon=-73.98 + x / 84_000,
+        x_m=x,
+        y_m=y,
+        edge_id=np.arange(1, len(pairs) + 1),
+        edge_from=e_from,
+        edge_to=e_to,
+        length_m=length,
+        time_s=time,
+        hourly_by_column_s=np.repeat(time[:, None], 24, axis=1),
+    )
+
+
+def random_travel_times(n_nodes: int, seed: int, extent_m: float = 3000.0) -> TravelTimes:
+    return TravelTimes(random_network(n_nodes, seed, extent_m=extent_m), use_cache=False)

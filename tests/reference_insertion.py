@@ -1,0 +1,87 @@
+"""Slow, obvious insertion search: builds every candidate route and costs it from the definition.
+
+Used only by tests to check the compiled kernel in ``ridepool_sumo.core.insertion``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE
+
+EPS = 1e-6
+
+
+def simulate_route(start_node, start_time, dwell_node, stops, tt, base, per_pax):
+    """Arrival time at each stop of ``stops`` = [(node, kind, req), ...]."""
+    node, t = start_node, start_time
+    prev = dwell_node if dwell_node == start_node else -1
+    arrivals = []
+    for s_node, kind, _ in stops:
+        a = t + float(tt[node][s_node])
+        arrivals.append(a)
+        dwell = 0.0 if kind == RELOCATE else per_pax + (0.0 if s_node == prev else base)
+        prev = -1 if kind == RELOCATE else s_node
+        node, t = s_node, a + dwell
+    return arrivals
+
+
+def route_cost(now, stops, arrivals, req, theta, alpha, beta):
+    """Eq. 1 + NM-beta: θT + (1-θ)(Σ in-vehicle + α Σ wait) + (1-θ)βT² over the route's passengers."""
+    pick, drop = {}, {}
+    for (_, kind, r), a in zip(stops, arrivals):
+        if kind == PICKUP:
+            pick[r] = a
+        elif kind == DROPOFF:
+            drop[r] = a
+    ivt = wait = 0.0
+    for r, a_drop in drop.items():
+        p = pick.get(r, req[r]["pickup"])
+        ivt += a_drop - p
+        wait += p - req[r]["submit"]
+    T = (arrivals[-1] - now) if arrivals else 0.0
+    return theta * T + (1 - theta) * (ivt + alpha * wait) + (1 - theta) * beta * T * T
+
+
+def feasible(stops, arrivals, old_arrival_of, load0, capacity, req):
+    load = load0
+    for idx, ((_, kind, r), a) in enumerate(zip(stops, arrivals)):
+        if kind == PICKUP:
+            load += 1
+            limit = req[r]["lp"]
+        elif kind == DROPOFF:
+            load -= 1
+            limit = req[r]["ld"]
+        else:
+            limit = math.inf
+        if load > capacity:
+            return False
+        old = old_arrival_of.get((kind, r))
+        if a > limit + EPS and (old is None or a > old + EPS):
+            return False
+    return True
+
+
+def best_insertion(now, vehicle, new_r, req, tt, theta, alpha, beta, base, per_pax):
+    """(delta, i, j) of the cheapest feasible insertion, or None. ``vehicle``: dict of the state."""
+    stops = list(vehicle["stops"])
+    if len(stops) == 1 and stops[0][1] == RELOCATE:
+        stops = []
+    start_t = max(vehicle["pos_time"], now)
+    args = (vehicle["pos_node"], start_t, vehicle["dwell_node"])
+    old_arr = simulate_route(*args, stops, tt, base, per_pax)
+    old_cost = route_cost(now, stops, old_arr, req, theta, alpha, beta)
+    old_arrival_of = {(k, r): a for (_, k, r), a in zip(stops, old_arr)}
+    o, d = req[new_r]["origin"], req[new_r]["dest"]
+    best = None
+    n = len(stops)
+    for i in range(n + 1):
+        for j in range(i, n + 1):
+            route = stops[:i] + [(o, PICKUP, new_r)] + stops[i:j] + [(d, DROPOFF, new_r)] + stops[j:]
+            arr = simulate_route(*args, route, tt, base, per_pax)
+            if not feasible(route, arr, old_arrival_of, vehicle["load"], vehicle["capacity"], req):
+                continue
+            delta = route_cost(now, route, arr, req, theta, alpha, beta) - old_cost
+            if best is None or delta < best[0] - 1e-9:
+                best = (delta, i, j)
+    return best

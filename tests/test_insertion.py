@@ -1,0 +1,210 @@
+"""The compiled insertion kernel against the brute-force reference and hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from reference_insertion import best_insertion, route_cost, simulate_route
+from helpers import random_travel_times
+from ridepool_sumo.core.insertion import CostWeights, InsertionSearch, commit_insertion
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
+
+BASE, PAX = 50.0, 10.0
+
+
+def make_book(origins, dests, submits, tt, params=ServiceParams(), pickups=None) -> RequestBook:
+    n = len(origins)
+    df = pd.DataFrame(
+        {
+            "request_id": np.arange(n),
+            "t_submit_s": submits,
+            "origin_node": origins,
+            "dest_node": dests,
+            "origin_zone": np.zeros(n),
+            "dest_zone": np.zeros(n),
+        }
+    )
+    book = RequestBook.from_requests(df, tt, params)
+    if pickups is not None:
+        book.t_pickup[:] = pickups
+    return book
+
+
+def random_case(rng: np.random.Generator, tt: np.ndarray):
+    """One vehicle with a random consistent plan, and one new request (the last row of the book)."""
+    n_nodes = tt.shape[0]
+    now = 10_000.0
+    cap = int(rng.integers(1, 7))
+    n_onboard = int(rng.integers(0, cap + 1))
+    n_assigned = int(rng.integers(0, 4))
+    n_req = n_onboard + n_assigned + 1
+    origins = rng.integers(0, n_nodes, n_req)
+    dests = rng.integers(0, n_nodes, n_req)
+    submits = now - rng.uniform(0, 500, n_req)
+    submits[-1] = now - rng.uniform(0, 60)
+    pickups = np.full(n_req, np.nan)
+    pickups[:n_onboard] = submits[:n_onboard] + rng.uniform(0, 300, n_onboard)
+    params = ServiceParams(max_wait_s=float(rng.choice([300, 600, 900])))
+    book = make_book(origins, dests, submits, tt, params, pickups)
+    # random plan: drop-offs of onboard passengers, pickup-before-drop-off of the assigned ones
+    events = [(int(dests[r]), DROPOFF, r) for r in range(n_onboard)]
+    order = list(rng.permutation(len(events)))
+    plan = [events[k] for k in order]
+    for r in range(n_onboard, n_onboard + n_assigned):
+        i = int(rng.integers(0, len(plan) + 1))
+        plan.insert(i, (int(origins[r]), PICKUP, r))
+        j = int(rng.integers(i + 1, len(plan) + 1))
+        plan.insert(j, (int(dests[r]), DROPOFF, r))
+    # keep the plan within capacity: drop assigned pairs that overflow
+    load = n_onboard
+    ok_plan = []
+    dropped = set()
+    for s in plan:
+        if s[1] == PICKUP and load + 1 > cap:
+            dropped.add(s[2])
+            continue
+        if s[2] in dropped:
+            continue
+        load += 1 if s[1] == PICKUP else -1
+        ok_plan.append(s)
+    if rng.random() < 0.1:
+        ok_plan = [(int(rng.integers(0, n_nodes)), RELOCATE, -1)]
+        n_onboard = 0
+    fleet = FleetState.create(np.array([int(rng.integers(0, n_nodes))]), cap, now + rng.uniform(-50, 40))
+    fleet.capacity[0] = cap
+    fleet.load[0] = n_onboard
+    fleet.dwell_node[0] = fleet.pos_node[0] if rng.random() < 0.3 else -1
+    for k, (node, kind, r) in enumerate(ok_plan):
+        fleet.stop_node[0, k], fleet.stop_kind[0, k], fleet.stop_req[0, k] = node, kind, r
+    fleet.n_stops[0] = len(ok_plan)
+    return now, fleet, book, n_req - 1
+
+
+def as_reference_vehicle(fleet: FleetState, v: int) -> dict:
+    return {
+        "pos_node": int(fleet.pos_node[v]),
+        "pos_time": float(fleet.pos_time[v]),
+        "dwell_node": int(fleet.dwell_node[v]),
+        "load": int(fleet.load[v]),
+        "capacity": int(fleet.capacity[v]),
+        "stops": fleet.stops_of(v),
+    }
+
+
+def as_reference_requests(book: RequestBook) -> dict:
+    return {
+        r: {
+            "origin": int(book.origin[r]),
+            "dest": int(book.dest[r]),
+            "submit": float(book.t_submit[r]),
+            "lp": float(book.latest_pickup[r]),
+            "ld": float(book.latest_dropoff[r]),
+            "pickup": float(book.t_pickup[r]),
+        }
+        for r in range(len(book))
+    }
+
+
+@pytest.mark.parametrize("graph_seed", [1, 2, 3])
+def test_kernel_agrees_with_brute_force(graph_seed):
+    travel = random_travel_times(25, graph_seed, extent_m=1500.0)
+    tt = travel.time_s
+    search = InsertionSearch(tt, BASE, PAX)
+    rng = np.random.default_rng(100 + graph_seed)
+    n_feasible = 0
+    for _case in range(1500):
+        now, fleet, book, r = random_case(rng, tt)
+        beta = float(rng.choice([0.0, 0.005]))
+        weights = CostWeights(beta=beta)
+        cand = search.for_request(now, r, fleet, book, weights)
+        ref = best_insertion(now, as_reference_vehicle(fleet, 0), r, as_reference_requests(book), tt, 0.5, 1.4, beta, BASE, PAX)
+        if ref is None:
+            assert len(cand) == 0
+            continue
+        n_feasible += 1
+        assert len(cand) == 1
+        assert cand.cost_increase[0] == pytest.approx(ref[0], abs=1e-3)
+        # the kernel's chosen positions must cost what the reference says the optimum costs
+        veh = as_reference_vehicle(fleet, 0)
+        stops = veh["stops"] if not (len(veh["stops"]) == 1 and veh["stops"][0][1] == RELOCATE) else []
+        i, j = int(cand.pickup_pos[0]), int(cand.dropoff_pos[0])
+        route = stops[:i] + [(int(book.origin[r]), PICKUP, r)] + stops[i:j] + [(int(book.dest[r]), DROPOFF, r)] + stops[j:]
+        arr = simulate_route(veh["pos_node"], max(veh["pos_time"], now), veh["dwell_node"], route, tt, BASE, PAX)
+        assert cand.end_time_after[0] == pytest.approx(arr[-1], abs=1e-3)
+        assert cand.end_node_after[0] == route[-1][0]
+        assert cand.cost_after[0] == pytest.approx(route_cost(now, route, arr, as_reference_requests(book), 0.5, 1.4, beta), abs=1e-3)
+    assert n_feasible > 400  # the generator produces enough feasible cases to mean something
+
+
+def line_graph_tt():
+    """Nodes 0-1-2-3 on a line, 100 s between neighbours, both directions."""
+    pos = np.arange(4) * 100.0
+    return np.abs(pos[:, None] - pos[None, :]).astype(np.float32)
+
+
+def test_hand_computed_three_stop_route():
+    """Line 0-1-2-3, 100 s per hop; dwell 50 s + 10 s per passenger, 10 s only at the same node.
+
+    Vehicle at node 0 at t=0, capacity 2, r0 on board (submitted and picked up at 0, to node 3);
+    plan P1@1, D1@2, D0@3 with r1 submitted at 0. Old arrivals 100, 260, 420:
+    c = 0.5*420 + 0.5*((420 + 160) + 1.4*100) = 570.
+    New r2: 2 -> 3, submitted at 0. Insertions by hand:
+    - P2 first (i=0): r1's pickup slides past its latest pickup (600 s) unless D2 also precedes P1,
+      and then P1 is reached at 620 > 600: infeasible.
+    - i=1: three aboard > capacity 2: infeasible.
+    - i=2 (after D1, same node 2): P2 at 320 (D1 dwell 60), D2@3 at 430 then D0 at 490 (j=2), or
+      D0 at 430 then D2 at 490 (j=3): IVT 490+160+110 = 760 = 430+160+170, wait 100+320,
+      c = 0.5*490 + 0.5*(760 + 1.4*420) = 919 for both; the first (j=2) is kept.
+    - i=3 (after D0): P2 at 590, D2 at 750: c = 0.5*750 + 0.5*(750 + 1.4*690) = 1233.
+    """
+    tt = line_graph_tt()
+    book = make_book([0, 1, 2], [3, 2, 3], [0.0, 0.0, 0.0], tt, pickups=[0.0, np.nan, np.nan])
+    fleet = FleetState.create(np.array([0]), 2, 0.0)
+    fleet.load[0] = 1
+    plan = [(1, PICKUP, 1), (2, DROPOFF, 1), (3, DROPOFF, 0)]
+    for k, (node, kind, r) in enumerate(plan):
+        fleet.stop_node[0, k], fleet.stop_kind[0, k], fleet.stop_req[0, k] = node, kind, r
+    fleet.n_stops[0] = 3
+    cand = InsertionSearch(tt, BASE, PAX).for_request(0.0, 2, fleet, book, CostWeights())
+    assert len(cand) == 1
+    assert cand.cost_before[0] == pytest.approx(570.0)
+    assert cand.cost_after[0] == pytest.approx(919.0)
+    assert (int(cand.pickup_pos[0]), int(cand.dropoff_pos[0])) == (2, 2)
+    assert cand.end_time_before[0] == pytest.approx(420.0) and cand.end_node_before[0] == 3
+    assert cand.end_time_after[0] == pytest.approx(490.0) and cand.end_node_after[0] == 3
+    # the NM-beta term adds (1-θ)·β·T²: 0.5*0.005*(490² - 420²) more than the myopic increase
+    nm = InsertionSearch(tt, BASE, PAX).for_request(0.0, 2, fleet, book, CostWeights(beta=0.005))
+    assert nm.cost_increase[0] == pytest.approx(349.0 + 0.5 * 0.005 * (490**2 - 420**2))
+
+
+def test_infeasible_when_origin_unreachable_in_time():
+    tt = line_graph_tt() * 5  # 500 s between neighbours
+    book = make_book([3], [0], [0.0], tt)
+    fleet = FleetState.create(np.array([0]), 6, 0.0)  # 1500 s away, max wait 600 s
+    assert len(InsertionSearch(tt, BASE, PAX).for_request(0.0, 0, fleet, book, CostWeights())) == 0
+
+
+def test_capacity_blocks_insertion():
+    tt = line_graph_tt()
+    book = make_book([0, 3], [3, 0], [0.0, 0.0], tt, pickups=[0.0, np.nan])
+    fleet = FleetState.create(np.array([0]), 1, 0.0)
+    fleet.load[0] = 1
+    fleet.stop_node[0, 0], fleet.stop_kind[0, 0], fleet.stop_req[0, 0] = 3, DROPOFF, 0
+    fleet.n_stops[0] = 1
+    cand = InsertionSearch(tt, BASE, PAX).for_request(0.0, 1, fleet, book, CostWeights())
+    # with one seat taken until node 3, the only feasible pickup of r1 (at node 3) is after D0
+    assert len(cand) == 1 and int(cand.pickup_pos[0]) == 1
+
+
+def test_commit_insertion_orders_stops():
+    fleet = FleetState.create(np.array([0]), 6, 0.0, max_stops=2)
+    fleet.stop_node[0, :2] = [5, 6]
+    fleet.stop_kind[0, :2] = [PICKUP, DROPOFF]
+    fleet.stop_req[0, :2] = [0, 0]
+    fleet.n_stops[0] = 2
+    commit_insertion(fleet, 0, 1, 2, 1, origin=7, dest=8)
+    assert fleet.stops_of(0) == [(5, PICKUP, 0), (7, PICKUP, 1), (6, DROPOFF, 0), (8, DROPOFF, 1)]
+    assert fleet.max_stops >= 4
