@@ -224,10 +224,15 @@ def _insertion_search(
 
 
 class InsertionSearch:
-    """Best feasible insertion of a request into each vehicle, reusing output buffers."""
+    """Best feasible insertion of a request into each vehicle, reusing output buffers.
 
-    def __init__(self, time_s: np.ndarray, dwell_base_s: float, dwell_per_passenger_s: float):
-        self.time_s = time_s
+    ``travel_times`` is anything with a ``time_s[from, to]`` matrix attribute (a
+    :class:`~ridepool_sumo.network.TravelTimes`); it is read at every search, so refreshed
+    tables are used at once.
+    """
+
+    def __init__(self, travel_times, dwell_base_s: float, dwell_per_passenger_s: float):
+        self.travel_times = travel_times
         self.dwell_base_s = float(dwell_base_s)
         self.dwell_per_passenger_s = float(dwell_per_passenger_s)
         self._buffers: tuple[np.ndarray, ...] = ()
@@ -256,7 +261,7 @@ class InsertionSearch:
             fleet.pos_node, fleet.pos_time, fleet.dwell_node, fleet.load, fleet.capacity, fleet.n_stops,
             fleet.stop_node, fleet.stop_kind, fleet.stop_req,
             book.t_submit, book.latest_pickup, book.latest_dropoff, book.t_pickup,
-            self.time_s, weights.theta, weights.alpha, weights.beta, self.dwell_base_s, self.dwell_per_passenger_s,
+            self.travel_times.time_s, weights.theta, weights.alpha, weights.beta, self.dwell_base_s, self.dwell_per_passenger_s,
             *out,
         )  # fmt: skip
         return Candidates(*(a[:count].copy() for a in out))

@@ -1,0 +1,170 @@
+"""The fixed-period dispatch loop shared by every backend (DESIGN.md, "Controller").
+
+Every Δt: advance the backend to now and book its pickups and drop-offs; add the requests submitted
+since the last step to the pending queue; match pending requests one by one in submission order
+(the policy picks among the vehicles' best feasible insertions); a request nobody can take stays
+pending while its latest pickup is still reachable at the next step, else it is rejected; hand the
+changed stop lists to the backend; record every vehicle's position.
+
+Window: requests submitted in [start, end) are simulated; those still pending at ``end`` are
+rejected then; afterwards the fleet drains (finishes its plans) with no new requests.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from ridepool_sumo.core.insertion import InsertionSearch, commit_insertion
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import ASSIGNED, DROPOFF, ONBOARD, PENDING, PICKUP, REJECTED, SERVED, FleetState, RequestBook
+from ridepool_sumo.policies.base import MatchingPolicy
+from ridepool_sumo.sim.backend import Backend, StepReport
+from ridepool_sumo.sim.recorder import EventRecorder
+
+log = logging.getLogger(__name__)
+MAX_DRAIN_S = 4 * 3600.0
+"""No plan outlives the window by more than w_max + the longest detour; past this something is stuck."""
+
+
+@dataclass
+class RunTimings:
+    """Wall-clock seconds spent in each part of the loop."""
+
+    backend_s: float = 0.0
+    matching_s: float = 0.0
+    dispatch_s: float = 0.0
+    recording_s: float = 0.0
+    steps: int = 0
+    step_wall_s: list[float] = field(default_factory=list)
+
+
+@dataclass
+class RunOutput:
+    tables: dict[str, pd.DataFrame]
+    timings: RunTimings
+    window_rows: np.ndarray
+
+
+class Controller:
+    def __init__(
+        self,
+        backend: Backend,
+        policy: MatchingPolicy,
+        travel_times,
+        params: ServiceParams,
+        node_zone: np.ndarray,
+    ):
+        self.backend = backend
+        self.policy = policy
+        self.params = params
+        self.search = InsertionSearch(travel_times, params.dwell_base_s, params.dwell_per_passenger_s)
+        self.node_zone = node_zone
+        self.travel_times = travel_times
+
+    def run(
+        self,
+        requests: pd.DataFrame,
+        initial_nodes: np.ndarray,
+        start_s: float,
+        end_s: float,
+        progress: bool = True,
+    ) -> RunOutput:
+        p = self.params
+        book = RequestBook.from_requests(requests, self.travel_times.time_s, p)
+        window = np.flatnonzero((book.t_submit >= start_s) & (book.t_submit < end_s))
+        fleet = FleetState.create(initial_nodes, p.capacity, start_s)
+        recorder = EventRecorder(self.node_zone)
+        timings = RunTimings()
+        self.backend.start(fleet, book, start_s)
+        recorder.snapshot(start_s, fleet)
+
+        next_req = 0  # index into ``window``
+        pending: list[int] = []
+        n_steps = int(np.floor((end_s - start_s) / p.step_s)) + 1
+        bar = tqdm(total=n_steps, desc=f"{self.backend.name}/{self.policy.name}", unit="step", disable=not progress, mininterval=1.0)
+        t = start_s
+        while t <= end_s:
+            wall0 = time.perf_counter()
+            self._advance(t, book, recorder, timings)
+            while next_req < len(window) and book.t_submit[window[next_req]] <= t:
+                pending.append(int(window[next_req]))
+                book.state[window[next_req]] = PENDING
+                next_req += 1
+            t1 = time.perf_counter()
+            pending, changed = self._match(t, pending, fleet, book, recorder)
+            t2 = time.perf_counter()
+            if changed:
+                self.backend.dispatch(np.fromiter(changed, dtype=np.int32), t)
+            t3 = time.perf_counter()
+            recorder.snapshot(t, fleet)
+            timings.matching_s += t2 - t1
+            timings.dispatch_s += t3 - t2
+            timings.recording_s += time.perf_counter() - t3
+            timings.step_wall_s.append(time.perf_counter() - wall0)
+            timings.steps += 1
+            bar.update(1)
+            bar.set_postfix(pending=len(pending), refresh=False)
+            t += p.step_s
+        bar.close()
+        for r in pending:  # the window closed before they could be matched
+            book.state[r] = REJECTED
+            book.t_reject[r] = end_s
+        self._drain(t, fleet, book, recorder, timings)
+        self.backend.close()
+        return RunOutput(recorder.tables(book, window), timings, window)
+
+    def _advance(self, t: float, book: RequestBook, recorder: EventRecorder, timings: RunTimings) -> StepReport:
+        t0 = time.perf_counter()
+        report = self.backend.advance_to(t)
+        timings.backend_s += time.perf_counter() - t0
+        picked = report.stop_request[report.stop_kind == PICKUP]
+        dropped_mask = report.stop_kind == DROPOFF
+        book.state[picked] = ONBOARD
+        book.t_pickup[picked] = report.stop_time[report.stop_kind == PICKUP]
+        book.state[report.stop_request[dropped_mask]] = SERVED
+        book.t_dropoff[report.stop_request[dropped_mask]] = report.stop_time[dropped_mask]
+        recorder.step(report)
+        return report
+
+    def _match(
+        self, t: float, pending: list[int], fleet: FleetState, book: RequestBook, recorder: EventRecorder
+    ) -> tuple[list[int], set[int]]:
+        still: list[int] = []
+        changed: set[int] = set()
+        weights = self.policy.weights
+        for r in pending:
+            cand = self.search.for_request(t, r, fleet, book, weights)
+            k = self.policy.choose(cand, t) if len(cand) else -1
+            if k >= 0:
+                v = int(cand.vehicle[k])
+                if fleet.n_stops[v] == 0:
+                    fleet.pos_time[v] = max(fleet.pos_time[v], t)  # an idle vehicle leaves now
+                commit_insertion(fleet, v, int(cand.pickup_pos[k]), int(cand.dropoff_pos[k]), r, int(book.origin[r]), int(book.dest[r]))
+                book.state[r] = ASSIGNED
+                book.vehicle[r] = v
+                book.t_assign[r] = t
+                recorder.assignment(t, r, cand, k)
+                changed.add(v)
+            elif t + self.params.step_s > book.latest_pickup[r]:
+                book.state[r] = REJECTED
+                book.t_reject[r] = t
+            else:
+                still.append(r)
+        return still, changed
+
+    def _drain(self, t: float, fleet: FleetState, book: RequestBook, recorder: EventRecorder, timings: RunTimings) -> None:
+        """Let the fleet finish its plans after the window, with no new requests."""
+        deadline = t + MAX_DRAIN_S
+        while fleet.n_stops.any():
+            if t > deadline:
+                stuck = np.flatnonzero(fleet.n_stops)
+                raise RuntimeError(f"{len(stuck)} vehicles still have stops {MAX_DRAIN_S:.0f} s after the window (e.g. vehicle {stuck[0]})")
+            self._advance(t, book, recorder, timings)
+            recorder.snapshot(t, fleet)
+            t += self.params.step_s

@@ -1,0 +1,126 @@
+"""The static-link-time simulator (the paper's setting): vehicles follow shortest paths exactly.
+
+A vehicle drives node by node along the next-hop table towards its first stop; the time to the next
+node is the drop in remaining shortest time, ``time[x, stop] - time[next, stop]``, so a leg takes
+exactly the planned ``time[from, stop]`` and plans and movements agree to rounding. It serves a stop
+when it reaches the stop's node (dwell as in :class:`~ridepool_sumo.core.params.ServiceParams`),
+and idles where its last stop was. With ``hourly=True`` link times follow the clock hour (the data's
+hourly columns, re-aligned to clock time) and the travel-time tables are refreshed on the hour.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numba
+import numpy as np
+
+from ridepool_sumo.core.insertion import _after_node, _dwell
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import DROPOFF, PICKUP, FleetState, RequestBook
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.sim.backend import StepReport
+
+log = logging.getLogger(__name__)
+
+
+@numba.njit(cache=True)
+def _advance(
+    t_target, pos_node, pos_time, dwell_node, load, n_stops, stop_node, stop_kind, stop_req,
+    tt, next_hop, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax,
+    leg_start, leg_from, leg_dist,
+    ev_v, ev_r, ev_k, ev_t, ev_n, ev_l,
+    lg_v, lg_t0, lg_t1, lg_from, lg_to, lg_load, lg_dist,
+):  # fmt: skip
+    n_ev = 0
+    n_lg = 0
+    for v in range(pos_node.shape[0]):
+        while n_stops[v] > 0 and pos_time[v] <= t_target:
+            p = pos_node[v]
+            target = stop_node[v, 0]
+            if p == target:
+                kind = stop_kind[v, 0]
+                a = pos_time[v]
+                if leg_start[v] >= 0.0:
+                    lg_v[n_lg], lg_t0[n_lg], lg_t1[n_lg] = v, leg_start[v], a
+                    lg_from[n_lg], lg_to[n_lg], lg_load[n_lg], lg_dist[n_lg] = leg_from[v], p, load[v], leg_dist[v]
+                    n_lg += 1
+                    leg_start[v] = -1.0
+                if kind == PICKUP:
+                    load[v] += 1
+                elif kind == DROPOFF:
+                    load[v] -= 1
+                ev_v[n_ev], ev_r[n_ev], ev_k[n_ev], ev_t[n_ev], ev_n[n_ev], ev_l[n_ev] = v, stop_req[v, 0], kind, a, p, load[v]
+                n_ev += 1
+                pos_time[v] = a + _dwell(dwell_node[v], p, kind, dwell_base, dwell_pax)
+                dwell_node[v] = _after_node(p, kind)
+                m = n_stops[v]
+                for k in range(m - 1):
+                    stop_node[v, k] = stop_node[v, k + 1]
+                    stop_kind[v, k] = stop_kind[v, k + 1]
+                    stop_req[v, k] = stop_req[v, k + 1]
+                stop_node[v, m - 1], stop_kind[v, m - 1], stop_req[v, m - 1] = -1, -1, -1
+                n_stops[v] = m - 1
+            else:
+                h = next_hop[p, target]
+                if leg_start[v] < 0.0:
+                    leg_start[v] = pos_time[v]
+                    leg_from[v] = p
+                    leg_dist[v] = 0.0
+                for k in range(csr_indptr[p], csr_indptr[p + 1]):
+                    if csr_to[k] == h:
+                        leg_dist[v] += csr_len[k]
+                        break
+                pos_time[v] += np.float64(tt[p, target]) - np.float64(tt[h, target])
+                pos_node[v] = h
+                dwell_node[v] = -1
+    return n_ev, n_lg
+
+
+class StaticBackend:
+    """Moves the controller's fleet state directly; no copy of the truth exists elsewhere."""
+
+    name = "static"
+
+    def __init__(self, travel_times: TravelTimes, params: ServiceParams, hourly: bool = False):
+        self.travel_times = travel_times
+        self.params = params
+        self.hourly = hourly
+        self._hour: int | None = None
+
+    def start(self, fleet: FleetState, book: RequestBook, t0: float) -> None:
+        self.fleet = fleet
+        v = fleet.n_vehicles
+        self._leg_start = np.full(v, -1.0)
+        self._leg_from = np.full(v, -1, dtype=np.int32)
+        self._leg_dist = np.zeros(v)
+        self._sync_hour(t0)
+
+    def _sync_hour(self, t: float) -> None:
+        if not self.hourly:
+            return
+        hour = int(t // 3600) % 24
+        if hour != self._hour:
+            log.debug("link times of clock hour %02d", hour)
+            self.travel_times.refresh(self.travel_times.network.hourly_time_s(hour))
+            self._hour = hour
+
+    def advance_to(self, t: float) -> StepReport:
+        f, tt = self.fleet, self.travel_times
+        size = int(f.n_stops.sum()) + 1
+        ev = (np.empty(size, np.int32), np.empty(size, np.int64), np.empty(size, np.int8), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32))
+        lg = (np.empty(size, np.int32), np.empty(size), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size))
+        n_ev, n_lg = _advance(
+            float(t), f.pos_node, f.pos_time, f.dwell_node, f.load, f.n_stops, f.stop_node, f.stop_kind, f.stop_req,
+            tt.time_s, tt.next_hop, tt.csr_indptr, tt.csr_to, tt.csr_length_m,
+            self.params.dwell_base_s, self.params.dwell_per_passenger_s,
+            self._leg_start, self._leg_from, self._leg_dist, *ev, *lg,
+        )  # fmt: skip
+        self._sync_hour(t)
+        return StepReport(*(a[:n_ev] for a in ev), *(a[:n_lg] for a in lg))
+
+    def dispatch(self, vehicles: np.ndarray, t: float) -> None:
+        """Nothing to send: the fleet state the controller edited is this simulator's state."""
+
+    def close(self) -> None:
+        pass
