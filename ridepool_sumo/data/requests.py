@@ -53,8 +53,13 @@ def make_requests(columns: dict[str, np.ndarray], provenance: dict) -> pd.DataFr
     return df
 
 
-def validate_requests(df: pd.DataFrame, n_nodes: int, n_zones: int, source: str | Path = "requests") -> pd.DataFrame:
-    """Check schema and ranges; raise :class:`DataError` naming the first bad row and column."""
+def validate_requests(
+    df: pd.DataFrame, n_nodes: int, n_zones: int, source: str | Path = "requests", first_row: int = 1
+) -> pd.DataFrame:
+    """Check schema and ranges; raise :class:`DataError` naming the first bad row and column.
+
+    ``first_row`` is the number reported for the table's first row (2 for a CSV with its header).
+    """
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:
         raise DataError(source, f"missing column(s) {missing}; a Requests table has {list(COLUMNS)}")
@@ -70,13 +75,12 @@ def validate_requests(df: pd.DataFrame, n_nodes: int, n_zones: int, source: str 
         good = ok(np.nan_to_num(values, nan=-1.0)) & ~np.isnan(values)
         if not good.all():
             i = int(np.flatnonzero(~good)[0])
-            raise DataError(source, f"{message}, got {df[col].iloc[i]!r}", row=i, column=col)
+            raise DataError(source, f"{message}, got {df[col].iloc[i]!r}", row=i + first_row, column=col)
     dup = df["request_id"].duplicated()
     if dup.any():
         i = int(np.flatnonzero(dup.to_numpy())[0])
-        raise DataError(source, f"duplicate request_id {df['request_id'].iloc[i]}", row=i, column="request_id")
-    out = make_requests({c: df[c].to_numpy() for c in COLUMNS}, dict(df.attrs.get("provenance", {})))
-    return out
+        raise DataError(source, f"duplicate request_id {df['request_id'].iloc[i]}", row=i + first_row, column="request_id")
+    return make_requests({c: df[c].to_numpy() for c in COLUMNS}, dict(df.attrs.get("provenance", {})))
 
 
 def save_requests(df: pd.DataFrame, path: Path) -> None:
@@ -102,7 +106,8 @@ def load_requests(path: Path, n_nodes: int, n_zones: int) -> pd.DataFrame:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"demand file not found: {path}")
-    if path.suffix.lower() == ".csv":
+    is_csv = path.suffix.lower() == ".csv"
+    if is_csv:
         df, provenance = pd.read_csv(path), {"source": "csv", "file": str(path)}
     else:
         table = pq.read_table(path)
@@ -110,4 +115,4 @@ def load_requests(path: Path, n_nodes: int, n_zones: int) -> pd.DataFrame:
         provenance = json.loads(raw) if raw else {"source": "parquet", "file": str(path)}
         df = table.to_pandas()
     df.attrs["provenance"] = provenance
-    return validate_requests(df, n_nodes, n_zones, source=path)
+    return validate_requests(df, n_nodes, n_zones, source=path, first_row=2 if is_csv else 1)

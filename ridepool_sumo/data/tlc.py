@@ -70,8 +70,8 @@ def requests_from_tlc(
             raise DataError(path, "required TLC column is missing", column=col)
     report = TlcLoadReport(file=str(path), date=date.isoformat(), rows_in_file=len(df))
 
-    pickup = pd.to_datetime(df[pu_col], errors="coerce")
-    dropoff = pd.to_datetime(df[do_col], errors="coerce")
+    pickup = pd.to_datetime(df[pu_col], errors="coerce", format="ISO8601")
+    dropoff = pd.to_datetime(df[do_col], errors="coerce", format="ISO8601")
     bad_time = pickup.isna() | dropoff.isna()
     report.dropped["unparsable_time"] = int(bad_time.sum())
     on_date = ~bad_time & (pickup.dt.date == date)

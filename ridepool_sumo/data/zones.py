@@ -18,7 +18,6 @@ import numpy as np
 import shapely
 from pyproj import Transformer
 from shapely.geometry import shape
-from shapely.ops import transform
 
 from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.data.roads import UTM18N, RoadNetwork
@@ -84,7 +83,7 @@ def build_zone_map(network: RoadNetwork, data_dir: Path) -> ZoneMap:
     status = np.where(n_cover > 1, "boundary", "interior").astype(object)
 
     to_utm = Transformer.from_crs("EPSG:4326", UTM18N, always_xy=True).transform
-    polys_m = [transform(to_utm, p) for p in polys]
+    polys_m = [shapely.transform(p, lambda xy: np.column_stack(to_utm(xy[:, 0], xy[:, 1]))) for p in polys]
     outside = np.flatnonzero(n_cover == 0)
     if len(outside):
         pts_m = shapely.points(network.x_m[outside], network.y_m[outside])

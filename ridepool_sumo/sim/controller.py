@@ -129,7 +129,7 @@ class Controller:
         book.t_pickup[picked] = report.stop_time[report.stop_kind == PICKUP]
         book.state[report.stop_request[dropped_mask]] = SERVED
         book.t_dropoff[report.stop_request[dropped_mask]] = report.stop_time[dropped_mask]
-        recorder.step(report)
+        recorder.step(t, report)
         return report
 
     def _match(

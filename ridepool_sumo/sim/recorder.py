@@ -4,7 +4,8 @@ Tables (all times in seconds after local midnight):
 
 - ``requests``: one row per request of the window with its fate (status, vehicle, submit / assign /
   pickup / drop-off / reject times, latest pickup and drop-off, direct time).
-- ``stops``: every served stop in the order served (vehicle, time, node, kind, request, load after).
+- ``stops``: every served stop in the order served (vehicle, time, node, kind, request, load after,
+  and the controller step whose advance reported it).
 - ``assignments``: every matching decision (time, request, vehicle, insertion positions, cost
   before/after, final scheduled stop before/after, number of candidates).
 - ``legs``: every drive between two consecutive stops of a vehicle (depart, arrive, nodes, load,
@@ -28,13 +29,16 @@ class EventRecorder:
     def __init__(self, node_zone: np.ndarray):
         self.node_zone = node_zone
         self._stops: list[StepReport] = []
+        self._stop_steps: list[np.ndarray] = []
         self._assign: list[tuple] = []
         self._pos_t: list[float] = []
         self._pos: list[tuple[np.ndarray, ...]] = []
 
-    def step(self, report: StepReport) -> None:
+    def step(self, t: float, report: StepReport) -> None:
+        """Book what the backend reported while advancing to controller time ``t``."""
         if len(report.stop_vehicle) or len(report.leg_vehicle):
             self._stops.append(report)
+            self._stop_steps.append(np.full(len(report.stop_vehicle), t))
 
     def assignment(self, t: float, r: int, cand: Candidates, k: int) -> None:
         self._assign.append(
@@ -98,6 +102,7 @@ class EventRecorder:
                 "kind": pd.Categorical.from_codes(kind, categories=list(STOP_KINDS.values())),
                 "request_id": request_id,
                 "load_after": self._cat("stop_load", np.int16),
+                "t_step_s": np.concatenate(self._stop_steps) if self._stop_steps else np.zeros(0),
             }
         )
 

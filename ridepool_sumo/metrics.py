@@ -1,0 +1,108 @@
+"""KPIs as pure functions of a run's event tables (see :mod:`ridepool_sumo.sim.recorder`).
+
+Definitions (paper section 4.2): wait = pickup - submission; in-vehicle time = drop-off - pickup;
+service rate = served / requests of the window; VMT per passenger = vehicle minutes travelled
+(driving, dwell excluded) / served passengers; occupancy = passengers aboard averaged over driving
+time (and over distance).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+
+def _mean(x: pd.Series) -> float | None:
+    return float(x.mean()) if len(x) else None
+
+
+def pooled_share(requests: pd.DataFrame, stops: pd.DataFrame) -> float | None:
+    """Share of served passengers who shared the vehicle with another passenger during their ride."""
+    served = requests[requests["status"] == "served"]
+    if served.empty:
+        return None
+    seq = stops.sort_values(["vehicle", "t_s"], kind="stable").reset_index(drop=True)
+    passenger = seq[seq["kind"] != "relocate"]
+    row_of = {}
+    for kind in ("pickup", "dropoff"):
+        part = passenger[passenger["kind"] == kind]
+        row_of[kind] = pd.Series(part.index.to_numpy(), index=part["request_id"].to_numpy())
+    a = row_of["pickup"].reindex(served["request_id"]).to_numpy()
+    b = row_of["dropoff"].reindex(served["request_id"]).to_numpy()
+    ok = ~(np.isnan(a) | np.isnan(b))
+    if not ok.any():
+        return None
+    idx = np.empty(2 * ok.sum(), dtype=np.int64)
+    idx[0::2], idx[1::2] = a[ok].astype(np.int64), b[ok].astype(np.int64)
+    peak = np.maximum.reduceat(seq["load_after"].to_numpy(np.int64), idx)[0::2]
+    return float((peak >= 2).mean())
+
+
+def summarize(tables: dict[str, pd.DataFrame]) -> dict:
+    """The run's KPIs, computed only from its event tables."""
+    req, legs, pos = tables["requests"], tables["legs"], tables["positions"]
+    served = req[req["status"] == "served"]
+    n_req, n_served = len(req), len(served)
+    wait = served["t_pickup_s"] - served["t_submit_s"]
+    ivt = served["t_dropoff_s"] - served["t_pickup_s"]
+    dur = legs["t_arrive_s"] - legs["t_depart_s"]
+    loaded = legs["load"] > 0
+    hours = np.arange(24)
+    sub_hour = (req["t_submit_s"] // 3600).astype(int) % 24
+    rej = req["status"] == "rejected"
+    veh_min = float(dur.sum() / 60.0)
+    return {
+        "fleet_size": int(pos["vehicle"].nunique()),
+        "requests": n_req,
+        "served": n_served,
+        "rejected": int(rej.sum()),
+        "service_rate": n_served / n_req if n_req else None,
+        "mean_wait_s": _mean(wait),
+        "p95_wait_s": float(wait.quantile(0.95)) if n_served else None,
+        "mean_in_vehicle_s": _mean(ivt),
+        "mean_detour_ratio": _mean(ivt / served["direct_s"].where(served["direct_s"] > 0)),
+        "vehicle_minutes": veh_min,
+        "vmt_per_passenger_min": veh_min / n_served if n_served else None,
+        "vehicle_km": float(legs["dist_m"].sum() / 1000.0),
+        "loaded_vehicle_km": float(legs.loc[loaded, "dist_m"].sum() / 1000.0),
+        "empty_vehicle_km": float(legs.loc[~loaded, "dist_m"].sum() / 1000.0),
+        "loaded_vehicle_minutes": float(dur[loaded].sum() / 60.0),
+        "empty_vehicle_minutes": float(dur[~loaded].sum() / 60.0),
+        "occupancy_time_weighted": float((legs["load"] * dur).sum() / dur.sum()) if dur.sum() > 0 else None,
+        "occupancy_distance_weighted": float((legs["load"] * legs["dist_m"]).sum() / legs["dist_m"].sum()) if legs["dist_m"].sum() > 0 else None,
+        "pooled_share": pooled_share(req, tables["stops"]),
+        "requests_by_hour": np.bincount(sub_hour, minlength=24)[hours].tolist(),
+        "rejections_by_hour": np.bincount(sub_hour[rej], minlength=24)[hours].tolist(),
+    }
+
+
+KPI_ROWS = [
+    ("requests", "requests", "{:,}"),
+    ("served", "served", "{:,}"),
+    ("service_rate", "service rate", "{:.2%}"),
+    ("mean_wait_s", "mean wait [min]", "min"),
+    ("mean_in_vehicle_s", "mean in-vehicle [min]", "min"),
+    ("vmt_per_passenger_min", "VMT per passenger [veh-min]", "{:.2f}"),
+    ("vehicle_km", "vehicle km", "{:,.0f}"),
+    ("empty_vehicle_km", "  of which empty", "{:,.0f}"),
+    ("occupancy_time_weighted", "occupancy (driving)", "{:.2f}"),
+    ("pooled_share", "pooled rides", "{:.1%}"),
+]
+
+
+def format_kpi(value, fmt: str) -> str:
+    if value is None:
+        return "-"
+    if fmt == "min":
+        return f"{value / 60.0:.2f}"
+    return fmt.format(value)
+
+
+def kpi_table(summaries: dict[str, dict]) -> str:
+    """A one-screen text table: one column per run."""
+    names = list(summaries)
+    width = max(12, *(len(n) for n in names))
+    lines = ["KPI".ljust(30) + "".join(n.rjust(width + 2) for n in names)]
+    for key, label, fmt in KPI_ROWS:
+        lines.append(label.ljust(30) + "".join(format_kpi(summaries[n].get(key), fmt).rjust(width + 2) for n in names))
+    return "\n".join(lines)

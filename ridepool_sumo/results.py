@@ -1,0 +1,112 @@
+"""Run folders: events, summary and manifest, written under a temporary name and renamed whole.
+
+A reader never sees a half-written run: everything goes to ``<out>.tmp-*`` first and the folder is
+renamed into place at the end (an existing run is replaced only with ``overwrite=True``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from ridepool_sumo.paths import PROJECT_ROOT, sha256_of
+
+VERSIONED_PACKAGES = ("ridepool-sumo", "numpy", "pandas", "pyarrow", "scipy", "numba", "networkx", "shapely", "pyproj", "eclipse-sumo", "libsumo")
+
+
+def package_versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in VERSIONED_PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def git_commit() -> str | None:
+    try:
+        res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if res.returncode != 0:
+        return None
+    return res.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def data_checksums(paths: list[Path], root: Path) -> dict[str, str]:
+    out = {}
+    for p in sorted(set(Path(x) for x in paths)):
+        try:
+            key = str(p.resolve().relative_to(root.resolve()))
+        except ValueError:
+            key = str(p)
+        out[key] = sha256_of(p)
+    return out
+
+
+def table_digest(df: pd.DataFrame) -> str:
+    """Content hash of a table (values and column names), for reproducibility checks."""
+    h = hashlib.sha256(",".join(df.columns).encode())
+    h.update(pd.util.hash_pandas_object(df, index=False).to_numpy().tobytes())
+    return h.hexdigest()
+
+
+def write_run(out_dir: Path, tables: dict[str, pd.DataFrame], summary: dict, manifest: dict, overwrite: bool = False) -> Path:
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise FileExistsError(f"run folder {out_dir} exists; choose another --out or pass --overwrite")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=out_dir.name + ".tmp-", dir=out_dir.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; a run folder is an ordinary folder
+    try:
+        (tmp / "events").mkdir()
+        digests = {}
+        for name, df in tables.items():
+            df.to_parquet(tmp / "events" / f"{name}.parquet", index=False, compression="zstd")
+            digests[name] = table_digest(df)
+        manifest = {**manifest, "event_digests": digests}
+        _write_json(tmp / "summary.json", summary)
+        _write_json(tmp / "manifest.json", manifest)
+        if out_dir.exists():
+            trash = Path(tempfile.mkdtemp(prefix=out_dir.name + ".old-", dir=out_dir.parent))
+            os.replace(out_dir, trash / "run")
+            os.replace(tmp, out_dir)
+            shutil.rmtree(trash)
+        else:
+            os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(obj, fh, indent=2, sort_keys=True, default=str)
+        fh.write("\n")
+
+
+def read_run(run_dir: Path) -> tuple[dict[str, pd.DataFrame], dict, dict]:
+    """(event tables, summary, manifest) of a run folder."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "manifest.json").is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run folder (no manifest.json)")
+    tables = {p.stem: pd.read_parquet(p) for p in sorted((run_dir / "events").glob("*.parquet"))}
+    with open(run_dir / "summary.json", encoding="utf-8") as fh:
+        summary = json.load(fh)
+    with open(run_dir / "manifest.json", encoding="utf-8") as fh:
+        manifest = json.load(fh)
+    return tables, summary, manifest

@@ -1,0 +1,206 @@
+"""Run one simulation: a pure function of its config to a run folder.
+
+``python -m ridepool_sumo.run --backend static --policy myopic --fleet 1000 --date 2024-02-22
+--start 17:00 --end 18:00 --seed 0 --out results/demo``
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ridepool_sumo.cli import add_data_dir_option, parse_date, setup_logging
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.data.calibrated import DAILY_FILE, HOURLY_FILE, SAMPLE_FILE, TOP_ZONES_FILE
+from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.data.requests import load_requests
+from ridepool_sumo.data.roads import DAY_TYPES
+from ridepool_sumo.data.zones import ZONES_FILE
+from ridepool_sumo.demand import demand_for_day
+from ridepool_sumo.inputs import ManhattanInputs, load_inputs
+from ridepool_sumo.metrics import kpi_table, summarize
+from ridepool_sumo.paths import data_file
+from ridepool_sumo.policies import POLICIES, make_policy
+from ridepool_sumo.results import data_checksums, git_commit, package_versions, write_run
+from ridepool_sumo.sim.controller import Controller
+from ridepool_sumo.sim.static_backend import StaticBackend
+
+log = logging.getLogger(__name__)
+BACKENDS = ("static",)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    date: str
+    start: str = "00:00"
+    end: str = "24:00"
+    fleet: int = 1000
+    policy: str = "myopic"
+    backend: str = "static"
+    seed: int = 0
+    beta: float | None = None
+    link_times: str = "daily"
+    demand_file: str | None = None
+    tlc_file: str | None = None
+    initial_positions: str | None = None
+    data_dir: str | None = None
+
+    def window_s(self) -> tuple[float, float]:
+        start, end = clock_to_seconds(self.start), clock_to_seconds(self.end)
+        if end <= start:
+            raise ValueError(f"--end ({self.end}) must be after --start ({self.start})")
+        return start, end
+
+
+def clock_to_seconds(text: str) -> float:
+    try:
+        hh, mm = text.split(":")
+        h, m = int(hh), int(mm)
+    except ValueError:
+        raise ValueError(f"not a clock time HH:MM: {text!r}") from None
+    if not (0 <= h <= 24 and 0 <= m < 60) or (h == 24 and m):
+        raise ValueError(f"clock time out of range: {text!r}")
+    return float(h * 3600 + m * 60)
+
+
+def day_type_of(date: str) -> str:
+    weekday = parse_date(date).weekday()
+    return "sat" if weekday == 5 else "sun" if weekday == 6 else "week"
+
+
+def initial_nodes(config: RunConfig, n_nodes: int, node_index: dict[int, int]) -> np.ndarray:
+    """Seeded uniformly random start nodes, or the ``vehicle,node_id`` CSV given by the user."""
+    if config.initial_positions is None:
+        return np.random.default_rng([config.seed, 1]).integers(0, n_nodes, config.fleet).astype(np.int32)
+    path = Path(config.initial_positions)
+    df = pd.read_csv(path)
+    if "node_id" not in df.columns:
+        raise DataError(path, "missing column", column="node_id")
+    if len(df) != config.fleet:
+        raise DataError(path, f"{len(df)} rows for a fleet of {config.fleet}")
+    nodes = np.empty(len(df), dtype=np.int32)
+    for i, node_id in enumerate(df["node_id"].tolist()):
+        if node_id not in node_index:
+            raise DataError(path, f"unknown node id {node_id!r}", row=i + 2, column="node_id")
+        nodes[i] = node_index[node_id]
+    return nodes
+
+
+def load_demand(config: RunConfig, inputs: ManhattanInputs) -> tuple[pd.DataFrame, list[Path]]:
+    """The day's requests and the input files they came from (for the manifest's checksums)."""
+    if config.demand_file:
+        path = Path(config.demand_file)
+        return load_requests(path, inputs.network.n_nodes, inputs.zones.n_zones), [path]
+    date = parse_date(config.date)
+    if config.tlc_file:
+        return demand_for_day(inputs, date, config.seed, Path(config.tlc_file)), [Path(config.tlc_file)]
+    files = [data_file(inputs.data_dir, f) for f in (SAMPLE_FILE, DAILY_FILE, HOURLY_FILE, TOP_ZONES_FILE)]
+    return demand_for_day(inputs, date, config.seed), files
+
+
+def execute_run(
+    config: RunConfig, out: Path, overwrite: bool = False, progress: bool = True, inputs: ManhattanInputs | None = None
+) -> tuple[Path, dict]:
+    """Simulate ``config`` and write its run folder; returns (folder, summary)."""
+    wall0 = time.perf_counter()
+    if config.backend not in BACKENDS:
+        raise ValueError(f"unknown backend {config.backend!r}; available: {', '.join(BACKENDS)}")
+    if config.link_times not in ("daily", "hourly"):
+        raise ValueError(f"--link-times must be daily or hourly, got {config.link_times!r}")
+    if config.fleet <= 0:
+        raise ValueError("--fleet must be positive")
+    start_s, end_s = config.window_s()
+    inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date))
+    requests, demand_files = load_demand(config, inputs)
+    params = ServiceParams()
+    options = {} if config.beta is None else {"beta": config.beta}
+    policy = make_policy(config.policy, params, **options)
+    backend = StaticBackend(inputs.travel_times, params, hourly=config.link_times == "hourly")
+    controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone)
+    nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
+    result = controller.run(requests, nodes, start_s, end_s, progress=progress)
+    if config.link_times == "hourly":  # leave the shared tables as the daily mean for later users
+        inputs.travel_times.refresh(inputs.network.time_s)
+
+    summary = summarize(result.tables)
+    t = result.timings
+    steps = np.asarray(t.step_wall_s)
+    summary["wall_time_s"] = time.perf_counter() - wall0
+    summary["timings"] = {
+        "backend_s": t.backend_s,
+        "matching_s": t.matching_s,
+        "dispatch_s": t.dispatch_s,
+        "recording_s": t.recording_s,
+        "steps": t.steps,
+        "step_mean_s": float(steps.mean()) if len(steps) else None,
+        "step_p99_s": float(np.quantile(steps, 0.99)) if len(steps) else None,
+    }
+    input_files = [data_file(inputs.data_dir, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[inputs.network.day_type], ZONES_FILE)]
+    manifest = {
+        "config": dataclasses.asdict(config),
+        "seed": config.seed,
+        "backend": config.backend,
+        "policy": policy.describe(),
+        "service_params": params.as_dict(),
+        "demand": requests.attrs.get("provenance", {}),
+        "versions": package_versions(),
+        "git_commit": git_commit(),
+        "data_dir": str(inputs.data_dir),
+        "data_checksums": data_checksums(input_files + demand_files, inputs.data_dir),
+        "travel_time_key": inputs.travel_times.key,
+        "wall_time_s": summary["wall_time_s"],
+    }
+    folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite)
+    return folder, summary
+
+
+def default_out(config: RunConfig) -> Path:
+    window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
+    return Path("results") / f"{config.date}_{window}_{config.backend}_{config.policy}_f{config.fleet}_s{config.seed}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m ridepool_sumo.run", description="Simulate one day (or window) of pooled ride-hailing dispatch.")
+    p.add_argument("--backend", choices=BACKENDS, default="static", help="what moves the vehicles (default: static link times)")
+    p.add_argument("--policy", choices=sorted(POLICIES), default="myopic")
+    p.add_argument("--fleet", type=int, default=1000, help="number of vehicles (default 1000)")
+    p.add_argument("--date", default="2024-02-22", help="service date YYYY-MM-DD (default: the paper's first test day)")
+    p.add_argument("--start", default="00:00", help="window start HH:MM; earlier requests are not simulated")
+    p.add_argument("--end", default="24:00", help="window end HH:MM; later requests are not simulated, the fleet drains")
+    p.add_argument("--seed", type=int, default=0, help="seed of demand synthesis and initial positions")
+    p.add_argument("--beta", type=float, default=None, help="override the policy's β (NM-beta lookahead weight)")
+    p.add_argument("--link-times", choices=("daily", "hourly"), default="daily", help="static link times: daily mean (paper) or by clock hour")
+    p.add_argument("--demand", dest="demand_file", default=None, help="Requests parquet/CSV (default: calibrated generator)")
+    p.add_argument("--tlc", dest="tlc_file", default=None, help="real TLC trip-record file to take the day's requests from")
+    p.add_argument("--initial-positions", default=None, help="CSV vehicle,node_id of start positions (default: random nodes)")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default: results/<date>_<window>_<backend>_<policy>_f<fleet>_s<seed>)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    p.add_argument("--no-progress", action="store_true")
+    add_data_dir_option(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging()
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    config = RunConfig(**{k: v for k, v in vars(args).items() if k in fields})
+    parse_date(config.date)
+    out = args.out or default_out(config)
+    folder, summary = execute_run(config, out, overwrite=args.overwrite, progress=not args.no_progress)
+    print()
+    print(kpi_table({f"{config.backend}/{config.policy}/{config.fleet}": summary}))
+    print(f"\nwall time {summary['wall_time_s']:.1f} s; run folder: {folder}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""The dispatch loop on the static simulator: invariants on random cases and hand-made scenarios."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from helpers import random_network
+from invariants import check_run_invariants
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET, RoadNetwork
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.policies import make_policy
+from ridepool_sumo.sim.controller import Controller
+from ridepool_sumo.sim.static_backend import StaticBackend
+
+
+def requests_frame(t_submit, origins, dests) -> pd.DataFrame:
+    n = len(t_submit)
+    return pd.DataFrame(
+        {
+            "request_id": np.arange(n),
+            "t_submit_s": np.asarray(t_submit, float),
+            "origin_node": np.asarray(origins),
+            "dest_node": np.asarray(dests),
+            "origin_zone": np.zeros(n, int),
+            "dest_zone": np.zeros(n, int),
+            "date": ["2024-02-22"] * n,
+        }
+    )
+
+
+def run_static(travel, requests, initial, start, end, params=ServiceParams(), policy="myopic", hourly=False):
+    backend = StaticBackend(travel, params, hourly=hourly)
+    node_zone = np.zeros(travel.n_nodes, dtype=np.int32)
+    ctl = Controller(backend, make_policy(policy, params), travel, params, node_zone)
+    return ctl.run(requests, np.asarray(initial, np.int32), start, end, progress=False).tables
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    graph_seed=st.integers(0, 10_000),
+    n_nodes=st.integers(4, 30),
+    fleet=st.integers(1, 6),
+    capacity=st.integers(1, 6),
+    n_requests=st.integers(1, 60),
+    policy=st.sampled_from(["myopic", "nm-beta"]),
+    data=st.data(),
+)
+def test_invariants_on_random_cases(graph_seed, n_nodes, fleet, capacity, n_requests, policy, data):
+    travel = TravelTimes(random_network(n_nodes, graph_seed, extent_m=2000.0), use_cache=False)
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    t_submit = np.sort(rng.uniform(0, 1800, n_requests))
+    origins = rng.integers(0, n_nodes, n_requests)
+    dests = (origins + rng.integers(1, n_nodes, n_requests)) % n_nodes
+    params = ServiceParams(capacity=capacity)
+    tables = run_static(travel, requests_frame(t_submit, origins, dests), rng.integers(0, n_nodes, fleet), 0.0, 1800.0, params, policy)
+    check_run_invariants(tables, capacity)
+    # static legs: a drive between two stops takes at least its shortest time
+    legs = tables["legs"]
+    shortest = travel.time_s[legs["from_node"], legs["to_node"]]
+    assert (legs["t_arrive_s"] - legs["t_depart_s"] >= shortest - 1e-3).all()
+
+
+def line_network(hop_s: float, n: int = 4, hourly_hop_s: dict[int, float] | None = None) -> RoadNetwork:
+    """Nodes 0..n-1 on a line, links both ways, ``hop_s`` per link (per clock hour if given)."""
+    pairs = [(i, i + 1) for i in range(n - 1)] + [(i + 1, i) for i in range(n - 1)]
+    e_from = np.array([p[0] for p in pairs], dtype=np.int32)
+    e_to = np.array([p[1] for p in pairs], dtype=np.int32)
+    hourly = np.full((len(pairs), 24), hop_s)
+    for hour, value in (hourly_hop_s or {}).items():
+        hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] = value
+    return RoadNetwork(
+        node_id=np.arange(1, n + 1), lat=np.full(n, 40.75), lon=-73.98 + np.arange(n) * 1e-3,
+        x_m=np.arange(n) * 500.0, y_m=np.zeros(n), edge_id=np.arange(1, len(pairs) + 1),
+        edge_from=e_from, edge_to=e_to, length_m=np.full(len(pairs), 500.0),
+        time_s=np.full(len(pairs), hop_s), hourly_by_column_s=hourly,
+    )  # fmt: skip
+
+
+def test_single_trip_exact_times():
+    travel = TravelTimes(line_network(100.0), use_cache=False)
+    tables = run_static(travel, requests_frame([10.0], [2], [0]), [0], 0.0, 120.0)
+    r = tables["requests"].iloc[0]
+    # matched at the first step after submission (t=30); idle vehicle leaves then: 2 hops to the origin
+    assert r["t_assign_s"] == 30.0
+    assert r["t_pickup_s"] == pytest.approx(230.0)
+    # dwell at pickup 50 + 10 s, then 2 hops back
+    assert r["t_dropoff_s"] == pytest.approx(230.0 + 60.0 + 200.0)
+    legs = tables["legs"]
+    assert legs["dist_m"].tolist() == [1000.0, 1000.0]
+    assert legs["load"].tolist() == [0, 1]
+
+
+def test_unreachable_request_is_rejected_after_its_last_chance():
+    travel = TravelTimes(line_network(400.0), use_cache=False)  # origin 1200 s away > 600 s max wait
+    tables = run_static(travel, requests_frame([0.0], [3], [0]), [0], 0.0, 900.0)
+    r = tables["requests"].iloc[0]
+    assert r["status"] == "rejected"
+    # retried every 30 s up to the last step that could still make the latest pickup (600 s):
+    # at 570 the next try (600) can, at 600 the next (630) cannot
+    assert r["t_reject_s"] == 600.0
+
+
+def test_pending_request_served_when_link_times_drop_on_the_hour():
+    """At 07:59 the origin is 1200 s away (infeasible); from 08:00 link times fall to 100 s."""
+    net = line_network(400.0, hourly_hop_s={h: (100.0 if h == 8 else 400.0) for h in range(24)})
+    travel = TravelTimes(net, use_cache=False)
+    travel.refresh(net.hourly_time_s(7))
+    t0 = 7 * 3600 + 58 * 60 + 30
+    tables = run_static(travel, requests_frame([t0 + 30], [3], [0]), [0], t0, t0 + 900, hourly=True)
+    r = tables["requests"].iloc[0]
+    assert r["status"] == "served"
+    assert r["t_assign_s"] == 8 * 3600  # pending at 07:59:00 and 07:59:30, matched at 08:00:00
+    assert r["t_pickup_s"] == pytest.approx(8 * 3600 + 300.0)
+
+
+def test_window_excludes_early_requests_and_rejects_leftovers_at_end():
+    travel = TravelTimes(line_network(400.0), use_cache=False)
+    req = requests_frame([0.0, 100.0, 290.0], [1, 3, 3], [0, 0, 0])
+    tables = run_static(travel, req, [0], 50.0, 300.0)
+    out = tables["requests"].set_index("request_id")
+    assert 0 not in out.index  # submitted before the window
+    # request 2 is still pending (unreachable) when the window closes at 300 s
+    assert out.loc[2, "status"] == "rejected" and out.loc[2, "t_reject_s"] == 300.0

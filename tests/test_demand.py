@@ -1,0 +1,120 @@
+"""Both demand sources: real TLC records and the calibrated February-2024 generator."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.data.requests import COLUMNS, load_requests, save_requests
+from ridepool_sumo.data.tlc import requests_from_tlc
+from ridepool_sumo.demand import calibration_inputs, hourly_counts
+from ridepool_sumo.data.calibrated import generate_calibrated_day
+from ridepool_sumo.paths import data_file
+
+SAMPLE = "trips/tlc_yellow_2024H1_sample10k.parquet"
+DAY = dt.date(2024, 2, 22)
+
+
+@pytest.fixture(scope="module")
+def calib(manhattan):
+    return calibration_inputs(manhattan)
+
+
+@pytest.fixture(scope="module")
+def day(calib):
+    return generate_calibrated_day(calib, DAY, seed=0)
+
+
+def test_tlc_loader_on_real_sample(manhattan):
+    path = data_file(manhattan.data_dir, SAMPLE)
+    raw = pd.read_parquet(path)
+    date = dt.date(2024, 2, 6)
+    req, report = requests_from_tlc(path, date, manhattan.zones, seed=1)
+    on_date = raw[raw["tpep_pickup_datetime"].dt.date == date]
+    manhattan_ids = set(manhattan.zones.location_id.tolist())
+    internal = on_date["PULocationID"].isin(manhattan_ids) & on_date["DOLocationID"].isin(manhattan_ids)
+    ok_time = on_date["tpep_dropoff_datetime"] >= on_date["tpep_pickup_datetime"]
+    assert report.rows_on_date == len(on_date)
+    assert report.kept == len(req) == int((internal & ok_time).sum())
+    assert report.rows_on_date == report.kept + sum(v for k, v in report.dropped.items() if k != "unparsable_time")
+    assert list(req.columns) == list(COLUMNS)
+    assert (req["t_submit_s"].diff().dropna() >= 0).all()
+    assert req["t_submit_s"].between(0, 86400).all()
+    # nodes lie in their zones (or are the stand-in node of a zone without nodes)
+    zone_of = manhattan.zones.node_zone
+    assert ((zone_of[req["origin_node"]] == req["origin_zone"]) | manhattan.zones.empty_zone[req["origin_zone"]]).all()
+    assert ((zone_of[req["dest_node"]] == req["dest_zone"]) | manhattan.zones.empty_zone[req["dest_zone"]]).all()
+    assert (req["origin_node"] != req["dest_node"]).all()
+    # seeded: same seed same nodes, other seed other nodes
+    again, _ = requests_from_tlc(path, date, manhattan.zones, seed=1)
+    other, _ = requests_from_tlc(path, date, manhattan.zones, seed=2)
+    assert req.equals(again) and not req["origin_node"].equals(other["origin_node"])
+
+
+def test_tlc_loader_counts_every_drop_reason(manhattan):
+    path = data_file(manhattan.data_dir, SAMPLE)
+    raw = pd.read_parquet(path).head(40).copy()
+    raw["tpep_pickup_datetime"] = pd.Timestamp("2024-02-06 08:00")
+    raw["tpep_dropoff_datetime"] = pd.Timestamp("2024-02-06 08:20")
+    raw["PULocationID"], raw["DOLocationID"] = 161, 236  # Midtown Center -> Upper East Side North
+    raw = raw.astype({"tpep_pickup_datetime": object})
+    raw.loc[0, "tpep_pickup_datetime"] = "not a time"
+    raw.loc[1, "tpep_dropoff_datetime"] = pd.Timestamp("2024-02-06 07:00")
+    raw.loc[2, "PULocationID"] = 264
+    raw.loc[3, "DOLocationID"] = 132  # JFK airport
+    req, report = requests_from_tlc(path, dt.date(2024, 2, 6), manhattan.zones, trips=raw)
+    assert report.dropped == {"unparsable_time": 1, "dropoff_before_pickup": 1, "unknown_zone": 1, "outside_manhattan": 1}
+    assert report.kept == len(req) == 36
+
+
+def test_generator_matches_real_marginals(calib, day):
+    expected = calib.expected_day_total(DAY)
+    derived = pd.read_csv(data_file(calib.data_dir, "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv"))
+    est = float(derived.loc[derived["date"] == DAY.isoformat(), "est_manhattan_internal"].iloc[0])
+    assert expected == pytest.approx(est, rel=0.002)  # the independently derived estimate
+    assert abs(len(day) - expected) / expected < 0.02
+    # hourly profile against real hourly counts x the sample's hourly Manhattan share
+    hourly = hourly_counts(day)
+    assert np.corrcoef(hourly, calib.expected_hourly(DAY))[0, 1] >= 0.98
+    assert int(np.argmax(hourly)) == 18
+    # origin-zone shares of the top zones against their real counts x internal share
+    lam = calib.expected_zone_hour(DAY).sum(axis=0)
+    counts = np.bincount(day["origin_zone"], minlength=69)
+    top = np.argsort(lam)[-10:]
+    assert np.allclose(counts[top] / len(day), lam[top] / lam.sum(), rtol=0.1)
+    # destination shares against the real sample's Manhattan-internal destinations
+    sample_dest = calib.od_counts.sum(axis=0) / calib.od_counts.sum()
+    dest_share = np.bincount(day["dest_zone"], minlength=69) / len(day)
+    assert np.corrcoef(sample_dest, dest_share)[0, 1] > 0.9
+    assert day.attrs["provenance"]["synthetic"] is True and "SYNTHETIC" in day.attrs["provenance"]["note"]
+
+
+def test_twenty_paper_days_average_near_the_paper(calib):
+    derived = pd.read_csv(data_file(calib.data_dir, "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv"))
+    days = [dt.date.fromisoformat(d) for d in derived.loc[derived["paper_set"].notna(), "date"]]
+    assert len(days) == 20
+    mean = np.mean([calib.expected_day_total(d) for d in days])
+    assert mean == pytest.approx(88_039, rel=0.02)  # the paper's requests per day
+
+
+def test_generator_is_seeded(calib, day):
+    assert generate_calibrated_day(calib, DAY, seed=0).equals(day)
+    assert not generate_calibrated_day(calib, DAY, seed=1)["t_submit_s"].equals(day["t_submit_s"])
+
+
+def test_requests_roundtrip_and_validation(tmp_path, manhattan, day):
+    path = tmp_path / "day.parquet"
+    save_requests(day.head(100), path)
+    back = load_requests(path, manhattan.network.n_nodes, 69)
+    assert back.equals(day.head(100)) and back.attrs["provenance"]["synthetic"] is True
+    bad = day.head(10).copy()
+    bad.loc[4, "dest_node"] = 99_999
+    bad_path = tmp_path / "bad.csv"
+    bad.to_csv(bad_path, index=False)
+    with pytest.raises(DataError) as err:
+        load_requests(bad_path, manhattan.network.n_nodes, 69)
+    assert err.value.column == "dest_node" and err.value.row == 6 and "bad.csv" in str(err.value)

@@ -1,0 +1,78 @@
+"""End to end on the real Manhattan inputs: run folders, manifest, reproducibility, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from invariants import check_run_invariants
+from ridepool_sumo.metrics import summarize
+from ridepool_sumo.results import read_run, table_digest
+from ridepool_sumo.run import RunConfig, execute_run, main
+
+WINDOW = {"date": "2024-02-22", "start": "17:00", "end": "17:20", "fleet": 500}
+
+
+@pytest.fixture(scope="module")
+def base_run(tmp_path_factory, manhattan):
+    out = tmp_path_factory.mktemp("runs") / "base"
+    execute_run(RunConfig(**WINDOW, seed=0), out, progress=False, inputs=manhattan)
+    return out
+
+
+def test_run_folder_is_complete_and_consistent(base_run):
+    tables, summary, manifest = read_run(base_run)
+    assert set(tables) == {"requests", "stops", "assignments", "legs", "positions"}
+    check_run_invariants(tables, capacity=6)
+    # KPIs are a pure function of the events
+    recomputed = summarize(tables)
+    assert all(summary[k] == recomputed[k] for k in recomputed)
+    assert summary["requests"] == len(tables["requests"]) > 1000
+    assert 0.5 < summary["service_rate"] < 1.0
+    assert manifest["config"]["fleet"] == 500 and manifest["seed"] == 0
+    assert manifest["demand"]["synthetic"] is True
+    assert "manhattan/week.csv" in manifest["data_checksums"]
+    assert manifest["versions"]["numpy"] and manifest["versions"]["libsumo"]
+    assert {k: table_digest(v) for k, v in tables.items()} == manifest["event_digests"]
+    assert not list(base_run.parent.glob("*.tmp-*"))
+    # requests outside the window are not simulated
+    assert tables["requests"]["t_submit_s"].between(17 * 3600, 17 * 3600 + 1200, inclusive="left").all()
+
+
+def test_same_seed_same_events_other_seed_other_events(tmp_path, base_run, manhattan):
+    _, _, first = read_run(base_run)
+    execute_run(RunConfig(**WINDOW, seed=0), tmp_path / "again", progress=False, inputs=manhattan)
+    execute_run(RunConfig(**WINDOW, seed=1), tmp_path / "other", progress=False, inputs=manhattan)
+    again = json.loads((tmp_path / "again" / "manifest.json").read_text())
+    other = json.loads((tmp_path / "other" / "manifest.json").read_text())
+    assert again["event_digests"] == first["event_digests"]
+    assert all(other["event_digests"][k] != first["event_digests"][k] for k in ("requests", "stops", "positions"))
+
+
+def test_existing_run_folder_is_not_clobbered(tmp_path, base_run, manhattan):
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        execute_run(RunConfig(**WINDOW), base_run, progress=False, inputs=manhattan)
+
+
+def test_cli_nm_beta_with_demand_file(tmp_path, base_run, capsys):
+    tables, _, _ = read_run(base_run)
+    demand = tables["requests"][["request_id", "t_submit_s", "origin_node", "dest_node", "origin_zone", "dest_zone"]].assign(date="2024-02-22")
+    demand.to_csv(tmp_path / "demand.csv", index=False)
+    args = ["--policy", "nm-beta", "--fleet", "500", "--date", "2024-02-22", "--start", "17:00", "--end", "17:20"]
+    assert main([*args, "--demand", str(tmp_path / "demand.csv"), "--out", str(tmp_path / "nm"), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "service rate" in printed and "static/nm-beta/500" in printed
+    nm_tables, summary, manifest = read_run(tmp_path / "nm")
+    assert manifest["policy"]["beta"] == 0.005
+    assert len(nm_tables["requests"]) == len(tables["requests"])
+    check_run_invariants(nm_tables, capacity=6)
+
+
+def test_cli_rejects_bad_initial_positions(tmp_path):
+    pd.DataFrame({"vehicle": [0, 1], "node_id": [1, 999_999]}).to_csv(tmp_path / "init.csv", index=False)
+    args = ["--fleet", "2", "--start", "17:00", "--end", "17:05", "--initial-positions", str(tmp_path / "init.csv"), "--out", str(tmp_path / "x"), "--no-progress"]
+    with pytest.raises(Exception, match=r"init.csv, row 3, column 'node_id': unknown node id 999999"):
+        main(args)
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,51 @@
+"""The all-pairs oracle against networkx Dijkstra on the real network, cache and refresh."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from helpers import random_network
+from ridepool_sumo.network import TravelTimes
+
+
+def test_times_and_lengths_equal_networkx_dijkstra(manhattan):
+    net, tt = manhattan.network, manhattan.travel_times
+    g = net.to_networkx()
+    rng = np.random.default_rng(7)
+    for source in rng.integers(0, net.n_nodes, 6):
+        times = nx.single_source_dijkstra_path_length(g, int(source), weight="time")
+        targets = rng.integers(0, net.n_nodes, 300)
+        expect = np.array([times[int(t)] for t in targets])
+        assert np.allclose(tt.time_s[source, targets], expect, rtol=1e-6, atol=1e-3)
+        for target in targets[:20]:
+            path = tt.path(int(source), int(target))
+            assert path[0] == source and path[-1] == target
+            along = sum(g[a][b]["time"] for a, b in zip(path, path[1:]))
+            assert along == pytest.approx(times[int(target)], rel=1e-6)
+            length = sum(g[a][b]["length"] for a, b in zip(path, path[1:]))
+            assert tt.dist_m[source, target] == pytest.approx(length, rel=1e-5)
+
+
+def test_diagonal_and_connectivity(manhattan):
+    tt = manhattan.travel_times
+    assert np.all(np.diag(tt.time_s) == 0) and np.all(np.diag(tt.next_hop) == -1)
+    assert np.isfinite(tt.time_s).all() and tt.time_s.dtype == np.float32
+    assert 2000 < tt.time_s.max() < 3500
+
+
+def test_cache_roundtrip_and_refresh(tmp_path, monkeypatch):
+    monkeypatch.setenv("RIDEPOOL_CACHE", str(tmp_path))
+    net = random_network(40, 3)
+    first = TravelTimes(net)
+    assert len(list((tmp_path / "travel_times").iterdir())) == 1
+    again = TravelTimes(net)
+    assert np.array_equal(first.time_s, again.time_s) and np.array_equal(first.next_hop, again.next_hop)
+    slower = net.time_s * 2.0
+    again.refresh(slower)
+    assert np.allclose(again.time_s, 2.0 * first.time_s, rtol=1e-6)
+    assert again.key != first.key
+    assert len(list((tmp_path / "travel_times").iterdir())) == 2
+    with pytest.raises(ValueError, match="positive"):
+        again.refresh(np.zeros(net.n_edges))
