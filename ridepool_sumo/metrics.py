@@ -12,6 +12,9 @@ import numpy as np
 import pandas as pd
 
 
+LATE_TOLERANCE_S = 1e-3
+
+
 def _mean(x: pd.Series) -> float | None:
     return float(x.mean()) if len(x) else None
 
@@ -71,6 +74,9 @@ def summarize(tables: dict[str, pd.DataFrame]) -> dict:
         "occupancy_time_weighted": float((legs["load"] * dur).sum() / dur.sum()) if dur.sum() > 0 else None,
         "occupancy_distance_weighted": float((legs["load"] * legs["dist_m"]).sum() / legs["dist_m"].sum()) if legs["dist_m"].sum() > 0 else None,
         "pooled_share": pooled_share(req, tables["stops"]),
+        # plans that traffic made late (SUMO): kept and served, counted here
+        "late_pickups": int((served["t_pickup_s"] > served["latest_pickup_s"] + LATE_TOLERANCE_S).sum()),
+        "late_dropoffs": int((served["t_dropoff_s"] > served["latest_dropoff_s"] + LATE_TOLERANCE_S).sum()),
         "requests_by_hour": np.bincount(sub_hour, minlength=24)[hours].tolist(),
         "rejections_by_hour": np.bincount(sub_hour[rej], minlength=24)[hours].tolist(),
     }
@@ -87,6 +93,7 @@ KPI_ROWS = [
     ("empty_vehicle_km", "  of which empty", "{:,.0f}"),
     ("occupancy_time_weighted", "occupancy (driving)", "{:.2f}"),
     ("pooled_share", "pooled rides", "{:.1%}"),
+    ("late_pickups", "late pickups (traffic)", "{:,}"),
 ]
 
 

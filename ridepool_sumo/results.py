@@ -62,7 +62,15 @@ def table_digest(df: pd.DataFrame) -> str:
     return h.hexdigest()
 
 
-def write_run(out_dir: Path, tables: dict[str, pd.DataFrame], summary: dict, manifest: dict, overwrite: bool = False) -> Path:
+def write_run(
+    out_dir: Path,
+    tables: dict[str, pd.DataFrame],
+    summary: dict,
+    manifest: dict,
+    overwrite: bool = False,
+    extra: dict[str, Path] | None = None,
+) -> Path:
+    """Write a run folder atomically; ``extra`` maps sub-folder names to folders moved into it."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
         raise FileExistsError(f"run folder {out_dir} exists; choose another --out or pass --overwrite")
@@ -78,6 +86,8 @@ def write_run(out_dir: Path, tables: dict[str, pd.DataFrame], summary: dict, man
             df.to_parquet(tmp / "events" / f"{name}.parquet", index=False, compression="zstd")
             digests[name] = table_digest(df)
         manifest = {**manifest, "event_digests": digests}
+        for name, folder in (extra or {}).items():
+            shutil.move(str(folder), tmp / name)
         _write_json(tmp / "summary.json", summary)
         _write_json(tmp / "manifest.json", manifest)
         if out_dir.exists():

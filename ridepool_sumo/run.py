@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import shutil
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +36,7 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
 
 log = logging.getLogger(__name__)
-BACKENDS = ("static",)
+BACKENDS = ("static", "sumo")
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,10 @@ class RunConfig:
     seed: int = 0
     beta: float | None = None
     link_times: str = "daily"
+    scenario: str = "manhattan"
+    plan_times: str = "sumo"
+    tt_refresh_min: float = 5.0
+    sumo_hourly_speeds: bool = False
     demand_file: str | None = None
     tlc_file: str | None = None
     initial_positions: str | None = None
@@ -123,12 +129,15 @@ def execute_run(
     params = ServiceParams()
     options = {} if config.beta is None else {"beta": config.beta}
     policy = make_policy(config.policy, params, **options)
-    backend = StaticBackend(inputs.travel_times, params, hourly=config.link_times == "hourly")
-    controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone)
     nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
-    result = controller.run(requests, nodes, start_s, end_s, progress=progress)
-    if config.link_times == "hourly":  # leave the shared tables as the daily mean for later users
-        inputs.travel_times.refresh(inputs.network.time_s)
+    staging = Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None))
+    try:
+        backend = make_backend(config, inputs, params, staging)
+        controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone)
+        result = controller.run(requests, nodes, start_s, end_s, progress=progress)
+    finally:
+        if config.link_times == "hourly" or config.backend == "sumo":  # shared tables back to the daily mean
+            inputs.travel_times.refresh(inputs.network.time_s)
 
     summary = summarize(result.tables)
     t = result.timings
@@ -158,8 +167,34 @@ def execute_run(
         "travel_time_key": inputs.travel_times.key,
         "wall_time_s": summary["wall_time_s"],
     }
-    folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite)
+    if config.backend == "sumo":
+        summary["timings"]["sumo"] = dict(backend.timings)
+        manifest["sumo"] = {"net_file": str(backend.scenario.net_file), "version": sumo_version(), "dispatch_errors": backend.dispatch_errors}
+    try:
+        folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite, extra={"sumo": staging} if config.backend == "sumo" else None)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return folder, summary
+
+
+def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path):
+    """The static-link-time simulator or the SUMO backend, as the config asks."""
+    if config.backend == "static":
+        return StaticBackend(inputs.travel_times, params, hourly=config.link_times == "hourly")
+    from ridepool_sumo.scenario import build_scenario
+    from ridepool_sumo.sim.sumo_backend import SumoBackend
+
+    scenario = build_scenario(config.scenario, inputs.data_dir)
+    return SumoBackend(
+        scenario, inputs.travel_times, params, sumo_output, plan_times=config.plan_times,
+        refresh_s=60.0 * config.tt_refresh_min, seed=config.seed, hourly_speeds=config.sumo_hourly_speeds,
+    )  # fmt: skip
+
+
+def sumo_version() -> str:
+    import libsumo
+
+    return str(libsumo.getVersion()) if hasattr(libsumo, "getVersion") else "unknown"
 
 
 def default_out(config: RunConfig) -> Path:
@@ -178,6 +213,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of demand synthesis and initial positions")
     p.add_argument("--beta", type=float, default=None, help="override the policy's β (NM-beta lookahead weight)")
     p.add_argument("--link-times", choices=("daily", "hourly"), default="daily", help="static link times: daily mean (paper) or by clock hour")
+    p.add_argument("--scenario", default="manhattan", help="SUMO scenario under sumo_scenarios/ (backend sumo)")
+    p.add_argument("--tt", dest="plan_times", choices=("sumo", "static"), default="sumo", help="backend sumo: plan with SUMO-measured (default) or static link times")
+    p.add_argument("--tt-refresh-min", type=float, default=5.0, help="backend sumo: minutes between travel-time refreshes from SUMO")
+    p.add_argument("--sumo-hourly-speeds", action="store_true", help="backend sumo: set link speeds from the data's hourly times every hour")
     p.add_argument("--demand", dest="demand_file", default=None, help="Requests parquet/CSV (default: calibrated generator)")
     p.add_argument("--tlc", dest="tlc_file", default=None, help="real TLC trip-record file to take the day's requests from")
     p.add_argument("--initial-positions", default=None, help="CSV vehicle,node_id of start positions (default: random nodes)")

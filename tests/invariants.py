@@ -54,9 +54,11 @@ def check_plan_order(tables: dict[str, pd.DataFrame]) -> None:
     for t in steps:
         for row in stops_by_step.get(t, stops.iloc[:0]).itertuples():
             plan = plans.get(row.vehicle, [])
-            assert plan, f"vehicle {row.vehicle} served a stop it was never given"
-            assert plan[0] == (str(row.kind), int(row.request_id)), (t, row, plan[:3])
-            plan.pop(0)
+            act = (str(row.kind), int(row.request_id))
+            assert act in plan, f"vehicle {row.vehicle} served a stop it was never given: {act}"
+            # SUMO may board a waiting passenger early; such stops are flagged, all others in order
+            assert row.out_of_order or plan[0] == act, (t, row, plan[:3])
+            plan.remove(act)
         for row in assign_by_step.get(t, assign.iloc[:0]).itertuples():
             plan = plans.setdefault(row.vehicle, [])
             plan.insert(row.pickup_pos, ("pickup", int(row.request_id)))

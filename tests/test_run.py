@@ -76,3 +76,17 @@ def test_cli_rejects_bad_initial_positions(tmp_path):
     with pytest.raises(Exception, match=r"init.csv, row 3, column 'node_id': unknown node id 999999"):
         main(args)
     assert not (tmp_path / "x").exists()
+
+
+def test_sumo_backend_on_a_short_manhattan_window(tmp_path, manhattan):
+    config = RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=200, backend="sumo", tt_refresh_min=2.0)
+    folder, summary = execute_run(config, tmp_path / "sumo", progress=False, inputs=manhattan)
+    tables, _, manifest = read_run(folder)
+    req = tables["requests"]
+    assert set(req["status"].astype(str)) <= {"served", "rejected"} and summary["served"] > 0.8 * summary["requests"]
+    assert (folder / "sumo" / "fcd.parquet").is_file() and (folder / "sumo" / "stopinfo.xml").is_file()
+    assert (folder / "sumo" / "tripinfo.xml").is_file()
+    assert manifest["backend"] == "sumo" and manifest["sumo"]["dispatch_errors"] == 0
+    assert summary["timings"]["sumo"]["stepping_s"] > 0
+    # the shared travel-time tables are back to the static daily mean for the next user
+    assert (manhattan.travel_times.edge_times_s == manhattan.network.time_s).all()

@@ -97,12 +97,22 @@ class TravelTimes:
             h.update(np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()[:24]
 
+    def replace_times(self, time_s: np.ndarray, edge_times_s: np.ndarray) -> None:
+        """Swap in a time matrix computed elsewhere (see :func:`all_pairs_times`) for planning.
+
+        Only ``time_s`` changes; ``next_hop`` and ``dist_m`` keep describing the last full build,
+        which is right for a backend that routes its vehicles itself (SUMO).
+        """
+        if time_s.shape != self.time_s.shape:
+            raise ValueError(f"time matrix shape {time_s.shape} != {self.time_s.shape}")
+        self.time_s = time_s
+        self.edge_times_s = np.asarray(edge_times_s, dtype=np.float64)
+        self.csr_time_s = self.edge_times_s[self._csr_order]
+        self.key = self._cache_key(self.edge_times_s)
+
     def _compute(self, edge_times_s: np.ndarray) -> dict[str, np.ndarray]:
         net = self.network
-        reverse = sp.csr_matrix((edge_times_s, (net.edge_to, net.edge_from)), shape=(net.n_nodes, net.n_nodes))
-        dist_rev, pred_rev = dijkstra(reverse, directed=True, return_predecessors=True)
-        if not np.isfinite(dist_rev).all():
-            raise ValueError("road network is not strongly connected: some node pairs have no path")
+        dist_rev, pred_rev = _reverse_dijkstra(net.n_nodes, net.edge_from, net.edge_to, edge_times_s, True)
         time_s = np.ascontiguousarray(dist_rev.T, dtype=np.float32)
         next_hop = np.ascontiguousarray(pred_rev.T, dtype=np.int32)
         next_hop[next_hop < 0] = -1
@@ -130,6 +140,21 @@ class TravelTimes:
             if self.csr_to[k] == v:
                 return float(self.csr_time_s[k])
         raise KeyError(f"no edge {u}->{v}")
+
+
+def _reverse_dijkstra(n_nodes: int, edge_from, edge_to, edge_times_s, predecessors: bool):
+    reverse = sp.csr_matrix((edge_times_s, (edge_to, edge_from)), shape=(n_nodes, n_nodes))
+    out = dijkstra(reverse, directed=True, return_predecessors=predecessors)
+    dist_rev = out[0] if predecessors else out
+    if not np.isfinite(dist_rev).all():
+        raise ValueError("road network is not strongly connected: some node pairs have no path")
+    return out
+
+
+def all_pairs_times(n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray) -> np.ndarray:
+    """Times only (float32 [from, to]); a plain function so a worker process can run it."""
+    dist_rev = _reverse_dijkstra(n_nodes, edge_from, edge_to, edge_times_s, False)
+    return np.ascontiguousarray(dist_rev.T, dtype=np.float32)
 
 
 def _save_atomically(folder: Path, tables: dict[str, np.ndarray]) -> None:

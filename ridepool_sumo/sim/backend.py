@@ -26,6 +26,7 @@ class StepReport:
     stop_time: np.ndarray  # float64 arrival at the stop
     stop_node: np.ndarray  # int32
     stop_load: np.ndarray  # int32 passengers aboard after the stop
+    stop_out_of_order: np.ndarray  # bool, served before stops planned ahead of it (SUMO early boarding)
     leg_vehicle: np.ndarray  # int32
     leg_t_depart: np.ndarray  # float64
     leg_t_arrive: np.ndarray  # float64
@@ -38,8 +39,9 @@ class StepReport:
 class Backend(Protocol):
     name: str
 
-    def start(self, fleet: FleetState, book: RequestBook, t0: float) -> None:
-        """Bind to the controller's state; vehicles stand at ``fleet.pos_node`` at ``t0``."""
+    def start(self, fleet: FleetState, book: RequestBook, t0: float, rows: np.ndarray) -> None:
+        """Bind to the controller's state; vehicles stand at ``fleet.pos_node`` at ``t0``;
+        ``rows`` are the requests (rows of ``book``, by submission) the controller will offer."""
 
     def advance_to(self, t: float) -> StepReport:
         """Move the world to time ``t`` and bring the fleet state up to date."""

@@ -81,8 +81,7 @@ class Controller:
         fleet = FleetState.create(initial_nodes, p.capacity, start_s)
         recorder = EventRecorder(self.node_zone)
         timings = RunTimings()
-        self.backend.start(fleet, book, start_s)
-        recorder.snapshot(start_s, fleet)
+        self.backend.start(fleet, book, start_s, window)
 
         next_req = 0  # index into ``window``
         pending: list[int] = []

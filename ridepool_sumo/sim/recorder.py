@@ -102,6 +102,7 @@ class EventRecorder:
                 "kind": pd.Categorical.from_codes(kind, categories=list(STOP_KINDS.values())),
                 "request_id": request_id,
                 "load_after": self._cat("stop_load", np.int16),
+                "out_of_order": self._cat("stop_out_of_order", bool),
                 "t_step_s": np.concatenate(self._stop_steps) if self._stop_steps else np.zeros(0),
             }
         )

@@ -88,7 +88,7 @@ class StaticBackend:
         self.hourly = hourly
         self._hour: int | None = None
 
-    def start(self, fleet: FleetState, book: RequestBook, t0: float) -> None:
+    def start(self, fleet: FleetState, book: RequestBook, t0: float, rows: np.ndarray) -> None:
         self.fleet = fleet
         v = fleet.n_vehicles
         self._leg_start = np.full(v, -1.0)
@@ -117,7 +117,7 @@ class StaticBackend:
             self._leg_start, self._leg_from, self._leg_dist, *ev, *lg,
         )  # fmt: skip
         self._sync_hour(t)
-        return StepReport(*(a[:n_ev] for a in ev), *(a[:n_lg] for a in lg))
+        return StepReport(*(a[:n_ev] for a in ev), np.zeros(n_ev, dtype=bool), *(a[:n_lg] for a in lg))
 
     def dispatch(self, vehicles: np.ndarray, t: float) -> None:
         """Nothing to send: the fleet state the controller edited is this simulator's state."""

@@ -1,0 +1,57 @@
+"""Side-by-side KPIs of several runs: ``python -m ridepool_sumo.compare RUN_A RUN_B ... [--csv FILE]``.
+
+Typical use: the static-link-time baseline against SUMO for the same scenario, date, window,
+fleet, seed and policy. Differences in those settings are printed, so a comparison of unlike runs
+is visible as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from ridepool_sumo.metrics import KPI_ROWS, kpi_table
+
+SAME_KEYS = ("date", "start", "end", "fleet", "seed", "policy", "backend", "plan_times", "demand_file", "tlc_file")
+
+
+def load_summaries(runs: list[Path]) -> tuple[dict[str, dict], dict[str, dict]]:
+    summaries, configs = {}, {}
+    for run in runs:
+        run = Path(run)
+        for name in ("summary.json", "manifest.json"):
+            if not (run / name).is_file():
+                raise FileNotFoundError(f"{run} is not a run folder ({name} missing)")
+        label = run.name
+        summaries[label] = json.loads((run / "summary.json").read_text())
+        configs[label] = json.loads((run / "manifest.json").read_text())["config"]
+    return summaries, configs
+
+
+def comparison_frame(summaries: dict[str, dict]) -> pd.DataFrame:
+    keys = [k for k, _, _ in KPI_ROWS] + ["wall_time_s"]
+    return pd.DataFrame({name: {k: s.get(k) for k in keys} for name, s in summaries.items()})
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.compare", description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--csv", type=Path, default=None, help="also write the table as CSV")
+    args = parser.parse_args(argv)
+    summaries, configs = load_summaries(args.runs)
+    differing = {k: [configs[n].get(k) for n in configs] for k in SAME_KEYS if len({json.dumps(configs[n].get(k)) for n in configs}) > 1}
+    for key, values in differing.items():
+        print(f"{key:>12}: " + " | ".join(map(str, values)))
+    print(kpi_table(summaries))
+    if args.csv:
+        comparison_frame(summaries).to_csv(args.csv)
+        print(f"written: {args.csv}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""SUMO scenarios: ``sumo_scenarios/<name>/scenario.toml`` + vTypes, built into ``build/``.
+
+``python -m ridepool_sumo.scenario build manhattan`` writes the plain-XML nodes and edges of the
+road network (UTM 18N metres; one lane; length = the network's link length; speed = length /
+daily-mean link time), runs netconvert, and writes a ``.sumocfg`` that opens in sumo-gui. The
+build is keyed by a hash of its inputs (scenario files, network data, netconvert options and
+version) and is redone only when they change. SUMO edge ids are the network's edge ids, so a link
+is the same object in both simulators.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import subprocess
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ridepool_sumo.cli import add_data_dir_option, setup_logging
+from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
+from ridepool_sumo.paths import PROJECT_ROOT, data_file, resolve_data_dir, sha256_of
+
+log = logging.getLogger(__name__)
+SCENARIOS_DIR = PROJECT_ROOT / "sumo_scenarios"
+_BUILD_FORMAT = "scenario-v1"
+
+
+@dataclass(eq=False)
+class SumoScenario:
+    """A built scenario: the SUMO net and the RoadNetwork it was made from, edge for edge."""
+
+    name: str
+    net_file: Path
+    vtype_file: Path
+    network: RoadNetwork
+    sumo_edge_ids: list[str]  # aligned with network edges
+    step_length: float = 1.0
+
+    def stop_edges(self) -> np.ndarray:
+        """Per node, the incoming edge whose end is used as the stop at that node (the longest one)."""
+        net = self.network
+        best = np.full(net.n_nodes, -1, dtype=np.int64)
+        order = np.lexsort((-net.length_m, net.edge_to))  # by node, longest first
+        first = np.r_[True, net.edge_to[order][1:] != net.edge_to[order][:-1]]
+        best[net.edge_to[order][first]] = order[first]
+        if (best < 0).any():
+            raise ValueError(f"node {int(np.flatnonzero(best < 0)[0])} has no incoming edge; no stop can be placed there")
+        return best
+
+
+def scenario_folder(name: str) -> Path:
+    folder = SCENARIOS_DIR / name
+    if not (folder / "scenario.toml").is_file():
+        known = sorted(p.name for p in SCENARIOS_DIR.iterdir() if (p / "scenario.toml").is_file())
+        raise FileNotFoundError(f"no scenario {name!r} ({folder / 'scenario.toml'} missing); known: {', '.join(known)}")
+    return folder
+
+
+def read_config(folder: Path) -> dict:
+    with open(folder / "scenario.toml", "rb") as fh:
+        return tomllib.load(fh)
+
+
+def _netconvert_version() -> str:
+    res = subprocess.run(["netconvert", "--version"], capture_output=True, text=True)
+    return res.stdout.splitlines()[0] if res.stdout else "unknown"
+
+
+def write_plain_xml(network: RoadNetwork, nodes_file: Path, edges_file: Path) -> None:
+    with open(nodes_file, "w", encoding="utf-8") as fh:
+        fh.write("<nodes>\n")
+        for i in range(network.n_nodes):
+            fh.write(f'    <node id="{network.node_id[i]}" x="{network.x_m[i]:.3f}" y="{network.y_m[i]:.3f}"/>\n')
+        fh.write("</nodes>\n")
+    speed = network.length_m / network.time_s
+    with open(edges_file, "w", encoding="utf-8") as fh:
+        fh.write("<edges>\n")
+        for k in range(network.n_edges):
+            fh.write(
+                f'    <edge id="{network.edge_id[k]}" from="{network.node_id[network.edge_from[k]]}" '
+                f'to="{network.node_id[network.edge_to[k]]}" numLanes="1" speed="{speed[k]:.4f}" length="{network.length_m[k]:.3f}"/>\n'
+            )
+        fh.write("</edges>\n")
+
+
+def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = False) -> SumoScenario:
+    """Build (or reuse) ``sumo_scenarios/<name>/build`` and return the scenario."""
+    folder = scenario_folder(name)
+    cfg = read_config(folder)
+    source = cfg["network"]["source"]
+    if source != "data:manhattan":
+        raise ValueError(f"{folder / 'scenario.toml'}: unsupported network source {source!r}")
+    root = resolve_data_dir(data_dir)
+    day_type = cfg["network"].get("day_type", "week")
+    inputs = [data_file(root, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[day_type])]
+    vtypes = folder / cfg["sumo"]["vtypes"]
+    options = list(cfg["netconvert"]["options"])
+    digest = hashlib.sha256(_BUILD_FORMAT.encode())
+    for part in [sha256_of(folder / "scenario.toml"), sha256_of(vtypes), *map(sha256_of, inputs), json.dumps(options), _netconvert_version()]:
+        digest.update(part.encode())
+    key = digest.hexdigest()[:16]
+    build = folder / "build"
+    stamp = build / "build.json"
+    net_file = build / f"{name}.net.xml"
+    network = load_road_network(root, day_type)
+    if force or not stamp.is_file() or json.loads(stamp.read_text()).get("key") != key or not net_file.is_file():
+        build.mkdir(exist_ok=True)
+        log.info("building SUMO scenario %s (inputs changed)", name)
+        write_plain_xml(network, build / f"{name}.nod.xml", build / f"{name}.edg.xml")
+        cmd = ["netconvert", "-n", str(build / f"{name}.nod.xml"), "-e", str(build / f"{name}.edg.xml"), "-o", str(net_file), *options]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            raise RuntimeError(f"netconvert failed ({res.returncode}): {res.stderr[-2000:]}")
+        (build / f"{name}.sumocfg").write_text(
+            "<configuration>\n"
+            f'    <input><net-file value="{net_file.name}"/><additional-files value="../{vtypes.name}"/></input>\n'
+            f'    <time><step-length value="{cfg["sumo"].get("step_length", 1.0)}"/></time>\n'
+            "</configuration>\n"
+        )
+        stamp.write_text(json.dumps({"key": key, "netconvert": _netconvert_version(), "options": options}, indent=2) + "\n")
+    return SumoScenario(
+        name=name,
+        net_file=net_file,
+        vtype_file=vtypes,
+        network=network,
+        sumo_edge_ids=[str(e) for e in network.edge_id],
+        step_length=float(cfg["sumo"].get("step_length", 1.0)),
+    )
+
+
+def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0) -> SumoScenario:
+    """A scenario from any SUMO net without internal links (e.g. a netgenerate grid for tests).
+
+    Nodes are the net's junctions, links its normal edges with time = length / speed limit. Nets
+    without a geo-reference are placed with their origin at a point in Midtown Manhattan.
+    """
+    import sumolib
+    from pyproj import Transformer
+
+    from ridepool_sumo.data.roads import UTM18N
+
+    net = sumolib.net.readNet(str(net_file))
+    edges = [e for e in net.getEdges() if e.getFunction() == ""]
+    nodes = sorted({e.getFromNode().getID() for e in edges} | {e.getToNode().getID() for e in edges})
+    index = {n: i for i, n in enumerate(nodes)}
+    xy = np.array([net.getNode(n).getCoord()[:2] for n in nodes], dtype=float)
+    x_m, y_m = xy[:, 0] + 585_500.0, xy[:, 1] + 4_512_000.0
+    lon, lat = Transformer.from_crs(UTM18N, "EPSG:4326", always_xy=True).transform(x_m, y_m)
+    length = np.array([e.getLength() for e in edges])
+    network = RoadNetwork(
+        node_id=np.arange(1, len(nodes) + 1, dtype=np.int64),
+        lat=np.asarray(lat), lon=np.asarray(lon), x_m=x_m, y_m=y_m,
+        edge_id=np.arange(1, len(edges) + 1, dtype=np.int64),
+        edge_from=np.array([index[e.getFromNode().getID()] for e in edges], dtype=np.int32),
+        edge_to=np.array([index[e.getToNode().getID()] for e in edges], dtype=np.int32),
+        length_m=length,
+        time_s=length / np.array([e.getSpeed() for e in edges]),
+        hourly_by_column_s=np.repeat((length / np.array([e.getSpeed() for e in edges]))[:, None], 24, axis=1),
+    )  # fmt: skip
+    return SumoScenario(Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.scenario", description="Build a SUMO scenario.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="build sumo_scenarios/<name>/build (only when inputs changed)")
+    b.add_argument("name")
+    b.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    add_data_dir_option(b)
+    args = parser.parse_args(argv)
+    setup_logging()
+    scenario = build_scenario(args.name, args.data_dir, force=args.force)
+    print(f"scenario {scenario.name}: {scenario.net_file} ({scenario.network.n_nodes} nodes, {scenario.network.n_edges} edges)")
+    print(f"open with: sumo-gui -c {scenario.net_file.with_suffix('').with_suffix('.sumocfg')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""Benchmark: one SUMO hour (17:00-18:00, 2024-02-22, 2,000 taxis, myopic, micro 1 s) vs static.
+
+Prints the wall-time split (SUMO stepping, controller planning, dispatch calls, travel-time
+refresh, state sync, output writing), the issue-4 target ratio (controller + dispatch + refresh
+over SUMO stepping, <= 25 %) and the KPIs of the SUMO run beside the static-link-time baseline.
+
+    python tools/bench/sumo_hour.py [--fleet 2000] [--start 17:00 --end 18:00] [--tt sumo|static]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fleet", type=int, default=2000)
+    parser.add_argument("--date", default="2024-02-22")
+    parser.add_argument("--start", default="17:00")
+    parser.add_argument("--end", default="18:00")
+    parser.add_argument("--policy", default="myopic")
+    parser.add_argument("--tt", default="sumo", choices=("sumo", "static"))
+    parser.add_argument("--keep", type=Path, default=None, help="keep the two run folders under this directory")
+    args = parser.parse_args()
+
+    from ridepool_sumo.inputs import load_inputs
+    from ridepool_sumo.metrics import kpi_table
+    from ridepool_sumo.run import RunConfig, execute_run
+
+    inputs = load_inputs()
+    common = dict(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.keep or Path(tmp)
+        _, static = execute_run(RunConfig(**common, backend="static"), root / "static", overwrite=True, progress=False, inputs=inputs)
+        t0 = time.perf_counter()
+        _, sumo = execute_run(RunConfig(**common, backend="sumo", plan_times=args.tt), root / "sumo", overwrite=True, progress=True, inputs=inputs)
+        wall = time.perf_counter() - t0
+    tm, sm = sumo["timings"], sumo["timings"]["sumo"]
+    controller = tm["matching_s"]
+    overhead = controller + sm["dispatch_s"] + sm["refresh_s"]
+    print(f"\nSUMO {args.date} {args.start}-{args.end}, {args.fleet} taxis, {args.policy}, planning with {args.tt} times")
+    print(f"wall time {wall:.1f} s (incl. drain after the window and writing)")
+    print(f"  SUMO stepping        {sm['stepping_s']:8.1f} s")
+    print(f"  state sync           {sm['sync_s']:8.1f} s")
+    print(f"  controller planning  {controller:8.1f} s")
+    print(f"  dispatch calls       {sm['dispatch_s']:8.1f} s")
+    print(f"  travel-time refresh  {sm['refresh_s']:8.1f} s (all-pairs in a worker process)")
+    print(f"  adding persons       {sm['persons_s']:8.1f} s")
+    print(f"  writing/other        {wall - tm['backend_s'] - tm['matching_s'] - tm['dispatch_s']:8.1f} s")
+    print(f"(controller + dispatch + refresh) / SUMO stepping = {overhead / sm['stepping_s']:.1%} (target <= 25 %)")
+    print()
+    print(kpi_table({"static": static, "sumo": sumo}))
+
+
+if __name__ == "__main__":
+    main()
