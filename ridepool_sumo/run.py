@@ -28,8 +28,9 @@ from ridepool_sumo.data.roads import DAY_TYPES
 from ridepool_sumo.data.zones import ZONES_FILE
 from ridepool_sumo.demand import demand_for_day
 from ridepool_sumo.inputs import ManhattanInputs, load_inputs
+from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values
 from ridepool_sumo.metrics import kpi_table, summarize
-from ridepool_sumo.paths import data_file
+from ridepool_sumo.paths import data_file, sha256_of
 from ridepool_sumo.policies import POLICIES, make_policy
 from ridepool_sumo.results import data_checksums, git_commit, package_versions, write_run
 from ridepool_sumo.sim.controller import Controller
@@ -54,6 +55,9 @@ class RunConfig:
     plan_times: str = "sumo"
     tt_refresh_min: float = 5.0
     sumo_hourly_speeds: bool = False
+    values: str | None = None
+    lam: float | None = None
+    positions_period_s: float = 30.0
     demand_file: str | None = None
     tlc_file: str | None = None
     initial_positions: str | None = None
@@ -127,14 +131,13 @@ def execute_run(
     inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date))
     requests, demand_files = load_demand(config, inputs)
     params = ServiceParams()
-    options = {} if config.beta is None else {"beta": config.beta}
-    policy = make_policy(config.policy, params, **options)
+    policy = make_policy(config.policy, params, **policy_options(config, inputs))
     nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
     staging = Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None))
     try:
         backend = make_backend(config, inputs, params, staging)
         controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone)
-        result = controller.run(requests, nodes, start_s, end_s, progress=progress)
+        result = controller.run(requests, nodes, start_s, end_s, progress=progress, positions_period_s=config.positions_period_s)
     finally:
         if config.link_times == "hourly" or config.backend == "sumo":  # shared tables back to the daily mean
             inputs.travel_times.refresh(inputs.network.time_s)
@@ -165,6 +168,7 @@ def execute_run(
         "data_dir": str(inputs.data_dir),
         "data_checksums": data_checksums(input_files + demand_files, inputs.data_dir),
         "travel_time_key": inputs.travel_times.key,
+        "values": values_provenance(config),
         "wall_time_s": summary["wall_time_s"],
     }
     if config.backend == "sumo":
@@ -175,6 +179,25 @@ def execute_run(
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return folder, summary
+
+
+def policy_options(config: RunConfig, inputs: ManhattanInputs) -> dict:
+    """Keyword options of the policy factory: β for the cost policies, the value table for nm-rl."""
+    if config.policy == "nm-rl":
+        values, _ = load_values(Path(config.values) if config.values else SHIPPED_VALUES)
+        if values.n_zones != inputs.zones.n_zones:
+            raise ValueError(f"value table has {values.n_zones} zones, the zone map {inputs.zones.n_zones}")
+        return {"values": values, "node_zone": inputs.zones.node_zone, **({} if config.lam is None else {"lam": config.lam})}
+    return {} if config.beta is None else {"beta": config.beta}
+
+
+def values_provenance(config: RunConfig) -> dict | None:
+    """Which value table an nm-rl run used (path and checksum)."""
+    if config.policy != "nm-rl":
+        return None
+    folder = Path(config.values) if config.values else SHIPPED_VALUES
+    folder = folder if folder.is_dir() else folder.parent
+    return {"path": str(folder), "sha256": sha256_of(folder / "values.parquet")}
 
 
 def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path):
@@ -212,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end", default="24:00", help="window end HH:MM; later requests are not simulated, the fleet drains")
     p.add_argument("--seed", type=int, default=0, help="seed of demand synthesis and initial positions")
     p.add_argument("--beta", type=float, default=None, help="override the policy's β (NM-beta lookahead weight)")
+    p.add_argument("--values", default=None, help="nm-rl: value table folder (default: the shipped 14-day table)")
+    p.add_argument("--lambda", dest="lam", type=float, default=None, help="nm-rl: λ scaling the immediate cost gain (default: measured)")
+    p.add_argument("--positions-period", dest="positions_period_s", type=float, default=30.0, help="seconds between recorded vehicle positions")
     p.add_argument("--link-times", choices=("daily", "hourly"), default="daily", help="static link times: daily mean (paper) or by clock hour")
     p.add_argument("--scenario", default="manhattan", help="SUMO scenario under sumo_scenarios/ (backend sumo)")
     p.add_argument("--tt", dest="plan_times", choices=("sumo", "static"), default="sumo", help="backend sumo: plan with SUMO-measured (default) or static link times")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -14,26 +13,10 @@ from invariants import check_plan_order
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
-from ridepool_sumo.scenario import PROJECT_ROOT, scenario_from_net
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
 from ridepool_sumo.sim.sumo_backend import SumoBackend
 from test_controller import requests_frame
-
-VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "vtypes.add.xml"
-
-
-@pytest.fixture(scope="module")
-def grid(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("grid")
-    net = folder / "grid.net.xml"
-    subprocess.run(
-        ["netgenerate", "--grid", "--grid.number", "6", "--grid.length", "150", "--default.lanenumber", "1",
-         "--default.speed", "13.89", "--no-internal-links", "--default-junction-type", "priority", "-o", str(net)],
-        check=True, capture_output=True,
-    )  # fmt: skip
-    return scenario_from_net(net, VTYPES)
-
 
 def run(grid, backend_name, requests, initial, end, out_dir, params=ServiceParams()):
     tt = TravelTimes(grid.network, use_cache=False)

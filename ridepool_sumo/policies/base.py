@@ -22,5 +22,9 @@ class MatchingPolicy(ABC):
     def choose(self, candidates: Candidates, now: float) -> int:
         """Index into ``candidates`` of the chosen vehicle, or -1 to leave the request pending."""
 
+    def decision_record(self) -> dict:
+        """Extra columns for the assignments table about the last decision (none by default)."""
+        return {}
+
     def describe(self) -> dict:
         return {"name": self.name, "theta": self.weights.theta, "alpha": self.weights.alpha, "beta": self.weights.beta}

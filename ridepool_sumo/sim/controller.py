@@ -74,12 +74,15 @@ class Controller:
         start_s: float,
         end_s: float,
         progress: bool = True,
+        positions_period_s: float | None = None,
     ) -> RunOutput:
+        """Simulate the window; vehicle positions are recorded every ``positions_period_s``
+        (default: every step) at multiples of that period."""
         p = self.params
         book = RequestBook.from_requests(requests, self.travel_times.time_s, p)
         window = np.flatnonzero((book.t_submit >= start_s) & (book.t_submit < end_s))
         fleet = FleetState.create(initial_nodes, p.capacity, start_s)
-        recorder = EventRecorder(self.node_zone)
+        recorder = EventRecorder(self.node_zone, positions_period_s or p.step_s)
         timings = RunTimings()
         self.backend.start(fleet, book, start_s, window)
 
@@ -148,7 +151,7 @@ class Controller:
                 book.state[r] = ASSIGNED
                 book.vehicle[r] = v
                 book.t_assign[r] = t
-                recorder.assignment(t, r, cand, k)
+                recorder.assignment(t, r, cand, k, self.policy.decision_record())
                 changed.add(v)
             elif t + self.params.step_s > book.latest_pickup[r]:
                 book.state[r] = REJECTED

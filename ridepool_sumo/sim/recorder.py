@@ -26,11 +26,13 @@ EVENT_TABLES = ("requests", "stops", "assignments", "legs", "positions")
 
 
 class EventRecorder:
-    def __init__(self, node_zone: np.ndarray):
+    def __init__(self, node_zone: np.ndarray, positions_period_s: float = 30.0):
         self.node_zone = node_zone
+        self.positions_period_s = positions_period_s
         self._stops: list[StepReport] = []
         self._stop_steps: list[np.ndarray] = []
         self._assign: list[tuple] = []
+        self._assign_extra: list[dict] = []
         self._pos_t: list[float] = []
         self._pos: list[tuple[np.ndarray, ...]] = []
 
@@ -40,7 +42,10 @@ class EventRecorder:
             self._stops.append(report)
             self._stop_steps.append(np.full(len(report.stop_vehicle), t))
 
-    def assignment(self, t: float, r: int, cand: Candidates, k: int) -> None:
+    def assignment(self, t: float, r: int, cand: Candidates, k: int, extra: dict | None = None) -> None:
+        """One matching decision; ``extra`` holds policy-specific columns (same keys every call)."""
+        if extra:
+            self._assign_extra.append(extra)
         self._assign.append(
             (
                 t, r, int(cand.vehicle[k]), int(cand.pickup_pos[k]), int(cand.dropoff_pos[k]),
@@ -51,6 +56,9 @@ class EventRecorder:
         )  # fmt: skip
 
     def snapshot(self, t: float, fleet: FleetState) -> None:
+        phase = t / self.positions_period_s
+        if abs(phase - round(phase)) > 1e-9:
+            return
         self._pos_t.append(t)
         self._pos.append((fleet.pos_node.copy(), fleet.load.astype(np.int8), fleet.n_stops.astype(np.int16)))
 
@@ -126,6 +134,8 @@ class EventRecorder:
             "end_node_before", "end_time_before_s", "end_node_after", "end_time_after_s", "n_candidates",
         ]  # fmt: skip
         df = pd.DataFrame(self._assign, columns=cols)
+        if self._assign_extra:
+            df = pd.concat([df, pd.DataFrame(self._assign_extra)], axis=1)
         df.insert(1, "request_id", book.request_id[df.pop("request_row").to_numpy(np.int64)] if len(df) else np.zeros(0, np.int64))
         return df.astype({"vehicle": np.int32, "pickup_pos": np.int16, "dropoff_pos": np.int16, "n_candidates": np.int32})
 

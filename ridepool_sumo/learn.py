@@ -1,0 +1,155 @@
+"""Learn V(t, z) offline: simulate the learning days with a large fleet, then n-step TD.
+
+``python -m ridepool_sumo.learn --backend static --fleet 7000 --policy myopic --dates D1,D2,...
+--out values/NAME`` runs one full day per date (in parallel, local process pool) and learns from
+them in date order; ``--from-runs DIR ...`` learns from existing run folders instead. Static runs
+are read from their events, SUMO runs from their FCD output plus the assignment log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ridepool_sumo.cli import add_data_dir_option, setup_logging
+from ridepool_sumo.data.zones import ZoneMap
+from ridepool_sumo.inputs import load_inputs
+from ridepool_sumo.learning.dates import LEARNING_DATES
+from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, episodes_from_fcd
+from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day
+from ridepool_sumo.learning.values_io import save_values
+from ridepool_sumo.results import git_commit, package_versions
+from ridepool_sumo.run import RunConfig
+from ridepool_sumo.sweep import LocalExecutor, RunTask, run_many
+
+log = logging.getLogger(__name__)
+DEFAULT_FLEET = 7000
+DEFAULT_POLICY = "myopic"
+DEFAULT_BACKEND = "static"
+
+
+def read_tables(run_dir: Path, names: tuple[str, ...]) -> dict[str, pd.DataFrame]:
+    return {n: pd.read_parquet(Path(run_dir) / "events" / f"{n}.parquet") for n in names}
+
+
+def episodes_of_run(run_dir: Path, zones: ZoneMap, config: TDConfig) -> tuple[Episodes, dict]:
+    """One reader per source: a SUMO run's FCD (+ assignments), any other run's events."""
+    manifest = json.loads((Path(run_dir) / "manifest.json").read_text())
+    date = manifest["config"]["date"]
+    if manifest["backend"] == "sumo":
+        from ridepool_sumo.scenario import build_scenario
+
+        scenario = build_scenario(manifest["config"].get("scenario", "manhattan"), manifest.get("data_dir"))
+        edge_to_node = dict(zip(scenario.sumo_edge_ids, scenario.network.edge_to.tolist()))
+        tables = read_tables(run_dir, ("assignments",))
+        fcd = pd.read_parquet(Path(run_dir) / "sumo" / "fcd.parquet")
+        ep = episodes_from_fcd(fcd, tables["assignments"], edge_to_node, zones.node_zone, manifest["config"]["fleet"], date, config.interval_s, config.n_intervals)
+    else:
+        ep = episodes_from_events(read_tables(run_dir, ("positions", "assignments")), date, config.interval_s, config.n_intervals)
+    return ep, manifest
+
+
+def learn_from_runs(run_dirs: list[Path], zones: ZoneMap, config: TDConfig) -> tuple[ValueTable, list[dict]]:
+    """Learn one table from runs taken in date order; returns it and per-day records."""
+    loaded = []
+    for d in run_dirs:
+        manifest = json.loads((Path(d) / "manifest.json").read_text())
+        loaded.append((manifest["config"]["date"], Path(d)))
+    table = ValueTable.zeros(zones.n_zones, config)
+    records = []
+    for date, run_dir in sorted(loaded):
+        t0 = time.perf_counter()
+        episodes, manifest = episodes_of_run(run_dir, zones, config)
+        t1 = time.perf_counter()
+        learn_day(table, episodes)
+        t2 = time.perf_counter()
+        summary = json.loads((run_dir / "summary.json").read_text())
+        records.append(
+            {
+                "date": date,
+                "run": str(run_dir),
+                "backend": manifest["backend"],
+                "fleet": manifest["config"]["fleet"],
+                "policy": manifest["config"]["policy"],
+                "requests": summary["requests"],
+                "rejected": summary["rejected"],
+                "event_digests": manifest.get("event_digests", {}),
+                "read_s": round(t1 - t0, 3),
+                "learn_s": round(t2 - t1, 3),
+                "max_value_after": float(table.value.max()),
+            }
+        )
+        log.info("%s: %d rejected of %d; episodes read %.1f s, learned %.2f s; max V %.3f", date, summary["rejected"], summary["requests"], t1 - t0, t2 - t1, table.value.max())
+    return table, records
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m ridepool_sumo.learn", description=__doc__.splitlines()[0])
+    p.add_argument("--backend", choices=("static", "sumo"), default=DEFAULT_BACKEND)
+    p.add_argument("--fleet", type=int, default=DEFAULT_FLEET, help=f"fleet of the learning runs (default {DEFAULT_FLEET}: no rejections)")
+    p.add_argument("--policy", default=DEFAULT_POLICY, help="fixed policy of the learning runs")
+    p.add_argument("--dates", default=",".join(LEARNING_DATES), help="comma-separated dates (default: the paper's 14 learning days)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n", type=int, default=TDConfig.n, help="steps of the TD return")
+    p.add_argument("--gamma", type=float, default=TDConfig.gamma, help="discount per 5-minute interval")
+    p.add_argument("--from-runs", nargs="+", type=Path, default=None, help="learn from these run folders instead of simulating")
+    p.add_argument("--runs-dir", type=Path, default=None, help="keep the learning runs here (default: a temporary folder)")
+    p.add_argument("--workers", type=int, default=None, help="parallel simulations (default: all cores)")
+    p.add_argument("--out", type=Path, required=True, help="value table folder to write")
+    add_data_dir_option(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging()
+    config = TDConfig(n=args.n, gamma=args.gamma)
+    inputs = load_inputs(args.data_dir)
+    with tempfile.TemporaryDirectory(prefix="learning-runs-") as tmp:
+        if args.from_runs:
+            run_dirs = list(args.from_runs)
+            simulated = None
+        else:
+            dates = [d.strip() for d in args.dates.split(",") if d.strip()]
+            root = args.runs_dir or Path(tmp)
+            tasks = [
+                RunTask(
+                    RunConfig(date=d, fleet=args.fleet, policy=args.policy, backend=args.backend, seed=args.seed, positions_period_s=config.interval_s, data_dir=args.data_dir),
+                    str(root / f"{d}_{args.backend}_{args.policy}_f{args.fleet}"),
+                    overwrite=True,
+                )
+                for d in dates
+            ]
+            t0 = time.perf_counter()
+            run_dirs = [Path(folder) for folder, _ in run_many(tasks, LocalExecutor(args.workers))]
+            simulated = time.perf_counter() - t0
+        table, records = learn_from_runs(run_dirs, inputs.zones, config)
+        manifest = {
+            "made_by": "python -m ridepool_sumo.learn " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "backend": args.backend if not args.from_runs else sorted({r["backend"] for r in records}),
+            "fleet": args.fleet if not args.from_runs else sorted({r["fleet"] for r in records}),
+            "policy": args.policy if not args.from_runs else sorted({r["policy"] for r in records}),
+            "dates": [r["date"] for r in records],
+            "seed": args.seed,
+            "source_runs": records,
+            "simulation_wall_s": simulated,
+            "versions": package_versions(),
+            "git_commit": git_commit(),
+        }
+        save_values(table, args.out, manifest, inputs.zones.location_id)
+    learn_times = [r["learn_s"] + r["read_s"] for r in records]
+    print(f"value table: {args.out} ({len(records)} days; max V {table.value.max():.3f}; visited states {int((table.count > 0).sum())} of {table.count.size})")
+    print(f"learning per day: mean {np.mean(learn_times):.2f} s (read episodes + TD); rejections per day: {[r['rejected'] for r in records]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""Value tables on disk: ``<folder>/values.parquet`` (interval, zone, location_id, value, count) and
+``<folder>/manifest.json`` (how the table was made), written atomically."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.learning.td import TDConfig, ValueTable
+from ridepool_sumo.paths import PROJECT_ROOT
+
+SHIPPED_VALUES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "values" / "static-myopic-f7000-14days"
+"""The table that ships with the project (made by the learn command's defaults); nm-rl's default."""
+VALUES_FILE = "values.parquet"
+MANIFEST_FILE = "manifest.json"
+
+
+def save_values(table: ValueTable, folder: Path, manifest: dict, location_ids: np.ndarray) -> Path:
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    k, z = np.meshgrid(np.arange(table.value.shape[0]), np.arange(table.n_zones), indexing="ij")
+    df = pd.DataFrame(
+        {
+            "interval": k.ravel().astype(np.int16),
+            "zone": z.ravel().astype(np.int16),
+            "location_id": np.asarray(location_ids)[z.ravel()].astype(np.int16),
+            "value": table.value.ravel(),
+            "count": table.count.ravel(),
+        }
+    )
+    tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".tmp-", dir=folder.parent))
+    try:
+        df.to_parquet(tmp / VALUES_FILE, index=False)
+        full = {**manifest, "td": table.config.as_dict(), "days": list(table.days)}
+        (tmp / MANIFEST_FILE).write_text(json.dumps(full, indent=2, sort_keys=True, default=str) + "\n")
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return folder
+
+
+def load_values(path: Path) -> tuple[ValueTable, dict]:
+    """A value table from its folder (or its values.parquet), with its manifest."""
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent
+    values_file = folder / VALUES_FILE
+    if not values_file.is_file():
+        raise FileNotFoundError(f"no value table at {path} (expected {values_file}; make one with python -m ridepool_sumo.learn)")
+    manifest = json.loads((folder / MANIFEST_FILE).read_text()) if (folder / MANIFEST_FILE).is_file() else {}
+    df = pd.read_parquet(values_file)
+    for col in ("interval", "zone", "value", "count"):
+        if col not in df.columns:
+            raise DataError(values_file, "missing column", column=col)
+    n_k, n_z = int(df["interval"].max()) + 1, int(df["zone"].max()) + 1
+    if len(df) != n_k * n_z or not np.isfinite(df["value"]).all():
+        raise DataError(values_file, f"expected a complete finite {n_k} x {n_z} grid, got {len(df)} rows")
+    value = np.zeros((n_k, n_z))
+    count = np.zeros((n_k, n_z), dtype=np.int64)
+    value[df["interval"], df["zone"]] = df["value"]
+    count[df["interval"], df["zone"]] = df["count"]
+    td = manifest.get("td", {})
+    config = TDConfig(**{k: td[k] for k in ("n", "gamma", "interval_s", "n_intervals") if k in td})
+    if config.n_intervals != n_k:
+        raise DataError(values_file, f"{n_k} intervals but the manifest says {config.n_intervals}")
+    return ValueTable(value, count, config, list(manifest.get("days", []))), manifest
