@@ -70,6 +70,11 @@ def summarize(tables: dict[str, pd.DataFrame]) -> dict:
         "loaded_vehicle_km": float(legs.loc[loaded, "dist_m"].sum() / 1000.0),
         "empty_vehicle_km": float(legs.loc[~loaded, "dist_m"].sum() / 1000.0),
         "loaded_vehicle_minutes": float(dur[loaded].sum() / 60.0),
+        # rebalancing: completed drives to a relocation stop (a relocation cut short by a match
+        # counts as the empty drive to that pickup); included in vehicle_minutes / VMT above
+        "relocations": int(len(tables["relocations"])) if "relocations" in tables else 0,
+        "relocation_vehicle_minutes": float(dur[legs["relocation"]].sum() / 60.0) if "relocation" in legs else 0.0,
+        "relocation_vehicle_km": float(legs.loc[legs["relocation"], "dist_m"].sum() / 1000.0) if "relocation" in legs else 0.0,
         "empty_vehicle_minutes": float(dur[~loaded].sum() / 60.0),
         "occupancy_time_weighted": float((legs["load"] * dur).sum() / dur.sum()) if dur.sum() > 0 else None,
         "occupancy_distance_weighted": float((legs["load"] * legs["dist_m"]).sum() / legs["dist_m"].sum()) if legs["dist_m"].sum() > 0 else None,
@@ -91,6 +96,7 @@ KPI_ROWS = [
     ("vmt_per_passenger_min", "VMT per passenger [veh-min]", "{:.2f}"),
     ("vehicle_km", "vehicle km", "{:,.0f}"),
     ("empty_vehicle_km", "  of which empty", "{:,.0f}"),
+    ("relocation_vehicle_minutes", "  relocation veh-min", "{:,.0f}"),
     ("occupancy_time_weighted", "occupancy (driving)", "{:.2f}"),
     ("pooled_share", "pooled rides", "{:.1%}"),
     ("late_pickups", "late pickups (traffic)", "{:,}"),

@@ -32,6 +32,7 @@ from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values
 from ridepool_sumo.metrics import kpi_table, summarize
 from ridepool_sumo.paths import data_file, sha256_of
 from ridepool_sumo.policies import POLICIES, make_policy
+from ridepool_sumo.policies.rebalancing import REBALANCERS, make_rebalancer
 from ridepool_sumo.results import data_checksums, git_commit, package_versions, write_run
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
@@ -55,6 +56,8 @@ class RunConfig:
     plan_times: str = "sumo"
     tt_refresh_min: float = 5.0
     sumo_hourly_speeds: bool = False
+    rebalancing: str = "none"
+    rebalance_every_s: float = 30.0
     values: str | None = None
     lam: float | None = None
     positions_period_s: float = 30.0
@@ -132,11 +135,14 @@ def execute_run(
     requests, demand_files = load_demand(config, inputs)
     params = ServiceParams()
     policy = make_policy(config.policy, params, **policy_options(config, inputs))
+    rebalancer = make_rebalancer(
+        config.rebalancing, params, policy, values=load_table(config) if config.rebalancing == "rl" else None, zones=inputs.zones, seed=config.seed
+    )
     nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
     staging = Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None))
     try:
         backend = make_backend(config, inputs, params, staging)
-        controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone)
+        controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone, rebalancer, config.rebalance_every_s)
         result = controller.run(requests, nodes, start_s, end_s, progress=progress, positions_period_s=config.positions_period_s)
     finally:
         if config.link_times == "hourly" or config.backend == "sumo":  # shared tables back to the daily mean
@@ -184,16 +190,21 @@ def execute_run(
 def policy_options(config: RunConfig, inputs: ManhattanInputs) -> dict:
     """Keyword options of the policy factory: β for the cost policies, the value table for nm-rl."""
     if config.policy == "nm-rl":
-        values, _ = load_values(Path(config.values) if config.values else SHIPPED_VALUES)
+        values = load_table(config)
         if values.n_zones != inputs.zones.n_zones:
             raise ValueError(f"value table has {values.n_zones} zones, the zone map {inputs.zones.n_zones}")
         return {"values": values, "node_zone": inputs.zones.node_zone, **({} if config.lam is None else {"lam": config.lam})}
     return {} if config.beta is None else {"beta": config.beta}
 
 
+def load_table(config: RunConfig):
+    """The value table of nm-rl matching and rl rebalancing: ``--values`` or the shipped one."""
+    return load_values(Path(config.values) if config.values else SHIPPED_VALUES)[0]
+
+
 def values_provenance(config: RunConfig) -> dict | None:
-    """Which value table an nm-rl run used (path and checksum)."""
-    if config.policy != "nm-rl":
+    """Which value table the run used (path and checksum), if any."""
+    if config.policy != "nm-rl" and config.rebalancing != "rl":
         return None
     folder = Path(config.values) if config.values else SHIPPED_VALUES
     folder = folder if folder.is_dir() else folder.parent
@@ -222,7 +233,8 @@ def sumo_version() -> str:
 
 def default_out(config: RunConfig) -> Path:
     window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
-    return Path("results") / f"{config.date}_{window}_{config.backend}_{config.policy}_f{config.fleet}_s{config.seed}"
+    rebalancing = "" if config.rebalancing == "none" else f"+{config.rebalancing}"
+    return Path("results") / f"{config.date}_{window}_{config.backend}_{config.policy}{rebalancing}_f{config.fleet}_s{config.seed}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -235,7 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end", default="24:00", help="window end HH:MM; later requests are not simulated, the fleet drains")
     p.add_argument("--seed", type=int, default=0, help="seed of demand synthesis and initial positions")
     p.add_argument("--beta", type=float, default=None, help="override the policy's β (NM-beta lookahead weight)")
-    p.add_argument("--values", default=None, help="nm-rl: value table folder (default: the shipped 14-day table)")
+    p.add_argument("--rebalancing", choices=REBALANCERS, default="none", help="idle-vehicle rebalancing (default none)")
+    p.add_argument("--rebalance-every", dest="rebalance_every_s", type=float, default=30.0, help="τ: seconds between rebalancing rounds")
+    p.add_argument("--values", default=None, help="nm-rl / rl rebalancing: value table folder (default: the shipped 14-day table)")
     p.add_argument("--lambda", dest="lam", type=float, default=None, help="nm-rl: λ scaling the immediate cost gain (default: measured)")
     p.add_argument("--positions-period", dest="positions_period_s", type=float, default=30.0, help="seconds between recorded vehicle positions")
     p.add_argument("--link-times", choices=("daily", "hourly"), default="daily", help="static link times: daily mean (paper) or by clock hour")

@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fleets", default="1000", help="comma-separated fleet sizes")
     p.add_argument("--dates", default="2024-02-22", help="comma-separated dates")
     p.add_argument("--backends", default="static", help="comma-separated backends (static, sumo)")
+    p.add_argument("--rebalancing", default="none", help="comma-separated rebalancing policies (none, rejection, rl)")
     p.add_argument("--start", default="00:00")
     p.add_argument("--end", default="24:00")
     p.add_argument("--seed", type=int, default=0)
@@ -85,20 +86,20 @@ def main(argv: list[str] | None = None) -> int:
     add_data_dir_option(p)
     args = p.parse_args(argv)
     setup_logging()
-    grid = itertools.product(_csv_list(args.dates), _csv_list(args.backends), _csv_list(args.policies), _csv_list(args.fleets, int))
+    grid = itertools.product(_csv_list(args.dates), _csv_list(args.backends), _csv_list(args.policies), _csv_list(args.rebalancing), _csv_list(args.fleets, int))
     tasks = []
-    for date, backend, policy, fleet in grid:
-        config = RunConfig(date=date, start=args.start, end=args.end, fleet=fleet, policy=policy, backend=backend, seed=args.seed, lam=args.lam, data_dir=args.data_dir)
+    for date, backend, policy, rebalancing, fleet in grid:
+        config = RunConfig(date=date, start=args.start, end=args.end, fleet=fleet, policy=policy, rebalancing=rebalancing, backend=backend, seed=args.seed, lam=args.lam, data_dir=args.data_dir)
         tasks.append(RunTask(config, str(args.out / default_out(config).name), overwrite=args.overwrite))
     results = run_many(tasks, LocalExecutor(args.workers))
     rows = []
     for task, (folder, summary) in zip(tasks, results):
         c = task.config
-        rows.append({"date": c.date, "backend": c.backend, "policy": c.policy, "fleet": c.fleet, **{k: summary.get(k) for k, _, _ in KPI_ROWS}, "wall_time_s": summary["wall_time_s"], "run": folder})
+        rows.append({"date": c.date, "backend": c.backend, "policy": c.policy, "rebalancing": c.rebalancing, "fleet": c.fleet, **{k: summary.get(k) for k, _, _ in KPI_ROWS}, "wall_time_s": summary["wall_time_s"], "run": folder})
     table = pd.DataFrame(rows)
     table.to_csv(args.out / "comparison.csv", index=False)
     show = table.assign(service_rate=table["service_rate"] * 100, mean_wait_min=table["mean_wait_s"] / 60, mean_in_vehicle_min=table["mean_in_vehicle_s"] / 60)
-    cols = ["date", "backend", "policy", "fleet", "service_rate", "mean_wait_min", "mean_in_vehicle_min", "vmt_per_passenger_min", "wall_time_s"]
+    cols = ["date", "backend", "policy", "rebalancing", "fleet", "service_rate", "mean_wait_min", "mean_in_vehicle_min", "vmt_per_passenger_min", "relocation_vehicle_minutes", "wall_time_s"]
     print(show[cols].to_string(index=False, float_format=lambda x: f"{x:.2f}"))
     print(f"written: {args.out / 'comparison.csv'}")
     return 0

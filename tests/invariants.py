@@ -30,7 +30,7 @@ def check_run_invariants(tables: dict[str, pd.DataFrame], capacity: int) -> None
     assert (counts == 1).all()
     assert len(pax) == 2 * len(served)
     by_req = pax.set_index(["request_id", "kind"])
-    for kind, col in (("pickup", "t_pickup_s"), ("dropoff", "t_dropoff_s")):
+    for kind, col in (("pickup", "t_pickup_s"), ("dropoff", "t_dropoff_s")) if len(served) else ():
         rows = by_req.xs(kind, level="kind").reindex(served["request_id"])
         assert np.allclose(rows["t_s"].to_numpy(), served[col].to_numpy())
         assert (rows["vehicle"].to_numpy() == served["vehicle"].to_numpy()).all()
@@ -39,6 +39,10 @@ def check_run_invariants(tables: dict[str, pd.DataFrame], capacity: int) -> None
     assert stops["load_after"].between(0, capacity).all()
     assert tables["positions"]["load"].between(0, capacity).all()
     assert tables["legs"]["load"].between(0, capacity).all()
+    # relocations never carry passengers
+    reloc = stops[stops["kind"] == "relocate"]
+    assert (reloc["load_after"] == 0).all() and (reloc["request_id"] == -1).all()
+    assert (tables["legs"].loc[tables["legs"]["relocation"], "load"] == 0).all()
     # assignments: one per served request
     assert len(assign) == len(served) and set(assign["request_id"]) == set(served["request_id"])
     check_plan_order(tables)
@@ -53,6 +57,8 @@ def check_plan_order(tables: dict[str, pd.DataFrame]) -> None:
     assign_by_step = dict(tuple(assign.groupby("t_s", sort=False)))
     for t in steps:
         for row in stops_by_step.get(t, stops.iloc[:0]).itertuples():
+            if row.kind == "relocate":  # relocations are not in the assignment log
+                continue
             plan = plans.get(row.vehicle, [])
             act = (str(row.kind), int(row.request_id))
             assert act in plan, f"vehicle {row.vehicle} served a stop it was never given: {act}"

@@ -11,6 +11,7 @@ from invariants import check_run_invariants
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run, table_digest
 from ridepool_sumo.run import RunConfig, execute_run, main
+from ridepool_sumo.sim.recorder import EVENT_TABLES
 
 WINDOW = {"date": "2024-02-22", "start": "17:00", "end": "17:20", "fleet": 500}
 
@@ -24,7 +25,7 @@ def base_run(tmp_path_factory, manhattan):
 
 def test_run_folder_is_complete_and_consistent(base_run):
     tables, summary, manifest = read_run(base_run)
-    assert set(tables) == {"requests", "stops", "assignments", "legs", "positions"}
+    assert set(tables) == set(EVENT_TABLES)
     check_run_invariants(tables, capacity=6)
     # KPIs are a pure function of the events
     recomputed = summarize(tables)

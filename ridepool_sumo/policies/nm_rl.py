@@ -20,11 +20,14 @@ from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.learning.td import ValueTable
 from ridepool_sumo.policies.base import MatchingPolicy
 
-LAMBDA_DEFAULT = 0.0007
-"""λ measured by Eq. 7 on the shipped table (``python -m ridepool_sumo.estimate_lambda --date
-2024-02-22 --fleet 1000 --lambda L``: L = 0.005 -> 0.00030, 0.0003 -> 0.00070, 0.0005 -> 0.00071,
-0.0007 -> 0.00072, a fixed point; costs are in seconds). The paper reports 0.005 for its simulator; ``--lambda 0.005`` reproduces that
-setting, which here trades ~2.5 points of service rate for shorter waits and rides."""
+LAMBDA_DEFAULT = 0.005
+"""The paper's λ. Eq. 7 measured on the shipped table (``python -m ridepool_sumo.estimate_lambda
+--date 2024-02-22 --fleet 1000 --lambda L``; costs in seconds) gives L = 0.005 -> 0.00030,
+0.0003 -> 0.00070, 0.0007 -> 0.00072: a fixed point near 0.0007. That ratio of means is dominated
+by far, costly candidates that are never chosen; with it NM-RL (2024-02-22, static) serves a few
+points more at 700-1000 vehicles but with longer waits and rides than myopic, while 0.005 serves
+more at 1500-2000 and shortens waits and rides at every fleet size, as the paper reports. So the
+default stays 0.005; ``--lambda`` sets another."""
 
 
 class NMRLPolicy(MatchingPolicy):

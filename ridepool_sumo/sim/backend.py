@@ -34,6 +34,7 @@ class StepReport:
     leg_to: np.ndarray  # int32 node
     leg_load: np.ndarray  # int32 passengers aboard while driving
     leg_dist_m: np.ndarray  # float64
+    leg_relocation: np.ndarray  # bool, the leg ended at a relocation stop
 
 
 class Backend(Protocol):

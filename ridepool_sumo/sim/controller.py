@@ -3,8 +3,9 @@
 Every Δt: advance the backend to now and book its pickups and drop-offs; add the requests submitted
 since the last step to the pending queue; match pending requests one by one in submission order
 (the policy picks among the vehicles' best feasible insertions); a request nobody can take stays
-pending while its latest pickup is still reachable at the next step, else it is rejected; hand the
-changed stop lists to the backend; record every vehicle's position.
+pending while its latest pickup is still reachable at the next step, else it is rejected; every τ
+let the rebalancer relocate idle vehicles; hand the changed stop lists to the backend; record
+every vehicle's position.
 
 Window: requests submitted in [start, end) are simulated; those still pending at ``end`` are
 rejected then; afterwards the fleet drains (finishes its plans) with no new requests.
@@ -22,14 +23,20 @@ from tqdm import tqdm
 
 from ridepool_sumo.core.insertion import InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.core.state import ASSIGNED, DROPOFF, ONBOARD, PENDING, PICKUP, REJECTED, SERVED, FleetState, RequestBook
+from ridepool_sumo.core.state import ASSIGNED, DROPOFF, ONBOARD, PENDING, PICKUP, REJECTED, RELOCATE, SERVED, FleetState, RequestBook
 from ridepool_sumo.policies.base import MatchingPolicy
+from ridepool_sumo.policies.rebalancing import Rebalancer
 from ridepool_sumo.sim.backend import Backend, StepReport
 from ridepool_sumo.sim.recorder import EventRecorder
 
 log = logging.getLogger(__name__)
 MAX_DRAIN_S = 4 * 3600.0
 """No plan outlives the window by more than w_max + the longest detour; past this something is stuck."""
+
+
+def _is_multiple(x: float, period: float) -> bool:
+    phase = x / period
+    return abs(phase - round(phase)) < 1e-9
 
 
 @dataclass
@@ -59,9 +66,13 @@ class Controller:
         travel_times,
         params: ServiceParams,
         node_zone: np.ndarray,
+        rebalancer: Rebalancer | None = None,
+        rebalance_every_s: float = 30.0,
     ):
         self.backend = backend
         self.policy = policy
+        self.rebalancer = rebalancer
+        self.rebalance_every_s = rebalance_every_s
         self.params = params
         self.search = InsertionSearch(travel_times, params.dwell_base_s, params.dwell_per_passenger_s)
         self.node_zone = node_zone
@@ -99,7 +110,9 @@ class Controller:
                 book.state[window[next_req]] = PENDING
                 next_req += 1
             t1 = time.perf_counter()
-            pending, changed = self._match(t, pending, fleet, book, recorder)
+            pending, changed, rejected = self._match(t, pending, fleet, book, recorder)
+            if self.rebalancer is not None and _is_multiple(t - start_s, self.rebalance_every_s):
+                changed |= self._rebalance(t, fleet, book, rejected, recorder)
             t2 = time.perf_counter()
             if changed:
                 self.backend.dispatch(np.fromiter(changed, dtype=np.int32), t)
@@ -136,16 +149,18 @@ class Controller:
 
     def _match(
         self, t: float, pending: list[int], fleet: FleetState, book: RequestBook, recorder: EventRecorder
-    ) -> tuple[list[int], set[int]]:
+    ) -> tuple[list[int], set[int], list[int]]:
+        """Offer pending requests in order; returns (still pending, changed vehicles, rejected)."""
         still: list[int] = []
         changed: set[int] = set()
+        rejected: list[int] = []
         weights = self.policy.weights
         for r in pending:
             cand = self.search.for_request(t, r, fleet, book, weights)
             k = self.policy.choose(cand, t) if len(cand) else -1
             if k >= 0:
                 v = int(cand.vehicle[k])
-                if fleet.n_stops[v] == 0:
+                if fleet.n_stops[v] == 0 or fleet.stop_kind[v, 0] == RELOCATE:
                     fleet.pos_time[v] = max(fleet.pos_time[v], t)  # an idle vehicle leaves now
                 commit_insertion(fleet, v, int(cand.pickup_pos[k]), int(cand.dropoff_pos[k]), r, int(book.origin[r]), int(book.dest[r]))
                 book.state[r] = ASSIGNED
@@ -156,9 +171,24 @@ class Controller:
             elif t + self.params.step_s > book.latest_pickup[r]:
                 book.state[r] = REJECTED
                 book.t_reject[r] = t
+                rejected.append(r)
             else:
                 still.append(r)
-        return still, changed
+        return still, changed, rejected
+
+    def _rebalance(self, t: float, fleet: FleetState, book: RequestBook, rejected: list[int], recorder: EventRecorder) -> set[int]:
+        """Give idle vehicles the rebalancer's relocation stops."""
+        changed = set()
+        for order in self.rebalancer.plan(t, fleet, book, rejected, self.travel_times.time_s):
+            v = order.vehicle
+            if fleet.n_stops[v] or order.node == fleet.pos_node[v]:
+                continue
+            fleet.pos_time[v] = max(fleet.pos_time[v], t)
+            fleet.stop_node[v, 0], fleet.stop_kind[v, 0], fleet.stop_req[v, 0] = order.node, RELOCATE, -1
+            fleet.n_stops[v] = 1
+            recorder.relocation(t, v, int(fleet.pos_node[v]), order.node, order.reason)
+            changed.add(v)
+        return changed
 
     def _drain(self, t: float, fleet: FleetState, book: RequestBook, recorder: EventRecorder, timings: RunTimings) -> None:
         """Let the fleet finish its plans after the window, with no new requests."""

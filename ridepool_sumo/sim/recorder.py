@@ -11,6 +11,7 @@ Tables (all times in seconds after local midnight):
 - ``legs``: every drive between two consecutive stops of a vehicle (depart, arrive, nodes, load,
   metres) -- vehicle minutes and kilometres, loaded and empty, are sums over it.
 - ``positions``: every vehicle every step (node it is at or reaches next, its zone, load, stops).
+- ``relocations``: every rebalancing order (time, vehicle, from and target node and zone, reason).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from ridepool_sumo.core.insertion import Candidates
 from ridepool_sumo.core.state import REQUEST_STATES, STOP_KINDS, FleetState, RequestBook
 from ridepool_sumo.sim.backend import StepReport
 
-EVENT_TABLES = ("requests", "stops", "assignments", "legs", "positions")
+EVENT_TABLES = ("requests", "stops", "assignments", "legs", "positions", "relocations")
 
 
 class EventRecorder:
@@ -33,6 +34,7 @@ class EventRecorder:
         self._stop_steps: list[np.ndarray] = []
         self._assign: list[tuple] = []
         self._assign_extra: list[dict] = []
+        self._reloc: list[tuple] = []
         self._pos_t: list[float] = []
         self._pos: list[tuple[np.ndarray, ...]] = []
 
@@ -55,6 +57,9 @@ class EventRecorder:
             )
         )  # fmt: skip
 
+    def relocation(self, t: float, vehicle: int, from_node: int, to_node: int, reason: str) -> None:
+        self._reloc.append((t, vehicle, from_node, to_node, reason))
+
     def snapshot(self, t: float, fleet: FleetState) -> None:
         phase = t / self.positions_period_s
         if abs(phase - round(phase)) > 1e-9:
@@ -70,7 +75,15 @@ class EventRecorder:
             "assignments": self._assignment_table(book),
             "legs": self._leg_table(),
             "positions": self._position_table(),
+            "relocations": self._relocation_table(),
         }
+
+    def _relocation_table(self) -> pd.DataFrame:
+        df = pd.DataFrame(self._reloc, columns=["t_s", "vehicle", "from_node", "to_node", "reason"])
+        df = df.astype({"t_s": np.float64, "vehicle": np.int32, "from_node": np.int32, "to_node": np.int32, "reason": str})
+        df["from_zone"] = self.node_zone[df["from_node"].to_numpy()].astype(np.int16)
+        df["to_zone"] = self.node_zone[df["to_node"].to_numpy()].astype(np.int16)
+        return df
 
     @staticmethod
     def _requests(book: RequestBook, rows: np.ndarray) -> pd.DataFrame:
@@ -125,6 +138,7 @@ class EventRecorder:
                 "to_node": self._cat("leg_to", np.int32),
                 "load": self._cat("leg_load", np.int16),
                 "dist_m": self._cat("leg_dist_m", np.float64),
+                "relocation": self._cat("leg_relocation", bool),
             }
         )
 

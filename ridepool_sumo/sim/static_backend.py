@@ -17,7 +17,7 @@ import numpy as np
 
 from ridepool_sumo.core.insertion import _after_node, _dwell
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.core.state import DROPOFF, PICKUP, FleetState, RequestBook
+from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.sim.backend import StepReport
 
@@ -30,7 +30,7 @@ def _advance(
     tt, next_hop, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax,
     leg_start, leg_from, leg_dist,
     ev_v, ev_r, ev_k, ev_t, ev_n, ev_l,
-    lg_v, lg_t0, lg_t1, lg_from, lg_to, lg_load, lg_dist,
+    lg_v, lg_t0, lg_t1, lg_from, lg_to, lg_load, lg_dist, lg_reloc,
 ):  # fmt: skip
     n_ev = 0
     n_lg = 0
@@ -44,6 +44,7 @@ def _advance(
                 if leg_start[v] >= 0.0:
                     lg_v[n_lg], lg_t0[n_lg], lg_t1[n_lg] = v, leg_start[v], a
                     lg_from[n_lg], lg_to[n_lg], lg_load[n_lg], lg_dist[n_lg] = leg_from[v], p, load[v], leg_dist[v]
+                    lg_reloc[n_lg] = kind == RELOCATE
                     n_lg += 1
                     leg_start[v] = -1.0
                 if kind == PICKUP:
@@ -109,7 +110,7 @@ class StaticBackend:
         f, tt = self.fleet, self.travel_times
         size = int(f.n_stops.sum()) + 1
         ev = (np.empty(size, np.int32), np.empty(size, np.int64), np.empty(size, np.int8), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32))
-        lg = (np.empty(size, np.int32), np.empty(size), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size))
+        lg = (np.empty(size, np.int32), np.empty(size), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size), np.empty(size, np.bool_))
         n_ev, n_lg = _advance(
             float(t), f.pos_node, f.pos_time, f.dwell_node, f.load, f.n_stops, f.stop_node, f.stop_kind, f.stop_req,
             tt.time_s, tt.next_hop, tt.csr_indptr, tt.csr_to, tt.csr_length_m,

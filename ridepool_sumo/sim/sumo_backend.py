@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.core.state import DROPOFF, PICKUP, REJECTED, FleetState, RequestBook
+from ridepool_sumo.core.state import DROPOFF, PICKUP, REJECTED, RELOCATE, FleetState, RequestBook
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times
 from ridepool_sumo.scenario import SumoScenario
@@ -198,18 +198,35 @@ class SumoBackend:
             if np.isnan(self._leg_t[v]):
                 self._leg_t[v], self._leg_from[v] = t, f.pos_node[v]
                 self._leg_odo[v] = self.traci.vehicle.getDistance(f"v{v}")
-            self._waiting.update(int(r) for r in f.stop_req[v, : f.n_stops[v]].tolist())
+            self._waiting.update(int(r) for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0)
             self._send_plan(v, t)
         self.timings["dispatch_s"] += _time.perf_counter() - t0
 
     def _send_plan(self, v: int, t: float) -> None:
         f = self.fleet
+        if f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE:
+            self._relocate(v, int(f.stop_node[v, 0]))
+            return
         sequence = [self.reservation[int(r)] for r in f.stop_req[v, : f.n_stops[v]].tolist()]
         try:
             self.traci.vehicle.dispatchTaxi(f"v{v}", sequence)
         except self.traci.TraCIException as exc:
             self.dispatch_errors += 1
             raise RuntimeError(f"SUMO refused the plan of taxi v{v} at t={t}: {sequence}: {exc}") from exc
+
+    def _relocate(self, v: int, node: int) -> None:
+        """Send an idle taxi to a node's stop link: a parking stop of 0 s that it then idles at.
+
+        (``changeTarget`` alone does not move an idling taxi: its idling stop is renewed in place.)
+        """
+        traci, vid = self.traci, f"v{v}"
+        edge = int(self._exit_edge[node])
+        args = (self.scenario.sumo_edge_ids[edge], self._stop_pos(edge), 0, 0.0)
+        if traci.vehicle.getStopState(vid) & 1:
+            traci.vehicle.insertStop(vid, 1, *args, flags=1)
+            traci.vehicle.resume(vid)
+        else:
+            traci.vehicle.insertStop(vid, 0, *args, flags=1)
 
     def close(self) -> None:
         if self._pool is not None:
@@ -240,6 +257,9 @@ class SumoBackend:
         self._remove_rejected()
         stops, legs = [], []
         for v in np.flatnonzero(f.n_stops).tolist():
+            if f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE:
+                self._check_relocation(v, t, stops, legs)
+                continue
             done = []
             for k in range(int(f.n_stops[v])):
                 r, kind = int(f.stop_req[v, k]), int(f.stop_kind[v, k])
@@ -251,6 +271,22 @@ class SumoBackend:
                 self._book_served(v, done, t, stops, legs)
         self._update_positions(t)
         return _report(stops, legs)
+
+    def _check_relocation(self, v: int, t: float, stops: list, legs: list) -> None:
+        """A relocation is done once the taxi stands on the target node's stop link."""
+        traci, f, vid = self.traci, self.fleet, f"v{v}"
+        node = int(f.stop_node[v, 0])
+        if traci.vehicle.getRoadID(vid) != self.scenario.sumo_edge_ids[self._exit_edge[node]] or not traci.vehicle.getStopState(vid) & 1:
+            return
+        current = traci.vehicle.getStops(vid, 1)
+        arrival = current[0].arrival if current and current[0].arrival >= 0 else t
+        odo = traci.vehicle.getDistance(vid)
+        legs.append((v, self._leg_t[v], arrival, self._leg_from[v], node, int(f.load[v]), odo - self._leg_odo[v], True))
+        stops.append((v, -1, RELOCATE, arrival, node, int(f.load[v]), False))
+        f.stop_node[v, 0], f.stop_kind[v, 0], f.stop_req[v, 0] = -1, -1, -1
+        f.n_stops[v] = 0
+        self._leg_t[v] = math.nan
+        self._last_stop.pop(v, None)
 
     def _remove_rejected(self) -> None:
         """Persons of rejected requests leave SUMO (else they would wait there forever)."""
@@ -285,7 +321,7 @@ class SumoBackend:
             prev = self._last_stop.get(v)
             start = times.get(prev, (math.nan, math.nan))[1] if prev else math.nan
             start = self._leg_t[v] if math.isnan(start) else min(start, arrival)
-            legs.append((v, start, arrival, self._leg_from[v], node, int(f.load[v]), odo - self._leg_odo[v]))
+            legs.append((v, start, arrival, self._leg_from[v], node, int(f.load[v]), odo - self._leg_odo[v], False))
             f.load[v] += 1 if kind == PICKUP else -1
             stops.append((v, r, kind, arrival, node, int(f.load[v]), k != rank))  # a stop planned earlier is still open
             self._leg_t[v], self._last_stop[v] = arrival, key
@@ -378,12 +414,12 @@ def _stop_times(stop_data) -> dict[tuple[str, str], tuple[float, float]]:
 
 def _report(stops: list, legs: list) -> StepReport:
     s = np.array(stops, dtype=float).reshape(-1, 7)
-    g = np.array(legs, dtype=float).reshape(-1, 7)
+    g = np.array(legs, dtype=float).reshape(-1, 8)
     return StepReport(
         stop_vehicle=s[:, 0].astype(np.int32), stop_request=s[:, 1].astype(np.int64), stop_kind=s[:, 2].astype(np.int8),
         stop_time=s[:, 3], stop_node=s[:, 4].astype(np.int32), stop_load=s[:, 5].astype(np.int32), stop_out_of_order=s[:, 6].astype(bool),
         leg_vehicle=g[:, 0].astype(np.int32), leg_t_depart=g[:, 1], leg_t_arrive=g[:, 2], leg_from=g[:, 3].astype(np.int32),
-        leg_to=g[:, 4].astype(np.int32), leg_load=g[:, 5].astype(np.int32), leg_dist_m=g[:, 6],
+        leg_to=g[:, 4].astype(np.int32), leg_load=g[:, 5].astype(np.int32), leg_dist_m=g[:, 6], leg_relocation=g[:, 7].astype(bool),
     )  # fmt: skip
 
 

@@ -1,0 +1,161 @@
+"""Rebalancing: Algorithm 2 by hand, the rejection baseline, relocation life cycle, invariants."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from helpers import random_network
+from invariants import check_run_invariants
+from ridepool_sumo.core.insertion import CostWeights, InsertionSearch, commit_insertion
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import PICKUP, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.learning.td import TDConfig, ValueTable
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.policies import make_policy
+from ridepool_sumo.policies.rebalancing import RejectionRebalancer, ValueRebalancer
+from ridepool_sumo.sim.controller import Controller
+from ridepool_sumo.sim.static_backend import StaticBackend
+from ridepool_sumo.sim.sumo_backend import SumoBackend
+from test_controller import line_network, requests_frame
+
+PARAMS = ServiceParams()
+
+
+def one_node_zones(n: int) -> SimpleNamespace:
+    """Zone z = node z: every draw inside a zone is that node, so outcomes are exact."""
+    return SimpleNamespace(n_zones=n, node_zone=np.arange(n, dtype=np.int32), zone_nodes=[np.array([z]) for z in range(n)])
+
+
+def value_table(row: list[float]) -> ValueTable:
+    values = np.tile(np.asarray(row, float), (288, 1))
+    return ValueTable(values, np.ones_like(values, dtype=np.int64), TDConfig())
+
+
+def test_algorithm_2_on_a_hand_made_case():
+    """Line 0-1-2-3-4 (100 s per hop), one zone per node.
+
+    V(t) = [0, 4, 1, 3, 0] -> D = [0, .5, .125, .375, 0]. Vehicles v0, v1 idle at node 0, v2 idle at
+    node 4, v3 busy at node 2 -> A = [.5, 0, .25, 0, .25]. Δ = A - D = [.5, -.5, .125, -.375, .25]:
+    deficit zones 1 (Δ = -.5) then 3 (-.375); surplus 0, 2, 4 with idle v0, v1, v2.
+    Zone 1 first: the pseudo-request 0 -> 1 is cheapest for v0 and v1 (tie: lowest index), v0 goes.
+    Zone 3: v1 would ride 0 -> 3 (300 s), v2 rides 4 -> 3 (100 s): v2 goes. v1 stays.
+    """
+    travel = TravelTimes(line_network(100.0, n=5), use_cache=False)
+    fleet = FleetState.create(np.array([0, 0, 4, 2]), 6, 0.0)
+    fleet.stop_node[3, 0], fleet.stop_kind[3, 0], fleet.stop_req[3, 0], fleet.n_stops[3] = 3, PICKUP, 0, 1
+    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([0, 4, 1, 3, 0]), one_node_zones(5))
+    assert reb.imbalance(0.0, fleet) == pytest.approx([0.5, -0.5, 0.125, -0.375, 0.25])
+    orders = reb.plan(0.0, fleet, None, [], travel.time_s)
+    assert [(o.vehicle, o.node, o.reason) for o in orders] == [(0, 1, "rl"), (2, 3, "rl")]
+
+
+def test_algorithm_2_with_nm_rl_matching_uses_the_values():
+    """Two idle vehicles equally far from the deficit zone: NM-RL prefers moving the one whose
+    current state is worth less (its loss γ^0 V(S) is smaller)."""
+    travel = TravelTimes(line_network(100.0, n=3), use_cache=False)
+    fleet = FleetState.create(np.array([0, 2]), 6, 0.0)
+    table = value_table([1.0, 6.0, 0.2])  # zone 1 is the deficit; node 0 worth 1.0, node 2 worth 0.2
+    policy = make_policy("nm-rl", PARAMS, values=table, node_zone=np.arange(3))
+    orders = ValueRebalancer(PARAMS, policy, table, one_node_zones(3)).plan(0.0, fleet, None, [], travel.time_s)
+    assert [(o.vehicle, o.node) for o in orders] == [(1, 1)]
+
+
+def book_of(origins, dests, t_submit, time_s) -> RequestBook:
+    df = requests_frame(t_submit, origins, dests)
+    return RequestBook.from_requests(df, time_s, PARAMS)
+
+
+def test_rejection_rebalancing_sends_the_preferred_idle_vehicle():
+    travel = TravelTimes(line_network(100.0, n=5), use_cache=False)
+    book = book_of([3], [4], [0.0], travel.time_s)
+    fleet = FleetState.create(np.array([0, 4]), 6, 0.0)
+    reb = RejectionRebalancer(PARAMS, make_policy("myopic", PARAMS))
+    orders = reb.plan(0.0, fleet, book, [0], travel.time_s)
+    assert [(o.vehicle, o.node, o.reason) for o in orders] == [(1, 3, "rejection")]  # node 4 is 100 s from 3
+    # nobody idle: no order
+    fleet.n_stops[:] = 1
+    assert reb.plan(0.0, fleet, book, [0], travel.time_s) == []
+
+
+def test_matched_relocating_vehicle_drops_its_relocation():
+    travel = TravelTimes(line_network(100.0, n=5), use_cache=False)
+    book = book_of([1], [2], [0.0], travel.time_s)
+    fleet = FleetState.create(np.array([0]), 6, 0.0)
+    fleet.stop_node[0, 0], fleet.stop_kind[0, 0], fleet.stop_req[0, 0], fleet.n_stops[0] = 4, RELOCATE, -1, 1
+    cand = InsertionSearch(travel, PARAMS.dwell_base_s, PARAMS.dwell_per_passenger_s).for_request(0.0, 0, fleet, book, CostWeights())
+    assert len(cand) == 1 and cand.cost_before[0] == 0.0 and cand.end_node_before[0] == 0  # seen as idle
+    commit_insertion(fleet, 0, int(cand.pickup_pos[0]), int(cand.dropoff_pos[0]), 0, 1, 2)
+    assert [k for _, k, _ in fleet.stops_of(0)] == [PICKUP, 1]
+
+
+def run_with(travel, requests, initial, rebalancer, end):
+    ctl = Controller(StaticBackend(travel, PARAMS), rebalancer.policy, travel, PARAMS, np.arange(travel.n_nodes, dtype=np.int32) % 3, rebalancer)
+    return ctl.run(requests, np.asarray(initial), 0.0, end, progress=False).tables
+
+
+def test_relocation_in_the_event_stream():
+    """Line of 5 nodes, 400 s per hop, one taxi at node 0. Request 0 (t=0 at node 4) is 1600 s away:
+    rejected at 600, and the rejection rebalancing sends the taxi towards node 4 (arrival 2200)."""
+    travel = TravelTimes(line_network(400.0, n=5), use_cache=False)
+    reb = RejectionRebalancer(PARAMS, make_policy("myopic", PARAMS))
+    tables = run_with(travel, requests_frame([0.0], [4], [3]), [0], reb, 3000.0)
+    assert tables["relocations"][["t_s", "vehicle", "to_node", "reason"]].values.tolist() == [[600.0, 0, 4, "rejection"]]
+    stops = tables["stops"]
+    assert stops["kind"].astype(str).tolist() == ["relocate"] and stops["node"].tolist() == [4]
+    assert stops["t_s"].iloc[0] == pytest.approx(2200.0) and stops["load_after"].iloc[0] == 0
+    assert tables["legs"][["relocation", "load"]].values.tolist() == [[True, 0]]
+
+
+def test_a_match_cancels_the_relocation():
+    """As above, plus request 1 at t=700 at node 1, which the relocating taxi reaches at 1000."""
+    travel = TravelTimes(line_network(400.0, n=5), use_cache=False)
+    reb = RejectionRebalancer(PARAMS, make_policy("myopic", PARAMS))
+    tables = run_with(travel, requests_frame([0.0, 700.0], [4, 1], [3, 0]), [0], reb, 3000.0)
+    stops = tables["stops"]
+    assert stops["kind"].astype(str).tolist() == ["pickup", "dropoff"]  # no relocate stop: cancelled
+    assert stops["t_s"].tolist() == pytest.approx([1000.0, 1000.0 + 60.0 + 400.0])
+    assert not tables["legs"]["relocation"].any()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(graph_seed=st.integers(0, 10_000), fleet=st.integers(1, 5), n_requests=st.integers(1, 50), kind=st.sampled_from(["rl", "rejection"]), data=st.data())
+def test_invariants_hold_with_rebalancing(graph_seed, fleet, n_requests, kind, data):
+    net = random_network(20, graph_seed, extent_m=4000.0)
+    travel = TravelTimes(net, use_cache=False)
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    o = rng.integers(0, 20, n_requests)
+    req = requests_frame(np.sort(rng.uniform(0, 1800, n_requests)), o, (o + rng.integers(1, 20, n_requests)) % 20)
+    policy = make_policy("myopic", PARAMS)
+    zones = SimpleNamespace(n_zones=3, node_zone=np.arange(20, dtype=np.int32) % 3, zone_nodes=[np.arange(z, 20, 3) for z in range(3)])
+    reb = ValueRebalancer(PARAMS, policy, value_table([1.0, 2.0, 3.0]), zones, seed=1) if kind == "rl" else RejectionRebalancer(PARAMS, policy)
+    tables = run_with(travel, req, rng.integers(0, 20, fleet), reb, 1800.0)
+    check_run_invariants(tables, PARAMS.capacity)
+    # every relocate stop was ordered, at most once per order
+    ordered = tables["relocations"].groupby("vehicle").size()
+    done = tables["stops"][tables["stops"]["kind"] == "relocate"].groupby("vehicle").size()
+    assert (done <= ordered.reindex(done.index).fillna(0)).all()
+
+
+def test_sumo_relocation_drives_the_taxi_to_the_target(grid, tmp_path):
+    """A request with a 30 s max wait far from the only taxi is rejected; the rejection
+    rebalancing relocates the taxi there through SUMO, and it arrives empty."""
+    net = grid.network
+    travel = TravelTimes(net, use_cache=False)
+    params = ServiceParams(max_wait_s=30.0)
+    policy = make_policy("myopic", params)
+    far = int(np.argmax(travel.time_s[0]))
+    backend = SumoBackend(grid, travel, params, tmp_path, plan_times="static")
+    ctl = Controller(backend, policy, travel, params, np.zeros(net.n_nodes, np.int32), RejectionRebalancer(params, policy))
+    tables = ctl.run(requests_frame([0.0], [far], [0]), np.array([0]), 0.0, 300.0, progress=False).tables
+    assert tables["requests"]["status"].astype(str).tolist() == ["rejected"]
+    assert tables["relocations"]["to_node"].tolist() == [far]
+    stops = tables["stops"]
+    assert stops["kind"].astype(str).tolist() == ["relocate"] and stops["node"].tolist() == [far]
+    assert stops["load_after"].tolist() == [0] and tables["legs"]["relocation"].tolist() == [True]
+    # it drove there: at least the shortest time after the order
+    assert stops["t_s"].iloc[0] - tables["relocations"]["t_s"].iloc[0] >= travel.time_s[0, far] - 1.0
