@@ -70,8 +70,8 @@ def summarize(tables: dict[str, pd.DataFrame]) -> dict:
         "loaded_vehicle_km": float(legs.loc[loaded, "dist_m"].sum() / 1000.0),
         "empty_vehicle_km": float(legs.loc[~loaded, "dist_m"].sum() / 1000.0),
         "loaded_vehicle_minutes": float(dur[loaded].sum() / 60.0),
-        # rebalancing: completed drives to a relocation stop (a relocation cut short by a match
-        # counts as the empty drive to that pickup); included in vehicle_minutes / VMT above
+        # rebalancing: driving while relocating (a relocation cut short by a match counts up to the
+        # node the vehicle reached next); included in vehicle_minutes / VMT above
         "relocations": int(len(tables["relocations"])) if "relocations" in tables else 0,
         "relocation_vehicle_minutes": float(dur[legs["relocation"]].sum() / 60.0) if "relocation" in legs else 0.0,
         "relocation_vehicle_km": float(legs.loc[legs["relocation"], "dist_m"].sum() / 1000.0) if "relocation" in legs else 0.0,

@@ -119,7 +119,12 @@ def test_a_match_cancels_the_relocation():
     stops = tables["stops"]
     assert stops["kind"].astype(str).tolist() == ["pickup", "dropoff"]  # no relocate stop: cancelled
     assert stops["t_s"].tolist() == pytest.approx([1000.0, 1000.0 + 60.0 + 400.0])
-    assert not tables["legs"]["relocation"].any()
+    # the relocation drove from node 0 (at 600) to node 1 (at 1000) before the match took over
+    legs = tables["legs"].sort_values("t_depart_s")
+    assert legs[["t_depart_s", "t_arrive_s", "from_node", "to_node", "load", "relocation"]].values.tolist() == [
+        [600.0, 1000.0, 0, 1, 0, True],
+        [1060.0, 1460.0, 1, 0, 1, False],
+    ]
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 def _advance(
     t_target, pos_node, pos_time, dwell_node, load, n_stops, stop_node, stop_kind, stop_req,
     tt, next_hop, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax,
-    leg_start, leg_from, leg_dist,
+    leg_start, leg_from, leg_dist, leg_reloc,
     ev_v, ev_r, ev_k, ev_t, ev_n, ev_l,
     lg_v, lg_t0, lg_t1, lg_from, lg_to, lg_load, lg_dist, lg_reloc,
 ):  # fmt: skip
@@ -68,6 +68,7 @@ def _advance(
                     leg_start[v] = pos_time[v]
                     leg_from[v] = p
                     leg_dist[v] = 0.0
+                    leg_reloc[v] = stop_kind[v, 0] == RELOCATE
                 for k in range(csr_indptr[p], csr_indptr[p + 1]):
                     if csr_to[k] == h:
                         leg_dist[v] += csr_len[k]
@@ -95,6 +96,8 @@ class StaticBackend:
         self._leg_start = np.full(v, -1.0)
         self._leg_from = np.full(v, -1, dtype=np.int32)
         self._leg_dist = np.zeros(v)
+        self._leg_reloc = np.zeros(v, dtype=np.bool_)
+        self._cut_legs: list[tuple] = []
         self._sync_hour(t0)
 
     def _sync_hour(self, t: float) -> None:
@@ -115,13 +118,25 @@ class StaticBackend:
             float(t), f.pos_node, f.pos_time, f.dwell_node, f.load, f.n_stops, f.stop_node, f.stop_kind, f.stop_req,
             tt.time_s, tt.next_hop, tt.csr_indptr, tt.csr_to, tt.csr_length_m,
             self.params.dwell_base_s, self.params.dwell_per_passenger_s,
-            self._leg_start, self._leg_from, self._leg_dist, *ev, *lg,
+            self._leg_start, self._leg_from, self._leg_dist, self._leg_reloc, *ev, *lg,
         )  # fmt: skip
         self._sync_hour(t)
-        return StepReport(*(a[:n_ev] for a in ev), np.zeros(n_ev, dtype=bool), *(a[:n_lg] for a in lg))
+        legs = [a[:n_lg] for a in lg]
+        if self._cut_legs:
+            cut = list(zip(*self._cut_legs))
+            legs = [np.concatenate((a, np.asarray(c, dtype=a.dtype))) for a, c in zip(legs, cut)]
+            self._cut_legs = []
+        return StepReport(*(a[:n_ev] for a in ev), np.zeros(n_ev, dtype=bool), *legs)
 
     def dispatch(self, vehicles: np.ndarray, t: float) -> None:
-        """Nothing to send: the fleet state the controller edited is this simulator's state."""
+        """The fleet state the controller edited is this simulator's state; only a relocation cut
+        short by a match is booked: its drive so far ends at the node the vehicle reaches next."""
+        f = self.fleet
+        for v in vehicles.tolist():
+            if self._leg_start[v] >= 0.0 and self._leg_reloc[v] and f.stop_kind[v, 0] != RELOCATE:
+                self._cut_legs.append((v, self._leg_start[v], f.pos_time[v], self._leg_from[v], f.pos_node[v], f.load[v], self._leg_dist[v], True))
+                self._leg_start[v] = -1.0  # the next leg starts when it leaves that node
+                self._leg_reloc[v] = False
 
     def close(self) -> None:
         pass

@@ -128,6 +128,8 @@ class SumoBackend:
         self._leg_odo = np.zeros(n)
         self._last_stop: dict[int, tuple[str, str]] = {}
         self._waiting: set[int] = set()  # rows of persons added to SUMO and not yet delivered
+        self._relocating: dict[int, bool] = {}
+        self._cut_legs: list[tuple] = []
         self._edge_time = self.free_flow_s.copy()
         self._pending_refresh: concurrent.futures.Future | None = None
         self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1) if self.plan_times == "sumo" else None
@@ -195,6 +197,11 @@ class SumoBackend:
         t0 = _time.perf_counter()
         f = self.fleet
         for v in vehicles.tolist():
+            if self._relocating.pop(v, False) and not (f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE):
+                # a match cut the relocation short: book its drive so far
+                odo = self.traci.vehicle.getDistance(f"v{v}")
+                self._cut_legs.append((v, self._leg_t[v], t, self._leg_from[v], int(f.pos_node[v]), int(f.load[v]), odo - self._leg_odo[v], True))
+                self._leg_t[v], self._leg_from[v], self._leg_odo[v] = t, f.pos_node[v], odo
             if np.isnan(self._leg_t[v]):
                 self._leg_t[v], self._leg_from[v] = t, f.pos_node[v]
                 self._leg_odo[v] = self.traci.vehicle.getDistance(f"v{v}")
@@ -206,6 +213,7 @@ class SumoBackend:
         f = self.fleet
         if f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE:
             self._relocate(v, int(f.stop_node[v, 0]))
+            self._relocating[v] = True
             return
         sequence = [self.reservation[int(r)] for r in f.stop_req[v, : f.n_stops[v]].tolist()]
         try:
@@ -270,6 +278,7 @@ class SumoBackend:
             if done:
                 self._book_served(v, done, t, stops, legs)
         self._update_positions(t)
+        legs, self._cut_legs = self._cut_legs + legs, []
         return _report(stops, legs)
 
     def _check_relocation(self, v: int, t: float, stops: list, legs: list) -> None:
@@ -287,6 +296,7 @@ class SumoBackend:
         f.n_stops[v] = 0
         self._leg_t[v] = math.nan
         self._last_stop.pop(v, None)
+        self._relocating.pop(v, None)
 
     def _remove_rejected(self) -> None:
         """Persons of rejected requests leave SUMO (else they would wait there forever)."""
