@@ -124,30 +124,43 @@ def execute_run(
 ) -> tuple[Path, dict]:
     """Simulate ``config`` and write its run folder; returns (folder, summary)."""
     wall0 = time.perf_counter()
+    validate(config)
+    start_s, end_s = config.window_s()
+    inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date))
+    requests, demand_files = load_demand(config, inputs)
+    params = ServiceParams()
+    policy = make_policy(config.policy, params, **policy_options(config, inputs))
+    values = load_table(config) if config.rebalancing == "rl" else None
+    rebalancer = make_rebalancer(config.rebalancing, params, policy, values=values, zones=inputs.zones, seed=config.seed)
+    nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
+    staging = Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None))
+    try:
+        backend = make_backend(config, inputs, params, staging)
+        controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone, rebalancer, config.rebalance_every_s)
+        try:
+            result = controller.run(requests, nodes, start_s, end_s, progress=progress, positions_period_s=config.positions_period_s)
+        finally:
+            if config.link_times == "hourly" or config.backend == "sumo":  # shared tables back to the daily mean
+                inputs.travel_times.refresh(inputs.network.time_s)
+        summary = run_summary(result, backend, wall0)
+        manifest = run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary)
+        folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite, extra={"sumo": staging} if config.backend == "sumo" else None)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return folder, summary
+
+
+def validate(config: RunConfig) -> None:
     if config.backend not in BACKENDS:
         raise ValueError(f"unknown backend {config.backend!r}; available: {', '.join(BACKENDS)}")
     if config.link_times not in ("daily", "hourly"):
         raise ValueError(f"--link-times must be daily or hourly, got {config.link_times!r}")
     if config.fleet <= 0:
         raise ValueError("--fleet must be positive")
-    start_s, end_s = config.window_s()
-    inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date))
-    requests, demand_files = load_demand(config, inputs)
-    params = ServiceParams()
-    policy = make_policy(config.policy, params, **policy_options(config, inputs))
-    rebalancer = make_rebalancer(
-        config.rebalancing, params, policy, values=load_table(config) if config.rebalancing == "rl" else None, zones=inputs.zones, seed=config.seed
-    )
-    nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
-    staging = Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None))
-    try:
-        backend = make_backend(config, inputs, params, staging)
-        controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone, rebalancer, config.rebalance_every_s)
-        result = controller.run(requests, nodes, start_s, end_s, progress=progress, positions_period_s=config.positions_period_s)
-    finally:
-        if config.link_times == "hourly" or config.backend == "sumo":  # shared tables back to the daily mean
-            inputs.travel_times.refresh(inputs.network.time_s)
 
+
+def run_summary(result, backend, wall0: float) -> dict:
+    """KPIs from the events, plus where the wall time went."""
     summary = summarize(result.tables)
     t = result.timings
     steps = np.asarray(t.step_wall_s)
@@ -161,6 +174,12 @@ def execute_run(
         "step_mean_s": float(steps.mean()) if len(steps) else None,
         "step_p99_s": float(np.quantile(steps, 0.99)) if len(steps) else None,
     }
+    if backend.name == "sumo":
+        summary["timings"]["sumo"] = dict(backend.timings)
+    return summary
+
+
+def run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary) -> dict:
     input_files = [data_file(inputs.data_dir, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[inputs.network.day_type], ZONES_FILE)]
     manifest = {
         "config": dataclasses.asdict(config),
@@ -177,14 +196,14 @@ def execute_run(
         "values": values_provenance(config),
         "wall_time_s": summary["wall_time_s"],
     }
-    if config.backend == "sumo":
-        summary["timings"]["sumo"] = dict(backend.timings)
-        manifest["sumo"] = {"net_file": str(backend.scenario.net_file), "version": sumo_version(), "dispatch_errors": backend.dispatch_errors}
-    try:
-        folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite, extra={"sumo": staging} if config.backend == "sumo" else None)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return folder, summary
+    if backend.name == "sumo":
+        manifest["sumo"] = {
+            "net_file": str(backend.scenario.net_file),
+            "version": sumo_version(),
+            "dispatch_errors": backend.dispatch_errors,
+            "out_of_order_stops": backend.out_of_order_stops,
+        }
+    return manifest
 
 
 def policy_options(config: RunConfig, inputs: ManhattanInputs) -> dict:

@@ -42,15 +42,15 @@ class SumoScenario:
     sumo_edge_ids: list[str]  # aligned with network edges
     step_length: float = 1.0
 
-    def stop_edges(self) -> np.ndarray:
-        """Per node, the incoming edge whose end is used as the stop at that node (the longest one)."""
+    def entry_edges(self) -> np.ndarray:
+        """Per node, its longest incoming edge (where a vehicle starting at the node is inserted)."""
         net = self.network
         best = np.full(net.n_nodes, -1, dtype=np.int64)
         order = np.lexsort((-net.length_m, net.edge_to))  # by node, longest first
         first = np.r_[True, net.edge_to[order][1:] != net.edge_to[order][:-1]]
         best[net.edge_to[order][first]] = order[first]
         if (best < 0).any():
-            raise ValueError(f"node {int(np.flatnonzero(best < 0)[0])} has no incoming edge; no stop can be placed there")
+            raise ValueError(f"node {int(np.flatnonzero(best < 0)[0])} has no incoming edge")
         return best
 
 

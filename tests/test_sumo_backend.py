@@ -136,3 +136,12 @@ def test_static_and_sumo_agree_on_a_free_flow_grid(grid, tmp_path):
     ivt = {k: (v["t_dropoff_s"] - v["t_pickup_s"]).to_numpy() for k, v in results.items()}
     ratio = ivt["sumo"] / ivt["static"]
     assert 0.95 <= ratio.mean() <= 1.45 and ratio.min() >= 0.9
+
+
+def test_same_seed_same_sumo_events(grid, tmp_path):
+    """SUMO runs, including the asynchronous travel-time refresh, are reproducible."""
+    requests, initial = dense_demand(grid, n=25, horizon=700.0, seed=8)
+    params = ServiceParams()
+    first, second = (run(grid, "sumo", requests, initial, 700.0, tmp_path / name, params) for name in ("a", "b"))
+    for name in ("requests", "stops", "assignments", "positions"):
+        pd.testing.assert_frame_equal(first[name], second[name])

@@ -124,22 +124,12 @@ class TravelTimes:
     def n_nodes(self) -> int:
         return self.network.n_nodes
 
-    def times(self, origins: np.ndarray, destinations: np.ndarray) -> np.ndarray:
-        """Vectorized lookup of ``time_s[origins, destinations]`` (broadcasting)."""
-        return self.time_s[origins, destinations]
-
     def path(self, origin: int, destination: int) -> list[int]:
         """Node indices of the shortest path, both ends included."""
         nodes = [int(origin)]
         while nodes[-1] != destination:
             nodes.append(int(self.next_hop[nodes[-1], destination]))
         return nodes
-
-    def edge_time(self, u: int, v: int) -> float:
-        for k in range(self.csr_indptr[u], self.csr_indptr[u + 1]):
-            if self.csr_to[k] == v:
-                return float(self.csr_time_s[k])
-        raise KeyError(f"no edge {u}->{v}")
 
 
 def _reverse_dijkstra(n_nodes: int, edge_from, edge_to, edge_times_s, predecessors: bool):

@@ -26,7 +26,7 @@ kept: the passenger is still served and the violation is counted (``late_pickups
 Congestion-aware planning (``plan_times="sumo"``): every ``refresh_s`` the current SUMO edge travel
 times (clamped to [free-flow, 10 x free-flow] and smoothed with the previous measurement, because an
 edge with a halted vehicle reports an unbounded time) feed an all-pairs rebuild, computed in a
-worker process while SUMO keeps stepping and swapped in when done.
+worker process while SUMO keeps stepping and swapped in 60 simulated seconds later.
 """
 
 from __future__ import annotations
@@ -49,7 +49,13 @@ from ridepool_sumo.sim.backend import StepReport
 
 log = logging.getLogger(__name__)
 WARMUP_S = 60.0
-STOP_OFFSET_M = 1.0
+STOP_OFFSET_M = 25.0
+REFRESH_LAG_S = 60.0
+"""Simulated seconds between measuring SUMO's edge times and planning with the rebuilt table."""
+JUNCTION_BLOCKER_S = 60.0
+"""Vehicles standing 60 s in a junction are ignored by others: without teleports (which can crash
+SUMO 1.28's taxi reservations when a loaded taxi leaves the net), one-lane priority junctions in
+Manhattan gridlock at 2,000 taxis (seen: 146 taxis stuck for good in a 20-minute nm-rl window)."""
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 SMOOTHING = 0.5
@@ -89,12 +95,11 @@ class SumoBackend:
         self.traci = _import_traci()
         net = scenario.network
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
-        self._edge_of = {(int(u), int(w)): k for k, (u, w) in enumerate(zip(net.edge_from, net.edge_to))}
         order = np.lexsort((net.time_s, net.edge_from))  # by node, quickest first
         first = np.r_[True, net.edge_from[order][1:] != net.edge_from[order][:-1]]
         self._exit_edge = np.full(net.n_nodes, -1, dtype=np.int64)
         self._exit_edge[net.edge_from[order][first]] = order[first]
-        self.stop_edge = scenario.stop_edges()
+        self._entry_edge = scenario.entry_edges()
         self.free_flow_s = net.length_m / np.minimum(net.length_m / net.time_s, 1e9)
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
@@ -110,7 +115,8 @@ class SumoBackend:
             "sumo", "-n", str(sc.net_file), "-a", str(sc.vtype_file),
             "--begin", str(max(0.0, t0 - WARMUP_S)), "--step-length", str(sc.step_length), "--seed", str(self.seed),
             "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop",
-            "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1", "--no-step-log", "true", "--no-warnings", "true",
+            "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1", "--ignore-junction-blocker", str(JUNCTION_BLOCKER_S),
+            "--no-step-log", "true", "--no-warnings", "true",
             "--fcd-output", str(out / "fcd.xml"), "--device.fcd.period", str(FCD_PERIOD_S), "--device.fcd.begin", str(t0),
             "--tripinfo-output", str(out / "tripinfo.xml"), "--stop-output", str(out / "stopinfo.xml"),
         ]  # fmt: skip
@@ -144,7 +150,7 @@ class SumoBackend:
     def _route_to(self, node: int) -> str:
         rid = f"n{node}"
         if rid not in self._routes:
-            self.traci.route.add(rid, [self.scenario.sumo_edge_ids[self.stop_edge[node]]])
+            self.traci.route.add(rid, [self.scenario.sumo_edge_ids[self._entry_edge[node]]])
             self._routes.add(rid)
         return rid
 
@@ -378,11 +384,13 @@ class SumoBackend:
         return SMOOTHING * measured + (1.0 - SMOOTHING) * self._edge_time
 
     def _refresh_travel_times(self, t: float) -> None:
+        """Measure edge times every ``refresh_s``; the rebuild runs in a worker process while SUMO
+        steps on, and is swapped in exactly REFRESH_LAG_S later (waiting if it is not done), so
+        that runs stay reproducible whatever the machine's speed."""
         if self._pool is None:
             return
-        job = self._pending_refresh
-        if job is not None and job.done():
-            self.travel_times.replace_times(job.result(), self._pending_edge_times)
+        if self._pending_refresh is not None and t >= self._swap_at:
+            self.travel_times.replace_times(self._pending_refresh.result(), self._pending_edge_times)
             self._pending_refresh = None
             log.debug("t=%.0f: SUMO travel times swapped in", t)
         if t >= self._next_refresh and self._pending_refresh is None:
@@ -390,6 +398,7 @@ class SumoBackend:
             self._pending_edge_times = self._edge_time.copy()
             net = self.scenario.network
             self._pending_refresh = self._pool.submit(all_pairs_times, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times)
+            self._swap_at = t + REFRESH_LAG_S
             self._next_refresh = t + self.refresh_s
 
     def _set_hourly_speeds(self, t: float) -> None:
