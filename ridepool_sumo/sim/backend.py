@@ -40,9 +40,9 @@ class StepReport:
 class Backend(Protocol):
     name: str
 
-    def start(self, fleet: FleetState, book: RequestBook, t0: float, rows: np.ndarray) -> None:
-        """Bind to the controller's state; vehicles stand at ``fleet.pos_node`` at ``t0``;
-        ``rows`` are the requests (rows of ``book``, by submission) the controller will offer."""
+    def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
+        """Bind to the controller's state; vehicles stand at ``fleet.pos_node`` at ``t0``; the
+        controller plans until ``t_end`` and offers ``rows`` (rows of ``book``, by submission)."""
 
     def advance_to(self, t: float) -> StepReport:
         """Move the world to time ``t`` and bring the fleet state up to date."""

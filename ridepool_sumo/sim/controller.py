@@ -95,7 +95,7 @@ class Controller:
         fleet = FleetState.create(initial_nodes, p.capacity, start_s)
         recorder = EventRecorder(self.node_zone, positions_period_s or p.step_s)
         timings = RunTimings()
-        self.backend.start(fleet, book, start_s, window)
+        self.backend.start(fleet, book, start_s, end_s, window)
 
         next_req = 0  # index into ``window``
         pending: list[int] = []

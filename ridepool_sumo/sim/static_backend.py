@@ -90,7 +90,7 @@ class StaticBackend:
         self.hourly = hourly
         self._hour: int | None = None
 
-    def start(self, fleet: FleetState, book: RequestBook, t0: float, rows: np.ndarray) -> None:
+    def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
         self.fleet = fleet
         v = fleet.n_vehicles
         self._leg_start = np.full(v, -1.0)

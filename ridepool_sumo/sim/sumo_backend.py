@@ -106,7 +106,7 @@ class SumoBackend:
         self.out_of_order_stops = 0
 
     # -- life cycle -------------------------------------------------------------------------------
-    def start(self, fleet: FleetState, book: RequestBook, t0: float, rows: np.ndarray) -> None:
+    def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
         traci, sc = self.traci, self.scenario
         self.fleet, self.book, self.rows = fleet, book, rows
         self.output_dir.mkdir(parents=True, exist_ok=True)
@@ -140,6 +140,7 @@ class SumoBackend:
         self._pending_refresh: concurrent.futures.Future | None = None
         self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1) if self.plan_times == "sumo" else None
         self._next_refresh = t0 + self.refresh_s
+        self._planning_until = t_end
         self._hour: int | None = None
         self._add_persons_until(t0 + self.params.step_s)
         self.traci.simulationStep(t0)
@@ -386,14 +387,15 @@ class SumoBackend:
     def _refresh_travel_times(self, t: float) -> None:
         """Measure edge times every ``refresh_s``; the rebuild runs in a worker process while SUMO
         steps on, and is swapped in exactly REFRESH_LAG_S later (waiting if it is not done), so
-        that runs stay reproducible whatever the machine's speed."""
+        that runs stay reproducible whatever the machine's speed. After the window nothing is
+        planned any more, so nothing is refreshed."""
         if self._pool is None:
             return
         if self._pending_refresh is not None and t >= self._swap_at:
             self.travel_times.replace_times(self._pending_refresh.result(), self._pending_edge_times)
             self._pending_refresh = None
             log.debug("t=%.0f: SUMO travel times swapped in", t)
-        if t >= self._next_refresh and self._pending_refresh is None:
+        if t >= self._next_refresh and self._pending_refresh is None and t < self._planning_until:
             self._edge_time = self._measure_edge_times()
             self._pending_edge_times = self._edge_time.copy()
             net = self.scenario.network
