@@ -202,6 +202,7 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
             "version": sumo_version(),
             "dispatch_errors": backend.dispatch_errors,
             "out_of_order_stops": backend.out_of_order_stops,
+            "stale_stops_released": backend.stale_stops_released,
         }
     return manifest
 

@@ -145,3 +145,28 @@ def test_same_seed_same_sumo_events(grid, tmp_path):
     first, second = (run(grid, "sumo", requests, initial, 700.0, tmp_path / name, params) for name in ("a", "b"))
     for name in ("requests", "stops", "assignments", "positions"):
         pd.testing.assert_frame_equal(first[name], second[name])
+
+
+def test_hourly_link_speeds_are_set_in_sumo(grid, tmp_path):
+    import dataclasses
+
+    import libsumo
+
+    from ridepool_sumo.core.state import FleetState, RequestBook
+    from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
+
+    net = grid.network
+    hourly = net.hourly_by_column_s.copy()
+    hourly[:, (8 - HOURLY_COLUMN_OFFSET) % 24] *= 2.0  # 08:00-09:00 at half speed
+    scenario = dataclasses.replace(grid, network=dataclasses.replace(net, hourly_by_column_s=hourly))
+    travel = TravelTimes(scenario.network, use_cache=False)
+    params = ServiceParams()
+    backend = SumoBackend(scenario, travel, params, tmp_path, plan_times="static", hourly_speeds=True)
+    empty = requests_frame([], [], [])
+    t0 = 7 * 3600 + 3540.0
+    backend.start(FleetState.create(np.array([0]), 6, t0), RequestBook.from_requests(empty, travel.time_s, params), t0, t0 + 120, np.array([], dtype=np.int64))
+    lane = scenario.sumo_edge_ids[0] + "_0"
+    assert libsumo.lane.getMaxSpeed(lane) == pytest.approx(net.length_m[0] / net.time_s[0], rel=1e-6)
+    backend.advance_to(t0 + 90)  # 08:00:30
+    assert libsumo.lane.getMaxSpeed(lane) == pytest.approx(0.5 * net.length_m[0] / net.time_s[0], rel=1e-6)
+    backend.close()

@@ -50,6 +50,8 @@ from ridepool_sumo.sim.backend import StepReport
 log = logging.getLogger(__name__)
 WARMUP_S = 60.0
 STOP_OFFSET_M = 25.0
+STALE_STOP_S = 300.0
+"""No real stop lasts this long (dwell is 50 s + 10 s per passenger)."""
 REFRESH_LAG_S = 60.0
 """Simulated seconds between measuring SUMO's edge times and planning with the rebuilt table."""
 JUNCTION_BLOCKER_S = 60.0
@@ -104,6 +106,7 @@ class SumoBackend:
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
         self.out_of_order_stops = 0
+        self.stale_stops_released = 0
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -369,6 +372,9 @@ class SumoBackend:
             f.pos_node[v] = node
             if traci.vehicle.getStopState(vid) & 1:
                 nxt = traci.vehicle.getStops(vid, 1)
+                if nxt and 0 <= nxt[0].arrival < t - STALE_STOP_S and self._is_stale(v, nxt[0].actType):
+                    traci.vehicle.resume(vid)
+                    self.stale_stops_released += 1
                 remaining = nxt[0].duration if nxt and nxt[0].arrival >= 0 else 0.0
                 f.pos_time[v] = t + max(remaining, 0.0) + (1.0 - traci.vehicle.getLanePosition(vid) / net.length_m[e]) * self._edge_time[e]
                 f.dwell_node[v] = node if f.n_stops[v] and f.stop_node[v, 0] == node else -1
@@ -376,6 +382,21 @@ class SumoBackend:
                 frac = max(0.0, 1.0 - traci.vehicle.getLanePosition(vid) / net.length_m[e])
                 f.pos_time[v] = t + frac * self._edge_time[e]
                 f.dwell_node[v] = -1
+
+    def _is_stale(self, v: int, act_type: str) -> bool:
+        """A passenger stop none of whose persons is still in the taxi's plan.
+
+        SUMO keeps a stop it has reached even when a re-dispatch no longer mentions its persons
+        (a passenger who boarded early elsewhere, or was already delivered); the taxi would wait
+        there for good and gridlock the street behind it (seen: 50 taxis stuck for hours after a
+        2,000-taxi rebalancing hour). Such a stop, once older than STALE_STOP_S, is ended.
+        """
+        persons = [a.split()[1] for a in act_type.split(",") if a.startswith(("pickup ", "dropOff "))]
+        if not persons:
+            return False  # idling or relocation stop
+        f = self.fleet
+        planned = {f"p{self.book.request_id[r]}" for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0}
+        return not planned.intersection(persons)
 
     # -- travel times -----------------------------------------------------------------------------
     def _measure_edge_times(self) -> np.ndarray:
