@@ -387,14 +387,16 @@ class SumoBackend:
         """A passenger stop none of whose persons is still in the taxi's plan.
 
         SUMO keeps a stop it has reached even when a re-dispatch no longer mentions its persons
-        (a passenger who boarded early elsewhere, or was already delivered); the taxi would wait
-        there for good and gridlock the street behind it (seen: 50 taxis stuck for hours after a
-        2,000-taxi rebalancing hour). Such a stop, once older than STALE_STOP_S, is ended.
+        (a passenger who boarded early elsewhere, or was already delivered), and a taxi's last
+        drop-off stop lingers while it is idle; such taxis wait there for good and gridlocked the
+        streets behind them (seen: 50 taxis stuck for hours after a 2,000-taxi rebalancing hour,
+        also when only taxis with a plan were released). Such a stop, once older than
+        STALE_STOP_S, is ended; an idle taxi then rolls to the end of its link and idles there.
         """
+        f = self.fleet
         persons = [a.split()[1] for a in act_type.split(",") if a.startswith(("pickup ", "dropOff "))]
         if not persons:
             return False  # idling or relocation stop
-        f = self.fleet
         planned = {f"p{self.book.request_id[r]}" for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0}
         return not planned.intersection(persons)
 
