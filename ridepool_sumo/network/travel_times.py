@@ -147,6 +147,13 @@ def all_pairs_times(n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, ed
     return np.ascontiguousarray(dist_rev.T, dtype=np.float32)
 
 
+def all_pairs_times_to_file(n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, path: str) -> str:
+    """:func:`all_pairs_times` written to ``path`` (.npy): handing 67 MB back through a process
+    pipe costs more than the file on a RAM disk."""
+    np.save(path, all_pairs_times(n_nodes, edge_from, edge_to, edge_times_s))
+    return path
+
+
 def _save_atomically(folder: Path, tables: dict[str, np.ndarray]) -> None:
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))

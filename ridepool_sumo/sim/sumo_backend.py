@@ -26,7 +26,7 @@ kept: the passenger is still served and the violation is counted (``late_pickups
 Congestion-aware planning (``plan_times="sumo"``): every ``refresh_s`` the current SUMO edge travel
 times (clamped to [free-flow, 10 x free-flow] and smoothed with the previous measurement, because an
 edge with a halted vehicle reports an unbounded time) feed an all-pairs rebuild, computed in a
-worker process while SUMO keeps stepping and swapped in 60 simulated seconds later.
+worker process while SUMO keeps stepping and swapped in one refresh period later.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ from __future__ import annotations
 import concurrent.futures
 import logging
 import math
+import os
+import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -43,7 +45,7 @@ import pandas as pd
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP, REJECTED, RELOCATE, FleetState, RequestBook
 from ridepool_sumo.network import TravelTimes
-from ridepool_sumo.network.travel_times import all_pairs_times
+from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
 
@@ -52,8 +54,6 @@ WARMUP_S = 60.0
 STOP_OFFSET_M = 25.0
 STALE_STOP_S = 300.0
 """No real stop lasts this long (dwell is 50 s + 10 s per passenger)."""
-REFRESH_LAG_S = 60.0
-"""Simulated seconds between measuring SUMO's edge times and planning with the rebuilt table."""
 JUNCTION_BLOCKER_S = 60.0
 """Vehicles standing 60 s in a junction are ignored by others: without teleports (which can crash
 SUMO 1.28's taxi reservations when a loaded taxi leaves the net), one-lane priority junctions in
@@ -62,6 +62,7 @@ FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 SMOOTHING = 0.5
 _STATE_PICKED_UP = 8
+_RAM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
 
 
 def _import_traci():
@@ -248,6 +249,8 @@ class SumoBackend:
 
     def close(self) -> None:
         if self._pool is not None:
+            if self._pending_refresh is not None and not self._pending_refresh.cancel():
+                os.remove(self._pending_refresh.result())  # a rebuild nobody will use
             self._pool.shutdown(wait=False, cancel_futures=True)
         # a taxi's last drop-off stop turns into its idling stop and would never reach the stop
         # output: end every open stop so SUMO writes it
@@ -409,21 +412,25 @@ class SumoBackend:
 
     def _refresh_travel_times(self, t: float) -> None:
         """Measure edge times every ``refresh_s``; the rebuild runs in a worker process while SUMO
-        steps on, and is swapped in exactly REFRESH_LAG_S later (waiting if it is not done), so
-        that runs stay reproducible whatever the machine's speed. After the window nothing is
+        steps on, and is swapped in exactly one period later, when the next measurement is taken
+        (waiting for it if it is not done), so runs stay reproducible whatever the machine's speed
+        and the rebuild overlaps a whole period of SUMO stepping. After the window nothing is
         planned any more, so nothing is refreshed."""
         if self._pool is None:
             return
-        if self._pending_refresh is not None and t >= self._swap_at:
-            self.travel_times.replace_times(self._pending_refresh.result(), self._pending_edge_times)
+        if self._pending_refresh is not None and t >= self._swap_at - 1e-9:
+            path = self._pending_refresh.result()
+            self.travel_times.replace_times(np.load(path), self._pending_edge_times)
+            os.remove(path)
             self._pending_refresh = None
             log.debug("t=%.0f: SUMO travel times swapped in", t)
         if t >= self._next_refresh and self._pending_refresh is None and t < self._planning_until:
             self._edge_time = self._measure_edge_times()
             self._pending_edge_times = self._edge_time.copy()
             net = self.scenario.network
-            self._pending_refresh = self._pool.submit(all_pairs_times, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times)
-            self._swap_at = t + REFRESH_LAG_S
+            path = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}.npy")
+            self._pending_refresh = self._pool.submit(all_pairs_times_to_file, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times, path)
+            self._swap_at = t + self.refresh_s
             self._next_refresh = t + self.refresh_s
 
     def _set_hourly_speeds(self, t: float) -> None:
