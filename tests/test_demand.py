@@ -13,6 +13,7 @@ from ridepool_sumo.data.requests import COLUMNS, load_requests, save_requests
 from ridepool_sumo.data.tlc import requests_from_tlc
 from ridepool_sumo.demand import calibration_inputs, hourly_counts
 from ridepool_sumo.data.calibrated import generate_calibrated_day
+from ridepool_sumo.learning.dates import LEARNING_DATES, TEST_DATES
 from ridepool_sumo.paths import data_file
 
 SAMPLE = "trips/tlc_yellow_2024H1_sample10k.parquet"
@@ -96,7 +97,7 @@ def test_generator_matches_real_marginals(calib, day):
 def test_twenty_paper_days_average_near_the_paper(calib):
     derived = pd.read_csv(data_file(calib.data_dir, "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv"))
     days = [dt.date.fromisoformat(d) for d in derived.loc[derived["paper_set"].notna(), "date"]]
-    assert len(days) == 20
+    assert [d.isoformat() for d in days] == sorted(LEARNING_DATES + TEST_DATES)  # the paper's 14 + 6 days
     mean = np.mean([calib.expected_day_total(d) for d in days])
     assert mean == pytest.approx(88_039, rel=0.02)  # the paper's requests per day
 

@@ -55,7 +55,6 @@ class RunTimings:
 class RunOutput:
     tables: dict[str, pd.DataFrame]
     timings: RunTimings
-    window_rows: np.ndarray
 
 
 class Controller:
@@ -132,7 +131,7 @@ class Controller:
             book.t_reject[r] = end_s
         self._drain(t, fleet, book, recorder, timings)
         self.backend.close()
-        return RunOutput(recorder.tables(book, window), timings, window)
+        return RunOutput(recorder.tables(book, window), timings)
 
     def _advance(self, t: float, book: RequestBook, recorder: EventRecorder, timings: RunTimings) -> StepReport:
         t0 = time.perf_counter()
