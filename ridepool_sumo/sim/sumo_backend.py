@@ -4,8 +4,8 @@ Mapping between the controller and SUMO:
 
 - a vehicle is a SUMO taxi ``v<index>`` (taxi device, dispatch algorithm ``traci``), inserted on the
   longest incoming link of its start node; a request is a person ``p<request_id>`` with a taxi ride
-  between the *stop links* of its origin and destination nodes: 1 m into the quickest link leaving
-  the node. A stop at the start of an outgoing link can be reached from every direction, as the
+  between the *stop links* of its origin and destination nodes: 25 m (at most half the link, room
+  to brake) into the quickest link leaving the node. A stop near the start of an outgoing link can be reached from every direction, as the
   planner assumes for a node, and one link per node lets consecutive stops at a node merge into one
   SUMO stop. (Measured on a 5x5 grid: stops at the end of incoming links make taxis loop around
   blocks, +44 % vehicle km; stops on each passenger's own first link make a drop-off and a pickup
@@ -36,9 +36,11 @@ import logging
 import math
 import os
 import tempfile
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import libsumo
 import numpy as np
 import pandas as pd
 
@@ -52,23 +54,14 @@ from ridepool_sumo.sim.backend import StepReport
 log = logging.getLogger(__name__)
 WARMUP_S = 60.0
 STOP_OFFSET_M = 25.0
+"""Stops sit this far into a node's stop link (at most half of it): a taxi arriving at speed can brake."""
 STALE_STOP_S = 300.0
 """No real stop lasts this long (dwell is 50 s + 10 s per passenger)."""
-JUNCTION_BLOCKER_S = 60.0
-"""Vehicles standing 60 s in a junction are ignored by others: without teleports (which can crash
-SUMO 1.28's taxi reservations when a loaded taxi leaves the net), one-lane priority junctions in
-Manhattan gridlock at 2,000 taxis (seen: 146 taxis stuck for good in a 20-minute nm-rl window)."""
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 SMOOTHING = 0.5
 _STATE_PICKED_UP = 8
 _RAM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
-
-
-def _import_traci():
-    import libsumo
-
-    return libsumo
 
 
 class SumoBackend:
@@ -95,7 +88,7 @@ class SumoBackend:
         self.refresh_s = refresh_s
         self.seed = seed
         self.hourly_speeds = hourly_speeds
-        self.traci = _import_traci()
+        self.traci = libsumo
         net = scenario.network
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
         order = np.lexsort((net.time_s, net.edge_from))  # by node, quickest first
@@ -103,7 +96,7 @@ class SumoBackend:
         self._exit_edge = np.full(net.n_nodes, -1, dtype=np.int64)
         self._exit_edge[net.edge_from[order][first]] = order[first]
         self._entry_edge = scenario.entry_edges()
-        self.free_flow_s = net.length_m / np.minimum(net.length_m / net.time_s, 1e9)
+        self.free_flow_s = net.time_s.copy()  # SUMO speed limits are length / link time
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
         self.out_of_order_stops = 0
@@ -119,7 +112,7 @@ class SumoBackend:
             "sumo", "-n", str(sc.net_file), "-a", str(sc.vtype_file),
             "--begin", str(max(0.0, t0 - WARMUP_S)), "--step-length", str(sc.step_length), "--seed", str(self.seed),
             "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop",
-            "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1", "--ignore-junction-blocker", str(JUNCTION_BLOCKER_S),
+            "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1",
             "--no-step-log", "true", "--no-warnings", "true",
             "--fcd-output", str(out / "fcd.xml"), "--device.fcd.period", str(FCD_PERIOD_S), "--device.fcd.begin", str(t0),
             "--tripinfo-output", str(out / "tripinfo.xml"), "--stop-output", str(out / "stopinfo.xml"),
@@ -161,15 +154,13 @@ class SumoBackend:
 
     def _add_persons_until(self, horizon: float) -> None:
         """Register the requests submitted up to ``horizon`` as SUMO persons with a taxi ride."""
-        import time as _time
-
-        t0 = _time.perf_counter()
+        t0 = time.perf_counter()
         traci, book, sc = self.traci, self.book, self.scenario
         now = traci.simulation.getTime()
         while self._next_person < len(self.rows) and book.t_submit[self.rows[self._next_person]] <= horizon:
             r = int(self.rows[self._next_person])
             self._next_person += 1
-            o_edge, d_edge = self._ride_edges(int(book.origin[r]), int(book.dest[r]))
+            o_edge, d_edge = int(self._exit_edge[book.origin[r]]), int(self._exit_edge[book.dest[r]])
             pid = f"p{book.request_id[r]}"
             depart = max(now + sc.step_length, math.floor(book.t_submit[r]) - 1.0)
             traci.person.add(pid, sc.sumo_edge_ids[o_edge], self._stop_pos(o_edge), depart=depart)
@@ -177,35 +168,27 @@ class SumoBackend:
             traci.person.appendStage(pid, stage)
             self._person_row[pid] = r
             self._waiting.add(r)
-        self.timings["persons_s"] += _time.perf_counter() - t0
-
-    def _ride_edges(self, origin: int, dest: int) -> tuple[int, int]:
-        """The stop links of the origin and destination nodes."""
-        return int(self._exit_edge[origin]), int(self._exit_edge[dest])
+        self.timings["persons_s"] += time.perf_counter() - t0
 
     def _stop_pos(self, edge: int) -> float:
         return min(STOP_OFFSET_M, 0.5 * float(self.scenario.network.length_m[edge]))
 
     def advance_to(self, t: float) -> StepReport:
-        import time as _time
-
         self._add_persons_until(t + self.params.step_s)
-        t0 = _time.perf_counter()
+        t0 = time.perf_counter()
         self.traci.simulationStep(t)
-        t1 = _time.perf_counter()
+        t1 = time.perf_counter()
         self.timings["stepping_s"] += t1 - t0
         self._set_hourly_speeds(t)
         report = self._sync(t)
-        t2 = _time.perf_counter()
+        t2 = time.perf_counter()
         self.timings["sync_s"] += t2 - t1
         self._refresh_travel_times(t)
-        self.timings["refresh_s"] += _time.perf_counter() - t2
+        self.timings["refresh_s"] += time.perf_counter() - t2
         return report
 
     def dispatch(self, vehicles: np.ndarray, t: float) -> None:
-        import time as _time
-
-        t0 = _time.perf_counter()
+        t0 = time.perf_counter()
         f = self.fleet
         for v in vehicles.tolist():
             if self._relocating.pop(v, False) and not (f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE):
@@ -218,7 +201,7 @@ class SumoBackend:
                 self._leg_odo[v] = self.traci.vehicle.getDistance(f"v{v}")
             self._waiting.update(int(r) for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0)
             self._send_plan(v, t)
-        self.timings["dispatch_s"] += _time.perf_counter() - t0
+        self.timings["dispatch_s"] += time.perf_counter() - t0
 
     def _send_plan(self, v: int, t: float) -> None:
         f = self.fleet
