@@ -95,9 +95,17 @@ class Controller:
         recorder = EventRecorder(self.node_zone, positions_period_s or p.step_s)
         timings = RunTimings()
         self.backend.start(fleet, book, start_s, end_s, window)
+        try:
+            self._loop(book, fleet, window, start_s, end_s, recorder, timings, progress)
+        finally:
+            self.backend.close()
+        return RunOutput(recorder.tables(book, window), timings)
 
+    def _loop(self, book, fleet, window, start_s, end_s, recorder, timings, progress) -> None:
+        p = self.params
         next_req = 0  # index into ``window``
         pending: list[int] = []
+        rejected: list[int] = []  # since the last rebalancing round
         n_steps = int(np.floor((end_s - start_s) / p.step_s)) + 1
         bar = tqdm(total=n_steps, desc=f"{self.backend.name}/{self.policy.name}", unit="step", disable=not progress, mininterval=1.0)
         t = start_s
@@ -109,12 +117,14 @@ class Controller:
                 book.state[window[next_req]] = PENDING
                 next_req += 1
             t1 = time.perf_counter()
-            pending, changed, rejected = self._match(t, pending, fleet, book, recorder)
+            pending, changed, newly_rejected = self._match(t, pending, fleet, book, recorder)
+            rejected += newly_rejected
             if self.rebalancer is not None and _is_multiple(t - start_s, self.rebalance_every_s):
                 changed |= self._rebalance(t, fleet, book, rejected, recorder)
+                rejected = []
             t2 = time.perf_counter()
             if changed:
-                self.backend.dispatch(np.fromiter(changed, dtype=np.int32), t)
+                self.backend.dispatch(np.array(sorted(changed), dtype=np.int32), t)
             t3 = time.perf_counter()
             recorder.snapshot(t, fleet)
             timings.matching_s += t2 - t1
@@ -130,8 +140,6 @@ class Controller:
             book.state[r] = REJECTED
             book.t_reject[r] = end_s
         self._drain(t, fleet, book, recorder, timings)
-        self.backend.close()
-        return RunOutput(recorder.tables(book, window), timings)
 
     def _advance(self, t: float, book: RequestBook, recorder: EventRecorder, timings: RunTimings) -> StepReport:
         t0 = time.perf_counter()
