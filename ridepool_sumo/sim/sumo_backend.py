@@ -359,7 +359,10 @@ class SumoBackend:
             if traci.vehicle.getStopState(vid) & 1:
                 nxt = traci.vehicle.getStops(vid, 1)
                 if nxt and 0 <= nxt[0].arrival < t - STALE_STOP_S and self._is_stale(v, nxt[0].actType):
-                    traci.vehicle.resume(vid)
+                    if f.n_stops[v]:
+                        traci.vehicle.resume(vid)
+                    else:  # an idle taxi resumed at its route's end would leave the network: park it ahead
+                        self._relocate(v, node)
                     self.stale_stops_released += 1
                 remaining = nxt[0].duration if nxt and nxt[0].arrival >= 0 else 0.0
                 f.pos_time[v] = t + max(remaining, 0.0) + (1.0 - traci.vehicle.getLanePosition(vid) / net.length_m[e]) * self._edge_time[e]
@@ -377,7 +380,8 @@ class SumoBackend:
         drop-off stop lingers while it is idle; such taxis wait there for good and gridlocked the
         streets behind them (seen: 50 taxis stuck for hours after a 2,000-taxi rebalancing hour,
         also when only taxis with a plan were released). Such a stop, once older than
-        STALE_STOP_S, is ended; an idle taxi then rolls to the end of its link and idles there.
+        STALE_STOP_S, is ended; an idle taxi is parked on the stop link of the node ahead instead
+        (resumed, it would reach the end of its route and leave the network, seen in a full day).
         """
         f = self.fleet
         persons = [a.split()[1] for a in act_type.split(",") if a.startswith(("pickup ", "dropOff "))]
