@@ -40,9 +40,8 @@ def read_tables(run_dir: Path, names: tuple[str, ...]) -> dict[str, pd.DataFrame
     return {n: pd.read_parquet(Path(run_dir) / "events" / f"{n}.parquet") for n in names}
 
 
-def episodes_of_run(run_dir: Path, zones: ZoneMap, config: TDConfig) -> tuple[Episodes, dict]:
+def episodes_of_run(run_dir: Path, manifest: dict, zones: ZoneMap, config: TDConfig) -> Episodes:
     """One reader per source: a SUMO run's FCD (+ assignments), any other run's events."""
-    manifest = json.loads((Path(run_dir) / "manifest.json").read_text())
     date = manifest["config"]["date"]
     if manifest["backend"] == "sumo":
         from ridepool_sumo.scenario import build_scenario
@@ -54,20 +53,18 @@ def episodes_of_run(run_dir: Path, zones: ZoneMap, config: TDConfig) -> tuple[Ep
         ep = episodes_from_fcd(fcd, tables["assignments"], edge_to_node, zones.node_zone, manifest["config"]["fleet"], date, config.interval_s, config.n_intervals)
     else:
         ep = episodes_from_events(read_tables(run_dir, ("positions", "assignments")), date, config.interval_s, config.n_intervals)
-    return ep, manifest
+    return ep
 
 
 def learn_from_runs(run_dirs: list[Path], zones: ZoneMap, config: TDConfig) -> tuple[ValueTable, list[dict]]:
     """Learn one table from runs taken in date order; returns it and per-day records."""
-    loaded = []
-    for d in run_dirs:
-        manifest = json.loads((Path(d) / "manifest.json").read_text())
-        loaded.append((manifest["config"]["date"], Path(d)))
+    manifests = [(json.loads((Path(d) / "manifest.json").read_text()), Path(d)) for d in run_dirs]
     table = ValueTable.zeros(zones.n_zones, config)
     records = []
-    for date, run_dir in sorted(loaded):
+    for manifest, run_dir in sorted(manifests, key=lambda m: m[0]["config"]["date"]):
+        date = manifest["config"]["date"]
         t0 = time.perf_counter()
-        episodes, manifest = episodes_of_run(run_dir, zones, config)
+        episodes = episodes_of_run(run_dir, manifest, zones, config)
         t1 = time.perf_counter()
         learn_day(table, episodes)
         t2 = time.perf_counter()

@@ -210,3 +210,25 @@ def test_commit_insertion_orders_stops():
     commit_insertion(fleet, 0, 1, 2, 1, origin=7, dest=8)
     assert fleet.stops_of(0) == [(5, PICKUP, 0), (7, PICKUP, 1), (6, DROPOFF, 0), (8, DROPOFF, 1)]
     assert fleet.max_stops >= 4
+
+
+def test_empty_route_closed_form_agrees_with_the_kernel():
+    """Rebalancing's vectorized pseudo-request costs are the kernel's, for vehicles without stops."""
+    from ridepool_sumo.core.insertion import empty_route_candidates
+
+    travel = random_travel_times(30, 9)
+    tt = travel.time_s
+    rng = np.random.default_rng(4)
+    fleet = FleetState.create(rng.integers(0, 30, 12), 6, 1000.0)
+    fleet.pos_time[:] = 1000.0 + rng.uniform(-100, 100, 12)
+    fleet.dwell_node[::3] = fleet.pos_node[::3]  # some vehicles stand where they served a stop
+    now = 1000.0
+    for beta in (0.0, 0.005):
+        weights = CostWeights(beta=beta)
+        for origin, dest in rng.integers(0, 30, (20, 2)):
+            book = make_book([origin], [dest], [now], tt, ServiceParams(max_wait_s=1e6, detour_cap_s=1e6, detour_base_s=1e6))
+            kernel = InsertionSearch(travel, BASE, PAX).for_request(now, 0, fleet, book, weights)
+            closed = empty_route_candidates(np.arange(12), np.full(12, origin), int(dest), now, now, fleet, tt, BASE, PAX, weights)
+            assert len(kernel) == 12
+            for name in ("cost_after", "end_time_after", "end_node_after", "end_node_before", "end_time_before"):
+                assert np.allclose(getattr(kernel, name), getattr(closed, name), atol=1e-6), name

@@ -273,6 +273,44 @@ class InsertionSearch:
         )  # fmt: skip
 
 
+def empty_route_candidates(
+    vehicles: np.ndarray,
+    pickup: np.ndarray,
+    dropoff: int,
+    t_submit: float,
+    now: float,
+    fleet: FleetState,
+    time_s: np.ndarray,
+    dwell_base_s: float,
+    dwell_per_passenger_s: float,
+    weights: CostWeights,
+) -> Candidates:
+    """The kernel's answer for vehicles without stops, vectorized over vehicles, with one pickup
+    node per vehicle and no deadlines (rebalancing scores relocations as such pseudo-requests).
+
+    Same dwell rule and route cost as :func:`_insertion_search`; a test checks the two agree.
+    """
+    start = np.maximum(fleet.pos_time[vehicles], now)
+    a_pick = start + time_s[fleet.pos_node[vehicles], pickup]
+    standing = (fleet.dwell_node[vehicles] == pickup) & (fleet.pos_node[vehicles] == pickup)
+    a_drop = a_pick + dwell_per_passenger_s + np.where(standing, 0.0, dwell_base_s) + time_s[pickup, dropoff]
+    te = a_drop - now
+    w = weights
+    cost = w.theta * te + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - t_submit)) + (1 - w.theta) * w.beta * te * te
+    n = len(vehicles)
+    return Candidates(
+        vehicle=np.asarray(vehicles, dtype=np.int32),
+        pickup_pos=np.zeros(n, np.int32),
+        dropoff_pos=np.zeros(n, np.int32),
+        cost_before=np.zeros(n),
+        cost_after=cost,
+        end_node_before=fleet.pos_node[vehicles].astype(np.int32),
+        end_time_before=np.full(n, now),
+        end_node_after=np.full(n, dropoff, dtype=np.int32),
+        end_time_after=a_drop,
+    )
+
+
 def commit_insertion(fleet: FleetState, v: int, i: int, j: int, r: int, origin: int, dest: int) -> None:
     """Write old[:i] + P + old[i:j] + D + old[j:] into vehicle ``v``'s stop list."""
     n = int(fleet.n_stops[v])

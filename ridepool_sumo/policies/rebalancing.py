@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ridepool_sumo.core.insertion import Candidates
+from ridepool_sumo.core.insertion import Candidates, empty_route_candidates
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import FleetState, RequestBook
 from ridepool_sumo.data.zones import ZoneMap
@@ -39,27 +39,8 @@ class Relocation:
 def pseudo_request_candidates(
     vehicles: np.ndarray, pickup: np.ndarray, dropoff: int, now: float, fleet: FleetState, time_s: np.ndarray, params: ServiceParams, policy: MatchingPolicy
 ) -> Candidates:
-    """Idle ``vehicles`` each serving (pickup[i] -> dropoff) on an empty route, costed by the policy's weights."""
-    w = policy.weights
-    start = np.maximum(fleet.pos_time[vehicles], now)
-    a_pick = start + time_s[fleet.pos_node[vehicles], pickup]
-    standing = fleet.dwell_node[vehicles] == pickup
-    dwell = params.dwell_per_passenger_s + np.where(standing & (fleet.pos_node[vehicles] == pickup), 0.0, params.dwell_base_s)
-    a_drop = a_pick + dwell + time_s[pickup, dropoff]
-    t_end = a_drop - now
-    cost = w.theta * t_end + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - now)) + (1 - w.theta) * w.beta * t_end**2
-    n = len(vehicles)
-    return Candidates(
-        vehicle=vehicles.astype(np.int32),
-        pickup_pos=np.zeros(n, np.int32),
-        dropoff_pos=np.zeros(n, np.int32),
-        cost_before=np.zeros(n),
-        cost_after=cost,
-        end_node_before=fleet.pos_node[vehicles].astype(np.int32),
-        end_time_before=np.full(n, now),
-        end_node_after=np.full(n, dropoff, dtype=np.int32),
-        end_time_after=a_drop,
-    )
+    """Idle ``vehicles`` each serving (pickup[i] -> dropoff), submitted now, costed by the policy's weights."""
+    return empty_route_candidates(vehicles, pickup, dropoff, now, now, fleet, time_s, params.dwell_base_s, params.dwell_per_passenger_s, policy.weights)
 
 
 class Rebalancer(ABC):

@@ -27,16 +27,11 @@ from ridepool_sumo.core.state import ASSIGNED, DROPOFF, ONBOARD, PENDING, PICKUP
 from ridepool_sumo.policies.base import MatchingPolicy
 from ridepool_sumo.policies.rebalancing import Rebalancer
 from ridepool_sumo.sim.backend import Backend, StepReport
-from ridepool_sumo.sim.recorder import EventRecorder
+from ridepool_sumo.sim.recorder import EventRecorder, is_multiple
 
 log = logging.getLogger(__name__)
 MAX_DRAIN_S = 4 * 3600.0
 """No plan outlives the window by more than w_max + the longest detour; past this something is stuck."""
-
-
-def _is_multiple(x: float, period: float) -> bool:
-    phase = x / period
-    return abs(phase - round(phase)) < 1e-9
 
 
 @dataclass
@@ -119,7 +114,7 @@ class Controller:
             t1 = time.perf_counter()
             pending, changed, newly_rejected = self._match(t, pending, fleet, book, recorder)
             rejected += newly_rejected
-            if self.rebalancer is not None and _is_multiple(t - start_s, self.rebalance_every_s):
+            if self.rebalancer is not None and is_multiple(t - start_s, self.rebalance_every_s):
                 changed |= self._rebalance(t, fleet, book, rejected, recorder)
                 rejected = []
             t2 = time.perf_counter()

@@ -23,6 +23,12 @@ from ridepool_sumo.core.insertion import Candidates
 from ridepool_sumo.core.state import REQUEST_STATES, STOP_KINDS, FleetState, RequestBook
 from ridepool_sumo.sim.backend import StepReport
 
+def is_multiple(x: float, period: float) -> bool:
+    """Whether time ``x`` falls on the grid of ``period`` (up to float noise)."""
+    phase = x / period
+    return abs(phase - round(phase)) < 1e-9
+
+
 EVENT_TABLES = ("requests", "stops", "assignments", "legs", "positions", "relocations")
 
 
@@ -61,8 +67,7 @@ class EventRecorder:
         self._reloc.append((t, vehicle, from_node, to_node, reason))
 
     def snapshot(self, t: float, fleet: FleetState) -> None:
-        phase = t / self.positions_period_s
-        if abs(phase - round(phase)) > 1e-9:
+        if not is_multiple(t, self.positions_period_s):
             return
         self._pos_t.append(t)
         self._pos.append((fleet.pos_node.copy(), fleet.load.astype(np.int8), fleet.n_stops.astype(np.int16)))
