@@ -45,12 +45,12 @@ def episodes_of_run(run_dir: Path, manifest: dict, zones: ZoneMap, config: TDCon
     date = manifest["config"]["date"]
     if manifest["backend"] == "sumo":
         from ridepool_sumo.scenario import build_scenario
+        from ridepool_sumo.sim.sumo_backend import fcd_nodes
 
         scenario = build_scenario(manifest["config"].get("scenario", "manhattan"), manifest.get("data_dir"))
-        edge_to_node = dict(zip(scenario.sumo_edge_ids, scenario.network.edge_to.tolist()))
         tables = read_tables(run_dir, ("assignments",))
         fcd = pd.read_parquet(Path(run_dir) / "sumo" / "fcd.parquet")
-        ep = episodes_from_fcd(fcd, tables["assignments"], edge_to_node, zones.node_zone, manifest["config"]["fleet"], date, config.interval_s, config.n_intervals)
+        ep = episodes_from_fcd(fcd, fcd_nodes(scenario, fcd), tables["assignments"], zones.node_zone, manifest["config"]["fleet"], date, config.interval_s, config.n_intervals)
     else:
         ep = episodes_from_events(read_tables(run_dir, ("positions", "assignments")), date, config.interval_s, config.n_intervals)
     return ep

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.cli import add_data_dir_option, parse_date, setup_logging
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.calibrated import DAILY_FILE, HOURLY_FILE, SAMPLE_FILE, TOP_ZONES_FILE
@@ -143,6 +144,7 @@ def execute_run(
             if config.link_times == "hourly" or config.backend == "sumo":  # shared tables back to the daily mean
                 inputs.travel_times.refresh(inputs.network.time_s)
         summary = run_summary(result, backend, wall0)
+        summary["checks"] = audit_books(result.tables, params.capacity, staging if config.backend == "sumo" else None)
         manifest = run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary)
         folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite, extra={"sumo": staging} if config.backend == "sumo" else None)
     finally:
@@ -203,6 +205,10 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
             "dispatch_errors": backend.dispatch_errors,
             "out_of_order_stops": backend.out_of_order_stops,
             "stale_stops_released": backend.stale_stops_released,
+            "idle_drives": backend.idle_drives,
+            "stops_resumed_after_redispatch": backend.stops_resumed,
+            "calibration": backend.calibration.key,
+            "leg_overhead_s": backend.calibration.leg_overhead_s,
         }
     return manifest
 
@@ -298,6 +304,11 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(kpi_table({f"{config.backend}/{config.policy}/{config.fleet}": summary}))
     print(f"\nwall time {summary['wall_time_s']:.1f} s; run folder: {folder}")
+    failed = failed_checks(summary["checks"])
+    if failed:
+        print(f"BOOK CHECKS FAILED ({', '.join(failed)}); details: python -m ridepool_sumo.check {folder}", file=sys.stderr)
+        return 1
+    print("book checks: all passed")
     return 0
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from ridepool_sumo.cli import add_data_dir_option, setup_logging
 from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
 from ridepool_sumo.paths import PROJECT_ROOT, data_file, resolve_data_dir, sha256_of
+from ridepool_sumo.sumo_binaries import sumo_binary
 
 log = logging.getLogger(__name__)
 SCENARIOS_DIR = PROJECT_ROOT / "sumo_scenarios"
@@ -41,6 +42,11 @@ class SumoScenario:
     network: RoadNetwork
     sumo_edge_ids: list[str]  # aligned with network edges
     step_length: float = 1.0
+    build_key: str = ""  # hash of everything the net was built from (calibrations are keyed on it)
+
+    @property
+    def build_dir(self) -> Path:
+        return self.net_file.parent
 
     def entry_edges(self) -> np.ndarray:
         """Per node, its longest incoming edge (where a vehicle starting at the node is inserted)."""
@@ -52,6 +58,15 @@ class SumoScenario:
         if (best < 0).any():
             raise ValueError(f"node {int(np.flatnonzero(best < 0)[0])} has no incoming edge")
         return best
+
+
+    def turns(self) -> set[tuple[int, int]]:
+        """The net's connections as (from edge, to edge) pairs of network edge indices."""
+        import sumolib
+
+        index = {e: k for k, e in enumerate(self.sumo_edge_ids)}
+        net = sumolib.net.readNet(str(self.net_file))
+        return {(index[e.getID()], index[o.getID()]) for e in net.getEdges() if e.getID() in index for o in e.getOutgoing() if o.getID() in index}
 
 
 def scenario_folder(name: str) -> Path:
@@ -68,7 +83,7 @@ def read_config(folder: Path) -> dict:
 
 
 def _netconvert_version() -> str:
-    res = subprocess.run(["netconvert", "--version"], capture_output=True, text=True)
+    res = subprocess.run([sumo_binary("netconvert"), "--version"], capture_output=True, text=True)
     return res.stdout.splitlines()[0] if res.stdout else "unknown"
 
 
@@ -113,7 +128,7 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
         build.mkdir(exist_ok=True)
         log.info("building SUMO scenario %s (inputs changed)", name)
         write_plain_xml(network, build / f"{name}.nod.xml", build / f"{name}.edg.xml")
-        cmd = ["netconvert", "-n", str(build / f"{name}.nod.xml"), "-e", str(build / f"{name}.edg.xml"), "-o", str(net_file), *options]
+        cmd = [sumo_binary("netconvert"), "-n", str(build / f"{name}.nod.xml"), "-e", str(build / f"{name}.edg.xml"), "-o", str(net_file), *options]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(f"netconvert failed ({res.returncode}): {res.stderr[-2000:]}")
@@ -131,6 +146,7 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
         network=network,
         sumo_edge_ids=[str(e) for e in network.edge_id],
         step_length=float(cfg["sumo"].get("step_length", 1.0)),
+        build_key=key,
     )
 
 
@@ -163,7 +179,8 @@ def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0
         time_s=length / np.array([e.getSpeed() for e in edges]),
         hourly_by_column_s=np.repeat((length / np.array([e.getSpeed() for e in edges]))[:, None], 24, axis=1),
     )  # fmt: skip
-    return SumoScenario(Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length)
+    key = hashlib.sha256((sha256_of(Path(net_file)) + sha256_of(Path(vtype_file))).encode()).hexdigest()[:16]
+    return SumoScenario(Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length, key)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,10 +190,27 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("name")
     b.add_argument("--force", action="store_true", help="rebuild even if up to date")
     add_data_dir_option(b)
+    c = sub.add_parser("calibrate", help="calibrate per-edge speeds and the leg model to the data's link times (stored in build/)")
+    c.add_argument("name")
+    c.add_argument("--hourly", action="store_true", help="also every clock hour's link times (for --sumo-hourly-speeds)")
+    c.add_argument("--workers", type=int, default=None, help="parallel SUMO batches (default: all cores)")
+    c.add_argument("--force", action="store_true", help="recalibrate even if up to date")
+    add_data_dir_option(c)
     args = parser.parse_args(argv)
     setup_logging()
-    scenario = build_scenario(args.name, args.data_dir, force=args.force)
+    scenario = build_scenario(args.name, args.data_dir, force=args.force and args.command == "build")
     print(f"scenario {scenario.name}: {scenario.net_file} ({scenario.network.n_nodes} nodes, {scenario.network.n_edges} edges)")
+    if args.command == "calibrate":
+        from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
+
+        if args.force:
+            calibrate_scenario(scenario, args.hourly, workers=args.workers)
+        else:
+            ensure_calibration(scenario, args.hourly, workers=args.workers)
+        report = calibration_dir(scenario) / "report.md"
+        print(report.read_text())
+        print(f"stored in {report.parent}")
+        return 0
     print(f"open with: sumo-gui -c {scenario.net_file.with_suffix('').with_suffix('.sumocfg')}")
     return 0
 

@@ -30,6 +30,16 @@ def zones(manhattan):
     return manhattan.zones
 
 
+def with_seats(scenario: SumoScenario, seats: int, folder: Path) -> SumoScenario:
+    """The scenario with its taxi vType seating ``seats`` (SUMO's seats must be the service capacity)."""
+    import dataclasses
+
+    text = scenario.vtype_file.read_text().replace('personCapacity="6"', f'personCapacity="{seats}"')
+    path = folder / f"vtypes-{seats}.add.xml"
+    path.write_text(text)
+    return dataclasses.replace(scenario, vtype_file=path)
+
+
 @pytest.fixture(scope="session")
 def grid(tmp_path_factory) -> SumoScenario:
     """A 6x6 SUMO grid (150 m links, 50 km/h) made by netgenerate, as a scenario."""

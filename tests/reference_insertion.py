@@ -12,13 +12,32 @@ from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE
 EPS = 1e-6
 
 
-def simulate_route(start_node, start_time, dwell_node, stops, tt, base, per_pax):
-    """Arrival time at each stop of ``stops`` = [(node, kind, req), ...]."""
+def node_stops(tt):
+    """The paper's stops: at the nodes, a leg takes the shortest time between them."""
+    return lambda a, from_stop, b: float(tt[a][b])
+
+
+def link_stops(tt, stop_edge_head, stop_edge_time, frac, overhead):
+    """Stops ``frac`` into each node's stop link (head node, link time), ``overhead`` per driven leg."""
+
+    def leg(a, from_stop, b):
+        if a == b:
+            return 0.0 if from_stop else frac[b] * stop_edge_time[b]
+        start = (1 - frac[a]) * stop_edge_time[a] + float(tt[stop_edge_head[a]][b]) if from_stop else float(tt[a][b])
+        return start + frac[b] * stop_edge_time[b] + overhead
+
+    return leg
+
+
+def simulate_route(start_node, start_time, dwell_node, stops, leg, base, per_pax):
+    """Arrival time at each stop of ``stops`` = [(node, kind, req), ...]; ``leg(a, from_stop, b)``."""
     node, t = start_node, start_time
     prev = dwell_node if dwell_node == start_node else -1
+    at_stop = dwell_node == start_node
     arrivals = []
     for s_node, kind, _ in stops:
-        a = t + float(tt[node][s_node])
+        a = t + leg(node, at_stop, s_node)
+        at_stop = True
         arrivals.append(a)
         dwell = 0.0 if kind == RELOCATE else per_pax + (0.0 if s_node == prev else base)
         prev = -1 if kind == RELOCATE else s_node
@@ -62,14 +81,14 @@ def feasible(stops, arrivals, old_arrival_of, load0, capacity, req):
     return True
 
 
-def best_insertion(now, vehicle, new_r, req, tt, theta, alpha, beta, base, per_pax):
+def best_insertion(now, vehicle, new_r, req, leg, theta, alpha, beta, base, per_pax):
     """(delta, i, j) of the cheapest feasible insertion, or None. ``vehicle``: dict of the state."""
     stops = list(vehicle["stops"])
     if len(stops) == 1 and stops[0][1] == RELOCATE:
         stops = []
     start_t = max(vehicle["pos_time"], now)
     args = (vehicle["pos_node"], start_t, vehicle["dwell_node"])
-    old_arr = simulate_route(*args, stops, tt, base, per_pax)
+    old_arr = simulate_route(*args, stops, leg, base, per_pax)
     old_cost = route_cost(now, stops, old_arr, req, theta, alpha, beta)
     old_arrival_of = {(k, r): a for (_, k, r), a in zip(stops, old_arr)}
     o, d = req[new_r]["origin"], req[new_r]["dest"]
@@ -78,7 +97,7 @@ def best_insertion(now, vehicle, new_r, req, tt, theta, alpha, beta, base, per_p
     for i in range(n + 1):
         for j in range(i, n + 1):
             route = stops[:i] + [(o, PICKUP, new_r)] + stops[i:j] + [(d, DROPOFF, new_r)] + stops[j:]
-            arr = simulate_route(*args, route, tt, base, per_pax)
+            arr = simulate_route(*args, route, leg, base, per_pax)
             if not feasible(route, arr, old_arrival_of, vehicle["load"], vehicle["capacity"], req):
                 continue
             delta = route_cost(now, route, arr, req, theta, alpha, beta) - old_cost

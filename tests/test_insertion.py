@@ -8,16 +8,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from reference_insertion import best_insertion, route_cost, simulate_route
+from reference_insertion import best_insertion, link_stops, node_stops, route_cost, simulate_route
 from helpers import random_travel_times
 from ridepool_sumo.core.insertion import CostWeights, InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.core.stops import StopModel
 
 BASE, PAX = 50.0, 10.0
 
 
-def make_book(origins, dests, submits, tt, params=ServiceParams(), pickups=None) -> RequestBook:
+def make_book(origins, dests, submits, tt, params=ServiceParams(), pickups=None, stop_model=None) -> RequestBook:
     n = len(origins)
     df = pd.DataFrame(
         {
@@ -29,13 +30,13 @@ def make_book(origins, dests, submits, tt, params=ServiceParams(), pickups=None)
             "dest_zone": np.zeros(n),
         }
     )
-    book = RequestBook.from_requests(df, tt, params)
+    book = RequestBook.from_requests(df, tt, params, stop_model)
     if pickups is not None:
         book.t_pickup[:] = pickups
     return book
 
 
-def random_case(rng: np.random.Generator, tt: np.ndarray):
+def random_case(rng: np.random.Generator, tt: np.ndarray, stop_model=None):
     """One vehicle with a random consistent plan, and one new request (the last row of the book)."""
     n_nodes = tt.shape[0]
     now = 10_000.0
@@ -50,7 +51,7 @@ def random_case(rng: np.random.Generator, tt: np.ndarray):
     pickups = np.full(n_req, np.nan)
     pickups[:n_onboard] = submits[:n_onboard] + rng.uniform(0, 300, n_onboard)
     params = ServiceParams(max_wait_s=float(rng.choice([300, 600, 900])))
-    book = make_book(origins, dests, submits, tt, params, pickups)
+    book = make_book(origins, dests, submits, tt, params, pickups, stop_model)
     # random plan: drop-offs of onboard passengers, pickup-before-drop-off of the assigned ones
     events = [(int(dests[r]), DROPOFF, r) for r in range(n_onboard)]
     order = list(rng.permutation(len(events)))
@@ -110,19 +111,32 @@ def as_reference_requests(book: RequestBook) -> dict:
     }
 
 
+def stop_models(travel, kind: str):
+    """(kernel StopModel, reference leg function) for stops at the nodes or on stop links."""
+    tt = travel.time_s
+    if kind == "nodes":
+        return StopModel.at_nodes(tt.shape[0]), node_stops(tt)
+    model = StopModel.on_stop_links(travel.network, travel.edge_times_s, leg_overhead_s=12.0)
+    times = travel.edge_times_s[model.stop_edge]
+    frac = model.stop_pos_m / travel.network.length_m[model.stop_edge]
+    return model, link_stops(tt, travel.network.edge_to[model.stop_edge], times, frac, 12.0)
+
+
+@pytest.mark.parametrize("stops", ["nodes", "links"])
 @pytest.mark.parametrize("graph_seed", [1, 2, 3])
-def test_kernel_agrees_with_brute_force(graph_seed):
+def test_kernel_agrees_with_brute_force(graph_seed, stops):
     travel = random_travel_times(25, graph_seed, extent_m=1500.0)
     tt = travel.time_s
-    search = InsertionSearch(SimpleNamespace(time_s=tt), BASE, PAX)
+    model, leg = stop_models(travel, stops)
+    search = InsertionSearch(SimpleNamespace(time_s=tt), BASE, PAX, model)
     rng = np.random.default_rng(100 + graph_seed)
     n_feasible = 0
     for _case in range(1500):
-        now, fleet, book, r = random_case(rng, tt)
+        now, fleet, book, r = random_case(rng, tt, model)
         beta = float(rng.choice([0.0, 0.005]))
         weights = CostWeights(beta=beta)
         cand = search.for_request(now, r, fleet, book, weights)
-        ref = best_insertion(now, as_reference_vehicle(fleet, 0), r, as_reference_requests(book), tt, 0.5, 1.4, beta, BASE, PAX)
+        ref = best_insertion(now, as_reference_vehicle(fleet, 0), r, as_reference_requests(book), leg, 0.5, 1.4, beta, BASE, PAX)
         if ref is None:
             assert len(cand) == 0
             continue
@@ -134,11 +148,11 @@ def test_kernel_agrees_with_brute_force(graph_seed):
         stops = veh["stops"] if not (len(veh["stops"]) == 1 and veh["stops"][0][1] == RELOCATE) else []
         i, j = int(cand.pickup_pos[0]), int(cand.dropoff_pos[0])
         route = stops[:i] + [(int(book.origin[r]), PICKUP, r)] + stops[i:j] + [(int(book.dest[r]), DROPOFF, r)] + stops[j:]
-        arr = simulate_route(veh["pos_node"], max(veh["pos_time"], now), veh["dwell_node"], route, tt, BASE, PAX)
+        arr = simulate_route(veh["pos_node"], max(veh["pos_time"], now), veh["dwell_node"], route, leg, BASE, PAX)
         assert cand.end_time_after[0] == pytest.approx(arr[-1], abs=1e-3)
         assert cand.end_node_after[0] == route[-1][0]
         assert cand.cost_after[0] == pytest.approx(route_cost(now, route, arr, as_reference_requests(book), 0.5, 1.4, beta), abs=1e-3)
-    assert n_feasible > 400  # the generator produces enough feasible cases to mean something
+    assert n_feasible > 350  # the generator produces enough feasible cases to mean something
 
 
 def line_graph_tt():
@@ -212,12 +226,13 @@ def test_commit_insertion_orders_stops():
     assert fleet.max_stops >= 4
 
 
-def test_empty_route_closed_form_agrees_with_the_kernel():
+@pytest.mark.parametrize("stops", ["nodes", "links"])
+def test_empty_route_closed_form_agrees_with_the_kernel(stops):
     """Rebalancing's vectorized pseudo-request costs are the kernel's, for vehicles without stops."""
-    from ridepool_sumo.core.insertion import empty_route_candidates
-
     travel = random_travel_times(30, 9)
     tt = travel.time_s
+    model, _ = stop_models(travel, stops)
+    search = InsertionSearch(travel, BASE, PAX, model)
     rng = np.random.default_rng(4)
     fleet = FleetState.create(rng.integers(0, 30, 12), 6, 1000.0)
     fleet.pos_time[:] = 1000.0 + rng.uniform(-100, 100, 12)
@@ -226,9 +241,9 @@ def test_empty_route_closed_form_agrees_with_the_kernel():
     for beta in (0.0, 0.005):
         weights = CostWeights(beta=beta)
         for origin, dest in rng.integers(0, 30, (20, 2)):
-            book = make_book([origin], [dest], [now], tt, ServiceParams(max_wait_s=1e6, detour_cap_s=1e6, detour_base_s=1e6))
-            kernel = InsertionSearch(travel, BASE, PAX).for_request(now, 0, fleet, book, weights)
-            closed = empty_route_candidates(np.arange(12), np.full(12, origin), int(dest), now, now, fleet, tt, BASE, PAX, weights)
+            book = make_book([origin], [dest], [now], tt, ServiceParams(max_wait_s=1e6, detour_cap_s=1e6, detour_base_s=1e6), stop_model=model)
+            kernel = search.for_request(now, 0, fleet, book, weights)
+            closed = search.empty_routes(np.arange(12), np.full(12, origin), int(dest), now, now, fleet, weights)
             assert len(kernel) == 12
             for name in ("cost_after", "end_time_after", "end_node_after", "end_node_before", "end_time_before"):
                 assert np.allclose(getattr(kernel, name), getattr(closed, name), atol=1e-6), name

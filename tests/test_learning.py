@@ -22,7 +22,7 @@ from ridepool_sumo.plot import plot_value_maps
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
-from ridepool_sumo.sim.sumo_backend import SumoBackend
+from ridepool_sumo.sim.sumo_backend import SumoBackend, fcd_nodes
 from test_controller import line_network, requests_frame
 
 
@@ -125,13 +125,12 @@ def test_sumo_fcd_and_events_give_the_same_episodes(grid, tmp_path):
     tables = Controller(backend, make_policy("myopic", params), travel, params, node_zone).run(requests, np.array([0, 20]), 0.0, 900.0, progress=False).tables
     from_events = episodes_from_events(tables, interval_s=300.0, n_intervals=6)
     fcd = pd.read_parquet(tmp_path / "fcd.parquet")
-    edge_to_node = dict(zip(grid.sumo_edge_ids, net.edge_to.tolist()))
-    from_fcd = episodes_from_fcd(fcd, tables["assignments"], edge_to_node, node_zone, 2, interval_s=300.0, n_intervals=6)
+    from_fcd = episodes_from_fcd(fcd, fcd_nodes(grid, fcd), tables["assignments"], node_zone, 2, interval_s=300.0, n_intervals=6)
     assert from_events == from_fcd
     assert (from_fcd.zone[:, :4] >= 0).all() and from_fcd.reward.sum() == len(tables["assignments"])
     # the 30 s samples agree too, not only the interval starts
     pos = tables["positions"]
-    fcd_zone = node_zone[fcd["edge"].map(edge_to_node).to_numpy()]
+    fcd_zone = node_zone[fcd_nodes(grid, fcd)]
     merged = pos.merge(fcd.assign(fcd_zone=fcd_zone)[["t_s", "vehicle", "fcd_zone"]], on=["t_s", "vehicle"])
     assert len(merged) >= 0.9 * len(pos) and (merged["zone"] == merged["fcd_zone"]).all()
 

@@ -50,7 +50,7 @@ def test_algorithm_2_on_a_hand_made_case():
     fleet.stop_node[3, 0], fleet.stop_kind[3, 0], fleet.stop_req[3, 0], fleet.n_stops[3] = 3, PICKUP, 0, 1
     reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([0, 4, 1, 3, 0]), one_node_zones(5))
     assert reb.imbalance(0.0, fleet) == pytest.approx([0.5, -0.5, 0.125, -0.375, 0.25])
-    orders = reb.plan(0.0, fleet, None, [], travel.time_s)
+    orders = reb.plan(0.0, fleet, None, [], search_of(travel))
     assert [(o.vehicle, o.node, o.reason) for o in orders] == [(0, 1, "rl"), (2, 3, "rl")]
 
 
@@ -61,8 +61,12 @@ def test_algorithm_2_with_nm_rl_matching_uses_the_values():
     fleet = FleetState.create(np.array([0, 2]), 6, 0.0)
     table = value_table([1.0, 6.0, 0.2])  # zone 1 is the deficit; node 0 worth 1.0, node 2 worth 0.2
     policy = make_policy("nm-rl", PARAMS, values=table, node_zone=np.arange(3))
-    orders = ValueRebalancer(PARAMS, policy, table, one_node_zones(3)).plan(0.0, fleet, None, [], travel.time_s)
+    orders = ValueRebalancer(PARAMS, policy, table, one_node_zones(3)).plan(0.0, fleet, None, [], search_of(travel))
     assert [(o.vehicle, o.node) for o in orders] == [(1, 1)]
+
+
+def search_of(travel) -> InsertionSearch:
+    return InsertionSearch(travel, PARAMS.dwell_base_s, PARAMS.dwell_per_passenger_s)
 
 
 def book_of(origins, dests, t_submit, time_s) -> RequestBook:
@@ -75,11 +79,11 @@ def test_rejection_rebalancing_sends_the_preferred_idle_vehicle():
     book = book_of([3], [4], [0.0], travel.time_s)
     fleet = FleetState.create(np.array([0, 4]), 6, 0.0)
     reb = RejectionRebalancer(PARAMS, make_policy("myopic", PARAMS))
-    orders = reb.plan(0.0, fleet, book, [0], travel.time_s)
+    orders = reb.plan(0.0, fleet, book, [0], search_of(travel))
     assert [(o.vehicle, o.node, o.reason) for o in orders] == [(1, 3, "rejection")]  # node 4 is 100 s from 3
     # nobody idle: no order
     fleet.n_stops[:] = 1
-    assert reb.plan(0.0, fleet, book, [0], travel.time_s) == []
+    assert reb.plan(0.0, fleet, book, [0], search_of(travel)) == []
 
 
 def test_matched_relocating_vehicle_drops_its_relocation():

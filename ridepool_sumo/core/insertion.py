@@ -28,6 +28,7 @@ import numba
 import numpy as np
 
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.core.stops import StopModel, leg_time
 
 EPS = 1e-6
 INF = np.inf
@@ -80,7 +81,7 @@ def _insertion_search(
     now, o, d, t_sub_new, lp_new, ld_new,
     pos_node, pos_time, dwell_node, load, capacity, n_stops, stop_node, stop_kind, stop_req,
     req_submit, req_lp, req_ld, req_pickup,
-    tt, theta, alpha, beta, dwell_base, dwell_pax,
+    tt, theta, alpha, beta, dwell_base, dwell_pax, leave_node, leave_s, approach_s, overhead,
     out_v, out_i, out_j, out_cb, out_ca, out_enb, out_etb, out_ena, out_eta,
 ):  # fmt: skip
     n_veh = pos_node.shape[0]
@@ -100,18 +101,19 @@ def _insertion_search(
     for v in range(n_veh):
         s0 = pos_node[v]
         t0 = max(pos_time[v], now)
-        if t0 + tt[s0, o] > lp_new + EPS:
+        at_stop0 = dwell_node[v] == s0  # standing at (or leaving) the stop of s0
+        if t0 + leg_time(tt, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead) > lp_new + EPS:
             continue
         n = n_stops[v]
         if n == 1 and stop_kind[v, 0] == RELOCATE:
             n = 0  # a relocation is dropped when the vehicle is matched
         cap = capacity[v]
-        pn0 = dwell_node[v] if dwell_node[v] == s0 else -1
+        pn0 = s0 if at_stop0 else -1
         # --- the old route ---
         node, t, prev, ld = s0, t0, pn0, load[v]
         for k in range(n):
             nk, kk, r = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
-            a = t + tt[node, nk]
+            a = t + leg_time(tt, node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
             arr[k] = a
             dep[k] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
             if kk == PICKUP:
@@ -162,7 +164,7 @@ def _insertion_search(
                 b_node, b_t, b_load, b_prev, b_cum = stop_node[v, i - 1], dep[i - 1], load_after[i - 1], prev_after[i - 1], cum[i - 1]
             if b_load + 1 > cap:
                 continue
-            a_p = b_t + tt[b_node, o]
+            a_p = b_t + leg_time(tt, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
             if a_p > lp_new + EPS:
                 break  # later pickup positions arrive no earlier
             c_node = o
@@ -170,7 +172,7 @@ def _insertion_search(
             c_prev = o
             c_cum = b_cum + (alpha - 1.0) * a_p - alpha * t_sub_new
             for j in range(i, n + 1):
-                a_d = c_dep + tt[c_node, d]
+                a_d = c_dep + leg_time(tt, c_node, True, d, leave_node, leave_s, approach_s, overhead)
                 if a_d > ld_new + EPS:
                     break  # later drop-off positions arrive no earlier
                 d_dep = a_d + _dwell(c_prev, d, DROPOFF, dwell_base, dwell_pax)
@@ -180,7 +182,7 @@ def _insertion_search(
                     t_end = a_d
                     end_node = d
                 else:
-                    a_j = d_dep + tt[d, stop_node[v, j]]
+                    a_j = d_dep + leg_time(tt, d, True, stop_node[v, j], leave_node, leave_s, approach_s, overhead)
                     delay = a_j - arr[j]
                     dep_j = a_j + _dwell(d, stop_node[v, j], stop_kind[v, j], dwell_base, dwell_pax)
                     tail_delay = dep_j - dep[j]
@@ -202,7 +204,7 @@ def _insertion_search(
                 if load_after[j] + 1 > cap:
                     break
                 nj, kj = stop_node[v, j], stop_kind[v, j]
-                a = c_dep + tt[c_node, nj]
+                a = c_dep + leg_time(tt, c_node, True, nj, leave_node, leave_s, approach_s, overhead)
                 if a - arr[j] > slack[j] + EPS:
                     break
                 c_cum += contrib[j] + weight[j] * (a - arr[j])
@@ -227,14 +229,15 @@ class InsertionSearch:
     """Best feasible insertion of a request into each vehicle, reusing output buffers.
 
     ``travel_times`` is anything with a ``time_s[from, to]`` matrix attribute (a
-    :class:`~ridepool_sumo.network.TravelTimes`); it is read at every search, so refreshed
-    tables are used at once.
+    :class:`~ridepool_sumo.network.TravelTimes`); it and the backend's ``stop_model`` are read at
+    every search, so refreshed tables are used at once.
     """
 
-    def __init__(self, travel_times, dwell_base_s: float, dwell_per_passenger_s: float):
+    def __init__(self, travel_times, dwell_base_s: float, dwell_per_passenger_s: float, stop_model: StopModel | None = None):
         self.travel_times = travel_times
         self.dwell_base_s = float(dwell_base_s)
         self.dwell_per_passenger_s = float(dwell_per_passenger_s)
+        self.stop_model = stop_model or StopModel.at_nodes(travel_times.time_s.shape[0])
         self._buffers: tuple[np.ndarray, ...] = ()
 
     def _out(self, n: int) -> tuple[np.ndarray, ...]:
@@ -256,13 +259,14 @@ class InsertionSearch:
         weights: CostWeights,
     ) -> Candidates:
         out = self._out(fleet.n_vehicles)
+        sm = self.stop_model
         count = _insertion_search(
             float(now), int(origin), int(dest), float(t_submit), float(latest_pickup), float(latest_dropoff),
             fleet.pos_node, fleet.pos_time, fleet.dwell_node, fleet.load, fleet.capacity, fleet.n_stops,
             fleet.stop_node, fleet.stop_kind, fleet.stop_req,
             book.t_submit, book.latest_pickup, book.latest_dropoff, book.t_pickup,
             self.travel_times.time_s, weights.theta, weights.alpha, weights.beta, self.dwell_base_s, self.dwell_per_passenger_s,
-            *out,
+            sm.leave_node, sm.leave_s, sm.approach_s, sm.leg_overhead_s, *out,
         )  # fmt: skip
         return Candidates(*(a[:count].copy() for a in out))
 
@@ -272,43 +276,35 @@ class InsertionSearch:
             fleet, book, weights,
         )  # fmt: skip
 
+    def empty_routes(self, vehicles: np.ndarray, pickup: np.ndarray, dropoff: int, t_submit: float, now: float, fleet: FleetState, weights: CostWeights) -> Candidates:
+        """The kernel's answer for vehicles without stops, vectorized over vehicles, with one pickup
+        node per vehicle and no deadlines (rebalancing scores relocations as such pseudo-requests).
 
-def empty_route_candidates(
-    vehicles: np.ndarray,
-    pickup: np.ndarray,
-    dropoff: int,
-    t_submit: float,
-    now: float,
-    fleet: FleetState,
-    time_s: np.ndarray,
-    dwell_base_s: float,
-    dwell_per_passenger_s: float,
-    weights: CostWeights,
-) -> Candidates:
-    """The kernel's answer for vehicles without stops, vectorized over vehicles, with one pickup
-    node per vehicle and no deadlines (rebalancing scores relocations as such pseudo-requests).
-
-    Same dwell rule and route cost as :func:`_insertion_search`; a test checks the two agree.
-    """
-    start = np.maximum(fleet.pos_time[vehicles], now)
-    a_pick = start + time_s[fleet.pos_node[vehicles], pickup]
-    standing = (fleet.dwell_node[vehicles] == pickup) & (fleet.pos_node[vehicles] == pickup)
-    a_drop = a_pick + dwell_per_passenger_s + np.where(standing, 0.0, dwell_base_s) + time_s[pickup, dropoff]
-    te = a_drop - now
-    w = weights
-    cost = w.theta * te + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - t_submit)) + (1 - w.theta) * w.beta * te * te
-    n = len(vehicles)
-    return Candidates(
-        vehicle=np.asarray(vehicles, dtype=np.int32),
-        pickup_pos=np.zeros(n, np.int32),
-        dropoff_pos=np.zeros(n, np.int32),
-        cost_before=np.zeros(n),
-        cost_after=cost,
-        end_node_before=fleet.pos_node[vehicles].astype(np.int32),
-        end_time_before=np.full(n, now),
-        end_node_after=np.full(n, dropoff, dtype=np.int32),
-        end_time_after=a_drop,
-    )
+        Same leg times, dwell rule and route cost as the kernel; a test checks the two agree.
+        """
+        tt, sm = self.travel_times.time_s, self.stop_model
+        start = np.maximum(fleet.pos_time[vehicles], now)
+        pos = fleet.pos_node[vehicles]
+        at_stop = fleet.dwell_node[vehicles] == pos
+        a_pick = start + sm.leg_times(tt, pos, at_stop, pickup)
+        standing = at_stop & (pos == pickup)
+        dwell = self.dwell_per_passenger_s + np.where(standing, 0.0, self.dwell_base_s)
+        a_drop = a_pick + dwell + sm.leg_times(tt, pickup, True, np.full(len(vehicles), dropoff))
+        te = a_drop - now
+        w = weights
+        cost = w.theta * te + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - t_submit)) + (1 - w.theta) * w.beta * te * te
+        n = len(vehicles)
+        return Candidates(
+            vehicle=np.asarray(vehicles, dtype=np.int32),
+            pickup_pos=np.zeros(n, np.int32),
+            dropoff_pos=np.zeros(n, np.int32),
+            cost_before=np.zeros(n),
+            cost_after=cost,
+            end_node_before=pos.astype(np.int32),
+            end_time_before=np.full(n, now),
+            end_node_after=np.full(n, dropoff, dtype=np.int32),
+            end_time_after=a_drop,
+        )
 
 
 def commit_insertion(fleet: FleetState, v: int, i: int, j: int, r: int, origin: int, dest: int) -> None:

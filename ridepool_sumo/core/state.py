@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.stops import StopModel
 
 PICKUP, DROPOFF, RELOCATE = 0, 1, 2
 STOP_KINDS = {PICKUP: "pickup", DROPOFF: "dropoff", RELOCATE: "relocate"}
@@ -105,11 +106,13 @@ class RequestBook:
     t_reject: np.ndarray
 
     @classmethod
-    def from_requests(cls, requests: pd.DataFrame, time_s: np.ndarray, params: ServiceParams) -> RequestBook:
+    def from_requests(cls, requests: pd.DataFrame, time_s: np.ndarray, params: ServiceParams, stop_model: StopModel | None = None) -> RequestBook:
+        """The requests with their deadlines; the direct time is the planned ride from the origin's
+        stop to the destination's (``stop_model``; default: stops at the nodes)."""
         origin = requests["origin_node"].to_numpy(np.int32)
         dest = requests["dest_node"].to_numpy(np.int32)
         t_submit = requests["t_submit_s"].to_numpy(np.float64)
-        direct = time_s[origin, dest].astype(np.float64)
+        direct = time_s[origin, dest].astype(np.float64) if stop_model is None else stop_model.leg_times(time_s, origin, True, dest)
         n = len(requests)
         nan = lambda: np.full(n, np.nan)  # noqa: E731
         return cls(

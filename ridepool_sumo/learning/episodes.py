@@ -69,19 +69,16 @@ def episodes_from_events(tables: dict[str, pd.DataFrame], date: str = "", interv
 
 def episodes_from_fcd(
     fcd: pd.DataFrame,
+    fcd_node: np.ndarray,
     assignments: pd.DataFrame,
-    edge_to_node: dict[str, int],
     node_zone: np.ndarray,
     n_vehicles: int,
     date: str = "",
     interval_s: float = INTERVAL_S,
     n_intervals: int = N_INTERVALS,
 ) -> Episodes:
-    """Episodes from SUMO FCD (``t_s, vehicle, edge``): a taxi's zone is that of the node ending its edge."""
-    node = fcd["edge"].map(edge_to_node)
-    if node.isna().any():
-        bad = fcd.loc[node.isna(), "edge"].iloc[0]
-        raise ValueError(f"FCD edge {bad!r} is not an edge of the scenario network")
-    zone = node_zone[node.to_numpy(np.int64)]
+    """Episodes from SUMO FCD (``t_s, vehicle``) and the node each FCD row stands for
+    (:func:`ridepool_sumo.sim.sumo_backend.fcd_nodes`, the backend's own position rule)."""
+    zone = node_zone[np.asarray(fcd_node, dtype=np.int64)]
     states = states_from_samples(fcd["t_s"], fcd["vehicle"], zone, n_vehicles, n_intervals, interval_s)
     return Episodes(states, rewards_from_assignments(assignments, n_vehicles, n_intervals, interval_s), date)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ridepool_sumo.core.insertion import Candidates, empty_route_candidates
+from ridepool_sumo.core.insertion import Candidates, InsertionSearch
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import FleetState, RequestBook
 from ridepool_sumo.data.zones import ZoneMap
@@ -37,18 +37,19 @@ class Relocation:
 
 
 def pseudo_request_candidates(
-    vehicles: np.ndarray, pickup: np.ndarray, dropoff: int, now: float, fleet: FleetState, time_s: np.ndarray, params: ServiceParams, policy: MatchingPolicy
+    vehicles: np.ndarray, pickup: np.ndarray, dropoff: int, now: float, fleet: FleetState, search: InsertionSearch, policy: MatchingPolicy
 ) -> Candidates:
     """Idle ``vehicles`` each serving (pickup[i] -> dropoff), submitted now, costed by the policy's weights."""
-    return empty_route_candidates(vehicles, pickup, dropoff, now, now, fleet, time_s, params.dwell_base_s, params.dwell_per_passenger_s, policy.weights)
+    return search.empty_routes(vehicles, pickup, dropoff, now, now, fleet, policy.weights)
 
 
 class Rebalancer(ABC):
     name = ""
 
     @abstractmethod
-    def plan(self, now: float, fleet: FleetState, book: RequestBook, rejected: list[int], time_s: np.ndarray) -> list[Relocation]:
-        """Relocation orders for idle vehicles; ``rejected`` are the requests rejected this step."""
+    def plan(self, now: float, fleet: FleetState, book: RequestBook, rejected: list[int], search: InsertionSearch) -> list[Relocation]:
+        """Relocation orders for idle vehicles; ``rejected`` are the requests rejected this step;
+        ``search`` times and costs the candidate relocations as the matching does."""
 
 
 def idle_vehicles(fleet: FleetState) -> np.ndarray:
@@ -61,14 +62,14 @@ class RejectionRebalancer(Rebalancer):
     def __init__(self, params: ServiceParams, policy: MatchingPolicy):
         self.params, self.policy = params, policy
 
-    def plan(self, now, fleet, book, rejected, time_s):
+    def plan(self, now, fleet, book, rejected, search):
         idle = list(idle_vehicles(fleet))
         orders = []
         for r in rejected:
             if not idle:
                 break
             vehicles = np.asarray(idle)
-            cand = pseudo_request_candidates(vehicles, np.full(len(vehicles), book.origin[r]), int(book.dest[r]), now, fleet, time_s, self.params, self.policy)
+            cand = pseudo_request_candidates(vehicles, np.full(len(vehicles), book.origin[r]), int(book.dest[r]), now, fleet, search, self.policy)
             k = self.policy.choose(cand, now)
             if k < 0:
                 continue
@@ -95,7 +96,7 @@ class ValueRebalancer(Rebalancer):
         supply = np.bincount(self.zones.node_zone[fleet.pos_node], minlength=self.zones.n_zones) / fleet.n_vehicles
         return supply - v / v.sum()
 
-    def plan(self, now, fleet, book, rejected, time_s):
+    def plan(self, now, fleet, book, rejected, search):
         delta = self.imbalance(now, fleet)
         deficit = np.flatnonzero(delta < 0)
         deficit = deficit[np.argsort(delta[deficit], kind="stable")]
@@ -112,7 +113,7 @@ class ValueRebalancer(Rebalancer):
             target = int(self.rng.choice(self.zones.zone_nodes[z]))
             vehicles = np.asarray(idle)
             pickups = np.array([pick_node[int(self.zones.node_zone[fleet.pos_node[v]])] for v in vehicles])
-            k = self.policy.choose(pseudo_request_candidates(vehicles, pickups, target, now, fleet, time_s, self.params, self.policy), now)
+            k = self.policy.choose(pseudo_request_candidates(vehicles, pickups, target, now, fleet, search, self.policy), now)
             if k < 0:
                 continue
             orders.append(Relocation(int(vehicles[k]), target, "rl"))

@@ -68,7 +68,7 @@ class Controller:
         self.rebalancer = rebalancer
         self.rebalance_every_s = rebalance_every_s
         self.params = params
-        self.search = InsertionSearch(travel_times, params.dwell_base_s, params.dwell_per_passenger_s)
+        self.search = InsertionSearch(travel_times, params.dwell_base_s, params.dwell_per_passenger_s, backend.stop_model)
         self.node_zone = node_zone
         self.travel_times = travel_times
 
@@ -84,7 +84,7 @@ class Controller:
         """Simulate the window; vehicle positions are recorded every ``positions_period_s``
         (default: every step) at multiples of that period."""
         p = self.params
-        book = RequestBook.from_requests(requests, self.travel_times.time_s, p)
+        book = RequestBook.from_requests(requests, self.travel_times.time_s, p, self.search.stop_model)
         window = np.flatnonzero((book.t_submit >= start_s) & (book.t_submit < end_s))
         fleet = FleetState.create(initial_nodes, p.capacity, start_s)
         recorder = EventRecorder(self.node_zone, positions_period_s or p.step_s)
@@ -181,7 +181,7 @@ class Controller:
     def _rebalance(self, t: float, fleet: FleetState, book: RequestBook, rejected: list[int], recorder: EventRecorder) -> set[int]:
         """Give idle vehicles the rebalancer's relocation stops."""
         changed = set()
-        for order in self.rebalancer.plan(t, fleet, book, rejected, self.travel_times.time_s):
+        for order in self.rebalancer.plan(t, fleet, book, rejected, self.search):
             v = order.vehicle
             if fleet.n_stops[v] or order.node == fleet.pos_node[v]:
                 continue

@@ -4,7 +4,9 @@ A vehicle drives node by node along the next-hop table towards its first stop; t
 node is the drop in remaining shortest time, ``time[x, stop] - time[next, stop]``, so a leg takes
 exactly the planned ``time[from, stop]`` and plans and movements agree to rounding. It serves a stop
 when it reaches the stop's node (dwell as in :class:`~ridepool_sumo.core.params.ServiceParams`),
-and idles where its last stop was. With ``hourly=True`` link times follow the clock hour (the data's
+and idles where its last stop was. Stops are at the nodes; an optional per-leg overhead (off by
+default, the paper's setting) is added on arriving at a stop after driving, as the planner's
+:class:`~ridepool_sumo.core.stops.StopModel` plans it. With ``hourly=True`` link times follow the clock hour (the data's
 hourly columns, re-aligned to clock time) and the travel-time tables are refreshed on the hour.
 """
 
@@ -18,6 +20,7 @@ import numpy as np
 from ridepool_sumo.core.insertion import _after_node, _dwell
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.core.stops import StopModel
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.sim.backend import StepReport
 
@@ -27,7 +30,7 @@ log = logging.getLogger(__name__)
 @numba.njit(cache=True)
 def _advance(
     t_target, pos_node, pos_time, dwell_node, load, n_stops, stop_node, stop_kind, stop_req,
-    tt, next_hop, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax,
+    tt, next_hop, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax, leg_overhead,
     leg_start, leg_from, leg_dist, leg_reloc,
     ev_v, ev_r, ev_k, ev_t, ev_n, ev_l,
     lg_v, lg_t0, lg_t1, lg_from, lg_to, lg_load, lg_dist, lg_reloc,
@@ -74,6 +77,8 @@ def _advance(
                         leg_dist[v] += csr_len[k]
                         break
                 pos_time[v] += np.float64(tt[p, target]) - np.float64(tt[h, target])
+                if h == target:
+                    pos_time[v] += leg_overhead  # braking into the stop, as planned
                 pos_node[v] = h
                 dwell_node[v] = -1
     return n_ev, n_lg
@@ -84,10 +89,11 @@ class StaticBackend:
 
     name = "static"
 
-    def __init__(self, travel_times: TravelTimes, params: ServiceParams, hourly: bool = False):
+    def __init__(self, travel_times: TravelTimes, params: ServiceParams, hourly: bool = False, leg_overhead_s: float = 0.0):
         self.travel_times = travel_times
         self.params = params
         self.hourly = hourly
+        self.stop_model = StopModel.at_nodes(travel_times.n_nodes, leg_overhead_s)
         self._hour: int | None = None
 
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -117,7 +123,7 @@ class StaticBackend:
         n_ev, n_lg = _advance(
             float(t), f.pos_node, f.pos_time, f.dwell_node, f.load, f.n_stops, f.stop_node, f.stop_kind, f.stop_req,
             tt.time_s, tt.next_hop, tt.csr_indptr, tt.csr_to, tt.csr_length_m,
-            self.params.dwell_base_s, self.params.dwell_per_passenger_s,
+            self.params.dwell_base_s, self.params.dwell_per_passenger_s, self.stop_model.leg_overhead_s,
             self._leg_start, self._leg_from, self._leg_dist, self._leg_reloc, *ev, *lg,
         )  # fmt: skip
         self._sync_hour(t)

@@ -1,15 +1,18 @@
 """SUMO backend: the controller's plans driven by libsumo taxis through a microscopic simulation.
 
+The SUMO world is calibrated to the data (``python -m ridepool_sumo.scenario calibrate``): per-edge
+speeds with which a lone taxi realises the data's link times (daily mean, or each clock hour's with
+``hourly_speeds``), and the leg model's per-leg overhead. The planner is calibrated to the SUMO
+world: it plans with the :class:`~ridepool_sumo.core.stops.StopModel` of the stop links (the stop
+sits on a link, not on the node; a taxi leaves it along that link) plus the per-leg overhead, SUMO
+routes taxis with the planner's edge times (``edge.setTraveltime``), so that both take the same
+paths.
+
 Mapping between the controller and SUMO:
 
 - a vehicle is a SUMO taxi ``v<index>`` (taxi device, dispatch algorithm ``traci``), inserted on the
   longest incoming link of its start node; a request is a person ``p<request_id>`` with a taxi ride
-  between the *stop links* of its origin and destination nodes: 25 m (at most half the link, room
-  to brake) into the quickest link leaving the node. A stop near the start of an outgoing link can be reached from every direction, as the
-  planner assumes for a node, and one link per node lets consecutive stops at a node merge into one
-  SUMO stop. (Measured on a 5x5 grid: stops at the end of incoming links make taxis loop around
-  blocks, +44 % vehicle km; stops on each passenger's own first link make a drop-off and a pickup
-  at one node sit on different links, +70 %.) The price: a taxi leaves a stop along its stop link;
+  between the *stop links* of its origin and destination nodes (:func:`~ridepool_sumo.core.stops.stop_links`);
 - a person is added one controller step ahead, departing at most 1 s before its submission time,
   so its reservation exists when the controller first sees the request;
 - a new stop list becomes ``dispatchTaxi(taxi, reservations in stop order)`` (a waiting passenger
@@ -17,16 +20,21 @@ Mapping between the controller and SUMO:
 - after each step the fleet state is rebuilt from SUMO: a pickup is done when SUMO reports the
   reservation picked up, a drop-off when the reservation is gone (the person arrived); the event
   times are the arrival times of the taxi's stops (``getStops``), so they match SUMO's stop output;
-  positions are the node at the end of the taxi's current edge and the time it gets there.
+  a driving taxi's position is the node at the end of its current edge and the time it gets there;
+  a taxi standing at the stop of node ``n`` (or braking into it) is at ``n``, leaving at the end of
+  its dwell.
 
 SUMO does not enforce taxi capacity; the controller does. A plan that SUMO's traffic makes late is
 kept: the passenger is still served and the violation is counted (``late_pickups`` /
 ``late_dropoffs`` in the summary); the insertion search never delays an already-late stop further.
 
-Congestion-aware planning (``plan_times="sumo"``): every ``refresh_s`` the current SUMO edge travel
-times (clamped to [free-flow, 10 x free-flow] and smoothed with the previous measurement, because an
-edge with a halted vehicle reports an unbounded time) feed an all-pairs rebuild, computed in a
-worker process while SUMO keeps stepping and swapped in one refresh period later.
+Congestion-aware planning (``plan_times="sumo"``): every controller step, each taxi that drove the
+whole step (no stop at either end, none served) adds what it realised to the edges it covered: the
+step's seconds, shared among them by their planned times, against those planned times. Every
+``refresh_s`` the edge times become target x (realised + one prior traversal) / (planned + one prior
+traversal), so an edge nobody drove keeps its calibrated target time (what a lone taxi realises);
+the all-pairs rebuild runs in a worker process while SUMO keeps stepping and is swapped in one
+refresh period later, with the targets of the hour it is swapped in.
 """
 
 from __future__ import annotations
@@ -44,22 +52,23 @@ import libsumo
 import numpy as np
 import pandas as pd
 
+from ridepool_sumo.audit import DIST_TOL_M, ODOMETER_FILE
+from ridepool_sumo.calibration.store import Calibration, ensure_calibration
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP, REJECTED, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.core.stops import StopModel
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
+from ridepool_sumo.sumo_binaries import sumo_binary
 
 log = logging.getLogger(__name__)
-WARMUP_S = 60.0
-STOP_OFFSET_M = 25.0
-"""Stops sit this far into a node's stop link (at most half of it): a taxi arriving at speed can brake."""
-STALE_STOP_S = 300.0
-"""No real stop lasts this long (dwell is 50 s + 10 s per passenger)."""
+WARMUP_S = 300.0
+"""Taxis are inserted this long before the window and have parked at the end of their entry link by then."""
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
-SMOOTHING = 0.5
+MIN_CONGESTION_FACTOR = 0.8
 _STATE_PICKED_UP = 8
 _RAM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
 
@@ -77,6 +86,7 @@ class SumoBackend:
         refresh_s: float = 300.0,
         seed: int = 0,
         hourly_speeds: bool = False,
+        calibration: Calibration | None = None,
     ):
         if plan_times not in ("sumo", "static"):
             raise ValueError(f"plan_times must be 'sumo' or 'static', got {plan_times!r}")
@@ -88,19 +98,20 @@ class SumoBackend:
         self.refresh_s = refresh_s
         self.seed = seed
         self.hourly_speeds = hourly_speeds
+        self.calibration = calibration or ensure_calibration(scenario, hourly=hourly_speeds)
         self.traci = libsumo
         net = scenario.network
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
-        order = np.lexsort((net.time_s, net.edge_from))  # by node, quickest first
-        first = np.r_[True, net.edge_from[order][1:] != net.edge_from[order][:-1]]
-        self._exit_edge = np.full(net.n_nodes, -1, dtype=np.int64)
-        self._exit_edge[net.edge_from[order][first]] = order[first]
+        self.target_s = net.time_s.copy()  # what a lone taxi realises on the calibrated net
+        self.stop_model = StopModel.on_stop_links(net, self.target_s, self.calibration.leg_overhead_s)
+        self._stop_edge = self.stop_model.stop_edge
         self._entry_edge = scenario.entry_edges()
-        self.free_flow_s = net.time_s.copy()  # SUMO speed limits are length / link time
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
         self.out_of_order_stops = 0
         self.stale_stops_released = 0
+        self.idle_drives = 0
+        self.stops_resumed = 0
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -109,15 +120,26 @@ class SumoBackend:
         self.output_dir.mkdir(parents=True, exist_ok=True)
         out = self.output_dir
         cmd = [
-            "sumo", "-n", str(sc.net_file), "-a", str(sc.vtype_file),
+            sumo_binary("sumo"), "-n", str(sc.net_file), "-a", str(sc.vtype_file),
             "--begin", str(max(0.0, t0 - WARMUP_S)), "--step-length", str(sc.step_length), "--seed", str(self.seed),
             "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop",
             "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1",
             "--no-step-log", "true", "--no-warnings", "true",
             "--fcd-output", str(out / "fcd.xml"), "--device.fcd.period", str(FCD_PERIOD_S), "--device.fcd.begin", str(t0),
-            "--tripinfo-output", str(out / "tripinfo.xml"), "--stop-output", str(out / "stopinfo.xml"),
+            "--tripinfo-output", str(out / "tripinfo.xml"), "--tripinfo-output.write-unfinished", "true",
+            "--stop-output", str(out / "stopinfo.xml"),
         ]  # fmt: skip
         traci.start(cmd)
+        seats = traci.vehicletype.getPersonCapacity("taxi")
+        if seats != self.params.capacity:
+            traci.close()
+            raise ValueError(f"{sc.vtype_file}: the taxi vType seats {seats} persons, the service capacity is {self.params.capacity}; make them equal")
+        self._speeds_of: tuple | None = None  # (clock hour or None,) of the speeds set in SUMO
+        self._set_speeds(t0)
+        self._edge_time = self.target_s.copy()
+        self._set_planning_times(self._edge_time)
+        if self.hourly_speeds and self.plan_times == "sumo":
+            self.travel_times.refresh(self._edge_time)
         self._routes: set[str] = set()
         for v in range(fleet.n_vehicles):
             route = self._route_to(int(fleet.pos_node[v]))
@@ -129,21 +151,29 @@ class SumoBackend:
         self._leg_t = np.full(n, np.nan)
         self._leg_from = np.full(n, -1, dtype=np.int32)
         self._leg_odo = np.zeros(n)
-        self._last_stop: dict[int, tuple[str, str]] = {}
+        self._idle_since = np.full(n, t0)
+        self._last_stop: dict[int, tuple] = {}  # vehicle -> (act, stop edge, arrival) of its last booked act
         self._waiting: set[int] = set()  # rows of persons added to SUMO and not yet delivered
         self._relocating: dict[int, bool] = {}
         self._cut_legs: list[tuple] = []
-        self._edge_time = self.free_flow_s.copy()
+        self._seen_real = np.zeros(sc.network.n_edges)
+        self._seen_planned = np.zeros(sc.network.n_edges)
+        self._drive: dict[int, tuple] = {}  # vehicle -> (route edges, route index, lane pos, time) while driving
+        self._served_now: set[int] = set()
         self._pending_refresh: concurrent.futures.Future | None = None
         self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1) if self.plan_times == "sumo" else None
         self._next_refresh = t0 + self.refresh_s
         self._planning_until = t_end
-        self._hour: int | None = None
         self._add_persons_until(t0 + self.params.step_s)
         self.traci.simulationStep(t0)
         if len(traci.vehicle.getIDList()) != n:
             raise RuntimeError(f"SUMO inserted {len(traci.vehicle.getIDList())} of {n} taxis in {WARMUP_S:.0f} s")
         self._sync(t0)
+        self._odometer_start = self._odometers()
+        self._leg_odo[:] = self._odometer_start
+
+    def _odometers(self) -> np.ndarray:
+        return np.array([self.traci.vehicle.getDistance(f"v{v}") for v in range(self.fleet.n_vehicles)])
 
     def _route_to(self, node: int) -> str:
         rid = f"n{node}"
@@ -160,18 +190,18 @@ class SumoBackend:
         while self._next_person < len(self.rows) and book.t_submit[self.rows[self._next_person]] <= horizon:
             r = int(self.rows[self._next_person])
             self._next_person += 1
-            o_edge, d_edge = int(self._exit_edge[book.origin[r]]), int(self._exit_edge[book.dest[r]])
+            o, d = int(book.origin[r]), int(book.dest[r])
             pid = f"p{book.request_id[r]}"
             depart = max(now + sc.step_length, math.floor(book.t_submit[r]) - 1.0)
-            traci.person.add(pid, sc.sumo_edge_ids[o_edge], self._stop_pos(o_edge), depart=depart)
-            stage = traci.TraCIStage(3, "", "taxi", "", [sc.sumo_edge_ids[d_edge]], arrivalPos=self._stop_pos(d_edge))
+            traci.person.add(pid, sc.sumo_edge_ids[self._stop_edge[o]], self._stop_pos(o), depart=depart)
+            stage = traci.TraCIStage(3, "", "taxi", "", [sc.sumo_edge_ids[self._stop_edge[d]]], arrivalPos=self._stop_pos(d))
             traci.person.appendStage(pid, stage)
             self._person_row[pid] = r
             self._waiting.add(r)
         self.timings["persons_s"] += time.perf_counter() - t0
 
-    def _stop_pos(self, edge: int) -> float:
-        return min(STOP_OFFSET_M, 0.5 * float(self.scenario.network.length_m[edge]))
+    def _stop_pos(self, node: int) -> float:
+        return float(self.stop_model.stop_pos_m[node])
 
     def advance_to(self, t: float) -> StepReport:
         self._add_persons_until(t + self.params.step_s)
@@ -179,7 +209,7 @@ class SumoBackend:
         self.traci.simulationStep(t)
         t1 = time.perf_counter()
         self.timings["stepping_s"] += t1 - t0
-        self._set_hourly_speeds(t)
+        self._set_speeds(t)
         report = self._sync(t)
         t2 = time.perf_counter()
         self.timings["sync_s"] += t2 - t1
@@ -191,17 +221,28 @@ class SumoBackend:
         t0 = time.perf_counter()
         f = self.fleet
         for v in vehicles.tolist():
+            self._drive.pop(v, None)  # a new plan is a new SUMO route
             if self._relocating.pop(v, False) and not (f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE):
                 # a match cut the relocation short: book its drive so far
                 odo = self.traci.vehicle.getDistance(f"v{v}")
                 self._cut_legs.append((v, self._leg_t[v], t, self._leg_from[v], int(f.pos_node[v]), int(f.load[v]), odo - self._leg_odo[v], True))
                 self._leg_t[v], self._leg_from[v], self._leg_odo[v] = t, f.pos_node[v], odo
-            if np.isnan(self._leg_t[v]):
+            if np.isnan(self._leg_t[v]):  # an idle taxi sets off now
+                self._book_idle_drive(v, t)
                 self._leg_t[v], self._leg_from[v] = t, f.pos_node[v]
-                self._leg_odo[v] = self.traci.vehicle.getDistance(f"v{v}")
             self._waiting.update(int(r) for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0)
             self._send_plan(v, t)
         self.timings["dispatch_s"] += time.perf_counter() - t0
+
+    def _book_idle_drive(self, v: int, t: float) -> None:
+        """Driving an idle taxi did since its last stop (none is expected: idle taxis stay parked at
+        their last stop) is booked as a leg, so that every metre is in the books."""
+        odo = self.traci.vehicle.getDistance(f"v{v}")
+        if odo - self._leg_odo[v] > DIST_TOL_M:
+            since = self._idle_since[v]
+            self._cut_legs.append((v, since, t, self._leg_from[v], int(self.fleet.pos_node[v]), int(self.fleet.load[v]), odo - self._leg_odo[v], False))
+            self.idle_drives += 1
+        self._leg_odo[v] = odo
 
     def _send_plan(self, v: int, t: float) -> None:
         f = self.fleet
@@ -209,12 +250,23 @@ class SumoBackend:
             self._relocate(v, int(f.stop_node[v, 0]))
             self._relocating[v] = True
             return
+        traci, vid = self.traci, f"v{v}"
         sequence = [self.reservation[int(r)] for r in f.stop_req[v, : f.n_stops[v]].tolist()]
+        current = traci.vehicle.getStops(vid, 1) if traci.vehicle.getStopState(vid) & 1 else ()
         try:
-            self.traci.vehicle.dispatchTaxi(f"v{v}", sequence)
-        except self.traci.TraCIException as exc:
+            traci.vehicle.dispatchTaxi(vid, sequence)
+        except traci.TraCIException as exc:
             self.dispatch_errors += 1
             raise RuntimeError(f"SUMO refused the plan of taxi v{v} at t={t}: {sequence}: {exc}") from exc
+        if current and self._release_if_done(v):
+            return
+        if current and current[0].arrival >= 0 and current[0].actType.startswith(("pickup", "dropOff")):
+            # SUMO re-dispatch aborts every stop, the one the taxi stands at too, and starts it anew
+            # at the same place: keep its end where it was, as planned (else the dwell restarts)
+            new = traci.vehicle.getStops(vid, 1)
+            if new and new[0].lane == current[0].lane and abs(new[0].endPos - current[0].endPos) < 0.5:
+                traci.vehicle.setStopParameter(vid, 0, "duration", f"{max(current[0].duration, 0.0):.1f}")  # a reached stop's duration is what remains of it
+                self.stops_resumed += 1
 
     def _relocate(self, v: int, node: int) -> None:
         """Send an idle taxi to a node's stop link: a parking stop of 0 s that it then idles at.
@@ -222,8 +274,8 @@ class SumoBackend:
         (``changeTarget`` alone does not move an idling taxi: its idling stop is renewed in place.)
         """
         traci, vid = self.traci, f"v{v}"
-        edge = int(self._exit_edge[node])
-        args = (self.scenario.sumo_edge_ids[edge], self._stop_pos(edge), 0, 0.0)
+        self._drive.pop(v, None)
+        args = (self.scenario.sumo_edge_ids[self._stop_edge[node]], self._stop_pos(node), 0, 0.0)
         if traci.vehicle.getStopState(vid) & 1:
             traci.vehicle.insertStop(vid, 1, *args, flags=1)
             traci.vehicle.resume(vid)
@@ -238,6 +290,9 @@ class SumoBackend:
         # a taxi's last drop-off stop turns into its idling stop and would never reach the stop
         # output: end every open stop so SUMO writes it
         traci = self.traci
+        pd.DataFrame({"vehicle": np.arange(self.fleet.n_vehicles), "start_m": self._odometer_start, "end_m": self._odometers()}).to_csv(
+            self.output_dir / ODOMETER_FILE, index=False
+        )
         for vid in traci.vehicle.getIDList():
             if traci.vehicle.getStopState(vid) & 1:
                 traci.vehicle.resume(vid)
@@ -281,7 +336,7 @@ class SumoBackend:
         """A relocation is done once the taxi stands on the target node's stop link."""
         traci, f, vid = self.traci, self.fleet, f"v{v}"
         node = int(f.stop_node[v, 0])
-        if traci.vehicle.getRoadID(vid) != self.scenario.sumo_edge_ids[self._exit_edge[node]] or not traci.vehicle.getStopState(vid) & 1:
+        if traci.vehicle.getRoadID(vid) != self.scenario.sumo_edge_ids[self._stop_edge[node]] or not traci.vehicle.getStopState(vid) & 1:
             return
         current = traci.vehicle.getStops(vid, 1)
         arrival = current[0].arrival if current and current[0].arrival >= 0 else t
@@ -290,9 +345,10 @@ class SumoBackend:
         stops.append((v, -1, RELOCATE, arrival, node, int(f.load[v]), False))
         f.stop_node[v, 0], f.stop_kind[v, 0], f.stop_req[v, 0] = -1, -1, -1
         f.n_stops[v] = 0
-        self._leg_t[v] = math.nan
+        self._leg_t[v], self._leg_from[v], self._leg_odo[v], self._idle_since[v] = math.nan, node, odo, arrival
         self._last_stop.pop(v, None)
         self._relocating.pop(v, None)
+        self._served_now.add(v)
 
     def _remove_rejected(self) -> None:
         """Persons of rejected requests leave SUMO (else they would wait there forever)."""
@@ -304,34 +360,38 @@ class SumoBackend:
     def _book_served(self, v: int, done: list[int], t: float, stops: list, legs: list) -> None:
         """Take the served plan positions ``done`` off taxi v's plan, with SUMO's stop times.
 
-        SUMO lets a waiting passenger board early when their taxi stops on the link where they wait
-        (for another passenger); such stops are served out of plan order: they are booked with the
+        An act is booked at the arrival of the SUMO stop that performed it: the latest stop with
+        that act (SUMO ends a stop when a re-dispatch reaches it mid-dwell and starts another at the
+        same place, and a taxi may pass a stop's position once without serving it). SUMO lets a
+        waiting passenger board early when their taxi stops on the link where they wait (for
+        another passenger); such stops are served out of plan order: they are booked with the
         arrival of that earlier stop, flagged, and the taxi is re-dispatched without the stale stop.
+        A leg ends at every stop the taxi drove to (consecutive acts of one SUMO stop share it) and
+        began when the previous stop ended.
         """
-        traci, f, book, net = self.traci, self.fleet, self.book, self.scenario.network
+        traci, f, book = self.traci, self.fleet, self.book
         vid = f"v{v}"
         history = list(traci.vehicle.getStops(vid, -(len(done) + 6))) + list(traci.vehicle.getStops(vid, 1))
-        times = _stop_times(history)
+        self._served_now.add(v)
         odo = traci.vehicle.getDistance(vid)
         out_of_order = done != list(range(len(done)))
         for rank, k in enumerate(done):
             r, kind, node = int(f.stop_req[v, k]), int(f.stop_kind[v, k]), int(f.stop_node[v, k])
             key = ("pickup" if kind == PICKUP else "dropOff", f"p{book.request_id[r]}")
-            if key in times:
-                arrival = times[key][0]
-            else:  # boarded early at another stop on its waiting link: that stop's arrival
-                edge = self.scenario.sumo_edge_ids[self._exit_edge[node]]
-                on_link = [s.arrival for s in history if s.arrival >= 0 and s.lane.rsplit("_", 1)[0] == edge]
-                arrival = max(on_link) if on_link else t
-            # the leg began when the previous stop ended (known only once that stop is over)
+            edge = self.scenario.sumo_edge_ids[self._stop_edge[node]]
+            arrival, _ = _act_stop(history, key, edge, t)
             prev = self._last_stop.get(v)
-            start = times.get(prev, (math.nan, math.nan))[1] if prev else math.nan
-            start = self._leg_t[v] if math.isnan(start) else min(start, arrival)
-            legs.append((v, start, arrival, self._leg_from[v], node, int(f.load[v]), odo - self._leg_odo[v], False))
+            drove = odo - self._leg_odo[v]
+            prev_end = _act_stop(history, prev[0], prev[1], math.nan)[1] if prev else math.nan
+            same_place = prev is not None and prev[1] == edge and (arrival == prev[2] or arrival <= prev_end + self.scenario.step_length)
+            if not same_place and (drove > DIST_TOL_M or node != self._leg_from[v]):
+                # drove to another SUMO stop (not: a second act of one stop, or of the stop SUMO restarted there)
+                start = min(self._leg_t[v] if math.isnan(prev_end) else prev_end, arrival)
+                legs.append((v, start, arrival, self._leg_from[v], node, int(f.load[v]), drove, False))
+                self._leg_odo[v] = odo
             f.load[v] += 1 if kind == PICKUP else -1
             stops.append((v, r, kind, arrival, node, int(f.load[v]), k != rank))  # a stop planned earlier is still open
-            self._leg_t[v], self._last_stop[v] = arrival, key
-            self._leg_from[v], self._leg_odo[v] = node, odo
+            self._leg_t[v], self._last_stop[v], self._leg_from[v] = arrival, (key, edge, arrival), node
             if kind == DROPOFF:
                 self._waiting.discard(r)
         n = int(f.n_stops[v])
@@ -341,47 +401,89 @@ class SumoBackend:
             arr[v, len(keep) : n] = -1
         f.n_stops[v] = len(keep)
         if f.n_stops[v] == 0:
-            self._leg_t[v] = math.nan
+            self._leg_t[v], self._idle_since[v] = math.nan, t
             self._last_stop.pop(v, None)
         if out_of_order:
             self.out_of_order_stops += len(done)
             self._send_plan(v, t)
 
     def _update_positions(self, t: float) -> None:
-        traci, f, net = self.traci, self.fleet, self.scenario.network
+        traci, f, net, sm = self.traci, self.fleet, self.scenario.network, self.stop_model
+        observe = self._pool is not None
         for v in range(f.n_vehicles):
             vid = f"v{v}"
             e = self.edge_index.get(traci.vehicle.getRoadID(vid))
             if e is None:  # between edges (cannot happen without internal links) or not yet inserted
                 continue
-            node = int(net.edge_to[e])
-            f.pos_node[v] = node
+            lane_pos = traci.vehicle.getLanePosition(vid)
+            node = int(sm.position_nodes(net, e, lane_pos))
+            at = node if node == net.edge_from[e] else -1  # at (or braking into) the stop of node ``at``
             if traci.vehicle.getStopState(vid) & 1:
+                self._drive.pop(v, None)
                 nxt = traci.vehicle.getStops(vid, 1)
-                if nxt and 0 <= nxt[0].arrival < t - STALE_STOP_S and self._is_stale(v, nxt[0].actType):
-                    if f.n_stops[v]:
-                        traci.vehicle.resume(vid)
-                    else:  # an idle taxi resumed at its route's end would leave the network: park it ahead
-                        self._relocate(v, node)
-                    self.stale_stops_released += 1
-                remaining = nxt[0].duration if nxt and nxt[0].arrival >= 0 else 0.0
-                f.pos_time[v] = t + max(remaining, 0.0) + (1.0 - traci.vehicle.getLanePosition(vid) / net.length_m[e]) * self._edge_time[e]
-                f.dwell_node[v] = node if f.n_stops[v] and f.stop_node[v, 0] == node else -1
-            else:
-                frac = max(0.0, 1.0 - traci.vehicle.getLanePosition(vid) / net.length_m[e])
-                f.pos_time[v] = t + frac * self._edge_time[e]
-                f.dwell_node[v] = -1
+                if f.n_stops[v] and self._release_if_done(v):
+                    nxt = traci.vehicle.getStops(vid, 1)
+                remaining = max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0  # a reached stop reports what remains
+                f.pos_node[v] = node
+                if at >= 0:  # standing at the stop of node ``at``
+                    f.pos_time[v], f.dwell_node[v] = t + remaining, at
+                else:
+                    f.dwell_node[v] = -1
+                    f.pos_time[v] = t + remaining + max(0.0, 1.0 - lane_pos / net.length_m[e]) * self._edge_time[e]
+                continue
+            f.pos_node[v], f.dwell_node[v] = node, -1
+            f.pos_time[v] = t if at >= 0 else t + max(0.0, 1.0 - lane_pos / net.length_m[e]) * self._edge_time[e]
+            if observe:
+                self._observe_drive(v, vid, e, lane_pos, t)
+        self._served_now.clear()
+
+    def _observe_drive(self, v: int, vid: str, e: int, lane_pos: float, t: float) -> None:
+        """Book what taxi v realised since the last step on the edges it covered (see the module
+        docstring); a step with a stop at either end or a stop served in between is not driving."""
+        traci, length, planned = self.traci, self.scenario.network.length_m, self._edge_time
+        index = traci.vehicle.getRouteIndex(vid)
+        prev = self._drive.get(v)
+        if prev is None or v in self._served_now or index < prev[1]:
+            route = np.array([self.edge_index[x] for x in traci.vehicle.getRoute(vid)], dtype=np.int64)
+            self._drive[v] = (route, index, lane_pos, t)
+            return
+        route, i0, pos0, t0 = prev
+        if route[index] != e:  # SUMO changed the route without us: start over
+            self._drive.pop(v)
+            return
+        covered = route[i0 : index + 1]
+        share = planned[covered].copy()
+        share[0] *= 1.0 - pos0 / length[covered[0]]
+        share[-1] -= (1.0 - lane_pos / length[e]) * planned[e]
+        share = np.maximum(share, 0.0)
+        total = share.sum()
+        if total > 0:
+            self._seen_real[covered] += (t - t0) * share / total
+            self._seen_planned[covered] += share
+        else:  # no progress at all: the whole step was spent on this edge
+            self._seen_real[e] += t - t0
+        self._drive[v] = (route, index, lane_pos, t)
+
+    def _release_if_done(self, v: int) -> bool:
+        """End taxi v's current stop if its time is up and none of its persons is in v's plan."""
+        vid = f"v{v}"
+        current = self.traci.vehicle.getStops(vid, 1)
+        if current and current[0].arrival >= 0 and current[0].duration <= 0 and self._is_stale(v, current[0].actType):
+            self.traci.vehicle.resume(vid)
+            self.stale_stops_released += 1
+            return True
+        return False
 
     def _is_stale(self, v: int, act_type: str) -> bool:
         """A passenger stop none of whose persons is still in the taxi's plan.
 
         SUMO keeps a stop it has reached even when a re-dispatch no longer mentions its persons
-        (a passenger who boarded early elsewhere, or was already delivered), and a taxi's last
-        drop-off stop lingers while it is idle; such taxis wait there for good and gridlocked the
-        streets behind them (seen: 50 taxis stuck for hours after a 2,000-taxi rebalancing hour,
-        also when only taxis with a plan were released). Such a stop, once older than
-        STALE_STOP_S, is ended; an idle taxi is parked on the stop link of the node ahead instead
-        (resumed, it would reach the end of its route and leave the network, seen in a full day).
+        (a passenger who boarded early elsewhere, or was already delivered: a re-dispatch that
+        mentions no current customer extends the route behind the reached stop, which, triggered,
+        waits for good). Such a stop of a taxi with a plan is ended as soon as its time is up, at
+        the dispatch itself or at the next step. An idle taxi's last drop-off stop lingers as its
+        idling stop and is left alone: taxi stops are parking stops (off the lane), and a resumed
+        idle taxi would reach its route's end and leave the network.
         """
         f = self.fleet
         persons = [a.split()[1] for a in act_type.split(",") if a.startswith(("pickup ", "dropOff "))]
@@ -391,11 +493,16 @@ class SumoBackend:
         return not planned.intersection(persons)
 
     # -- travel times -----------------------------------------------------------------------------
-    def _measure_edge_times(self) -> np.ndarray:
-        get = self.traci.edge.getTraveltime
-        measured = np.array([get(e) for e in self.scenario.sumo_edge_ids])
-        measured = np.clip(measured, self.free_flow_s, MAX_CONGESTION_FACTOR * self.free_flow_s)
-        return SMOOTHING * measured + (1.0 - SMOOTHING) * self._edge_time
+    def _measured_edge_times(self, target_s: np.ndarray) -> np.ndarray:
+        """Edge times of the last period: the mean time per traversal that taxis realised, with one
+        prior traversal at ``target_s``, so an edge nobody drove gets its target; then the
+        accumulators start over. (Realised and planned seconds were booked against the planning
+        times of the period, so planned / planning time counts the traversals.)"""
+        traversals = self._seen_planned / self._edge_time
+        estimate = (self._seen_real + target_s) / (traversals + 1.0)
+        self._seen_real[:] = 0.0
+        self._seen_planned[:] = 0.0
+        return np.clip(estimate, MIN_CONGESTION_FACTOR * target_s, MAX_CONGESTION_FACTOR * target_s)
 
     def _refresh_travel_times(self, t: float) -> None:
         """Measure edge times every ``refresh_s``; the rebuild runs in a worker process while SUMO
@@ -409,45 +516,59 @@ class SumoBackend:
             path = self._pending_refresh.result()
             self.travel_times.replace_times(np.load(path), self._pending_edge_times)
             os.remove(path)
+            self._edge_time = self._pending_edge_times
+            self._set_planning_times(self._edge_time)
             self._pending_refresh = None
             log.debug("t=%.0f: SUMO travel times swapped in", t)
         if t >= self._next_refresh and self._pending_refresh is None and t < self._planning_until:
-            self._edge_time = self._measure_edge_times()
-            self._pending_edge_times = self._edge_time.copy()
+            self._swap_at = t + self.refresh_s
+            self._pending_edge_times = self._measured_edge_times(self._targets_at(self._swap_at))
             net = self.scenario.network
             path = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}.npy")
             self._pending_refresh = self._pool.submit(all_pairs_times_to_file, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times, path)
-            self._swap_at = t + self.refresh_s
             self._next_refresh = t + self.refresh_s
 
-    def _set_hourly_speeds(self, t: float) -> None:
-        if not self.hourly_speeds:
-            return
-        hour = int(t // 3600) % 24
-        if hour == self._hour:
-            return
+    def _set_planning_times(self, edge_times_s: np.ndarray) -> None:
+        """Plan and route with the same edge times: the stop model's link times and SUMO's routing weights."""
+        self.stop_model.set_edge_times(self.scenario.network, edge_times_s)
+        for e, tt in zip(self.scenario.sumo_edge_ids, edge_times_s.tolist()):
+            self.traci.edge.adaptTraveltime(e, tt)
+
+    def _targets_at(self, t: float) -> np.ndarray:
+        """What a lone taxi realises at time t: the daily-mean link times, or the clock hour's."""
         net = self.scenario.network
-        speeds = net.length_m / net.hourly_time_s(hour)
-        for e, s in zip(self.scenario.sumo_edge_ids, speeds.tolist()):
-            self.traci.edge.setMaxSpeed(e, s)
-        self.free_flow_s = net.hourly_time_s(hour).copy()
-        self._hour = hour
+        return net.hourly_time_s(int(t // 3600) % 24) if self.hourly_speeds else net.time_s
+
+    def _set_speeds(self, t: float) -> None:
+        """The calibrated speeds of the daily targets, or of the clock hour (changed on the hour)."""
+        hour = int(t // 3600) % 24 if self.hourly_speeds else None
+        if self._speeds_of == (hour,):
+            return
+        speeds = self.calibration.speeds_for(hour)
+        for e, v in zip(self.scenario.sumo_edge_ids, speeds.tolist()):
+            self.traci.edge.setMaxSpeed(e, v)
+        self.target_s = self._targets_at(t).copy()
+        self._speeds_of = (hour,)
 
 
-def _stop_times(stop_data) -> dict[tuple[str, str], tuple[float, float]]:
-    """(act, person) -> (arrival, depart) of the earliest SUMO stop that performed it."""
-    out: dict[tuple[str, str], tuple[float, float]] = {}
-    for s in stop_data:
+def _act_stop(history, key: tuple[str, str], edge: str, default: float) -> tuple[float, float]:
+    """(arrival, end) of the latest reached SUMO stop in ``history`` that performs act ``key``
+    (``("pickup" | "dropOff", person)``); else of the latest one on ``edge`` (a passenger who
+    boarded early at another stop on their waiting link); else (default, NaN). End is NaN while
+    the stop lasts."""
+    act = " ".join(key)
+    best = None
+    for s in history:
         if s.arrival < 0:
             continue
-        depart = s.depart if s.depart >= 0 else math.nan
-        for act in s.actType.split(","):
-            parts = act.split()
-            if len(parts) >= 2 and parts[0] in ("pickup", "dropOff"):
-                key = (parts[0], parts[1])
-                if key not in out:
-                    out[key] = (s.arrival, depart)
-    return out
+        if any(a.split(" (")[0] == act for a in s.actType.split(",")):
+            best = s
+    if best is None:
+        on_edge = [s for s in history if s.arrival >= 0 and s.lane.rsplit("_", 1)[0] == edge]
+        best = on_edge[-1] if on_edge else None
+    if best is None:
+        return default, math.nan
+    return best.arrival, best.depart if best.depart >= 0 else math.nan
 
 
 def _report(stops: list, legs: list) -> StepReport:
@@ -459,6 +580,16 @@ def _report(stops: list, legs: list) -> StepReport:
         leg_vehicle=g[:, 0].astype(np.int32), leg_t_depart=g[:, 1], leg_t_arrive=g[:, 2], leg_from=g[:, 3].astype(np.int32),
         leg_to=g[:, 4].astype(np.int32), leg_load=g[:, 5].astype(np.int32), leg_dist_m=g[:, 6], leg_relocation=g[:, 7].astype(bool),
     )  # fmt: skip
+
+
+def fcd_nodes(scenario: SumoScenario, fcd: pd.DataFrame) -> np.ndarray:
+    """The node each FCD row stands for, by the rule of the live fleet state (:meth:`StopModel.position_nodes`)."""
+    index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
+    edge = fcd["edge"].map(index)
+    if edge.isna().any():
+        raise ValueError(f"FCD edge {fcd.loc[edge.isna(), 'edge'].iloc[0]!r} is not an edge of the scenario network")
+    model = StopModel.on_stop_links(scenario.network, scenario.network.time_s)
+    return model.position_nodes(scenario.network, edge.to_numpy(np.int64), fcd["pos_m"].to_numpy())
 
 
 def fcd_to_parquet(xml_file: Path, parquet_file: Path) -> pd.DataFrame:

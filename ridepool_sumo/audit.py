@@ -1,0 +1,159 @@
+"""The event books' properties, checked from a run's tables (and SUMO's own outputs) alone.
+
+DESIGN.md: the event books are the truth, so they must be exact on every backend. Checked here:
+
+- ``stop_times_ordered``: per vehicle, stops booked in non-decreasing time;
+- ``leg_chain``: per vehicle, each leg starts where the last one ended and no earlier than it
+  ended; no leg of negative duration; no leg that carries distance in zero time;
+- ``loads``: the load after each stop is boardings minus alightings so far, within [0, capacity];
+  each leg carries the load of the stop it left;
+- ``sumo_stop_times`` (SUMO runs): every pickup and drop-off time is the ``started`` time of the
+  SUMO stop (stop output) during which that person boarded or left that taxi (person output), +-1 s;
+- ``driving_in_legs`` (SUMO runs): per taxi, the legs' metres add up to what its odometer ran from
+  the window's start to the run's end, +-1 m per leg;
+- ``taxi_tripinfo`` (SUMO runs): SUMO's trip output has an entry for every taxi.
+
+``audit_books`` returns ``{"passed": bool, "checks": {name: {"violations": n, "examples": [...]}}}``;
+``run`` stores it in the summary and fails loudly when it does not pass.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+TIME_TOL_S = 1e-6
+SUMO_TIME_TOL_S = 1.0
+DIST_TOL_M = 1.0
+MAX_EXAMPLES = 5
+ODOMETER_FILE = "odometer.csv"
+
+
+def _finding(bad: pd.DataFrame) -> dict:
+    return {"violations": int(len(bad)), "examples": bad.head(MAX_EXAMPLES).to_dict("records")}
+
+
+def stop_times_ordered(stops: pd.DataFrame) -> dict:
+    prev = stops.groupby("vehicle", sort=False)["t_s"].shift()
+    bad = stops["t_s"] < prev - TIME_TOL_S
+    return _finding(stops.loc[bad, ["vehicle", "t_s", "kind", "request_id"]].assign(previous_t_s=prev[bad]))
+
+
+def leg_chain(legs: pd.DataFrame) -> dict:
+    g = legs.groupby("vehicle", sort=False)
+    prev_to, prev_arrive = g["to_node"].shift(), g["t_arrive_s"].shift()
+    dur = legs["t_arrive_s"] - legs["t_depart_s"]
+    bad = (
+        (prev_to.notna() & (legs["from_node"] != prev_to))
+        | (legs["t_depart_s"] < prev_arrive - TIME_TOL_S)
+        | (dur < -TIME_TOL_S)
+        | ((dur <= TIME_TOL_S) & (legs["dist_m"] > DIST_TOL_M))
+        | legs["t_depart_s"].isna()
+    )
+    return _finding(legs.loc[bad].assign(previous_to_node=prev_to[bad], previous_t_arrive_s=prev_arrive[bad]))
+
+
+def loads(stops: pd.DataFrame, legs: pd.DataFrame, capacity: int) -> dict:
+    step = np.select([stops["kind"] == "pickup", stops["kind"] == "dropoff"], [1, -1], 0)
+    counted = pd.Series(step, index=stops.index).groupby(stops["vehicle"], sort=False).cumsum()
+    bad_stops = stops.loc[(counted != stops["load_after"]) | ~stops["load_after"].between(0, capacity), ["vehicle", "t_s", "kind", "request_id", "load_after"]]
+    # a leg carries the load after the last stop booked at or before its departure (0 before any)
+    booked = stops.assign(order=np.arange(len(stops)))[["vehicle", "t_s", "order", "load_after"]].sort_values(["t_s", "order"], kind="stable")
+    departing = legs.assign(leg=np.arange(len(legs))).sort_values("t_depart_s", kind="stable")
+    joined = pd.merge_asof(departing, booked, left_on="t_depart_s", right_on="t_s", by="vehicle", direction="backward")
+    expected = joined["load_after"].fillna(0).to_numpy()
+    bad_legs = joined.loc[(expected != joined["load"].to_numpy()) | (joined["load"] > capacity).to_numpy(), ["vehicle", "t_depart_s", "t_arrive_s", "load", "load_after"]]
+    return _finding(pd.concat([bad_stops, bad_legs.rename(columns={"load_after": "load_before_leg"})], ignore_index=True))
+
+
+def sumo_stop_times(requests: pd.DataFrame, sumo_dir: Path) -> dict:
+    """Booked pickup / drop-off vs the SUMO stop that performed it (see :func:`_performing_stop`)."""
+    stops = _stopinfo(sumo_dir / "stopinfo.xml")
+    rides = _rides(sumo_dir / "tripinfo.xml")
+    served = requests[requests["status"] == "served"]
+    rows = []
+    for rid, vehicle, t_pickup, t_dropoff in zip(served["request_id"], served["vehicle"], served["t_pickup_s"], served["t_dropoff_s"]):
+        ride = rides.get(int(rid))
+        if ride is None:
+            rows.append({"request_id": int(rid), "problem": "no SUMO ride"})
+            continue
+        taxi, departed, arrived = ride
+        for act, when, booked in (("pickup", departed, t_pickup), ("dropOff", arrived, t_dropoff)):
+            sumo_t = _performing_stop(stops.get(taxi), act, f"p{rid}", when)
+            if taxi != int(vehicle) or sumo_t is None or abs(sumo_t - booked) > SUMO_TIME_TOL_S:
+                rows.append({"request_id": int(rid), "act": act, "booked_s": float(booked), "sumo_stop_started_s": sumo_t, "sumo_vehicle": taxi})
+    return _finding(pd.DataFrame(rows))
+
+
+def driving_in_legs(legs: pd.DataFrame, sumo_dir: Path) -> dict:
+    odo = pd.read_csv(sumo_dir / ODOMETER_FILE).set_index("vehicle")
+    driven = odo["end_m"] - odo["start_m"]
+    booked = legs.groupby("vehicle")["dist_m"].sum().reindex(driven.index, fill_value=0.0)
+    n_legs = legs.groupby("vehicle").size().reindex(driven.index, fill_value=0)
+    gap = driven - booked
+    bad = gap.abs() > DIST_TOL_M * (n_legs + 1)
+    return _finding(pd.DataFrame({"vehicle": driven.index[bad], "odometer_m": driven[bad].to_numpy(), "legs_m": booked[bad].to_numpy(), "missing_m": gap[bad].to_numpy()}))
+
+
+def taxi_tripinfo(sumo_dir: Path, n_vehicles: int) -> dict:
+    ids = {el.get("id") for el in ET.parse(sumo_dir / "tripinfo.xml").getroot().iter("tripinfo")}
+    missing = [v for v in range(n_vehicles) if f"v{v}" not in ids]
+    return _finding(pd.DataFrame({"vehicle": missing}))
+
+
+def audit_books(tables: dict[str, pd.DataFrame], capacity: int, sumo_dir: Path | None = None) -> dict:
+    stops, legs = tables["stops"], tables["legs"]
+    checks = {
+        "stop_times_ordered": stop_times_ordered(stops),
+        "leg_chain": leg_chain(legs),
+        "loads": loads(stops, legs, capacity),
+    }
+    if sumo_dir is not None:
+        n_vehicles = int(tables["positions"]["vehicle"].nunique())
+        checks["sumo_stop_times"] = sumo_stop_times(tables["requests"], sumo_dir)
+        checks["driving_in_legs"] = driving_in_legs(legs, sumo_dir)
+        checks["taxi_tripinfo"] = taxi_tripinfo(sumo_dir, n_vehicles)
+    return {"passed": all(c["violations"] == 0 for c in checks.values()), "checks": checks}
+
+
+def failed_checks(audit: dict) -> list[str]:
+    return [f"{name}: {c['violations']}" for name, c in audit["checks"].items() if c["violations"]]
+
+
+def _stopinfo(path: Path) -> dict[int, list[tuple]]:
+    """Per taxi: its SUMO stops (started, ended, acts, loaded, unloaded), by start."""
+    per: dict[int, list] = {}
+    for el in ET.parse(path).getroot().iter("stopinfo"):
+        vid = el.get("id", "")
+        if vid.startswith("v"):
+            acts = {a.split(" (")[0] for a in el.get("actType", "").split(",")}
+            row = (float(el.get("started")), float(el.get("ended", "inf")), acts, int(el.get("loadedPersons", 0)), int(el.get("unloadedPersons", 0)))
+            per.setdefault(int(vid[1:]), []).append(row)
+    return {v: sorted(rows, key=lambda r: r[0]) for v, rows in per.items()}
+
+
+def _rides(path: Path) -> dict[int, tuple[int, float, float]]:
+    """Per request id: (taxi, boarded, left) from SUMO's person output."""
+    out = {}
+    for p in ET.parse(path).getroot().iter("personinfo"):
+        ride = p.find("ride")
+        if ride is not None and ride.get("vehicle", "").startswith("v") and float(ride.get("arrival", "-1")) >= 0:
+            out[int(p.get("id")[1:])] = (int(ride.get("vehicle")[1:]), float(ride.get("depart")), float(ride.get("arrival")))
+    return out
+
+
+def _performing_stop(stops: list[tuple] | None, act: str, person: str, when: float) -> float | None:
+    """``started`` of the stop that performed ``act`` for ``person``: the latest stop up to ``when``
+    (the ride's depart for a pickup, when the taxi left with the person; its arrival for a
+    drop-off) that lists the act and (un)loaded someone; else (a passenger SUMO let board early at
+    a stop for another) the latest stop up to ``when`` that (un)loaded someone."""
+    if not stops:
+        return None
+    moved = 3 if act == "pickup" else 4
+    done = [s for s in stops if s[0] <= when + 1e-9 and s[moved] > 0]
+    listed = [s for s in done if f"{act} {person}" in s[2]]
+    best = listed or done
+    return best[-1][0] if best else None

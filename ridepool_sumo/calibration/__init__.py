@@ -1,0 +1,1 @@
+"""Calibrating the SUMO world to the data's link times (DESIGN.md, "Two worlds")."""
