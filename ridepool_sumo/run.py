@@ -31,6 +31,7 @@ from ridepool_sumo.demand import demand_for_day
 from ridepool_sumo.inputs import ManhattanInputs, load_inputs
 from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values
 from ridepool_sumo.metrics import kpi_table, summarize
+from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.paths import data_file, sha256_of
 from ridepool_sumo.policies import POLICIES, make_policy
 from ridepool_sumo.policies.rebalancing import REBALANCERS, make_rebalancer
@@ -136,12 +137,12 @@ def execute_run(
     nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
     staging = Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None))
     try:
-        backend = make_backend(config, inputs, params, staging)
-        controller = Controller(backend, policy, inputs.travel_times, params, inputs.zones.node_zone, rebalancer, config.rebalance_every_s)
+        backend = make_backend(config, inputs, params, staging, start_s)
+        controller = Controller(backend, policy, backend.travel_times, params, inputs.zones.node_zone, rebalancer, config.rebalance_every_s)
         try:
             result = controller.run(requests, nodes, start_s, end_s, progress=progress, positions_period_s=config.positions_period_s)
         finally:
-            if config.link_times == "hourly" or config.backend == "sumo":  # shared tables back to the daily mean
+            if config.backend == "sumo":  # shared tables back to the daily mean
                 inputs.travel_times.refresh(inputs.network.time_s)
         summary = run_summary(result, backend, wall0)
         summary["checks"] = audit_books(result.tables, params.capacity, staging if config.backend == "sumo" else None)
@@ -237,10 +238,11 @@ def values_provenance(config: RunConfig) -> dict | None:
     return {"path": str(folder), "sha256": sha256_of(folder / "values.parquet")}
 
 
-def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path):
-    """The static-link-time simulator or the SUMO backend, as the config asks."""
+def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path, start_s: float):
+    """The static-link-time simulator (daily-mean or clock-hour link times) or the SUMO backend, as the config asks."""
     if config.backend == "static":
-        return StaticBackend(inputs.travel_times, params, hourly=config.link_times == "hourly")
+        times = HourlyTravelTimes(inputs.network, start_s) if config.link_times == "hourly" else inputs.travel_times
+        return StaticBackend(times, params)
     from ridepool_sumo.scenario import build_scenario
     from ridepool_sumo.sim.sumo_backend import SumoBackend
 

@@ -48,16 +48,23 @@ class SumoScenario:
     def build_dir(self) -> Path:
         return self.net_file.parent
 
-    def entry_edges(self) -> np.ndarray:
-        """Per node, its longest incoming edge (where a vehicle starting at the node is inserted)."""
+    def entry_edges(self, nodes: np.ndarray) -> np.ndarray:
+        """Where vehicles starting at ``nodes`` are inserted: the node's incoming edges, longest
+        first, the k-th vehicle at a node on the k-th edge (cycling), so that co-located vehicles
+        do not compete for room on one edge."""
         net = self.network
-        best = np.full(net.n_nodes, -1, dtype=np.int64)
         order = np.lexsort((-net.length_m, net.edge_to))  # by node, longest first
-        first = np.r_[True, net.edge_to[order][1:] != net.edge_to[order][:-1]]
-        best[net.edge_to[order][first]] = order[first]
-        if (best < 0).any():
-            raise ValueError(f"node {int(np.flatnonzero(best < 0)[0])} has no incoming edge")
-        return best
+        start = np.searchsorted(net.edge_to[order], np.arange(net.n_nodes))
+        count = np.bincount(net.edge_to, minlength=net.n_nodes)
+        nodes = np.asarray(nodes, dtype=np.int64)
+        if (count[nodes] == 0).any():
+            raise ValueError(f"node {int(nodes[count[nodes] == 0][0])} has no incoming edge")
+        rank = np.zeros(len(nodes), dtype=np.int64)
+        seen: dict[int, int] = {}
+        for i, n in enumerate(nodes.tolist()):
+            rank[i] = seen.get(n, 0)
+            seen[n] = rank[i] + 1
+        return order[start[nodes] + rank % count[nodes]]
 
 
     def turns(self) -> set[tuple[int, int]]:

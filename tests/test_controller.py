@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,6 +15,7 @@ from invariants import check_run_invariants
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET, RoadNetwork
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
@@ -34,9 +37,9 @@ def requests_frame(t_submit, origins, dests) -> pd.DataFrame:
 
 
 def run_static(travel, requests, initial, start, end, params=ServiceParams(), policy="myopic", hourly=False):
-    backend = StaticBackend(travel, params, hourly=hourly)
+    backend = StaticBackend(HourlyTravelTimes(travel.network, start, use_cache=False) if hourly else travel, params)
     node_zone = np.zeros(travel.n_nodes, dtype=np.int32)
-    ctl = Controller(backend, make_policy(policy, params), travel, params, node_zone)
+    ctl = Controller(backend, make_policy(policy, params), backend.travel_times, params, node_zone)
     return ctl.run(requests, np.asarray(initial, np.int32), start, end, progress=False).tables
 
 
@@ -116,6 +119,28 @@ def test_pending_request_served_when_link_times_drop_on_the_hour():
     assert r["status"] == "served"
     assert r["t_assign_s"] == 8 * 3600  # pending at 07:59:00 and 07:59:30, matched at 08:00:00
     assert r["t_pickup_s"] == pytest.approx(8 * 3600 + 300.0)
+
+
+def test_hourly_link_times_keep_every_promise_across_the_hours():
+    """Link times jump on every hour (x0.5 .. x2): legs are planned and driven with the hour they
+    depart in, so no pickup or drop-off comes after its deadline, also for plans that cross hours
+    (before: 499 waits over 600 s and 2,178 late drop-offs in a day of Manhattan)."""
+    base = random_network(30, seed=21, extent_m=2500.0)
+    factor = np.array([0.5, 2.0, 1.0, 1.7, 0.6, 1.3] * 4)
+    net = dataclasses.replace(base, hourly_by_column_s=base.time_s[:, None] * np.roll(factor, -HOURLY_COLUMN_OFFSET)[None, :])
+    travel = TravelTimes(net, use_cache=False)
+    rng = np.random.default_rng(8)
+    n = 120
+    o = rng.integers(0, 30, n)
+    d = (o + rng.integers(1, 30, n)) % 30
+    t0 = 7 * 3600 + 40 * 60
+    requests = requests_frame(np.sort(rng.uniform(t0, t0 + 2 * 3600, n)), o, d)
+    tables = run_static(travel, requests, rng.integers(0, 30, 8), t0, t0 + 2 * 3600, hourly=True)
+    check_run_invariants(tables, ServiceParams().capacity)  # includes: pickups and drop-offs within their deadlines
+    served = tables["requests"][tables["requests"]["status"] == "served"]
+    assert len(served) >= 60
+    crossing = tables["legs"][(tables["legs"]["t_depart_s"] // 3600) != (tables["legs"]["t_arrive_s"] // 3600)]
+    assert len(crossing) >= 5  # legs that cross an hour were driven, and still on time
 
 
 def test_window_excludes_early_requests_and_rejects_leftovers_at_end():

@@ -18,6 +18,11 @@ from ridepool_sumo.core.stops import StopModel
 BASE, PAX = 50.0, 10.0
 
 
+def one_layer(tt: np.ndarray) -> SimpleNamespace:
+    """A bare time matrix with the interface of TravelTimes the kernel reads."""
+    return SimpleNamespace(time_s=tt, time_layers=tt[None], layer_start_s=0.0, layer_len_s=np.inf)
+
+
 def make_book(origins, dests, submits, tt, params=ServiceParams(), pickups=None, stop_model=None) -> RequestBook:
     n = len(origins)
     df = pd.DataFrame(
@@ -30,7 +35,10 @@ def make_book(origins, dests, submits, tt, params=ServiceParams(), pickups=None,
             "dest_zone": np.zeros(n),
         }
     )
-    book = RequestBook.from_requests(df, tt, params, stop_model)
+    book = RequestBook.from_requests(df, tt, params)
+    if stop_model is not None:  # the direct ride stop to stop, as the controller sets it at submission
+        rows = np.arange(n)
+        book.set_deadlines(rows, stop_model.leg_times(one_layer(tt), book.t_submit, book.origin, True, book.dest), params)
     if pickups is not None:
         book.t_pickup[:] = pickups
     return book
@@ -128,7 +136,7 @@ def test_kernel_agrees_with_brute_force(graph_seed, stops):
     travel = random_travel_times(25, graph_seed, extent_m=1500.0)
     tt = travel.time_s
     model, leg = stop_models(travel, stops)
-    search = InsertionSearch(SimpleNamespace(time_s=tt), BASE, PAX, model)
+    search = InsertionSearch(one_layer(tt), BASE, PAX, model)
     rng = np.random.default_rng(100 + graph_seed)
     n_feasible = 0
     for _case in range(1500):
@@ -184,7 +192,7 @@ def test_hand_computed_three_stop_route():
     for k, (node, kind, r) in enumerate(plan):
         fleet.stop_node[0, k], fleet.stop_kind[0, k], fleet.stop_req[0, k] = node, kind, r
     fleet.n_stops[0] = 3
-    cand = InsertionSearch(SimpleNamespace(time_s=tt), BASE, PAX).for_request(0.0, 2, fleet, book, CostWeights())
+    cand = InsertionSearch(one_layer(tt), BASE, PAX).for_request(0.0, 2, fleet, book, CostWeights())
     assert len(cand) == 1
     assert cand.cost_before[0] == pytest.approx(570.0)
     assert cand.cost_after[0] == pytest.approx(919.0)
@@ -192,7 +200,7 @@ def test_hand_computed_three_stop_route():
     assert cand.end_time_before[0] == pytest.approx(420.0) and cand.end_node_before[0] == 3
     assert cand.end_time_after[0] == pytest.approx(490.0) and cand.end_node_after[0] == 3
     # the NM-beta term adds (1-θ)·β·T²: 0.5*0.005*(490² - 420²) more than the myopic increase
-    nm = InsertionSearch(SimpleNamespace(time_s=tt), BASE, PAX).for_request(0.0, 2, fleet, book, CostWeights(beta=0.005))
+    nm = InsertionSearch(one_layer(tt), BASE, PAX).for_request(0.0, 2, fleet, book, CostWeights(beta=0.005))
     assert nm.cost_increase[0] == pytest.approx(349.0 + 0.5 * 0.005 * (490**2 - 420**2))
 
 
@@ -200,7 +208,7 @@ def test_infeasible_when_origin_unreachable_in_time():
     tt = line_graph_tt() * 5  # 500 s between neighbours
     book = make_book([3], [0], [0.0], tt)
     fleet = FleetState.create(np.array([0]), 6, 0.0)  # 1500 s away, max wait 600 s
-    assert len(InsertionSearch(SimpleNamespace(time_s=tt), BASE, PAX).for_request(0.0, 0, fleet, book, CostWeights())) == 0
+    assert len(InsertionSearch(one_layer(tt), BASE, PAX).for_request(0.0, 0, fleet, book, CostWeights())) == 0
 
 
 def test_capacity_blocks_insertion():
@@ -210,7 +218,7 @@ def test_capacity_blocks_insertion():
     fleet.load[0] = 1
     fleet.stop_node[0, 0], fleet.stop_kind[0, 0], fleet.stop_req[0, 0] = 3, DROPOFF, 0
     fleet.n_stops[0] = 1
-    cand = InsertionSearch(SimpleNamespace(time_s=tt), BASE, PAX).for_request(0.0, 1, fleet, book, CostWeights())
+    cand = InsertionSearch(one_layer(tt), BASE, PAX).for_request(0.0, 1, fleet, book, CostWeights())
     # with one seat taken until node 3, the only feasible pickup of r1 (at node 3) is after D0
     assert len(cand) == 1 and int(cand.pickup_pos[0]) == 1
 

@@ -75,7 +75,7 @@ def fit_leg_model(
     rng = np.random.default_rng([seed, 7])
     model = StopModel.on_stop_links(scenario.network, travel_times.edge_times_s)
     routes, starts, ends = leg_routes(scenario, travel_times, model, n, rng, scenario.turns())
-    planned = model.leg_times(travel_times.time_s, starts, True, ends)
+    planned = model.leg_times(travel_times, 0.0, starts, True, ends)
     realised = np.full(n, np.nan)
     jobs = []
     for b in range(batches):

@@ -15,6 +15,8 @@ arrival times, loads, cost prefix sums, suffix slack minima and suffix cost weig
 once per vehicle; behind the new drop-off the old stops shift by one common delay, so each (i, j) is
 checked and costed in O(1) and a vehicle in O(n²) instead of O(n³). Arrival at P and at D never
 decreases with i or j (triangle inequality of shortest-path times), which allows early exits.
+With hourly travel-time layers (a leg takes the times of the hour it departs in) a common delay
+no longer holds, so the tail behind the new drop-off is re-driven stop by stop: O(n³), exact.
 
 A stop already late in the current plan (possible when SUMO's traffic delays a vehicle) may not be
 delayed further, rather than blocking every insertion.
@@ -28,7 +30,7 @@ import numba
 import numpy as np
 
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
-from ridepool_sumo.core.stops import StopModel, leg_time
+from ridepool_sumo.core.stops import StopModel, layer_of, leg_time
 
 EPS = 1e-6
 INF = np.inf
@@ -79,9 +81,9 @@ def _after_node(node: int, kind: int) -> int:
 @numba.njit(cache=True)
 def _insertion_search(
     now, o, d, t_sub_new, lp_new, ld_new,
-    pos_node, pos_time, dwell_node, load, capacity, n_stops, stop_node, stop_kind, stop_req,
+    pos_node, pos_time, dwell_node, drive_clock, load, capacity, n_stops, stop_node, stop_kind, stop_req,
     req_submit, req_lp, req_ld, req_pickup,
-    tt, theta, alpha, beta, dwell_base, dwell_pax, leave_node, leave_s, approach_s, overhead,
+    layers, layer_start, layer_len, theta, alpha, beta, dwell_base, dwell_pax, leave_node, leave_s, approach_s, overhead,
     out_v, out_i, out_j, out_cb, out_ca, out_enb, out_etb, out_ena, out_eta,
 ):  # fmt: skip
     n_veh = pos_node.shape[0]
@@ -98,21 +100,25 @@ def _insertion_search(
     suf_w = np.empty(max_n + 1)
     suf_c = np.empty(max_n + 1)
     count = 0
+    n_layers = layers.shape[0]
     for v in range(n_veh):
         s0 = pos_node[v]
         t0 = max(pos_time[v], now)
         at_stop0 = dwell_node[v] == s0  # standing at (or leaving) the stop of s0
-        if t0 + leg_time(tt, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead) > lp_new + EPS:
-            continue
         n = n_stops[v]
         if n == 1 and stop_kind[v, 0] == RELOCATE:
             n = 0  # a relocation is dropped when the vehicle is matched
+        # the drive from s0 keeps the link times of the hour it departed in
+        tt0 = layers[layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)]
+        if t0 + leg_time(tt0, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead) > lp_new + EPS:
+            continue
         cap = capacity[v]
         pn0 = s0 if at_stop0 else -1
         # --- the old route ---
         node, t, prev, ld = s0, t0, pn0, load[v]
         for k in range(n):
             nk, kk, r = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
+            tt = tt0 if k == 0 else layers[layer_of(t, layer_start, layer_len, n_layers)]
             a = t + leg_time(tt, node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
             arr[k] = a
             dep[k] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
@@ -164,6 +170,7 @@ def _insertion_search(
                 b_node, b_t, b_load, b_prev, b_cum = stop_node[v, i - 1], dep[i - 1], load_after[i - 1], prev_after[i - 1], cum[i - 1]
             if b_load + 1 > cap:
                 continue
+            tt = tt0 if i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
             a_p = b_t + leg_time(tt, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
             if a_p > lp_new + EPS:
                 break  # later pickup positions arrive no earlier
@@ -172,7 +179,7 @@ def _insertion_search(
             c_prev = o
             c_cum = b_cum + (alpha - 1.0) * a_p - alpha * t_sub_new
             for j in range(i, n + 1):
-                a_d = c_dep + leg_time(tt, c_node, True, d, leave_node, leave_s, approach_s, overhead)
+                a_d = c_dep + leg_time(layers[layer_of(c_dep, layer_start, layer_len, n_layers)], c_node, True, d, leave_node, leave_s, approach_s, overhead)
                 if a_d > ld_new + EPS:
                     break  # later drop-off positions arrive no earlier
                 d_dep = a_d + _dwell(c_prev, d, DROPOFF, dwell_base, dwell_pax)
@@ -181,8 +188,8 @@ def _insertion_search(
                 if j == n:
                     t_end = a_d
                     end_node = d
-                else:
-                    a_j = d_dep + leg_time(tt, d, True, stop_node[v, j], leave_node, leave_s, approach_s, overhead)
+                elif n_layers == 1:
+                    a_j = d_dep + leg_time(layers[0], d, True, stop_node[v, j], leave_node, leave_s, approach_s, overhead)
                     delay = a_j - arr[j]
                     dep_j = a_j + _dwell(d, stop_node[v, j], stop_kind[v, j], dwell_base, dwell_pax)
                     tail_delay = dep_j - dep[j]
@@ -190,6 +197,20 @@ def _insertion_search(
                         feasible = False
                     total += contrib[j] + weight[j] * delay + suf_c[j + 1] + suf_w[j + 1] * tail_delay
                     t_end = a_j if j == n - 1 else arr[n - 1] + tail_delay
+                    end_node = stop_node[v, n - 1]
+                else:  # hourly layers: a delayed leg may depart in another hour, so the tail is driven anew
+                    k_node, k_dep, k_prev = d, d_dep, d
+                    for k in range(j, n):
+                        nk, kk = stop_node[v, k], stop_kind[v, k]
+                        a_k = k_dep + leg_time(layers[layer_of(k_dep, layer_start, layer_len, n_layers)], k_node, True, nk, leave_node, leave_s, approach_s, overhead)
+                        if a_k - arr[k] > slack[k] + EPS:
+                            feasible = False
+                            break
+                        total += contrib[k] + weight[k] * (a_k - arr[k])
+                        k_dep = a_k + _dwell(k_prev, nk, kk, dwell_base, dwell_pax)
+                        k_prev = _after_node(nk, kk)
+                        k_node = nk
+                        t_end = a_k
                     end_node = stop_node[v, n - 1]
                 if feasible:
                     te = t_end - now
@@ -204,7 +225,7 @@ def _insertion_search(
                 if load_after[j] + 1 > cap:
                     break
                 nj, kj = stop_node[v, j], stop_kind[v, j]
-                a = c_dep + leg_time(tt, c_node, True, nj, leave_node, leave_s, approach_s, overhead)
+                a = c_dep + leg_time(layers[layer_of(c_dep, layer_start, layer_len, n_layers)], c_node, True, nj, leave_node, leave_s, approach_s, overhead)
                 if a - arr[j] > slack[j] + EPS:
                     break
                 c_cum += contrib[j] + weight[j] * (a - arr[j])
@@ -228,9 +249,9 @@ def _insertion_search(
 class InsertionSearch:
     """Best feasible insertion of a request into each vehicle, reusing output buffers.
 
-    ``travel_times`` is anything with a ``time_s[from, to]`` matrix attribute (a
-    :class:`~ridepool_sumo.network.TravelTimes`); it and the backend's ``stop_model`` are read at
-    every search, so refreshed tables are used at once.
+    ``travel_times`` is a :class:`~ridepool_sumo.network.TravelTimes` (one layer of times) or an
+    :class:`~ridepool_sumo.network.hourly.HourlyTravelTimes` stack; it and the backend's
+    ``stop_model`` are read at every search, so refreshed tables are used at once.
     """
 
     def __init__(self, travel_times, dwell_base_s: float, dwell_per_passenger_s: float, stop_model: StopModel | None = None):
@@ -259,16 +280,20 @@ class InsertionSearch:
         weights: CostWeights,
     ) -> Candidates:
         out = self._out(fleet.n_vehicles)
-        sm = self.stop_model
+        sm, tt = self.stop_model, self.travel_times
         count = _insertion_search(
             float(now), int(origin), int(dest), float(t_submit), float(latest_pickup), float(latest_dropoff),
-            fleet.pos_node, fleet.pos_time, fleet.dwell_node, fleet.load, fleet.capacity, fleet.n_stops,
+            fleet.pos_node, fleet.pos_time, fleet.dwell_node, fleet.drive_clock_s, fleet.load, fleet.capacity, fleet.n_stops,
             fleet.stop_node, fleet.stop_kind, fleet.stop_req,
             book.t_submit, book.latest_pickup, book.latest_dropoff, book.t_pickup,
-            self.travel_times.time_s, weights.theta, weights.alpha, weights.beta, self.dwell_base_s, self.dwell_per_passenger_s,
-            sm.leave_node, sm.leave_s, sm.approach_s, sm.leg_overhead_s, *out,
+            tt.time_layers, float(tt.layer_start_s), float(tt.layer_len_s), weights.theta, weights.alpha, weights.beta,
+            self.dwell_base_s, self.dwell_per_passenger_s, sm.leave_node, sm.leave_s, sm.approach_s, sm.leg_overhead_s, *out,
         )  # fmt: skip
         return Candidates(*(a[:count].copy() for a in out))
+
+    def direct_times(self, now: float, origin: np.ndarray, dest: np.ndarray) -> np.ndarray:
+        """Planned direct rides departing now, stop to stop (a request's direct time at submission)."""
+        return self.stop_model.leg_times(self.travel_times, now, origin, True, dest)
 
     def for_request(self, now: float, r: int, fleet: FleetState, book: RequestBook, weights: CostWeights) -> Candidates:
         return self.search(
@@ -282,14 +307,14 @@ class InsertionSearch:
 
         Same leg times, dwell rule and route cost as the kernel; a test checks the two agree.
         """
-        tt, sm = self.travel_times.time_s, self.stop_model
+        tt, sm = self.travel_times, self.stop_model
         start = np.maximum(fleet.pos_time[vehicles], now)
         pos = fleet.pos_node[vehicles]
         at_stop = fleet.dwell_node[vehicles] == pos
-        a_pick = start + sm.leg_times(tt, pos, at_stop, pickup)
+        a_pick = start + sm.leg_times(tt, start, pos, at_stop, pickup)  # idle vehicles: their drive departs at start
         standing = at_stop & (pos == pickup)
         dwell = self.dwell_per_passenger_s + np.where(standing, 0.0, self.dwell_base_s)
-        a_drop = a_pick + dwell + sm.leg_times(tt, pickup, True, np.full(len(vehicles), dropoff))
+        a_drop = a_pick + dwell + sm.leg_times(tt, a_pick + dwell, pickup, True, np.full(len(vehicles), dropoff))
         te = a_drop - now
         w = weights
         cost = w.theta * te + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - t_submit)) + (1 - w.theta) * w.beta * te * te

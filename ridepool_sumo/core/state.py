@@ -15,7 +15,6 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.core.stops import StopModel
 
 PICKUP, DROPOFF, RELOCATE = 0, 1, 2
 STOP_KINDS = {PICKUP: "pickup", DROPOFF: "dropoff", RELOCATE: "relocate"}
@@ -38,6 +37,7 @@ class FleetState:
     pos_node: np.ndarray  # int32 (V,)
     pos_time: np.ndarray  # float64 (V,)
     dwell_node: np.ndarray  # int32 (V,) node where the vehicle stands after serving a stop, else -1
+    drive_clock_s: np.ndarray  # float64 (V,) departure of the drive under way (its hour's link times hold), NaN if none
     load: np.ndarray  # int32 (V,) passengers on board
     n_stops: np.ndarray  # int32 (V,)
     stop_node: np.ndarray  # int32 (V, S)
@@ -52,6 +52,7 @@ class FleetState:
             pos_node=np.asarray(initial_nodes, dtype=np.int32).copy(),
             pos_time=np.full(v, float(start_time)),
             dwell_node=np.full(v, -1, dtype=np.int32),
+            drive_clock_s=np.full(v, np.nan),
             load=np.zeros(v, dtype=np.int32),
             n_stops=np.zeros(v, dtype=np.int32),
             stop_node=np.full((v, max_stops), -1, dtype=np.int32),
@@ -106,13 +107,13 @@ class RequestBook:
     t_reject: np.ndarray
 
     @classmethod
-    def from_requests(cls, requests: pd.DataFrame, time_s: np.ndarray, params: ServiceParams, stop_model: StopModel | None = None) -> RequestBook:
-        """The requests with their deadlines; the direct time is the planned ride from the origin's
-        stop to the destination's (``stop_model``; default: stops at the nodes)."""
+    def from_requests(cls, requests: pd.DataFrame, time_s: np.ndarray, params: ServiceParams) -> RequestBook:
+        """The requests with their deadlines from the direct times ``time_s[origin, dest]``
+        (the controller sets them anew at submission, see :meth:`set_deadlines`)."""
         origin = requests["origin_node"].to_numpy(np.int32)
         dest = requests["dest_node"].to_numpy(np.int32)
         t_submit = requests["t_submit_s"].to_numpy(np.float64)
-        direct = time_s[origin, dest].astype(np.float64) if stop_model is None else stop_model.leg_times(time_s, origin, True, dest)
+        direct = time_s[origin, dest].astype(np.float64)
         n = len(requests)
         nan = lambda: np.full(n, np.nan)  # noqa: E731
         return cls(
@@ -132,6 +133,12 @@ class RequestBook:
             t_dropoff=nan(),
             t_reject=nan(),
         )
+
+    def set_deadlines(self, rows: np.ndarray, direct_s: np.ndarray, params: ServiceParams) -> None:
+        """Direct ride times known at submission (the planner's time model then) and the latest
+        drop-off that follows from them."""
+        self.direct_s[rows] = direct_s
+        self.latest_dropoff[rows] = params.latest_dropoff(self.t_submit[rows], direct_s)
 
     def __len__(self) -> int:
         return len(self.request_id)

@@ -13,7 +13,8 @@ stop and pulling out of the previous one, calibrated from SUMO). So the planned 
   else ``time[a, b] + approach_s[b] + leg_overhead_s``.
 
 With stops at the nodes (``leave_node[a] = a``, zero times, zero overhead) this is the paper's
-``time[a, b]``. Leg times stay a metric (triangle inequality), which the kernel's early exits need:
+``time[a, b]``. ``time`` is the layer of the hour the leg departs in (one layer with daily times,
+see :mod:`ridepool_sumo.network.hourly`). Leg times stay a metric (triangle inequality), which the kernel's early exits need:
 a detour via a stop at ``y`` drives the whole stop link of ``y``.
 """
 
@@ -74,11 +75,18 @@ class StopModel:
         at_stop = (self.stop_edge[tail] == edge) & (np.asarray(pos_m) <= np.maximum(self.stop_pos_m[tail], SUMO_MIN_STOP_POS_M) + 0.1)
         return np.where(at_stop, tail, network.edge_to[edge]).astype(np.int32)
 
-    def leg_times(self, time_s: np.ndarray, a: np.ndarray, from_stop: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Planned leg times (vectorized): from ``a`` (a stop where ``from_stop``) to stops ``b``."""
-        a, b = np.broadcast_arrays(np.asarray(a, np.int64), np.asarray(b, np.int64))
-        from_stop = np.broadcast_to(np.asarray(from_stop, np.bool_), a.shape)
-        return _legs(time_s, a.ravel(), from_stop.ravel(), b.ravel(), self.leave_node, self.leave_s, self.approach_s, self.leg_overhead_s).reshape(a.shape)
+    def leg_times(self, times, depart_s: np.ndarray, a: np.ndarray, from_stop: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Planned leg times (vectorized): departing at ``depart_s`` from ``a`` (a stop where
+        ``from_stop``) to stops ``b``; ``times`` has ``time_layers``, ``layer_start_s``, ``layer_len_s``
+        (a :class:`~ridepool_sumo.network.TravelTimes` or its hourly stack)."""
+        arrays = np.broadcast_arrays(np.asarray(depart_s, np.float64), np.asarray(a, np.int64), np.asarray(b, np.int64), np.asarray(from_stop, np.bool_))
+        shape = arrays[0].shape
+        depart_s, a, b, from_stop = (np.ascontiguousarray(x).ravel() for x in arrays)  # writeable copies for numba
+        out = _legs(
+            times.time_layers, float(times.layer_start_s), float(times.layer_len_s), depart_s, a, from_stop, b,
+            self.leave_node, self.leave_s, self.approach_s, self.leg_overhead_s,
+        )  # fmt: skip
+        return out.reshape(shape)
 
 
 def stop_links(network: RoadNetwork) -> tuple[np.ndarray, np.ndarray]:
@@ -103,8 +111,15 @@ def stop_links(network: RoadNetwork) -> tuple[np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True, inline="always")
+def layer_of(t, layer_start, layer_len, n_layers):
+    """The travel-time layer of departure time ``t`` (one layer: always 0)."""
+    k = int(np.floor((t - layer_start) / layer_len))
+    return min(max(k, 0), n_layers - 1)
+
+
+@numba.njit(cache=True, inline="always")
 def leg_time(time_s, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
-    """Planned time of one leg (see the module docstring); compiled into the kernels."""
+    """Planned time of one leg (see the module docstring) on one layer ``time_s``; compiled into the kernels."""
     if from_stop:
         if a == b:
             return 0.0
@@ -115,8 +130,10 @@ def leg_time(time_s, a, from_stop, b, leave_node, leave_s, approach_s, overhead)
 
 
 @numba.njit(cache=True)
-def _legs(time_s, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
+def _legs(layers, layer_start, layer_len, depart, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
     out = np.empty(len(a))
+    n_layers = layers.shape[0]
     for k in range(len(a)):
-        out[k] = leg_time(time_s, a[k], from_stop[k], b[k], leave_node, leave_s, approach_s, overhead)
+        tt = layers[layer_of(depart[k], layer_start, layer_len, n_layers)]
+        out[k] = leg_time(tt, a[k], from_stop[k], b[k], leave_node, leave_s, approach_s, overhead)
     return out

@@ -124,6 +124,18 @@ class TravelTimes:
     def n_nodes(self) -> int:
         return self.network.n_nodes
 
+    # one layer for the whole day: the interface of :class:`~ridepool_sumo.network.hourly.HourlyTravelTimes`
+    layer_start_s = 0.0
+    layer_len_s = np.inf
+
+    @property
+    def time_layers(self) -> np.ndarray:
+        return self.time_s[None]
+
+    @property
+    def next_hop_layers(self) -> np.ndarray:
+        return self.next_hop[None]
+
     def path(self, origin: int, destination: int) -> list[int]:
         """Node indices of the shortest path, both ends included."""
         nodes = [int(origin)]

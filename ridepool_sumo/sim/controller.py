@@ -84,7 +84,7 @@ class Controller:
         """Simulate the window; vehicle positions are recorded every ``positions_period_s``
         (default: every step) at multiples of that period."""
         p = self.params
-        book = RequestBook.from_requests(requests, self.travel_times.time_s, p, self.search.stop_model)
+        book = RequestBook.from_requests(requests, self.travel_times.time_s, p)
         window = np.flatnonzero((book.t_submit >= start_s) & (book.t_submit < end_s))
         fleet = FleetState.create(initial_nodes, p.capacity, start_s)
         recorder = EventRecorder(self.node_zone, positions_period_s or p.step_s)
@@ -107,10 +107,14 @@ class Controller:
         while t <= end_s:
             wall0 = time.perf_counter()
             self._advance(t, book, recorder, timings)
+            first = next_req
             while next_req < len(window) and book.t_submit[window[next_req]] <= t:
                 pending.append(int(window[next_req]))
                 book.state[window[next_req]] = PENDING
                 next_req += 1
+            if next_req > first:
+                new = window[first:next_req]
+                book.set_deadlines(new, self.search.direct_times(t, book.origin[new], book.dest[new]), p)
             t1 = time.perf_counter()
             pending, changed, newly_rejected = self._match(t, pending, fleet, book, recorder)
             rejected += newly_rejected

@@ -6,13 +6,13 @@ exactly the planned ``time[from, stop]`` and plans and movements agree to roundi
 when it reaches the stop's node (dwell as in :class:`~ridepool_sumo.core.params.ServiceParams`),
 and idles where its last stop was. Stops are at the nodes; an optional per-leg overhead (off by
 default, the paper's setting) is added on arriving at a stop after driving, as the planner's
-:class:`~ridepool_sumo.core.stops.StopModel` plans it. With ``hourly=True`` link times follow the clock hour (the data's
-hourly columns, re-aligned to clock time) and the travel-time tables are refreshed on the hour.
+:class:`~ridepool_sumo.core.stops.StopModel` plans it. Given an
+:class:`~ridepool_sumo.network.hourly.HourlyTravelTimes` stack, link times follow the clock hour
+(the data's hourly columns, re-aligned to clock time): a leg is driven with the times of the hour it
+departs in, as it was planned, so hourly plans are kept exactly too.
 """
 
 from __future__ import annotations
-
-import logging
 
 import numba
 import numpy as np
@@ -20,23 +20,22 @@ import numpy as np
 from ridepool_sumo.core.insertion import _after_node, _dwell
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
-from ridepool_sumo.core.stops import StopModel
+from ridepool_sumo.core.stops import StopModel, layer_of
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.sim.backend import StepReport
-
-log = logging.getLogger(__name__)
-
 
 @numba.njit(cache=True)
 def _advance(
-    t_target, pos_node, pos_time, dwell_node, load, n_stops, stop_node, stop_kind, stop_req,
-    tt, next_hop, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax, leg_overhead,
+    t_target, pos_node, pos_time, dwell_node, drive_clock, load, n_stops, stop_node, stop_kind, stop_req,
+    layers, hop_layers, layer_start, layer_len, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax, leg_overhead,
     leg_start, leg_from, leg_dist, leg_reloc,
     ev_v, ev_r, ev_k, ev_t, ev_n, ev_l,
     lg_v, lg_t0, lg_t1, lg_from, lg_to, lg_load, lg_dist, lg_reloc,
 ):  # fmt: skip
     n_ev = 0
     n_lg = 0
+    n_layers = layers.shape[0]
     for v in range(pos_node.shape[0]):
         while n_stops[v] > 0 and pos_time[v] <= t_target:
             p = pos_node[v]
@@ -50,6 +49,7 @@ def _advance(
                     lg_reloc[n_lg] = kind == RELOCATE
                     n_lg += 1
                     leg_start[v] = -1.0
+                    drive_clock[v] = np.nan
                 if kind == PICKUP:
                     load[v] += 1
                 elif kind == DROPOFF:
@@ -66,12 +66,16 @@ def _advance(
                 stop_node[v, m - 1], stop_kind[v, m - 1], stop_req[v, m - 1] = -1, -1, -1
                 n_stops[v] = m - 1
             else:
-                h = next_hop[p, target]
                 if leg_start[v] < 0.0:
                     leg_start[v] = pos_time[v]
                     leg_from[v] = p
                     leg_dist[v] = 0.0
                     leg_reloc[v] = stop_kind[v, 0] == RELOCATE
+                    if not leg_reloc[v]:
+                        drive_clock[v] = pos_time[v]
+                k = layer_of(leg_start[v], layer_start, layer_len, n_layers)  # the hour the leg departed in
+                tt = layers[k]
+                h = hop_layers[k, p, target]
                 for k in range(csr_indptr[p], csr_indptr[p + 1]):
                     if csr_to[k] == h:
                         leg_dist[v] += csr_len[k]
@@ -89,12 +93,10 @@ class StaticBackend:
 
     name = "static"
 
-    def __init__(self, travel_times: TravelTimes, params: ServiceParams, hourly: bool = False, leg_overhead_s: float = 0.0):
+    def __init__(self, travel_times: TravelTimes | HourlyTravelTimes, params: ServiceParams, leg_overhead_s: float = 0.0):
         self.travel_times = travel_times
         self.params = params
-        self.hourly = hourly
         self.stop_model = StopModel.at_nodes(travel_times.n_nodes, leg_overhead_s)
-        self._hour: int | None = None
 
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
         self.fleet = fleet
@@ -107,13 +109,8 @@ class StaticBackend:
         self._sync_hour(t0)
 
     def _sync_hour(self, t: float) -> None:
-        if not self.hourly:
-            return
-        hour = int(t // 3600) % 24
-        if hour != self._hour:
-            log.debug("link times of clock hour %02d", hour)
-            self.travel_times.refresh(self.travel_times.network.hourly_time_s(hour))
-            self._hour = hour
+        if isinstance(self.travel_times, HourlyTravelTimes):
+            self.travel_times.advance(t)
 
     def advance_to(self, t: float) -> StepReport:
         f, tt = self.fleet, self.travel_times
@@ -121,8 +118,8 @@ class StaticBackend:
         ev = (np.empty(size, np.int32), np.empty(size, np.int64), np.empty(size, np.int8), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32))
         lg = (np.empty(size, np.int32), np.empty(size), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size), np.empty(size, np.bool_))
         n_ev, n_lg = _advance(
-            float(t), f.pos_node, f.pos_time, f.dwell_node, f.load, f.n_stops, f.stop_node, f.stop_kind, f.stop_req,
-            tt.time_s, tt.next_hop, tt.csr_indptr, tt.csr_to, tt.csr_length_m,
+            float(t), f.pos_node, f.pos_time, f.dwell_node, f.drive_clock_s, f.load, f.n_stops, f.stop_node, f.stop_kind, f.stop_req,
+            tt.time_layers, tt.next_hop_layers, float(tt.layer_start_s), float(tt.layer_len_s), tt.csr_indptr, tt.csr_to, tt.csr_length_m,
             self.params.dwell_base_s, self.params.dwell_per_passenger_s, self.stop_model.leg_overhead_s,
             self._leg_start, self._leg_from, self._leg_dist, self._leg_reloc, *ev, *lg,
         )  # fmt: skip

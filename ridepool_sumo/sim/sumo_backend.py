@@ -64,6 +64,8 @@ from ridepool_sumo.sim.backend import StepReport
 from ridepool_sumo.sumo_binaries import sumo_binary
 
 log = logging.getLogger(__name__)
+TAXI_SPACE_M = 7.5
+"""A standing taxi's length plus its gap (SUMO's 5 m + 2.5 m)."""
 WARMUP_S = 300.0
 """Taxis are inserted this long before the window and have parked at the end of their entry link by then."""
 FCD_PERIOD_S = 30.0
@@ -105,7 +107,6 @@ class SumoBackend:
         self.target_s = net.time_s.copy()  # what a lone taxi realises on the calibrated net
         self.stop_model = StopModel.on_stop_links(net, self.target_s, self.calibration.leg_overhead_s)
         self._stop_edge = self.stop_model.stop_edge
-        self._entry_edge = scenario.entry_edges()
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
         self.out_of_order_stops = 0
@@ -141,9 +142,10 @@ class SumoBackend:
         if self.hourly_speeds and self.plan_times == "sumo":
             self.travel_times.refresh(self._edge_time)
         self._routes: set[str] = set()
-        for v in range(fleet.n_vehicles):
-            route = self._route_to(int(fleet.pos_node[v]))
-            traci.vehicle.add(f"v{v}", route, typeID="taxi", depart="now", departPos="random_free", line="taxi")
+        room: dict[int, int] = {}
+        for v, entry in enumerate(sc.entry_edges(fleet.pos_node).tolist()):
+            room[entry] = room.get(entry, int(sc.network.length_m[entry] // TAXI_SPACE_M)) - 1
+            self._insert_taxi(v, entry, upstream=room[entry] < 0)
         self._next_person = 0
         self.reservation: dict[int, str] = {}  # request row -> SUMO reservation id
         self._person_row: dict[str, int] = {}
@@ -167,7 +169,7 @@ class SumoBackend:
         self._add_persons_until(t0 + self.params.step_s)
         self.traci.simulationStep(t0)
         if len(traci.vehicle.getIDList()) != n:
-            raise RuntimeError(f"SUMO inserted {len(traci.vehicle.getIDList())} of {n} taxis in {WARMUP_S:.0f} s")
+            raise RuntimeError(f"SUMO inserted {len(traci.vehicle.getIDList())} of {n} taxis by t={t0:.0f} s")
         self._sync(t0)
         self._odometer_start = self._odometers()
         self._leg_odo[:] = self._odometer_start
@@ -175,12 +177,25 @@ class SumoBackend:
     def _odometers(self) -> np.ndarray:
         return np.array([self.traci.vehicle.getDistance(f"v{v}") for v in range(self.fleet.n_vehicles)])
 
-    def _route_to(self, node: int) -> str:
-        rid = f"n{node}"
-        if rid not in self._routes:
-            self.traci.route.add(rid, [self.scenario.sumo_edge_ids[self._entry_edge[node]]])
-            self._routes.add(rid)
-        return rid
+    def _insert_taxi(self, v: int, entry: int, upstream: bool) -> None:
+        """Taxi v enters on ``entry`` and idles at its end (its start node). Where ``entry`` has no
+        room left (a few nodes have only links shorter than two taxis leading in), the taxi enters
+        on a link upstream and drives on."""
+        traci, net, ids = self.traci, self.scenario.network, self.scenario.sumo_edge_ids
+        routes = [[entry]]
+        if upstream:
+            upstream = np.flatnonzero(net.edge_to == net.edge_from[entry])
+            routes = [[int(u), entry] for u in upstream[np.argsort(-net.length_m[upstream], kind="stable")]] + routes
+        for edges in routes:
+            rid = "r" + "-".join(ids[e] for e in edges)
+            if rid not in self._routes:
+                traci.route.add(rid, [ids[e] for e in edges])
+                self._routes.add(rid)
+            try:
+                traci.vehicle.add(f"v{v}", rid, typeID="taxi", depart="now", departPos="random_free", line="taxi")
+                return
+            except traci.TraCIException:  # no connection between the two links: the next candidate
+                continue
 
     def _add_persons_until(self, horizon: float) -> None:
         """Register the requests submitted up to ``horizon`` as SUMO persons with a taxi ride."""
