@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from ridepool_sumo.metrics import KPI_ROWS, kpi_table
+from ridepool_sumo.metrics import KPI_ROWS, kpi_table, kpis_by_hour
+from ridepool_sumo.results import read_tables
 
 SAME_KEYS = ("date", "start", "end", "fleet", "seed", "policy", "backend", "plan_times", "demand_file", "tlc_file")
 
@@ -41,16 +42,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.compare", description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--csv", type=Path, default=None, help="also write the table as CSV")
+    parser.add_argument("--by-hour", action="store_true", help="also KPIs per clock hour of submission, run beside run")
     args = parser.parse_args(argv)
     summaries, configs = load_summaries(args.runs)
     differing = {k: [configs[n].get(k) for n in configs] for k in SAME_KEYS if len({json.dumps(configs[n].get(k)) for n in configs}) > 1}
     for key, values in differing.items():
         print(f"{key:>12}: " + " | ".join(map(str, values)))
     print(kpi_table(summaries))
+    if args.by_hour:
+        print()
+        print(hourly_comparison(args.runs).to_string(float_format=lambda x: f"{x:.3f}"))
     if args.csv:
         comparison_frame(summaries).to_csv(args.csv)
         print(f"written: {args.csv}")
     return 0
+
+
+def hourly_comparison(runs: list[Path]) -> pd.DataFrame:
+    """:func:`kpis_by_hour` of each run, columns (KPI, run)."""
+    frames = {Path(r).name: kpis_by_hour(read_tables(Path(r), ("requests", "legs"))) for r in runs}
+    joined = pd.concat(frames, axis=1).swaplevel(axis=1)
+    return joined[[(kpi, run) for kpi in next(iter(frames.values())).columns for run in frames]]
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from ridepool_sumo.learning.dates import LEARNING_DATES
 from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, episodes_from_fcd
 from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day
 from ridepool_sumo.learning.values_io import save_values
-from ridepool_sumo.results import git_commit, package_versions
+from ridepool_sumo.results import git_commit, package_versions, read_tables
 from ridepool_sumo.run import RunConfig
 from ridepool_sumo.sweep import LocalExecutor, RunTask, run_many
 
@@ -34,10 +34,6 @@ log = logging.getLogger(__name__)
 DEFAULT_FLEET = 7000
 DEFAULT_POLICY = "myopic"
 DEFAULT_BACKEND = "static"
-
-
-def read_tables(run_dir: Path, names: tuple[str, ...]) -> dict[str, pd.DataFrame]:
-    return {n: pd.read_parquet(Path(run_dir) / "events" / f"{n}.parquet") for n in names}
 
 
 def episodes_of_run(run_dir: Path, manifest: dict, zones: ZoneMap, config: TDConfig) -> Episodes:

@@ -109,6 +109,11 @@ def _write_json(path: Path, obj: dict) -> None:
         fh.write("\n")
 
 
+def read_tables(run_dir: Path, names: tuple[str, ...]) -> dict[str, pd.DataFrame]:
+    """Some event tables of a run folder."""
+    return {n: pd.read_parquet(Path(run_dir) / "events" / f"{n}.parquet") for n in names}
+
+
 def read_run(run_dir: Path) -> tuple[dict[str, pd.DataFrame], dict, dict]:
     """(event tables, summary, manifest) of a run folder."""
     run_dir = Path(run_dir)

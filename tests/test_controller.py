@@ -14,6 +14,7 @@ from helpers import random_network
 from invariants import check_run_invariants
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET, RoadNetwork
+from ridepool_sumo.metrics import plan_end_errors
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.policies import make_policy
@@ -62,6 +63,8 @@ def test_invariants_on_random_cases(graph_seed, n_nodes, fleet, capacity, n_requ
     params = ServiceParams(capacity=capacity)
     tables = run_static(travel, requests_frame(t_submit, origins, dests), rng.integers(0, n_nodes, fleet), 0.0, 1800.0, params, policy)
     check_run_invariants(tables, capacity)
+    # the static simulator keeps every plan: a plan with no later insertion ends exactly when planned
+    assert np.allclose(plan_end_errors(tables), 0.0, atol=1e-6)
     # static legs: a drive between two stops takes at least its shortest time
     legs = tables["legs"]
     shortest = travel.time_s[legs["from_node"], legs["to_node"]]
@@ -137,6 +140,7 @@ def test_hourly_link_times_keep_every_promise_across_the_hours():
     requests = requests_frame(np.sort(rng.uniform(t0, t0 + 2 * 3600, n)), o, d)
     tables = run_static(travel, requests, rng.integers(0, 30, 8), t0, t0 + 2 * 3600, hourly=True)
     check_run_invariants(tables, ServiceParams().capacity)  # includes: pickups and drop-offs within their deadlines
+    assert len(plan_end_errors(tables)) >= 20 and np.allclose(plan_end_errors(tables), 0.0, atol=1e-6)
     served = tables["requests"][tables["requests"]["status"] == "served"]
     assert len(served) >= 60
     crossing = tables["legs"][(tables["legs"]["t_depart_s"] // 3600) != (tables["legs"]["t_arrive_s"] // 3600)]

@@ -5,13 +5,13 @@ speeds with which a lone taxi realises the data's link times (daily mean, or eac
 ``hourly_speeds``), and the leg model's per-leg overhead. The planner is calibrated to the SUMO
 world: it plans with the :class:`~ridepool_sumo.core.stops.StopModel` of the stop links (the stop
 sits on a link, not on the node; a taxi leaves it along that link) plus the per-leg overhead, SUMO
-routes taxis with the planner's edge times (``edge.setTraveltime``), so that both take the same
+routes taxis with the planner's edge times (``edge.adaptTraveltime``), so that both take the same
 paths.
 
 Mapping between the controller and SUMO:
 
-- a vehicle is a SUMO taxi ``v<index>`` (taxi device, dispatch algorithm ``traci``), inserted on the
-  longest incoming link of its start node; a request is a person ``p<request_id>`` with a taxi ride
+- a vehicle is a SUMO taxi ``v<index>`` (taxi device, dispatch algorithm ``traci``), inserted on an
+  incoming link of its start node (:meth:`SumoScenario.entry_edges`) before the window; a request is a person ``p<request_id>`` with a taxi ride
   between the *stop links* of its origin and destination nodes (:func:`~ridepool_sumo.core.stops.stop_links`);
 - a person is added one controller step ahead, departing at most 1 s before its submission time,
   so its reservation exists when the controller first sees the request;
@@ -19,22 +19,24 @@ Mapping between the controller and SUMO:
   appears twice, an onboard one once, as SUMO requires);
 - after each step the fleet state is rebuilt from SUMO: a pickup is done when SUMO reports the
   reservation picked up, a drop-off when the reservation is gone (the person arrived); the event
-  times are the arrival times of the taxi's stops (``getStops``), so they match SUMO's stop output;
+  time is the arrival of the SUMO stop that performed the act (``getStops``), as in SUMO's stop
+  output, and every metre of SUMO's odometer goes into a leg (:mod:`ridepool_sumo.audit` checks both);
   a driving taxi's position is the node at the end of its current edge and the time it gets there;
   a taxi standing at the stop of node ``n`` (or braking into it) is at ``n``, leaving at the end of
   its dwell.
 
-SUMO does not enforce taxi capacity; the controller does. A plan that SUMO's traffic makes late is
+SUMO seats (the vType's ``personCapacity``) must equal the service capacity: SUMO lets a waiting
+passenger board early, at another stop of the taxi on their link, up to its seats. A plan that SUMO's traffic makes late is
 kept: the passenger is still served and the violation is counted (``late_pickups`` /
 ``late_dropoffs`` in the summary); the insertion search never delays an already-late stop further.
 
 Congestion-aware planning (``plan_times="sumo"``): every controller step, each taxi that drove the
 whole step (no stop at either end, none served) adds what it realised to the edges it covered: the
 step's seconds, shared among them by their planned times, against those planned times. Every
-``refresh_s`` the edge times become target x (realised + one prior traversal) / (planned + one prior
-traversal), so an edge nobody drove keeps its calibrated target time (what a lone taxi realises);
-the all-pairs rebuild runs in a worker process while SUMO keeps stepping and is swapped in one
-refresh period later, with the targets of the hour it is swapped in.
+``refresh_s`` an edge's time becomes the mean realised time per traversal, with one prior
+traversal at the calibrated target, so an edge nobody drove gets its target (what a lone taxi
+realises); the all-pairs rebuild runs in a worker process while SUMO keeps stepping and is swapped
+in one refresh period later, with the targets of the hour it is swapped in.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ from pathlib import Path
 import libsumo
 import numpy as np
 import pandas as pd
+from traci import constants as tc
 
 from ridepool_sumo.audit import DIST_TOL_M, ODOMETER_FILE
 from ridepool_sumo.calibration.store import Calibration, ensure_calibration
@@ -64,6 +67,8 @@ from ridepool_sumo.sim.backend import StepReport
 from ridepool_sumo.sumo_binaries import sumo_binary
 
 log = logging.getLogger(__name__)
+SUBSCRIBED = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX)
+"""What the state sync reads of every taxi every step, in one call."""
 TAXI_SPACE_M = 7.5
 """A standing taxi's length plus its gap (SUMO's 5 m + 2.5 m)."""
 WARMUP_S = 300.0
@@ -170,6 +175,8 @@ class SumoBackend:
         self.traci.simulationStep(t0)
         if len(traci.vehicle.getIDList()) != n:
             raise RuntimeError(f"SUMO inserted {len(traci.vehicle.getIDList())} of {n} taxis by t={t0:.0f} s")
+        for v in range(n):
+            traci.vehicle.subscribe(f"v{v}", SUBSCRIBED)
         self._sync(t0)
         self._odometer_start = self._odometers()
         self._leg_odo[:] = self._odometer_start
@@ -423,40 +430,44 @@ class SumoBackend:
             self._send_plan(v, t)
 
     def _update_positions(self, t: float) -> None:
-        traci, f, net, sm = self.traci, self.fleet, self.scenario.network, self.stop_model
-        observe = self._pool is not None
-        for v in range(f.n_vehicles):
-            vid = f"v{v}"
-            e = self.edge_index.get(traci.vehicle.getRoadID(vid))
-            if e is None:  # between edges (cannot happen without internal links) or not yet inserted
-                continue
-            lane_pos = traci.vehicle.getLanePosition(vid)
-            node = int(sm.position_nodes(net, e, lane_pos))
-            at = node if node == net.edge_from[e] else -1  # at (or braking into) the stop of node ``at``
-            if traci.vehicle.getStopState(vid) & 1:
-                self._drive.pop(v, None)
-                nxt = traci.vehicle.getStops(vid, 1)
-                if f.n_stops[v] and self._release_if_done(v):
-                    nxt = traci.vehicle.getStops(vid, 1)
-                remaining = max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0  # a reached stop reports what remains
-                f.pos_node[v] = node
-                if at >= 0:  # standing at the stop of node ``at``
-                    f.pos_time[v], f.dwell_node[v] = t + remaining, at
-                else:
-                    f.dwell_node[v] = -1
-                    f.pos_time[v] = t + remaining + max(0.0, 1.0 - lane_pos / net.length_m[e]) * self._edge_time[e]
-                continue
-            f.pos_node[v], f.dwell_node[v] = node, -1
-            f.pos_time[v] = t if at >= 0 else t + max(0.0, 1.0 - lane_pos / net.length_m[e]) * self._edge_time[e]
-            if observe:
-                self._observe_drive(v, vid, e, lane_pos, t)
+        """Positions of all taxis from one subscription read (road, lane position, stop state, route
+        index), nodes by :meth:`StopModel.position_nodes` for the whole fleet at once."""
+        traci, f, net = self.traci, self.fleet, self.scenario.network
+        results = traci.vehicle.getAllSubscriptionResults()
+        vids = [f"v{v}" for v in range(f.n_vehicles)]
+        rows = [results.get(vid) for vid in vids]
+        edge = np.array([self.edge_index.get(r[tc.VAR_ROAD_ID], -1) if r else -1 for r in rows], dtype=np.int64)
+        lane_pos = np.array([r[tc.VAR_LANEPOSITION] if r else 0.0 for r in rows])
+        stopped = np.array([bool(r[tc.VAR_STOPSTATE] & 1) if r else False for r in rows])
+        on_net = edge >= 0  # not yet inserted, or between edges (cannot happen without internal links)
+        node = np.full(f.n_vehicles, -1, dtype=np.int64)
+        node[on_net] = self.stop_model.position_nodes(net, edge[on_net], lane_pos[on_net])
+        at_stop_link = on_net & (node == net.edge_from[np.maximum(edge, 0)])
+        rest = np.where(on_net, np.maximum(0.0, 1.0 - lane_pos / net.length_m[np.maximum(edge, 0)]) * self._edge_time[np.maximum(edge, 0)], 0.0)
+        moving = np.flatnonzero(on_net & ~stopped)
+        f.pos_node[moving], f.dwell_node[moving] = node[moving], -1
+        f.pos_time[moving] = np.where(at_stop_link[moving], t, t + rest[moving])
+        for v in np.flatnonzero(on_net & stopped).tolist():
+            self._drive.pop(v, None)
+            vid = vids[v]
+            if f.n_stops[v]:
+                self._release_if_done(v)
+            nxt = traci.vehicle.getStops(vid, 1)
+            remaining = max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0  # a reached stop reports what remains
+            f.pos_node[v] = node[v]
+            if at_stop_link[v]:  # standing at the stop of its node
+                f.pos_time[v], f.dwell_node[v] = t + remaining, node[v]
+            else:
+                f.pos_time[v], f.dwell_node[v] = t + remaining + rest[v], -1
+        if self._pool is not None:
+            for v in moving.tolist():
+                self._observe_drive(v, vids[v], int(edge[v]), float(lane_pos[v]), int(rows[v][tc.VAR_ROUTE_INDEX]), t)
         self._served_now.clear()
 
-    def _observe_drive(self, v: int, vid: str, e: int, lane_pos: float, t: float) -> None:
+    def _observe_drive(self, v: int, vid: str, e: int, lane_pos: float, index: int, t: float) -> None:
         """Book what taxi v realised since the last step on the edges it covered (see the module
         docstring); a step with a stop at either end or a stop served in between is not driving."""
         traci, length, planned = self.traci, self.scenario.network.length_m, self._edge_time
-        index = traci.vehicle.getRouteIndex(vid)
         prev = self._drive.get(v)
         if prev is None or v in self._served_now or index < prev[1]:
             route = np.array([self.edge_index[x] for x in traci.vehicle.getRoute(vid)], dtype=np.int64)

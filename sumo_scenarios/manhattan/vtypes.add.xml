@@ -1,4 +1,4 @@
-<!-- The pooled taxi: 6 seats (SUMO does not enforce personCapacity for taxis; the controller does).
+<!-- The pooled taxi: 6 seats (personCapacity must equal the service capacity: SUMO lets waiting passengers board up to it).
      Dwell matches the controller's model for single-passenger stops: a pickup stop lasts 60 s
      (boarding happens within it), a drop-off stop 50 s plus 10 s alighting (boardingDuration).
 
