@@ -141,6 +141,7 @@ class SumoBackend:
             traci.close()
             raise ValueError(f"{sc.vtype_file}: the taxi vType seats {seats} persons, the service capacity is {self.params.capacity}; make them equal")
         self._speeds_of: tuple | None = None  # (clock hour or None,) of the speeds set in SUMO
+        self._routing_times: np.ndarray | None = None  # edge times SUMO routes with
         self._set_speeds(t0)
         self._edge_time = self.target_s.copy()
         self._set_planning_times(self._edge_time)
@@ -280,7 +281,7 @@ class SumoBackend:
         except traci.TraCIException as exc:
             self.dispatch_errors += 1
             raise RuntimeError(f"SUMO refused the plan of taxi v{v} at t={t}: {sequence}: {exc}") from exc
-        if current and self._release_if_done(v):
+        if current and self._release_if_done(v, traci.vehicle.getStops(vid, 1)):
             return
         if current and current[0].arrival >= 0 and current[0].actType.startswith(("pickup", "dropOff")):
             # SUMO re-dispatch aborts every stop, the one the taxi stands at too, and starts it anew
@@ -449,11 +450,12 @@ class SumoBackend:
         f.pos_time[moving] = np.where(at_stop_link[moving], t, t + rest[moving])
         for v in np.flatnonzero(on_net & stopped).tolist():
             self._drive.pop(v, None)
-            vid = vids[v]
+            remaining = 0.0  # an idle taxi parked at its last stop can leave now
             if f.n_stops[v]:
-                self._release_if_done(v)
-            nxt = traci.vehicle.getStops(vid, 1)
-            remaining = max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0  # a reached stop reports what remains
+                nxt = traci.vehicle.getStops(vids[v], 1)
+                if self._release_if_done(v, nxt):
+                    nxt = traci.vehicle.getStops(vids[v], 1)
+                remaining = max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0  # a reached stop reports what remains
             f.pos_node[v] = node[v]
             if at_stop_link[v]:  # standing at the stop of its node
                 f.pos_time[v], f.dwell_node[v] = t + remaining, node[v]
@@ -490,12 +492,11 @@ class SumoBackend:
             self._seen_real[e] += t - t0
         self._drive[v] = (route, index, lane_pos, t)
 
-    def _release_if_done(self, v: int) -> bool:
-        """End taxi v's current stop if its time is up and none of its persons is in v's plan."""
-        vid = f"v{v}"
-        current = self.traci.vehicle.getStops(vid, 1)
+    def _release_if_done(self, v: int, current) -> bool:
+        """End taxi v's ``current`` stop (``getStops(v, 1)``) if its time is up and none of its
+        persons is in v's plan."""
         if current and current[0].arrival >= 0 and current[0].duration <= 0 and self._is_stale(v, current[0].actType):
-            self.traci.vehicle.resume(vid)
+            self.traci.vehicle.resume(f"v{v}")
             self.stale_stops_released += 1
             return True
         return False
@@ -555,10 +556,14 @@ class SumoBackend:
             self._next_refresh = t + self.refresh_s
 
     def _set_planning_times(self, edge_times_s: np.ndarray) -> None:
-        """Plan and route with the same edge times: the stop model's link times and SUMO's routing weights."""
+        """Plan and route with the same edge times: the stop model's link times and SUMO's routing
+        weights (only those that changed are sent)."""
         self.stop_model.set_edge_times(self.scenario.network, edge_times_s)
-        for e, tt in zip(self.scenario.sumo_edge_ids, edge_times_s.tolist()):
-            self.traci.edge.adaptTraveltime(e, tt)
+        changed = np.flatnonzero(edge_times_s != self._routing_times) if self._routing_times is not None else np.arange(len(edge_times_s))
+        ids = self.scenario.sumo_edge_ids
+        for e in changed.tolist():
+            self.traci.edge.adaptTraveltime(ids[e], float(edge_times_s[e]))
+        self._routing_times = edge_times_s.copy()
 
     def _targets_at(self, t: float) -> np.ndarray:
         """What a lone taxi realises at time t: the daily-mean link times, or the clock hour's."""
