@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.audit import audit_books, failed_checks
-from ridepool_sumo.cli import add_data_dir_option, parse_date, setup_logging
+from ridepool_sumo.cli import add_data_dir_option, parse_date, positive_int, setup_logging
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.calibrated import DAILY_FILE, HOURLY_FILE, SAMPLE_FILE, TOP_ZONES_FILE
 from ridepool_sumo.data.errors import DataError
@@ -269,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m ridepool_sumo.run", description="Simulate one day (or window) of pooled ride-hailing dispatch.")
     p.add_argument("--backend", choices=BACKENDS, default="static", help="what moves the vehicles (default: static link times)")
     p.add_argument("--policy", choices=sorted(POLICIES), default="myopic")
-    p.add_argument("--fleet", type=int, default=1000, help="number of vehicles (default 1000)")
+    p.add_argument("--fleet", type=positive_int, default=1000, help="number of vehicles (default 1000)")
     p.add_argument("--date", default="2024-02-22", help="service date YYYY-MM-DD (default: the paper's first test day)")
     p.add_argument("--start", default="00:00", help="window start HH:MM; earlier requests are not simulated")
     p.add_argument("--end", default="24:00", help="window end HH:MM; later requests are not simulated, the fleet drains")
@@ -296,11 +296,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     setup_logging()
     fields = {f.name for f in dataclasses.fields(RunConfig)}
     config = RunConfig(**{k: v for k, v in vars(args).items() if k in fields})
-    parse_date(config.date)
+    try:
+        parse_date(config.date)
+        config.window_s()
+    except (argparse.ArgumentTypeError, ValueError) as exc:
+        parser.error(str(exc))
     out = args.out or default_out(config)
     folder, summary = execute_run(config, out, overwrite=args.overwrite, progress=not args.no_progress)
     print()

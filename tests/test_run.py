@@ -91,3 +91,21 @@ def test_sumo_backend_on_a_short_manhattan_window(tmp_path, manhattan):
     assert summary["timings"]["sumo"]["stepping_s"] > 0
     # the shared travel-time tables are back to the static daily mean for the next user
     assert (manhattan.travel_times.edge_times_s == manhattan.network.time_s).all()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--fleet", "0"], "argument --fleet: must be positive, got 0"),
+        (["--fleet", "-5"], "argument --fleet: must be positive, got -5"),
+        (["--start", "18:00", "--end", "17:00"], "--end (17:00) must be after --start (18:00)"),
+        (["--date", "2024-13-40"], "not a date (YYYY-MM-DD): '2024-13-40'"),
+    ],
+)
+def test_bad_run_options_are_one_line_and_exit_2(args, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args, "--out", str(tmp_path / "run")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()

@@ -17,7 +17,7 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
-from ridepool_sumo.sim.sumo_backend import SumoBackend
+from ridepool_sumo.sim.sumo_backend import SumoBackend, realised_edge_times
 from test_controller import requests_frame
 
 def run(grid, backend_name, requests, initial, end, out_dir, params=ServiceParams()):
@@ -180,3 +180,15 @@ def test_hourly_link_speeds_are_set_in_sumo(grid, tmp_path):
     # twice the link time at 08:00: about half the speed (the calibrated loss per link stays)
     assert np.median(speeds() / before) == pytest.approx(0.5, abs=0.05)
     backend.close()
+
+
+def test_realised_edge_times_by_hand():
+    """Edge 0: three traversals planned at 20 s (60 s planned) took 90 s: (90 + 20) / (3 + 1) = 27.5 s.
+    Edge 1: nobody drove it: its target, 10 s. Edge 2: half a traversal planned at 40 s (20 s)
+    took 20 s: (20 + 30) / 1.5 = 33.3 s. Edge 3: stuck 500 s on 5 s of planned progress: capped at
+    10 x the 8 s target."""
+    real = np.array([90.0, 0.0, 20.0, 500.0])
+    planned = np.array([60.0, 0.0, 20.0, 5.0])
+    planning = np.array([20.0, 10.0, 40.0, 8.0])
+    target = np.array([20.0, 10.0, 30.0, 8.0])
+    assert realised_edge_times(real, planned, planning, target) == pytest.approx([27.5, 10.0, 50.0 / 1.5, 80.0])

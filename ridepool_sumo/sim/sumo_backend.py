@@ -521,15 +521,11 @@ class SumoBackend:
 
     # -- travel times -----------------------------------------------------------------------------
     def _measured_edge_times(self, target_s: np.ndarray) -> np.ndarray:
-        """Edge times of the last period: the mean time per traversal that taxis realised, with one
-        prior traversal at ``target_s``, so an edge nobody drove gets its target; then the
-        accumulators start over. (Realised and planned seconds were booked against the planning
-        times of the period, so planned / planning time counts the traversals.)"""
-        traversals = self._seen_planned / self._edge_time
-        estimate = (self._seen_real + target_s) / (traversals + 1.0)
+        """Edge times of the last period (:func:`realised_edge_times`); the accumulators start over."""
+        times = realised_edge_times(self._seen_real, self._seen_planned, self._edge_time, target_s)
         self._seen_real[:] = 0.0
         self._seen_planned[:] = 0.0
-        return np.clip(estimate, MIN_CONGESTION_FACTOR * target_s, MAX_CONGESTION_FACTOR * target_s)
+        return times
 
     def _refresh_travel_times(self, t: float) -> None:
         """Measure edge times every ``refresh_s``; the rebuild runs in a worker process while SUMO
@@ -580,6 +576,18 @@ class SumoBackend:
             self.traci.edge.setMaxSpeed(e, v)
         self.target_s = self._targets_at(t).copy()
         self._speeds_of = (hour,)
+
+
+def realised_edge_times(real_s: np.ndarray, planned_s: np.ndarray, planning_s: np.ndarray, target_s: np.ndarray) -> np.ndarray:
+    """Mean realised time per traversal, with one prior traversal at the target.
+
+    ``real_s`` and ``planned_s`` are the seconds taxis spent on each edge and what the planning
+    times of the period (``planning_s``) said those covered parts take, so ``planned_s / planning_s``
+    counts traversals. An edge nobody drove gets its target; clipped to [0.8, 10] x target.
+    """
+    traversals = planned_s / planning_s
+    estimate = (real_s + target_s) / (traversals + 1.0)
+    return np.clip(estimate, MIN_CONGESTION_FACTOR * target_s, MAX_CONGESTION_FACTOR * target_s)
 
 
 def _act_stop(history, key: tuple[str, str], edge: str, default: float) -> tuple[float, float]:
