@@ -35,8 +35,9 @@ whole step (no stop at either end, none served) adds what it realised to the edg
 step's seconds, shared among them by their planned times, against those planned times. Every
 ``refresh_s`` an edge's time becomes the mean realised time per traversal, with one prior
 traversal at the calibrated target, so an edge nobody drove gets its target (what a lone taxi
-realises); the all-pairs rebuild runs in a worker process while SUMO keeps stepping and is swapped
-in one refresh period later, with the targets of the hour it is swapped in.
+realises); an edge keeps its time unless that moved it by more than 5 %, and only when some edge
+moved does the all-pairs rebuild run, in a worker process while SUMO keeps stepping, swapped in
+one refresh period later, with the targets of the hour it is swapped in.
 """
 
 from __future__ import annotations
@@ -76,6 +77,8 @@ WARMUP_S = 300.0
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 MIN_CONGESTION_FACTOR = 0.8
+REFRESH_DEADBAND = 0.05
+"""Edge times that moved less than this (relative) are kept: no all-pairs rebuild for noise."""
 _STATE_PICKED_UP = 8
 _RAM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
 
@@ -544,12 +547,18 @@ class SumoBackend:
             self._pending_refresh = None
             log.debug("t=%.0f: SUMO travel times swapped in", t)
         if t >= self._next_refresh and self._pending_refresh is None and t < self._planning_until:
+            self._next_refresh = t + self.refresh_s
             self._swap_at = t + self.refresh_s
-            self._pending_edge_times = self._measured_edge_times(self._targets_at(self._swap_at))
+            measured = self._measured_edge_times(self._targets_at(self._swap_at))
+            # an edge keeps its time unless the measurement moved it by more than REFRESH_DEADBAND;
+            # when none moved, there is nothing to rebuild (fleet-only traffic: most periods)
+            moved = np.abs(measured / self._edge_time - 1.0) > REFRESH_DEADBAND
+            if not moved.any():
+                return
+            self._pending_edge_times = np.where(moved, measured, self._edge_time)
             net = self.scenario.network
             path = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}.npy")
             self._pending_refresh = self._pool.submit(all_pairs_times_to_file, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times, path)
-            self._next_refresh = t + self.refresh_s
 
     def _set_planning_times(self, edge_times_s: np.ndarray) -> None:
         """Plan and route with the same edge times: the stop model's link times and SUMO's routing
