@@ -209,7 +209,8 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
             "idle_drives": backend.idle_drives,
             "stops_resumed_after_redispatch": backend.stops_resumed,
             "calibration": backend.calibration.key,
-            "leg_overhead_s": backend.calibration.leg_overhead_s,
+            "leg_overhead_calibrated_s": backend.calibration.leg_overhead_s,
+            "leg_overhead_final_s": backend.stop_model.leg_overhead_s,
         }
     return manifest
 

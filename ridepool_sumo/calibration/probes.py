@@ -27,6 +27,10 @@ import numpy as np
 from ridepool_sumo.sumo_binaries import sumo_binary
 
 PROBE_TYPE = "probe"
+MAX_PROBE_DRIVE_S = 3600.0
+"""Probes still driving this long after the last departure are given up: two probes can deadlock
+on a pair of few-metre links (no teleporting here); they never reach the route output, so they
+count nowhere."""
 
 
 @dataclass(frozen=True)
@@ -95,7 +99,8 @@ def run_probes(job: ProbeRun) -> ProbeResult:
                     start_pos, end_pos = (float(x) for x in job.stop_pos_m[k])
                     traci.vehicle.add(f"p{k}", f"r{k}", typeID=PROBE_TYPE, depart=f"{depart:.1f}", departSpeed="0", departPos=f"{start_pos:.2f}")
                     traci.vehicle.setStop(f"p{k}", edges[-1], pos=end_pos, duration=1.0)
-            while traci.simulation.getMinExpectedNumber() > 0:
+            horizon = float(np.max(job.depart_s, initial=0.0)) + MAX_PROBE_DRIVE_S
+            while traci.simulation.getMinExpectedNumber() > 0 and traci.simulation.getTime() < horizon:
                 traci.simulationStep()
         finally:
             traci.close()

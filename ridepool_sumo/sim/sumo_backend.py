@@ -35,7 +35,8 @@ whole step (no stop at either end, none served) adds what it realised to the edg
 step's seconds, shared among them by their planned times, against those planned times. Every
 ``refresh_s`` an edge's time becomes the mean realised time per traversal, with one prior
 traversal at the calibrated target, so an edge nobody drove gets its target (what a lone taxi
-realises); an edge keeps its time unless that moved it by more than 5 %, and only when some edge
+realises), and the per-leg term becomes the mean extra time of the period's legs (prior: the
+calibrated value); an edge keeps its time unless that moved it by more than 5 %, and only when some edge
 moved does the all-pairs rebuild run, in a worker process while SUMO keeps stepping, swapped in
 one refresh period later, with the targets of the hour it is swapped in.
 """
@@ -77,6 +78,8 @@ WARMUP_S = 300.0
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 MIN_CONGESTION_FACTOR = 0.8
+LEG_PRIOR = 20
+"""Legs' worth of weight of the calibrated per-leg term when it is re-estimated from the last period."""
 REFRESH_DEADBAND = 0.05
 """Edge times that moved less than this (relative) are kept: no all-pairs rebuild for noise."""
 _STATE_PICKED_UP = 8
@@ -167,6 +170,7 @@ class SumoBackend:
         self._waiting: set[int] = set()  # rows of persons added to SUMO and not yet delivered
         self._relocating: dict[int, bool] = {}
         self._cut_legs: list[tuple] = []
+        self._leg_extra_s, self._legs_seen = 0.0, 0
         self._seen_real = np.zeros(sc.network.n_edges)
         self._seen_planned = np.zeros(sc.network.n_edges)
         self._drive: dict[int, tuple] = {}  # vehicle -> (route edges, route index, lane pos, time) while driving
@@ -414,6 +418,7 @@ class SumoBackend:
                 # drove to another SUMO stop (not: a second act of one stop, or of the stop SUMO restarted there)
                 start = min(self._leg_t[v] if math.isnan(prev_end) else prev_end, arrival)
                 legs.append((v, start, arrival, self._leg_from[v], node, int(f.load[v]), drove, False))
+                self._observe_leg(start, arrival, int(self._leg_from[v]), node)
                 self._leg_odo[v] = odo
             f.load[v] += 1 if kind == PICKUP else -1
             stops.append((v, r, kind, arrival, node, int(f.load[v]), k != rank))  # a stop planned earlier is still open
@@ -495,6 +500,21 @@ class SumoBackend:
             self._seen_real[e] += t - t0
         self._drive[v] = (route, index, lane_pos, t)
 
+    def _observe_leg(self, start: float, arrival: float, a: int, b: int) -> None:
+        """What a driven leg took beyond its planned time without the per-leg term (clipped to
+        [-30, 60] s: a leg that waited out a jam says nothing about braking and pulling out)."""
+        sm = self.stop_model
+        planned = float(sm.leg_times(self.travel_times, start, a, True, b)) - sm.leg_overhead_s
+        self._leg_extra_s += min(max(arrival - start - planned, -30.0), 60.0)
+        self._legs_seen += 1
+
+    def _update_leg_overhead(self) -> None:
+        """The per-leg term becomes the mean extra of the period's legs, with LEG_PRIOR legs at the
+        calibrated (probe) value: taxis among taxis lose a little more than a lone probe."""
+        prior = self.calibration.leg_overhead_s
+        self.stop_model.leg_overhead_s = (self._leg_extra_s + LEG_PRIOR * prior) / (self._legs_seen + LEG_PRIOR)
+        self._leg_extra_s, self._legs_seen = 0.0, 0
+
     def _release_if_done(self, v: int, current) -> bool:
         """End taxi v's ``current`` stop (``getStops(v, 1)``) if its time is up and none of its
         persons is in v's plan."""
@@ -549,6 +569,7 @@ class SumoBackend:
         if t >= self._next_refresh and self._pending_refresh is None and t < self._planning_until:
             self._next_refresh = t + self.refresh_s
             self._swap_at = t + self.refresh_s
+            self._update_leg_overhead()
             measured = self._measured_edge_times(self._targets_at(self._swap_at))
             # an edge keeps its time unless the measurement moved it by more than REFRESH_DEADBAND;
             # when none moved, there is nothing to rebuild (fleet-only traffic: most periods)
