@@ -101,6 +101,8 @@ def _insertion_search(
     suf_c = np.empty(max_n + 1)
     count = 0
     n_layers = layers.shape[0]
+    one = n_layers == 1
+    tt1 = layers[0]  # the only layer with daily or SUMO times: no lookup by departure hour
     for v in range(n_veh):
         s0 = pos_node[v]
         t0 = max(pos_time[v], now)
@@ -109,7 +111,7 @@ def _insertion_search(
         if n == 1 and stop_kind[v, 0] == RELOCATE:
             n = 0  # a relocation is dropped when the vehicle is matched
         # the drive from s0 keeps the link times of the hour it departed in
-        tt0 = layers[layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)]
+        tt0 = tt1 if one else layers[layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)]
         if t0 + leg_time(tt0, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead) > lp_new + EPS:
             continue
         cap = capacity[v]
@@ -118,7 +120,7 @@ def _insertion_search(
         node, t, prev, ld = s0, t0, pn0, load[v]
         for k in range(n):
             nk, kk, r = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
-            tt = tt0 if k == 0 else layers[layer_of(t, layer_start, layer_len, n_layers)]
+            tt = tt0 if one or k == 0 else layers[layer_of(t, layer_start, layer_len, n_layers)]
             a = t + leg_time(tt, node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
             arr[k] = a
             dep[k] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
@@ -170,7 +172,7 @@ def _insertion_search(
                 b_node, b_t, b_load, b_prev, b_cum = stop_node[v, i - 1], dep[i - 1], load_after[i - 1], prev_after[i - 1], cum[i - 1]
             if b_load + 1 > cap:
                 continue
-            tt = tt0 if i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
+            tt = tt0 if one or i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
             a_p = b_t + leg_time(tt, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
             if a_p > lp_new + EPS:
                 break  # later pickup positions arrive no earlier
@@ -179,7 +181,8 @@ def _insertion_search(
             c_prev = o
             c_cum = b_cum + (alpha - 1.0) * a_p - alpha * t_sub_new
             for j in range(i, n + 1):
-                a_d = c_dep + leg_time(layers[layer_of(c_dep, layer_start, layer_len, n_layers)], c_node, True, d, leave_node, leave_s, approach_s, overhead)
+                tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
+                a_d = c_dep + leg_time(tt, c_node, True, d, leave_node, leave_s, approach_s, overhead)
                 if a_d > ld_new + EPS:
                     break  # later drop-off positions arrive no earlier
                 d_dep = a_d + _dwell(c_prev, d, DROPOFF, dwell_base, dwell_pax)
@@ -188,8 +191,8 @@ def _insertion_search(
                 if j == n:
                     t_end = a_d
                     end_node = d
-                elif n_layers == 1:
-                    a_j = d_dep + leg_time(layers[0], d, True, stop_node[v, j], leave_node, leave_s, approach_s, overhead)
+                elif one:
+                    a_j = d_dep + leg_time(tt1, d, True, stop_node[v, j], leave_node, leave_s, approach_s, overhead)
                     delay = a_j - arr[j]
                     dep_j = a_j + _dwell(d, stop_node[v, j], stop_kind[v, j], dwell_base, dwell_pax)
                     tail_delay = dep_j - dep[j]
@@ -225,7 +228,8 @@ def _insertion_search(
                 if load_after[j] + 1 > cap:
                     break
                 nj, kj = stop_node[v, j], stop_kind[v, j]
-                a = c_dep + leg_time(layers[layer_of(c_dep, layer_start, layer_len, n_layers)], c_node, True, nj, leave_node, leave_s, approach_s, overhead)
+                tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
+                a = c_dep + leg_time(tt, c_node, True, nj, leave_node, leave_s, approach_s, overhead)
                 if a - arr[j] > slack[j] + EPS:
                     break
                 c_cum += contrib[j] + weight[j] * (a - arr[j])

@@ -115,8 +115,7 @@ class SumoBackend:
         self.traci = libsumo
         net = scenario.network
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
-        self.target_s = net.time_s.copy()  # what a lone taxi realises on the calibrated net
-        self.stop_model = StopModel.on_stop_links(net, self.target_s, self.calibration.leg_overhead_s)
+        self.stop_model = StopModel.on_stop_links(net, net.time_s, self.calibration.leg_overhead_s)
         self._stop_edge = self.stop_model.stop_edge
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
@@ -149,7 +148,7 @@ class SumoBackend:
         self._speeds_of: tuple | None = None  # (clock hour or None,) of the speeds set in SUMO
         self._routing_times: np.ndarray | None = None  # edge times SUMO routes with
         self._set_speeds(t0)
-        self._edge_time = self.target_s.copy()
+        self._edge_time = self._targets_at(t0).copy()
         self._set_planning_times(self._edge_time)
         if self.hourly_speeds and self.plan_times == "sumo":
             self.travel_times.refresh(self._edge_time)
@@ -604,7 +603,6 @@ class SumoBackend:
         speeds = self.calibration.speeds_for(hour)
         for e, v in zip(self.scenario.sumo_edge_ids, speeds.tolist()):
             self.traci.edge.setMaxSpeed(e, v)
-        self.target_s = self._targets_at(t).copy()
         self._speeds_of = (hour,)
 
 
