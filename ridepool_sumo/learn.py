@@ -28,7 +28,9 @@ from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day
 from ridepool_sumo.learning.values_io import save_values
 from ridepool_sumo.results import git_commit, package_versions, read_tables
 from ridepool_sumo.run import RunConfig
-from ridepool_sumo.sweep import LocalExecutor, RunTask, run_many
+from ridepool_sumo.study.executors import LocalExecutor
+from ridepool_sumo.study.grid import run_name
+from ridepool_sumo.study.runner import run_configs
 
 log = logging.getLogger(__name__)
 DEFAULT_FLEET = 7000
@@ -94,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, default=TDConfig.n, help="steps of the TD return")
     p.add_argument("--gamma", type=float, default=TDConfig.gamma, help="discount per 5-minute interval")
     p.add_argument("--from-runs", nargs="+", type=Path, default=None, help="learn from these run folders instead of simulating")
-    p.add_argument("--runs-dir", type=Path, default=None, help="keep the learning runs here (default: a temporary folder)")
+    p.add_argument("--runs-dir", type=Path, default=None, help="keep (and reuse) the learning runs here (default: a temporary folder)")
     p.add_argument("--workers", type=int, default=None, help="parallel simulations (default: all cores)")
     p.add_argument("--out", type=Path, required=True, help="value table folder to write")
     add_data_dir_option(p)
@@ -113,16 +115,18 @@ def main(argv: list[str] | None = None) -> int:
         else:
             dates = [d.strip() for d in args.dates.split(",") if d.strip()]
             root = args.runs_dir or Path(tmp)
-            tasks = [
-                RunTask(
-                    RunConfig(date=d, fleet=args.fleet, policy=args.policy, backend=args.backend, seed=args.seed, positions_period_s=config.interval_s, data_dir=args.data_dir),
-                    str(root / f"{d}_{args.backend}_{args.policy}_f{args.fleet}"),
-                    overwrite=True,
+            configs = {
+                run_name(c): c
+                for c in (
+                    RunConfig(date=d, fleet=args.fleet, policy=args.policy, backend=args.backend, seed=args.seed, positions_period_s=config.interval_s, data_dir=args.data_dir)
+                    for d in dates
                 )
-                for d in dates
-            ]
+            }
             t0 = time.perf_counter()
-            run_dirs = [Path(folder) for folder, _ in run_many(tasks, LocalExecutor(args.workers))]
+            done = run_configs(configs, root, LocalExecutor(args.workers), desc="learning runs")
+            if done.failed:
+                raise SystemExit(f"learning run {next(iter(done.failed))} failed: {next(iter(done.failed.values()))}")
+            run_dirs = [root / name for name in configs]
             simulated = time.perf_counter() - t0
         table, records = learn_from_runs(run_dirs, inputs.zones, config)
         manifest = {

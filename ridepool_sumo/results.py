@@ -44,6 +44,23 @@ def git_commit() -> str | None:
     return res.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+# package parts a run never executes: editing them must not invalidate a study's runs
+NOT_ON_RUN_PATH = ("study", "plot.py", "compare.py", "check.py", "learn.py", "estimate_lambda.py")
+
+
+def code_digest() -> str:
+    """Content hash of the code and scenario files a run executes (the study reuses a run only
+    while this is unchanged; unlike the git commit, it ignores edits elsewhere in the checkout)."""
+    package = PROJECT_ROOT / "ridepool_sumo"
+    files = [p for p in package.rglob("*.py") if p.relative_to(package).parts[0] not in NOT_ON_RUN_PATH]
+    scenarios = PROJECT_ROOT / "sumo_scenarios"
+    files += [p for p in scenarios.rglob("*") if p.is_file() and "build" not in p.relative_to(scenarios).parts]
+    h = hashlib.sha256()
+    for p in sorted(files):
+        h.update(str(p.relative_to(PROJECT_ROOT)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def data_checksums(paths: list[Path], root: Path) -> dict[str, str]:
     out = {}
     for p in sorted(set(Path(x) for x in paths)):

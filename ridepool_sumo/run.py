@@ -35,7 +35,7 @@ from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.paths import data_file, sha256_of
 from ridepool_sumo.policies import POLICIES, make_policy
 from ridepool_sumo.policies.rebalancing import REBALANCERS, make_rebalancer
-from ridepool_sumo.results import data_checksums, git_commit, package_versions, write_run
+from ridepool_sumo.results import code_digest, data_checksums, git_commit, package_versions, write_run
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
 
@@ -193,6 +193,7 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
         "demand": requests.attrs.get("provenance", {}),
         "versions": package_versions(),
         "git_commit": git_commit(),
+        "code_digest": code_digest(),
         "data_dir": str(inputs.data_dir),
         "data_checksums": data_checksums(input_files + demand_files, inputs.data_dir),
         "travel_time_key": inputs.travel_times.key,

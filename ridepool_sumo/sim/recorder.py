@@ -145,7 +145,7 @@ class EventRecorder:
                 "dist_m": self._cat("leg_dist_m", np.float64),
                 "relocation": self._cat("leg_relocation", bool),
             }
-        )
+        ).sort_values(["t_depart_s", "t_arrive_s"], kind="stable", ignore_index=True)  # a step may report a cut-short leg after its successor
 
     def _assignment_table(self, book: RequestBook) -> pd.DataFrame:
         cols = [

@@ -1,0 +1,143 @@
+"""``python -m ridepool_sumo.study``: run a study, rebuild its report, find a fleet, or a quick grid.
+
+    run STUDY        run what is missing (reused: same config and code), then write the report
+    report STUDY     rebuild comparison.csv, figures/ and report.md from runs/ alone
+    fleet-for        the fleet a policy needs for a service rate (bisection; a study's [fleet_for]
+                     or options)
+    quick OUT        write a study.toml from comma-separated lists, then run it
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from ridepool_sumo.cli import add_data_dir_option, positive_int, setup_logging
+from ridepool_sumo.study.collect import collect
+from ridepool_sumo.study.executors import make_executor
+from ridepool_sumo.study.fleet_for import fleet_configs, find_fleet, mean_service
+from ridepool_sumo.study.grid import EXECUTORS, STUDY_FILE, Study, StudyError, load_study
+from ridepool_sumo.study.report import write_report
+from ridepool_sumo.study.runner import run_configs
+
+log = logging.getLogger("ridepool_sumo.study")
+
+
+def run_study(study: Study, executor, progress: bool = True) -> int:
+    """Grid, then the fleet bisection, then the report; returns the number of failed runs."""
+    t0 = time.perf_counter()
+    done = run_configs(study.runs, study.runs_dir, executor, desc=study.folder.name, progress=progress)
+    failed = len(done.failed)
+    spec = study.fleet_for
+    if spec is not None:
+        refs = fleet_configs(study.defaults, spec.reference, list(spec.dates), spec.reference_fleet)
+        ref_done = run_configs(refs, study.runs_dir, executor, desc=f"fleet-for reference {spec.reference} @ {spec.reference_fleet}", progress=progress)
+        if ref_done.failed:
+            log.error("fleet-for skipped: reference runs failed: %s", ", ".join(ref_done.failed))
+        else:
+            target = mean_service(study.runs_dir, list(refs))
+            answer = find_fleet(study.defaults, spec.policy, list(spec.dates), target, spec.low, spec.high, spec.step, study.runs_dir, executor, progress)
+            log.info("fleet-for: %s", answer.line())
+    path = write_report(study, collect(study))
+    log.info("study %s: %s; %.0f s; report %s", study.folder.name, done.line(), time.perf_counter() - t0, path)
+    return failed
+
+
+def quick_study_text(args: argparse.Namespace) -> str:
+    """A study.toml for a grid given on the command line."""
+
+    def toml_list(text: str, number: bool = False) -> str:
+        items = [x.strip() for x in text.split(",") if x.strip()]
+        return "[" + ", ".join(x if number else f'"{x}"' for x in items) + "]"
+
+    lines = [
+        "[study]", f'description = "Quick grid from the command line."', "",
+        "[defaults]", f'start = "{args.start}"', f'end = "{args.end}"', f"seed = {args.seed}", "",
+        "[[runs]]", 'name = "main"', f"date = {toml_list(args.dates)}", f"fleet = {toml_list(args.fleets, True)}",
+        f"policy = {toml_list(args.policies)}", f"backend = {toml_list(args.backends)}",
+    ]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def add_executor_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--executor", choices=EXECUTORS, default=None, help="where runs execute (default: the study's, else local)")
+    p.add_argument("--address", default=None, help="ray: an existing cluster, 'auto' or HOST:PORT (default: start a local Ray)")
+    p.add_argument("--workers", type=positive_int, default=None, help="parallel runs (default: the study's, else all cores)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m ridepool_sumo.study", description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run what a study is missing, then write its report", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    run.add_argument("study", type=Path, help=f"study folder (holding {STUDY_FILE})")
+    add_executor_options(run)
+    report = sub.add_parser("report", help="rebuild a study's report from its run folders", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    report.add_argument("study", type=Path)
+    report.add_argument("--recompute", action="store_true", help="recompute KPIs from the events (not summary.json)")
+    ff = sub.add_parser("fleet-for", help="fleet a policy needs for a service rate (bisection)", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ff.add_argument("--service", type=float, required=True, help="target service rate, a fraction (0.943) or percent (94.3)")
+    ff.add_argument("--policy", default="nm-rl", help="policy[+rebalancing] whose fleet is searched")
+    ff.add_argument("--dates", default="2024-02-22", help="comma-separated days; the mean service over them counts")
+    ff.add_argument("--start", default="00:00")
+    ff.add_argument("--end", default="24:00")
+    ff.add_argument("--backend", choices=("static", "sumo"), default="static")
+    ff.add_argument("--low", type=positive_int, default=500, help="smallest fleet probed")
+    ff.add_argument("--high", type=positive_int, default=3000, help="largest fleet probed")
+    ff.add_argument("--step", type=positive_int, default=50, help="answer's resolution [vehicles]")
+    ff.add_argument("--runs", type=Path, default=Path("results/fleet-for/runs"), help="folder for (and reuse of) the probe runs")
+    add_executor_options(ff)
+    add_data_dir_option(ff)
+    quick = sub.add_parser("quick", help="a grid from comma-separated lists, as a study folder", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    quick.add_argument("out", type=Path, help="study folder to create (study.toml is written into it)")
+    quick.add_argument("--policies", default="myopic,nm-rl", help="policy[+rebalancing], e.g. nm-rl+rl")
+    quick.add_argument("--fleets", default="1000")
+    quick.add_argument("--dates", default="2024-02-22")
+    quick.add_argument("--backends", default="static")
+    quick.add_argument("--start", default="17:00")
+    quick.add_argument("--end", default="18:00")
+    quick.add_argument("--seed", type=int, default=0)
+    add_executor_options(quick)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging()
+    try:
+        if args.command == "quick":
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / STUDY_FILE).write_text(quick_study_text(args), encoding="utf-8")
+            args.study = args.out
+        if args.command in ("run", "quick", "report"):
+            study = load_study(args.study)
+        if args.command == "report":
+            print(f"written: {write_report(study, collect(study, recompute=args.recompute))}")
+            return 0
+        executor = make_executor(args.executor or (study.executor if args.command != "fleet-for" else "local"), args.workers or (study.workers if args.command != "fleet-for" else None), args.address)
+    except StudyError as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    try:
+        if args.command == "fleet-for":
+            target = args.service / 100 if args.service > 1 else args.service
+            settings = {"start": args.start, "end": args.end, "backend": args.backend, **({"data_dir": args.data_dir} if args.data_dir else {})}
+            dates = [d.strip() for d in args.dates.split(",") if d.strip()]
+            try:
+                answer = find_fleet(settings, args.policy, dates, target, args.low, args.high, args.step, args.runs, executor, not args.no_progress)
+            except (StudyError, ValueError) as exc:
+                parser.exit(2, f"{parser.prog}: error: {exc}\n")
+            print(answer.line())
+            return 0
+        failed = run_study(study, executor, progress=not args.no_progress)
+        print(f"written: {study.folder / 'report.md'}" + (f"; {failed} runs failed (see runs/*.failed.json)" if failed else ""))
+        return 1 if failed else 0
+    finally:
+        executor.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

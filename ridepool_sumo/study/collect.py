@@ -1,0 +1,97 @@
+"""A study's run folders as one table (``comparison.csv``): a row per run, config and KPIs.
+
+Only the run folders are read: each run's ``summary.json`` (written by the run from its own events)
+or, with ``recompute=True``, :func:`ridepool_sumo.metrics.summarize` of its events, for when the
+KPI code changed after the runs. Failed and missing runs appear as rows with their status.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import pandas as pd
+
+from ridepool_sumo.audit import failed_checks
+from ridepool_sumo.metrics import summarize
+from ridepool_sumo.results import read_run
+from ridepool_sumo.run import RunConfig
+from ridepool_sumo.study.fleet_for import fleet_configs
+from ridepool_sumo.study.grid import Study, variant_of
+from ridepool_sumo.study.runner import failure_file
+
+log = logging.getLogger(__name__)
+KPIS = (
+    "requests", "served", "rejected", "service_rate", "mean_wait_s", "mean_in_vehicle_s", "vmt_per_passenger_min",
+    "relocation_vehicle_minutes", "vehicle_km", "empty_vehicle_km", "occupancy_time_weighted", "pooled_share",
+    "late_pickups", "late_dropoffs", "plan_end_error_p50_s",
+)  # fmt: skip
+FLEET_FOR_BLOCK = "fleet-for"
+
+
+def study_runs(study: Study) -> tuple[dict[str, RunConfig], dict[str, list[str]]]:
+    """The grid's runs plus the bisection's runs found in ``runs/`` (the fleets it probes are not
+    known before the search), each with its blocks."""
+    configs, blocks = dict(study.runs), {k: list(v) for k, v in study.blocks.items()}
+    spec = study.fleet_for
+    if spec is None:
+        return configs, blocks
+    for fleet in sorted(_fleets_in(study.runs_dir)):
+        for name, config in fleet_configs(study.defaults, spec.policy, list(spec.dates), fleet).items():
+            if (study.runs_dir / name).is_dir():
+                configs.setdefault(name, config)
+                blocks.setdefault(name, [])
+    for name, config in configs.items():
+        if variant_of(config) in (spec.policy, spec.reference) and config.date in spec.dates and FLEET_FOR_BLOCK not in blocks[name]:
+            blocks[name].append(FLEET_FOR_BLOCK)
+    return configs, blocks
+
+
+def _fleets_in(runs_dir: Path) -> set[int]:
+    fleets = set()
+    for manifest in Path(runs_dir).glob("*/manifest.json"):
+        try:
+            fleets.add(int(json.loads(manifest.read_text())["config"]["fleet"]))
+        except (OSError, ValueError, KeyError):
+            continue
+    return fleets
+
+
+def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
+    configs, blocks = study_runs(study)
+    rows = []
+    for name, config in configs.items():
+        row = {
+            "run": name, "blocks": ";".join(blocks[name]), "date": config.date, "start": config.start, "end": config.end,
+            "backend": config.backend, "scenario": config.scenario, "variant": variant_of(config), "fleet": config.fleet,
+            "seed": config.seed, "rebalance_every_s": config.rebalance_every_s, "values": Path(config.values).name if config.values else "shipped",
+        }  # fmt: skip
+        rows.append({**row, **_run_columns(study.runs_dir, name, recompute)})
+    table = pd.DataFrame(rows)
+    return table.sort_values(["blocks", "backend", "variant", "fleet", "date", "seed", "run"], kind="stable").reset_index(drop=True)
+
+
+def _run_columns(runs_dir: Path, name: str, recompute: bool) -> dict:
+    folder = runs_dir / name
+    if (folder / "manifest.json").is_file():
+        tables, summary, manifest = read_run(folder) if recompute else ({}, _json(folder / "summary.json"), _json(folder / "manifest.json"))
+        if recompute:
+            summary = {**summary, **summarize(tables)}
+        return {
+            "status": "ok",
+            **{k: summary.get(k) for k in KPIS},
+            "rejections_by_hour": json.dumps(summary.get("rejections_by_hour")),
+            "checks_failed": ";".join(failed_checks(summary["checks"])) if "checks" in summary else "not checked",
+            "wall_time_s": summary.get("wall_time_s"),
+            "code_digest": manifest.get("code_digest"),
+            "requests_digest": manifest.get("event_digests", {}).get("requests", "")[:16],
+        }
+    failed = failure_file(runs_dir, name)
+    if failed.is_file():
+        return {"status": "failed", "error": _json(failed).get("error")}
+    return {"status": "missing"}
+
+
+def _json(path: Path) -> dict:
+    return json.loads(Path(path).read_text(encoding="utf-8"))

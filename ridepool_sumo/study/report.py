@@ -1,0 +1,324 @@
+"""A study's report: ``report.md`` and ``figures/``, computed from its comparison table only.
+
+Sections appear for the blocks a study has: ``main`` (the paper's table, four-panel figures and
+headline comparisons, with the published values of :mod:`paper_values`), ``seeds`` (seed spread),
+``tau`` (rebalancing interval), ``twin`` (static vs SUMO) and ``sumo-values`` (value tables
+learned on either world). Every number except the paper's comes from the table.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ridepool_sumo.study import paper_values as paper  # noqa: E402
+from ridepool_sumo.study.collect import FLEET_FOR_BLOCK  # noqa: E402
+from ridepool_sumo.study.fleet_for import FleetAnswer  # noqa: E402
+from ridepool_sumo.study.grid import Study  # noqa: E402
+
+LABELS = {"myopic": "Myopic", "nm-beta": "NM-beta", "nm-rl": "NM-RL", "nm-rl+rejection": "NM-RL R-B", "nm-rl+rl": "NM-RL R-RL"}
+MATCHING = ("myopic", "nm-beta", "nm-rl")
+REBALANCING = ("nm-rl", "nm-rl+rejection", "nm-rl+rl")
+# (column, heading, scale to display units, format)
+SHOWN = (
+    ("service_rate", "service [%]", 100.0, "{:.2f}"),
+    ("mean_wait_s", "wait [min]", 1 / 60, "{:.2f}"),
+    ("mean_in_vehicle_s", "in-vehicle [min]", 1 / 60, "{:.2f}"),
+    ("vmt_per_passenger_min", "VMT / passenger [veh-min]", 1.0, "{:.2f}"),
+    ("relocation_vehicle_minutes", "relocation [veh-min]", 1.0, "{:,.0f}"),
+)
+PANELS = SHOWN[:4]
+
+
+def label(variant: str) -> str:
+    return LABELS.get(variant, variant)
+
+
+def in_block(table: pd.DataFrame, *blocks: str) -> pd.DataFrame:
+    """Finished runs of any of ``blocks``."""
+    ok = table[table["status"] == "ok"]
+    return ok[ok["blocks"].str.split(";").apply(lambda b: any(x in b for x in blocks))]
+
+
+def mean_sd(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """Mean, sd and count of every shown KPI per group (sd over the group's runs, ddof 1)."""
+    cols = [c for c, *_ in SHOWN]
+    g = rows.groupby(by)[cols]
+    out = g.mean().add_suffix("_mean").join(g.std(ddof=1).add_suffix("_sd")).join(g.size().rename("n"))
+    return out.reset_index()
+
+
+def change_pct(new: float, base: float) -> float:
+    return (new - base) / base * 100.0 if base else float("nan")
+
+
+def fmt(value, spec: str = "{:.2f}") -> str:
+    return "–" if value is None or (isinstance(value, float) and not np.isfinite(value)) else spec.format(value)
+
+
+def kpi_cells(row: pd.Series) -> list[str]:
+    cells = []
+    for col, _, scale, spec in SHOWN:
+        m, sd = row[f"{col}_mean"] * scale, row[f"{col}_sd"] * scale
+        cells.append(fmt(m, spec) + ("" if not np.isfinite(sd) else " ± " + fmt(sd, spec)))
+    return cells
+
+
+def stats_table(stats: pd.DataFrame, keys: list[str]) -> str:
+    rows = [[label(r[k]) if k == "variant" else r[k] for k in keys] + kpi_cells(r) + [int(r["n"])] for _, r in stats.iterrows()]
+    return pd.DataFrame(rows, columns=keys + [h for _, h, *_ in SHOWN] + ["runs"]).to_markdown(index=False, disable_numparse=True)
+
+
+def plot_panels(stats: pd.DataFrame, variants: tuple[str, ...], path: Path, title: str) -> Path:
+    """The paper's four panels: KPI vs fleet size, a line per policy, error bars = sd over days."""
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
+    for ax, (col, heading, scale, _) in zip(axes.flat, PANELS):
+        for variant in variants:
+            s = stats[stats["variant"] == variant].sort_values("fleet")
+            if len(s):
+                ax.errorbar(s["fleet"], s[f"{col}_mean"] * scale, yerr=s[f"{col}_sd"].fillna(0) * scale, marker="o", capsize=3, label=label(variant))
+        ax.set_xlabel("fleet size [vehicles]")
+        ax.set_ylabel(heading)
+        ax.grid(alpha=0.3)
+    axes.flat[0].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+class Report:
+    """Collects markdown sections and figures for one study."""
+
+    def __init__(self, study: Study, table: pd.DataFrame):
+        self.study, self.table = study, table
+        self.figures = study.folder / "figures"
+        self.parts: list[str] = []
+
+    def add(self, *lines: str) -> None:
+        self.parts.extend(lines)
+
+    def figure(self, path: Path, caption: str) -> None:
+        self.add(f"![{caption}](figures/{path.name})", "")
+
+    def write(self) -> Path:
+        self.figures.mkdir(parents=True, exist_ok=True)
+        self.header()
+        sections = ((("main",), self.main), (("seeds",), self.seeds), (("tau",), self.tau), (("twin", "twin-seeds"), self.twin), (("sumo-values",), self.sumo_values))
+        for blocks, section in sections:
+            if len(in_block(self.table, *blocks)):
+                section(in_block(self.table, *blocks))
+        self.failures()
+        path = self.study.folder / "report.md"
+        tmp = path.with_suffix(".md.tmp")
+        tmp.write_text("\n".join(self.parts).rstrip() + "\n", encoding="utf-8")
+        tmp.replace(path)
+        return path
+
+    # sections -----------------------------------------------------------------------------------
+    def header(self) -> None:
+        t = self.table
+        ok = t[t["status"] == "ok"]
+        digests = sorted(ok["code_digest"].dropna().unique())
+        self.add(
+            f"# Study `{self.study.folder.name}`", "", self.study.description.strip(), "",
+            f"Generated by `python -m ridepool_sumo.study report {self.study.folder.as_posix()}` from the run folders "
+            f"in `runs/` (table: `comparison.csv`). Runs: {len(ok)} finished, {int((t['status'] == 'failed').sum())} failed, "
+            f"{int((t['status'] == 'missing').sum())} missing; compute {ok['wall_time_s'].sum() / 3600:.2f} h "
+            f"(sum of run wall times); code digest{'s' if len(digests) > 1 else ''} {', '.join(f'`{d}`' for d in digests)}.", "",
+        )  # fmt: skip
+        bad = ok[ok["checks_failed"].fillna("") != ""]
+        if len(bad):
+            self.add(f"**Book checks failed in {len(bad)} runs:** " + ", ".join(f"`{r}`" for r in bad["run"]), "")
+        self.add("Values are mean ± sd over the runs of a row (sd over test days unless said otherwise).", "")
+
+    def main(self, rows: pd.DataFrame) -> None:
+        rows = rows[rows["seed"] == rows["seed"].min()]
+        stats = mean_sd(rows, ["backend", "variant", "fleet"])
+        order = {v: i for i, v in enumerate(MATCHING + REBALANCING[1:])}
+        stats = stats.sort_values(["backend", "variant", "fleet"], key=lambda c: c.map(order) if c.name == "variant" else c)
+        days = sorted(rows["date"].unique())
+        self.add("## Main results", "", f"Test days: {', '.join(days)}; window {rows['start'].iloc[0]}–{rows['end'].iloc[0]}; seed {rows['seed'].min()}.", "")
+        self.add(stats_table(stats, ["backend", "variant", "fleet"]), "")
+        for backend, s in stats.groupby("backend"):
+            self.figure(plot_panels(s, MATCHING, self.figures / f"matching_{backend}.png", f"Matching policies ({backend} backend), mean ± sd over {len(days)} days"), "matching KPIs vs fleet")
+            self.figure(plot_panels(s, REBALANCING, self.figures / f"rebalancing_{backend}.png", f"Rebalancing with NM-RL matching ({backend}), mean ± sd over {len(days)} days"), "rebalancing KPIs vs fleet")
+        static = stats[stats["backend"] == stats["backend"].iloc[0]].set_index(["variant", "fleet"])
+        self.headline_matching(static)
+        self.headline_fleet_for()
+        self.headline_rebalancing(static)
+        self.rejections_by_hour(rows)
+
+    def headline_matching(self, s: pd.DataFrame) -> None:
+        self.add("### NM-RL vs myopic (change in % of myopic; paper's published value beside)", "")
+        fleets = sorted({f for v, f in s.index if v == "nm-rl"} & {f for v, f in s.index if v == "myopic"})
+        out = []
+        for fleet in fleets:
+            row = [fleet]
+            for col, heading, *_ in PANELS:
+                ours = change_pct(s.loc[("nm-rl", fleet), f"{col}_mean"], s.loc[("myopic", fleet), f"{col}_mean"])
+                published = paper.NMRL_VS_MYOPIC[col].get(fleet)
+                row += [fmt(ours, "{:+.1f}"), fmt(published, "{:+.1f}"), fmt(None if published is None else ours - published, "{:+.1f}")]
+            out.append(row)
+        cols = ["fleet"] + [f"{h.split(' [')[0]} {w}" for _, h, *_ in PANELS for w in ("ours", "paper", "diff")]
+        self.add(pd.DataFrame(out, columns=cols).to_markdown(index=False, disable_numparse=True), "")
+        pp = [f"{f}: {fmt((s.loc[('nm-rl', f), 'service_rate_mean'] - s.loc[('myopic', f), 'service_rate_mean']) * 100, '{:+.2f}')} pp" for f in fleets]
+        self.add("In percentage points of service: " + ", ".join(pp) + ".", "")
+
+    def headline_fleet_for(self) -> None:
+        spec = self.study.fleet_for
+        if spec is None:
+            return
+        rows = in_block(self.table, FLEET_FOR_BLOCK)
+        rows = rows[rows["seed"] == rows["seed"].min()] if len(rows) else rows
+        ref = rows[(rows["variant"] == spec.reference) & (rows["fleet"] == spec.reference_fleet)]
+        self.add(f"### Fleet {label(spec.policy)} needs to match {label(spec.reference)} at {spec.reference_fleet:,}", "")
+        if len(ref) < len(spec.dates):
+            self.add(f"Not computed: the {spec.reference} runs at {spec.reference_fleet} on {', '.join(spec.dates)} are not all finished.", "")
+            return
+        answer = FleetAnswer(float(ref["service_rate"].mean()))
+        probed = rows[rows["variant"] == spec.policy].groupby("fleet")["service_rate"]
+        answer.service = {int(f): float(m) for f, m in probed.mean().items() if probed.size()[f] == len(spec.dates)}
+        if not answer.service:
+            self.add("Not computed: no bisection runs yet (`python -m ridepool_sumo.study run` does them).", "")
+            return
+        self.add(
+            f"Bisection over fleet size on {', '.join(spec.dates)} (step {spec.step}): {answer.line()}.",
+            f"Probed: {', '.join(f'{f}: {v:.2%}' for f, v in sorted(answer.service.items()))}.", "",
+        )  # fmt: skip
+        if answer.fleet is not None:
+            cut = (spec.reference_fleet - answer.fleet) / spec.reference_fleet * 100
+            p = paper.FLEET_FOR
+            paper_cut = (p["reference_fleet"] - p["fleet"]) / p["reference_fleet"] * 100
+            self.add(
+                f"Ours: {answer.fleet:,} vehicles, a fleet {cut:.1f} % smaller; paper: {p['fleet']:,} ({paper_cut:.0f} %, \"over 25 %\"; "
+                f"{p['service_at_fleet']} % vs {p['reference_service']} %). Difference: {cut - paper_cut:+.1f} points of fleet reduction.", "",
+            )  # fmt: skip
+
+    def headline_rebalancing(self, s: pd.DataFrame) -> None:
+        self.add("### Rebalancing vs NM-RL alone (change in % of NM-RL; paper: largest change over fleets, \"up to\")", "")
+        out = []
+        for variant in REBALANCING[1:]:
+            fleets = sorted({f for v, f in s.index if v == variant} & {f for v, f in s.index if v == "nm-rl"})
+            if not fleets:
+                continue
+            for col, heading, *_ in PANELS:
+                changes = {f: change_pct(s.loc[(variant, f), f"{col}_mean"], s.loc[("nm-rl", f), f"{col}_mean"]) for f in fleets}
+                published = paper.REBALANCING_VS_NMRL[variant][col]
+                extreme = max(changes.values()) if published > 0 else min(changes.values())
+                per = ", ".join(f"{f}: {fmt(c, '{:+.1f}')}" for f, c in changes.items())
+                out.append([label(variant), heading.split(" [")[0], per, fmt(extreme, "{:+.1f}"), fmt(published, "{:+.1f}"), fmt(extreme - published, "{:+.1f}")])
+        self.add(pd.DataFrame(out, columns=["policy", "KPI", "ours by fleet", "ours up to", "paper up to", "diff"]).to_markdown(index=False, disable_numparse=True), "")
+
+    def rejections_by_hour(self, rows: pd.DataFrame) -> None:
+        fleet = paper.PEAK_REJECTION_CUT["fleet"]
+        at = rows[rows["fleet"] == fleet]
+        if not len(at):
+            return
+        fig, ax = plt.subplots(figsize=(9, 4.5))
+        curves = {}
+        for variant, g in at.groupby("variant"):
+            curves[variant] = np.mean([json.loads(x) for x in g["rejections_by_hour"]], axis=0)
+            ax.plot(range(24), curves[variant], marker=".", label=label(variant))
+        ax.set_xlabel("hour of submission")
+        ax.set_ylabel("rejections per hour (mean over days)")
+        ax.set_xticks(range(0, 24, 2))
+        ax.grid(alpha=0.3)
+        ax.legend()
+        ax.set_title(f"Rejections by hour, fleet {fleet:,} ({at['backend'].iloc[0]})")
+        fig.tight_layout()
+        path = self.figures / f"rejections_by_hour_f{fleet}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        self.add(f"### Rejections by hour at {fleet:,} vehicles", "")
+        self.figure(path, "rejections by hour")
+        if {"myopic", "nm-rl"} <= set(curves):
+            peak = int(np.argmax(curves["myopic"]))
+            cut = change_pct(curves["nm-rl"][peak], curves["myopic"][peak])
+            self.add(f"Myopic rejections peak at {peak}:00 ({curves['myopic'][peak]:.0f}/h); NM-RL changes them by {cut:+.1f} % (paper at 18:00: about {paper.PEAK_REJECTION_CUT['change']:+.0f} %).", "")
+
+    def seeds(self, rows: pd.DataFrame) -> None:
+        date = rows["date"].iloc[0]
+        rows = rows[rows["date"] == date]
+        stats = mean_sd(rows, ["backend", "variant", "fleet"])
+        self.add("## Seed spread", "", f"{rows['seed'].nunique()} seeds (demand synthesis and initial positions) on {date}; ± is the sd over seeds.", "")
+        self.add(stats_table(stats, ["backend", "variant", "fleet"]), "")
+        pivot = rows.pivot_table(index=["backend", "fleet", "seed"], columns="variant", values="service_rate")
+        if {"myopic", "nm-rl"} <= set(pivot.columns):
+            gain = (pivot["nm-rl"] - pivot["myopic"]) * 100
+            g = gain.groupby(level=["backend", "fleet"]).agg(["mean", "std", "min", "max"]).reset_index()
+            self.add("NM-RL − myopic service per seed [pp]:", "", g.round(2).to_markdown(index=False, disable_numparse=True), "")
+
+    def tau(self, rows: pd.DataFrame) -> None:
+        stats = mean_sd(rows, ["backend", "variant", "fleet", "rebalance_every_s"])
+        self.add("## Rebalancing interval τ (NM-RL R-RL)", "", f"Days: {', '.join(sorted(rows['date'].unique()))}.", "")
+        self.add(stats_table(stats, ["variant", "fleet", "rebalance_every_s"]), "")
+        fig, ax = plt.subplots(figsize=(7, 5))
+        for fleet, s in stats.groupby("fleet"):
+            s = s.sort_values("rebalance_every_s")
+            ax.plot(s["vmt_per_passenger_min_mean"], s["service_rate_mean"] * 100, marker="o", label=f"{fleet:,} vehicles")
+            for _, r in s.iterrows():
+                ax.annotate(f"τ={r['rebalance_every_s'] / 60:g} min", (r["vmt_per_passenger_min_mean"], r["service_rate_mean"] * 100), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.set_xlabel("VMT per passenger [veh-min]")
+        ax.set_ylabel("service rate [%]")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        ax.set_title("Rebalancing interval: service vs VMT per passenger")
+        fig.tight_layout()
+        path = self.figures / "tau_tradeoff.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        self.figure(path, "tau trade-off")
+
+    def twin(self, rows: pd.DataFrame) -> None:
+        seed0 = rows[rows["seed"] == rows["seed"].min()]
+        stats = mean_sd(seed0, ["variant", "fleet", "backend"])
+        windows = sorted(set(zip(rows["start"], rows["end"])))
+        self.add("## The SUMO twin: static vs SUMO", "", f"Days {', '.join(sorted(rows['date'].unique()))}; window{'s' if len(windows) > 1 else ''} {', '.join(f'{a}–{b}' for a, b in windows)}; seed {rows['seed'].min()} (± over days where there are several).", "")
+        self.add(stats_table(stats, ["variant", "fleet", "backend"]), "")
+        sumo = rows[rows["backend"] == "sumo"]
+        if len(sumo):
+            self.add(f"Broken promises under SUMO: {int(sumo['late_pickups'].sum()):,} late pickups and {int(sumo['late_dropoffs'].sum()):,} late drop-offs of {int(sumo['served'].sum()):,} served.", "")
+        gains = []
+        for (backend, fleet), g in rows.groupby(["backend", "fleet"]):
+            per = g.pivot_table(index=["date", "seed"], columns="variant", values="service_rate")
+            if "myopic" not in per:
+                continue
+            for variant in [v for v in per.columns if v != "myopic"]:
+                d = (per[variant] - per["myopic"]).dropna() * 100
+                gains.append([backend, fleet, label(variant), fmt(d.mean(), "{:+.2f}"), fmt(d.std(ddof=1) if len(d) > 1 else None, "{:.2f}"), len(d)])
+        if gains:
+            self.add("Service gain over myopic [pp] in each world (mean, sd over paired days/seeds):", "")
+            self.add(pd.DataFrame(gains, columns=["backend", "fleet", "policy", "gain", "sd", "pairs"]).to_markdown(index=False, disable_numparse=True), "")
+
+    def sumo_values(self, rows: pd.DataFrame) -> None:
+        """The block's runs next to the same runs with the shipped (static-learned) table."""
+        twin = in_block(self.table, "twin")
+        keys = set(zip(rows["backend"], rows["variant"], rows["fleet"], rows["date"], rows["seed"], rows["start"]))
+        shipped = twin[[k in keys for k in zip(twin["backend"], twin["variant"], twin["fleet"], twin["date"], twin["seed"], twin["start"])] & (twin["values"] == "shipped")]
+        stats = mean_sd(pd.concat([rows, shipped]), ["backend", "variant", "fleet", "values"])
+        self.add("## NM-RL on SUMO: values learned on SUMO vs the static-learned table", "")
+        self.add("`shipped` is the static-learned 14-day table; the other table's `manifest.json` names its learning runs (backend, days, fleet).", "")
+        self.add(stats_table(stats, ["backend", "variant", "fleet", "values"]), "")
+
+    def failures(self) -> None:
+        bad = self.table[self.table["status"] != "ok"]
+        if len(bad):
+            self.add("## Runs not in this report", "")
+            self.add(bad[["run", "status"] + (["error"] if "error" in bad else [])].fillna("").to_markdown(index=False, disable_numparse=True), "")
+
+
+def write_report(study: Study, table: pd.DataFrame) -> Path:
+    """Write ``comparison.csv``, ``figures/`` and ``report.md`` into the study folder."""
+    csv = study.folder / "comparison.csv"
+    table.to_csv(csv.with_suffix(".csv.tmp"), index=False)
+    csv.with_suffix(".csv.tmp").replace(csv)
+    return Report(study, table).write()

@@ -1,0 +1,103 @@
+"""Run what a study is missing: reuse finished runs, record failures, show progress.
+
+A run folder is reused when its manifest has the same config (less the data directory) and the
+same code digest (:func:`ridepool_sumo.results.code_digest`). A run that fails leaves
+``runs/<name>.failed.json`` (config, error, traceback) and the others go on; the next
+``study run`` tries it again.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+import traceback
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ridepool_sumo.results import code_digest
+from ridepool_sumo.run import RunConfig
+from ridepool_sumo.study.executors import RunTask
+from ridepool_sumo.study.grid import config_identity
+
+log = logging.getLogger(__name__)
+FAILED_SUFFIX = ".failed.json"
+
+
+@dataclass
+class Progress:
+    """What one call did: run names by outcome."""
+
+    reused: list[str] = field(default_factory=list)
+    ran: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)  # name -> error line
+
+    def line(self) -> str:
+        return f"{len(self.ran)} ran, {len(self.reused)} reused, {len(self.failed)} failed"
+
+
+def failure_file(runs_dir: Path, name: str) -> Path:
+    return Path(runs_dir) / f"{name}{FAILED_SUFFIX}"
+
+
+def is_reusable(folder: Path, config: RunConfig, digest: str) -> bool:
+    try:
+        manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    same_config = {k: v for k, v in manifest.get("config", {}).items() if k != "data_dir"} == config_identity(config)
+    return same_config and manifest.get("code_digest") == digest
+
+
+def run_configs(configs: Mapping[str, RunConfig], runs_dir: Path, executor, desc: str = "runs", progress: bool = True) -> Progress:
+    """Make sure ``runs_dir/<name>`` is a finished run of each config; returns what it did."""
+    runs_dir = Path(runs_dir)
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    digest = code_digest()
+    done = Progress()
+    todo: list[tuple[str, RunTask]] = []
+    for name, config in configs.items():
+        folder = runs_dir / name
+        if is_reusable(folder, config, digest):
+            done.reused.append(name)
+        else:
+            todo.append((name, RunTask(config, str(folder), overwrite=True)))
+    log.info("%s: %d to run, %d reused (code %s)", desc, len(todo), len(done.reused), digest)
+    if not todo:
+        return done
+    bar = tqdm(total=len(configs), initial=len(done.reused), desc=desc, unit="run", disable=not progress, smoothing=0.0)
+    t0 = time.perf_counter()
+    try:
+        for i, outcome in executor.run([task for _, task in todo]):
+            name, task = todo[i]
+            if isinstance(outcome, BaseException):
+                done.failed[name] = record_failure(runs_dir, name, task.config, outcome, digest)
+                log.error("run %s failed: %s", name, done.failed[name])
+            else:
+                failure_file(runs_dir, name).unlink(missing_ok=True)
+                done.ran.append(name)
+                rate = outcome[1].get("service_rate")
+                log.info("run %s done in %.0f s (service %s)", name, outcome[1]["wall_time_s"], "-" if rate is None else f"{rate:.2%}")
+            bar.update(1)
+    finally:
+        bar.close()
+    log.info("%s: %s in %.0f s", desc, done.line(), time.perf_counter() - t0)
+    return done
+
+
+def record_failure(runs_dir: Path, name: str, config: RunConfig, exc: BaseException, digest: str) -> str:
+    """Write the failure record beside the run folders; returns the one-line error."""
+    line = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    record = {
+        "run": name,
+        "config": config_identity(config),
+        "error": line,
+        "traceback": "".join(traceback.format_exception(exc)),
+        "code_digest": digest,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    failure_file(runs_dir, name).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    return line

@@ -1,0 +1,187 @@
+"""Values worked out by hand (or by an obvious slow twin) for the rules a one-line slip would break:
+the latest drop-off, the KPIs, Algorithm 2's choice of movable vehicles, NM-RL's discounting and
+λ, and the demand generator's hourly and zone shares."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import PICKUP, FleetState
+from ridepool_sumo.data.calibrated import CalibrationInputs, zone_travel_times
+from ridepool_sumo.metrics import summarize
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.policies import make_policy
+from ridepool_sumo.policies.rebalancing import ValueRebalancer
+from ridepool_sumo.run import RunConfig, execute_run
+from test_controller import line_network
+from test_learning import candidates, nm_rl_with
+from test_rebalancing import one_node_zones, search_of, value_table
+
+
+def test_latest_dropoff_is_the_papers_rule():
+    """submit + 600 + direct + min(0.4 direct + 600, 900): direct 300 -> allowance 720; 750 -> 900
+    (exactly the cap); 1000 -> 900 (capped)."""
+    got = ServiceParams().latest_dropoff(np.array([100.0, 100.0, 100.0]), np.array([300.0, 750.0, 1000.0]))
+    assert got.tolist() == [1720.0, 2350.0, 2600.0]
+    assert ServiceParams().latest_pickup(np.array([100.0])).tolist() == [700.0]
+
+
+def test_a_runs_deadlines_follow_the_rule_from_its_direct_times(tmp_path, manhattan):
+    config = RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=50)
+    folder, _ = execute_run(config, tmp_path / "run", progress=False, inputs=manhattan)
+    req = pd.read_parquet(folder / "events" / "requests.parquet")
+    direct = manhattan.travel_times.time_s[req["origin_node"], req["dest_node"]]
+    np.testing.assert_allclose(req["direct_s"], direct, rtol=1e-6)
+    d = req["direct_s"]
+    expected = req["t_submit_s"] + 600.0 + d + np.minimum(0.4 * d + 600.0, 900.0)
+    np.testing.assert_allclose(req["latest_dropoff_s"], expected, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(req["latest_pickup_s"], req["t_submit_s"] + 600.0)
+
+
+def tiny_run_tables() -> dict[str, pd.DataFrame]:
+    """Two vehicles, four requests (see the KPI test)."""
+    nan = np.nan
+    requests = pd.DataFrame(
+        {
+            "request_id": [1, 2, 3, 4],
+            "status": ["served", "served", "rejected", "served"],
+            "t_submit_s": [0.0, 10.0, 20.0, 5.0],
+            "t_assign_s": [30.0, 30.0, nan, 30.0],
+            "t_pickup_s": [100.0, 200.0, nan, 50.0],
+            "t_dropoff_s": [700.0, 500.0, nan, 150.0],
+            "direct_s": [500.0, 250.0, 300.0, 100.0],
+            "latest_pickup_s": [600.0, 610.0, 620.0, 605.0],
+            "latest_dropoff_s": [650.0, 2000.0, 2000.0, 2000.0],
+        }
+    )
+    legs = pd.DataFrame(
+        {
+            "vehicle": [0, 0, 0, 0, 1, 1],
+            "t_depart_s": [0.0, 150.0, 260.0, 560.0, 0.0, 110.0],
+            "t_arrive_s": [100.0, 200.0, 500.0, 700.0, 50.0, 150.0],
+            "load": [0, 1, 2, 1, 0, 1],
+            "dist_m": [1000.0, 500.0, 2000.0, 1000.0, 400.0, 600.0],
+            "relocation": [False] * 6,
+        }
+    )
+    stops = pd.DataFrame(
+        {
+            "vehicle": [1, 0, 1, 0, 0, 0],
+            "t_s": [50.0, 100.0, 150.0, 200.0, 500.0, 700.0],
+            "kind": ["pickup", "pickup", "dropoff", "pickup", "dropoff", "dropoff"],
+            "request_id": [4, 1, 4, 2, 2, 1],
+            "load_after": [1, 1, 0, 2, 1, 0],
+        }
+    )
+    positions = pd.DataFrame({"t_s": [0.0, 0.0], "vehicle": [0, 1], "node": [0, 0], "zone": [0, 0], "load": [0, 0], "n_stops": [0, 0]})
+    assignments = pd.DataFrame({"t_s": [], "vehicle": [], "end_node_after": [], "end_time_after_s": []})
+    return {"requests": requests, "legs": legs, "stops": stops, "positions": positions, "assignments": assignments}
+
+
+def test_kpis_of_a_tiny_run_by_hand():
+    """Vehicle 0 picks up 1 at 100 s and 2 at 200 s, drops 2 at 500 s and 1 at 700 s; vehicle 1
+    carries 4 alone from 50 s to 150 s; 3 is rejected.
+
+    service 3/4; waits (from submission, not assignment) 100, 190, 45 -> 111.67 s; in-vehicle
+    600, 300, 100 -> 333.33 s; detour ratios 1.2, 1.2, 1.0 -> 1.1333; driving 100+50+240+140+50+40
+    = 620 s = 10.333 veh-min (dwell excluded) -> VMT per passenger 3.4444; 5.5 km of which 1.4
+    empty; occupancy over driving time (50 + 2·240 + 140 + 40) / 620 = 1.1452, over distance
+    (500 + 2·2000 + 1000 + 600) / 5500 = 1.1091; pooled: 1 and 2 rode together (load 2), 4 alone
+    -> 2/3; late drop-off: 1 (700 > 650); late pickups: none.
+    """
+    s = summarize(tiny_run_tables())
+    assert (s["requests"], s["served"], s["rejected"], s["fleet_size"]) == (4, 3, 1, 2)
+    assert s["service_rate"] == pytest.approx(0.75)
+    assert s["mean_wait_s"] == pytest.approx(335.0 / 3)
+    assert s["mean_in_vehicle_s"] == pytest.approx(1000.0 / 3)
+    assert s["mean_detour_ratio"] == pytest.approx(3.4 / 3)
+    assert s["vehicle_minutes"] == pytest.approx(620.0 / 60)
+    assert s["vmt_per_passenger_min"] == pytest.approx(620.0 / 60 / 3)
+    assert (s["vehicle_km"], s["empty_vehicle_km"], s["loaded_vehicle_km"]) == pytest.approx((5.5, 1.4, 4.1))
+    assert s["loaded_vehicle_minutes"] == pytest.approx(470.0 / 60)
+    assert s["occupancy_time_weighted"] == pytest.approx(710.0 / 620)
+    assert s["occupancy_distance_weighted"] == pytest.approx(6100.0 / 5500)
+    assert s["pooled_share"] == pytest.approx(2 / 3)
+    assert (s["late_pickups"], s["late_dropoffs"]) == (0, 1)
+    assert s["rejections_by_hour"][0] == 1 and sum(s["rejections_by_hour"]) == 1
+
+
+def test_algorithm_2_moves_idle_vehicles_of_balanced_zones_never_of_deficit_zones():
+    """Line 0-1-2, zone = node. Vehicles: v0 idle at 0, v1 idle at 1, v2 and v3 busy at 2:
+    A = [.25, .25, .5]. V = [1, 2, 1] -> D = [.25, .5, .25], Δ = [0, -.25, .25]. Zone 1 is the only
+    deficit; its own idle v1 (0 s away) must not move; v0 in zone 0 (Δ = 0, a surplus zone by the
+    paper's Δ >= 0) is the only candidate and goes to node 1."""
+    travel = TravelTimes(line_network(100.0, n=3), use_cache=False)
+    fleet = FleetState.create(np.array([0, 1, 2, 2]), 6, 0.0)
+    for v in (2, 3):
+        fleet.stop_node[v, 0], fleet.stop_kind[v, 0], fleet.stop_req[v, 0], fleet.n_stops[v] = 0, PICKUP, 0, 1
+    reb = ValueRebalancer(ServiceParams(), make_policy("myopic", ServiceParams()), value_table([1.0, 2.0, 1.0]), one_node_zones(3))
+    assert reb.imbalance(0.0, fleet).tolist() == [0.0, -0.25, 0.25]
+    orders = reb.plan(0.0, fleet, None, [], search_of(travel))
+    assert [(o.vehicle, o.node) for o in orders] == [(0, 1)]
+
+
+def test_nm_rl_discounts_intervals_counted_from_now():
+    """At 18:00 an idle vehicle (S_v now, Δt = 0) whose insertion ends at 18:10 (Δt' = 2) in a zone
+    worth 2: future gain = 0.9² · 2 - 0.9⁰ · 1 = 0.62 (counted from midnight it would be ~ -1)."""
+    values = np.ones((288, 2))
+    values[:, 1] = 2.0
+    policy = nm_rl_with(values, np.array([0, 1]))
+    now = 18 * 3600.0
+    cand = candidates(end_time_before=np.array([now]), end_time_after=np.array([now + 600.0]), end_node_after=np.array([1]), cost_after=np.array([100.0]))
+    future, cost_gain = policy.evaluate(cand, now)
+    assert future == pytest.approx([0.81 * 2.0 - 1.0]) and cost_gain == pytest.approx([-100.0])
+
+
+def test_nm_rl_default_lambda_is_the_papers_and_decides():
+    """λ = 0.005: A (cost gain -100, future 0) scores -0.5; B (cost gain -300, future +0.5) scores
+    -1.0, so A wins; with λ = 0.001, B would (0.2 > -0.1)."""
+    values = np.zeros((288, 2))
+    values[:, 1] = 0.5 / 0.81  # B ends 600 s later in zone 1: future = 0.81 · V = 0.5
+    policy = nm_rl_with(values, np.array([0, 1]))
+    assert policy.lam == 0.005
+    cand = candidates(cost_after=np.array([100.0, 300.0]), end_node_after=np.array([0, 1]))
+    assert policy.choose(cand, now=0.0) == 0
+    assert make_policy("nm-rl", ServiceParams(), values=policy.values, node_zone=np.array([0, 1]), lam=0.001).choose(cand, now=0.0) == 1
+
+
+@pytest.fixture(scope="module")
+def calib(manhattan) -> CalibrationInputs:
+    return CalibrationInputs(manhattan.data_dir, manhattan.zones, zone_travel_times(manhattan.travel_times.time_s, manhattan.zones))
+
+
+def test_hourly_manhattan_share_against_a_slow_twin(calib):
+    """Share of the sample's weekday trips that start and end in Manhattan, over the 3-hour circular
+    window around each hour, counted trip by trip."""
+    s = calib.sample[~calib.sample["weekend"]]
+    slow = []
+    for h in range(24):
+        near = s[s["hour"].isin([(h - 1) % 24, h, (h + 1) % 24])]
+        slow.append(((near["o"] >= 0) & (near["d"] >= 0)).sum() / len(near))
+    np.testing.assert_allclose(calib.hourly_internal_share(weekend=False), slow, rtol=1e-12)
+    day = dt.date(2024, 2, 22)
+    hours = pd.date_range(pd.Timestamp(day), periods=24, freq="h")
+    weight = calib.hourly.reindex(hours).to_numpy() * np.asarray(slow)
+    np.testing.assert_allclose(calib.expected_hourly(day), calib.expected_day_total(day) * weight / weight.sum(), rtol=1e-12)
+
+
+def test_zone_shares_against_a_slow_twin(calib):
+    """Per origin zone: internal pickups / all its pickups in the sample; the zone-hour table keeps
+    each hour's total and gives the top zones their real counts x that share (when under the cap)."""
+    s = calib.sample[calib.sample["o"] >= 0]
+    slow = s.groupby("o")["internal"].mean().reindex(range(calib.zones.n_zones), fill_value=0.0)
+    np.testing.assert_allclose(calib.zone_internal_share(), slow.to_numpy(), rtol=1e-12)
+    day = dt.date(2024, 2, 22)
+    table = calib.expected_zone_hour(day)
+    np.testing.assert_allclose(table.sum(axis=1), calib.expected_hourly(day), rtol=1e-9)
+    top = calib.top_zone_hourly
+    top = top[top["timestamp"].dt.date == day]
+    row = top[top["timestamp"].dt.hour == 3].iloc[0]  # a quiet hour: the 95 % cap does not bind
+    counts = top[top["timestamp"].dt.hour == 3].groupby("zone")["pickups"].sum()
+    assert (counts * slow.reindex(counts.index)).sum() < 0.95 * calib.expected_hourly(day)[3]
+    assert table[3, int(row["zone"])] == pytest.approx(counts[row["zone"]] * slow[row["zone"]], rel=1e-9)

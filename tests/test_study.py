@@ -1,0 +1,155 @@
+"""Studies: the grid file, reuse and failure records, both executors, the bisection, the report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ridepool_sumo.run import RunConfig
+from ridepool_sumo.study.__main__ import main as study_main
+from ridepool_sumo.study.collect import collect
+from ridepool_sumo.study.executors import LocalExecutor, RayExecutor
+from ridepool_sumo.study.fleet_for import bisect_fleet
+from ridepool_sumo.study.grid import StudyError, load_study, run_name
+from ridepool_sumo.study.report import write_report
+from ridepool_sumo.study.runner import run_configs
+
+TINY = """
+[study]
+description = "tiny"
+
+[defaults]
+start = "17:00"
+end = "17:10"
+fleet = 60
+
+[[runs]]
+name = "main"
+date = "2024-02-22"
+policy = ["myopic", "nm-rl+rl"]
+"""
+
+
+def write_study(folder: Path, text: str) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "study.toml").write_text(text)
+    return folder
+
+
+def test_grid_is_the_product_of_lists_and_shared_runs_carry_every_block(tmp_path):
+    folder = write_study(tmp_path / "s", TINY + '\n[[runs]]\nname = "tau"\ndate = "2024-02-22"\npolicy = "nm-rl+rl"\nrebalance_every_s = [30, 120]\n')
+    study = load_study(folder)
+    assert len(study.runs) == 3  # myopic, nm-rl+rl at tau 30 (in both blocks), nm-rl+rl at tau 120
+    shared = run_name(RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=60, policy="nm-rl", rebalancing="rl"))
+    assert study.blocks[shared] == ["main", "tau"]
+    tau120 = [n for n, c in study.runs.items() if c.rebalance_every_s == 120.0]
+    assert len(tau120) == 1 and tau120[0] != shared and tau120[0].startswith(shared + "_")
+    assert study.runs[tau120[0]].rebalancing == "rl" and isinstance(study.runs[tau120[0]].rebalance_every_s, float)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        ("colour = 3\n", "unknown field 'colour'"),
+        ('fleet = "many"\n', "field 'fleet' must be int"),
+        ('start = "18:00"\n', "must be after --start"),
+        ("fleet = []\n", "field 'fleet' is an empty list"),
+    ],
+)
+def test_bad_study_file_is_one_line_naming_file_and_field(tmp_path, capsys, extra, message):
+    folder = write_study(tmp_path / "s", TINY + extra)
+    with pytest.raises(StudyError, match=message):
+        load_study(folder)
+    with pytest.raises(SystemExit) as exit_info:
+        study_main(["report", str(folder)])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "Traceback" not in err
+    assert str(folder / "study.toml") in err and message.split("'")[0] in err
+
+
+def test_study_runs_reuses_records_failures_and_reports(tmp_path):
+    """Two good runs and one that fails (its start positions file is missing): the good ones land
+    with passing book checks, the failure is recorded, a second call reruns only the failure."""
+    folder = write_study(tmp_path / "s", TINY + '\n[[runs]]\nname = "broken"\ndate = "2024-02-22"\ninitial_positions = "/nonexistent/positions.csv"\n')
+    study = load_study(folder)
+    first = run_configs(study.runs, study.runs_dir, LocalExecutor(workers=2), progress=False)
+    assert len(first.ran) == 2 and len(first.failed) == 1
+    broken = next(iter(first.failed))
+    record = json.loads((study.runs_dir / f"{broken}.failed.json").read_text())
+    assert "positions.csv" in record["error"] and "Traceback" in record["traceback"]
+    second = run_configs(study.runs, study.runs_dir, LocalExecutor(workers=1), progress=False)
+    assert sorted(second.reused) == sorted(first.ran) and list(second.failed) == [broken]
+
+    table = collect(study)
+    assert sorted(table["status"]) == ["failed", "ok", "ok"]
+    ok = table[table["status"] == "ok"]
+    assert (ok["checks_failed"] == "").all(), ok["checks_failed"].tolist()
+    summaries = {n: json.loads((study.runs_dir / n / "summary.json").read_text()) for n in ok["run"]}
+    assert ok.set_index("run")["service_rate"].to_dict() == {n: s["service_rate"] for n, s in summaries.items()}
+    report = write_report(study, table).read_text()
+    assert "## Main results" in report and broken in report
+    assert (folder / "figures" / "matching_static.png").stat().st_size > 10_000
+    assert pd.read_csv(folder / "comparison.csv").shape[0] == 3
+
+
+def test_ray_executor_gives_the_local_digests(tmp_path):
+    pytest.importorskip("ray")
+    folder = write_study(tmp_path / "s", TINY)
+    study = load_study(folder)
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    run_configs(study.runs, local, LocalExecutor(workers=1), progress=False)
+    executor = RayExecutor(workers=2)
+    try:
+        done = run_configs(study.runs, remote, executor, progress=False)
+    finally:
+        executor.close()
+    assert sorted(done.ran) == sorted(study.runs) and not done.failed
+    for name in study.runs:
+        digests = [json.loads((root / name / "manifest.json").read_text())["event_digests"] for root in (local, remote)]
+        assert digests[0] == digests[1] and len(digests[0]) == 6
+
+
+def test_bisection_finds_the_smallest_fleet_on_the_step_grid():
+    """service(f) = f / 2000 reaches 0.7 first at f = 1400: probes 2000, 1000, then midpoints on the
+    50-vehicle grid 1500, 1250, 1375, 1425 (or so) until the bracket is 1350 | 1400."""
+    probed = []
+
+    def service_at(fleet):
+        probed.append(fleet)
+        return fleet / 2000
+
+    answer = bisect_fleet(service_at, 0.7, 1000, 2000, 50)
+    assert answer.fleet == 1400 and answer.below == 1350
+    assert probed[:2] == [2000, 1000] and all(f % 50 == 0 for f in probed) and len(probed) <= 8
+    assert bisect_fleet(lambda f: 0.5, 0.7, 1000, 2000, 50).fleet is None
+    assert bisect_fleet(lambda f: 0.9, 0.7, 1000, 2000, 50).fleet == 1000
+
+
+def test_report_headlines_are_computed_from_the_table(tmp_path):
+    """NM-RL serving 0.90 vs myopic 0.80 is +12.5 % of myopic (the paper's +8.4 % at 700 beside it,
+    diff +4.1); R-RL's wait of 240 s vs NM-RL's 300 s is -20.0 %."""
+    folder = write_study(tmp_path / "s", TINY)
+    rows = []
+    for variant, service, wait in (("myopic", 0.80, 330.0), ("nm-rl", 0.90, 300.0), ("nm-rl+rl", 0.95, 240.0)):
+        for date in ("2024-02-22", "2024-02-23"):
+            rows.append({
+                "run": f"{variant}-{date}", "blocks": "main", "status": "ok", "date": date, "start": "00:00", "end": "24:00",
+                "backend": "static", "variant": variant, "fleet": 700, "seed": 0, "rebalance_every_s": 30.0, "values": "shipped",
+                "service_rate": service, "mean_wait_s": wait, "mean_in_vehicle_s": 1200.0, "vmt_per_passenger_min": 8.0,
+                "relocation_vehicle_minutes": 0.0, "served": 100, "late_pickups": 0, "late_dropoffs": 0,
+                "rejections_by_hour": json.dumps([0] * 24), "checks_failed": "", "wall_time_s": 1.0, "code_digest": "x",
+            })  # fmt: skip
+    report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
+    matching = report.split("### NM-RL vs myopic")[1].split("###")[0]
+    row = next(cells(line) for line in matching.splitlines() if line.startswith("|") and cells(line)[0] == "700")
+    assert row[1:4] == ["+12.5", "+8.4", "+4.1"]
+    rebalancing = report.split("### Rebalancing vs NM-RL")[1]
+    wait_row = next(cells(line) for line in rebalancing.splitlines() if "R-RL" in line and "wait" in line)
+    assert wait_row[2:5] == ["700: -20.0", "-20.0", "-27.3"]
+
+
+def cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip().strip("|").split("|")]
