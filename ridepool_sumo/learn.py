@@ -93,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=DEFAULT_POLICY, help="fixed policy of the learning runs")
     p.add_argument("--dates", default=",".join(LEARNING_DATES), help="comma-separated dates (default: the paper's 14 learning days)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--start", default="00:00", help="window of the learning runs (default the whole day; a window learns only its intervals)")
+    p.add_argument("--end", default="24:00")
     p.add_argument("--n", type=int, default=TDConfig.n, help="steps of the TD return")
     p.add_argument("--gamma", type=float, default=TDConfig.gamma, help="discount per 5-minute interval")
     p.add_argument("--from-runs", nargs="+", type=Path, default=None, help="learn from these run folders instead of simulating")
@@ -118,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
             configs = {
                 run_name(c): c
                 for c in (
-                    RunConfig(date=d, fleet=args.fleet, policy=args.policy, backend=args.backend, seed=args.seed, positions_period_s=config.interval_s, data_dir=args.data_dir)
+                    RunConfig(date=d, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy, backend=args.backend, seed=args.seed, positions_period_s=config.interval_s, data_dir=args.data_dir)
                     for d in dates
                 )
             }
@@ -136,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             "policy": args.policy if not args.from_runs else sorted({r["policy"] for r in records}),
             "dates": [r["date"] for r in records],
             "seed": args.seed,
+            "window": [args.start, args.end],
             "source_runs": records,
             "simulation_wall_s": simulated,
             "versions": package_versions(),

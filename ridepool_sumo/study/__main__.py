@@ -39,8 +39,12 @@ def run_study(study: Study, executor, progress: bool = True) -> int:
             log.error("fleet-for skipped: reference runs failed: %s", ", ".join(ref_done.failed))
         else:
             target = mean_service(study.runs_dir, list(refs))
-            answer = find_fleet(study.defaults, spec.policy, list(spec.dates), target, spec.low, spec.high, spec.step, study.runs_dir, executor, progress)
-            log.info("fleet-for: %s", answer.line())
+            try:
+                answer = find_fleet(study.defaults, spec.policy, list(spec.dates), target, spec.low, spec.high, spec.step, study.runs_dir, executor, progress)
+                log.info("fleet-for: %s", answer.line())
+            except RuntimeError as exc:  # a probe run failed: its record is in runs/, the report says what is missing
+                log.error("fleet-for stopped: %s", exc)
+                failed += 1
     path = write_report(study, collect(study))
     log.info("study %s: %s; %.0f s; report %s", study.folder.name, done.line(), time.perf_counter() - t0, path)
     return failed

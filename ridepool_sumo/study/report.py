@@ -287,17 +287,26 @@ class Report:
         sumo = rows[rows["backend"] == "sumo"]
         if len(sumo):
             self.add(f"Broken promises under SUMO: {int(sumo['late_pickups'].sum()):,} late pickups and {int(sumo['late_dropoffs'].sum()):,} late drop-offs of {int(sumo['served'].sum()):,} served.", "")
-        gains = []
+        gains = {}
         for (backend, fleet), g in rows.groupby(["backend", "fleet"]):
             per = g.pivot_table(index=["date", "seed"], columns="variant", values="service_rate")
             if "myopic" not in per:
                 continue
             for variant in [v for v in per.columns if v != "myopic"]:
                 d = (per[variant] - per["myopic"]).dropna() * 100
-                gains.append([backend, fleet, label(variant), fmt(d.mean(), "{:+.2f}"), fmt(d.std(ddof=1) if len(d) > 1 else None, "{:.2f}"), len(d)])
-        if gains:
-            self.add("Service gain over myopic [pp] in each world (mean, sd over paired days/seeds):", "")
-            self.add(pd.DataFrame(gains, columns=["backend", "fleet", "policy", "gain", "sd", "pairs"]).to_markdown(index=False, disable_numparse=True), "")
+                gains[(fleet, variant, backend)] = (d.mean(), d.std(ddof=1) if len(d) > 1 else float("nan"), len(d))
+        out = []
+        for fleet, variant in sorted({(f, v) for f, v, _ in gains}, key=lambda k: (k[0], list(LABELS).index(k[1]) if k[1] in LABELS else 99)):
+            cells = [fleet, label(variant)]
+            for backend in ("static", "sumo"):
+                m, sd, n = gains.get((fleet, variant, backend), (float("nan"), float("nan"), 0))
+                cells.append(fmt(m, "{:+.2f}") + ("" if not np.isfinite(sd) else f" ± {sd:.2f}") + f" ({n})")
+            st, su = gains.get((fleet, variant, "static"), (np.nan,))[0], gains.get((fleet, variant, "sumo"), (np.nan,))[0]
+            cells.append(fmt(su / st * 100 if np.isfinite(st) and st else None, "{:.0f} %"))
+            out.append(cells)
+        if out:
+            self.add("Service gain over myopic [percentage points] in each world: mean ± sd over paired runs (days, seeds), number of pairs in brackets; the last column is the share of the static gain that SUMO keeps.", "")
+            self.add(pd.DataFrame(out, columns=["fleet", "policy", "static", "SUMO", "SUMO keeps"]).to_markdown(index=False, disable_numparse=True), "")
 
     def sumo_values(self, rows: pd.DataFrame) -> None:
         """The block's runs next to the same runs with the shipped (static-learned) table."""
