@@ -284,6 +284,7 @@ class Report:
         windows = sorted(set(zip(rows["start"], rows["end"])))
         self.add("## The SUMO twin: static vs SUMO", "", f"Days {', '.join(sorted(rows['date'].unique()))}; window{'s' if len(windows) > 1 else ''} {', '.join(f'{a}–{b}' for a, b in windows)}; seed {rows['seed'].min()} (± over days where there are several).", "")
         self.add(stats_table(stats, ["variant", "fleet", "backend"]), "")
+        self.figure(self.plot_twin(stats), "static vs SUMO KPIs")
         sumo = rows[rows["backend"] == "sumo"]
         if len(sumo):
             self.add(f"Broken promises under SUMO: {int(sumo['late_pickups'].sum()):,} late pickups and {int(sumo['late_dropoffs'].sum()):,} late drop-offs of {int(sumo['served'].sum()):,} served.", "")
@@ -307,6 +308,31 @@ class Report:
         if out:
             self.add("Service gain over myopic [percentage points] in each world: mean ± sd over paired runs (days, seeds), number of pairs in brackets; the last column is the share of the static gain that SUMO keeps.", "")
             self.add(pd.DataFrame(out, columns=["fleet", "policy", "static", "SUMO", "SUMO keeps"]).to_markdown(index=False, disable_numparse=True), "")
+
+    def plot_twin(self, stats: pd.DataFrame) -> Path:
+        """Per fleet (columns) and KPI (rows): a bar pair static | SUMO for each policy."""
+        fleets = sorted(stats["fleet"].unique())
+        variants = [v for v in LABELS if v in set(stats["variant"])]
+        fig, axes = plt.subplots(len(PANELS), len(fleets), figsize=(4.5 * len(fleets), 2.6 * len(PANELS)), squeeze=False, sharex=True)
+        x = np.arange(len(variants))
+        for c, fleet in enumerate(fleets):
+            for r, (col, heading, scale, _) in enumerate(PANELS):
+                ax = axes[r, c]
+                for k, backend in enumerate(("static", "sumo")):
+                    s = stats[(stats["fleet"] == fleet) & (stats["backend"] == backend)].set_index("variant").reindex(variants)
+                    ax.bar(x + (k - 0.5) * 0.4, s[f"{col}_mean"] * scale, width=0.4, label=backend)
+                ax.set_ylabel(heading)
+                ax.grid(alpha=0.3, axis="y")
+                if r == 0:
+                    ax.set_title(f"{fleet:,} vehicles")
+            axes[-1, c].set_xticks(x, [label(v) for v in variants], rotation=30, ha="right")
+        axes[0, 0].legend()
+        fig.suptitle("Static vs SUMO, same window and seed")
+        fig.tight_layout()
+        path = self.figures / "twin_static_vs_sumo.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
 
     def sumo_values(self, rows: pd.DataFrame) -> None:
         """The block's runs next to the same runs with the shipped (static-learned) table."""
