@@ -338,7 +338,8 @@ class Report:
         """The block's runs next to the same runs with the shipped (static-learned) table."""
         twin = in_block(self.table, "twin")
         keys = set(zip(rows["backend"], rows["variant"], rows["fleet"], rows["date"], rows["seed"], rows["start"]))
-        shipped = twin[[k in keys for k in zip(twin["backend"], twin["variant"], twin["fleet"], twin["date"], twin["seed"], twin["start"])] & (twin["values"] == "shipped")]
+        same = np.array([k in keys for k in zip(twin["backend"], twin["variant"], twin["fleet"], twin["date"], twin["seed"], twin["start"])], dtype=bool)
+        shipped = twin[same & (twin["values"] == "shipped").to_numpy()]
         stats = mean_sd(pd.concat([rows, shipped]), ["backend", "variant", "fleet", "values"])
         self.add("## NM-RL on SUMO: values learned on SUMO vs the static-learned table", "")
         self.add("`shipped` is the static-learned 14-day table; the other table's `manifest.json` names its learning runs (backend, days, fleet).", "")
