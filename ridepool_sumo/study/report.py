@@ -261,17 +261,18 @@ class Report:
         stats = mean_sd(rows, ["backend", "variant", "fleet", "rebalance_every_s"])
         self.add("## Rebalancing interval τ (NM-RL R-RL)", "", f"Days: {', '.join(sorted(rows['date'].unique()))}.", "")
         self.add(stats_table(stats, ["variant", "fleet", "rebalance_every_s"]), "")
-        fig, ax = plt.subplots(figsize=(7, 5))
+        fig, axes = plt.subplots(1, 3, figsize=(13, 4))
         for fleet, s in stats.groupby("fleet"):
             s = s.sort_values("rebalance_every_s")
-            ax.plot(s["vmt_per_passenger_min_mean"], s["service_rate_mean"] * 100, marker="o", label=f"{fleet:,} vehicles")
-            for _, r in s.iterrows():
-                ax.annotate(f"τ={r['rebalance_every_s'] / 60:g} min", (r["vmt_per_passenger_min_mean"], r["service_rate_mean"] * 100), textcoords="offset points", xytext=(4, 4), fontsize=8)
-        ax.set_xlabel("VMT per passenger [veh-min]")
-        ax.set_ylabel("service rate [%]")
-        ax.grid(alpha=0.3)
-        ax.legend()
-        ax.set_title("Rebalancing interval: service vs VMT per passenger")
+            for ax, (col, heading, scale) in zip(axes, (("vmt_per_passenger_min", "VMT per passenger [veh-min]", 1.0), ("mean_wait_s", "mean wait [min]", 1 / 60), ("service_rate", "service rate [%]", 100.0))):
+                ax.plot(s["rebalance_every_s"] / 60, s[f"{col}_mean"] * scale, marker="o", label=f"{fleet:,} vehicles")
+                ax.set_xscale("log")
+                ax.set_xticks([0.5, 1, 2, 5, 10], ["0.5", "1", "2", "5", "10"])
+                ax.set_xlabel("rebalancing interval τ [min]")
+                ax.set_ylabel(heading)
+                ax.grid(alpha=0.3)
+        axes[0].legend()
+        fig.suptitle("Rebalancing interval τ of NM-RL R-RL: VMT per passenger against wait and service")
         fig.tight_layout()
         path = self.figures / "tau_tradeoff.png"
         fig.savefig(path, dpi=110)
