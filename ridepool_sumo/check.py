@@ -11,21 +11,21 @@ import json
 import sys
 from pathlib import Path
 
+from ridepool_sumo.cli import add_debug_option, guarded
 from ridepool_sumo.audit import audit_books
 from ridepool_sumo.results import read_run
 
 
+@guarded("python -m ridepool_sumo.check")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.check", description="Check the event books of run folders.")
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--json", action="store_true", help="print the full result (with examples) as JSON")
+    add_debug_option(parser)
     args = parser.parse_args(argv)
     ok = True
     for run in args.runs:
-        try:
-            tables, _, manifest = read_run(run)
-        except FileNotFoundError as exc:
-            parser.exit(2, f"{parser.prog}: error: {exc}\n")
+        tables, _, manifest = read_run(run)
         sumo_dir = run / "sumo" if manifest.get("backend") == "sumo" else None
         result = audit_books(tables, int(manifest["service_params"]["capacity"]), sumo_dir)
         ok &= result["passed"]

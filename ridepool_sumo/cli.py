@@ -1,12 +1,59 @@
-"""Shared command-line pieces: the data-directory option, dates, logging."""
+"""Shared command-line pieces: the data-directory option, dates, logging, and the guard that turns
+a user's error into one line and exit code 2 (``--debug`` or ``$RIDEPOOL_DEBUG=1`` shows the
+traceback; a bug always does)."""
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import functools
 import logging
+import os
+import sys
+from collections.abc import Callable
 
+from ridepool_sumo.data.errors import InputError, Interrupted
 from ridepool_sumo.paths import DATA_ENV
+
+DEBUG_ENV = "RIDEPOOL_DEBUG"
+EXIT_INPUT = 2  # argparse's convention for a usage error
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
+
+
+def guarded(prog: str) -> Callable:
+    """Decorate a ``main(argv) -> int``: :class:`InputError` -> one line on stderr and exit 2;
+    Ctrl-C -> "interrupted at t=...; nothing written" and exit 130."""
+
+    def wrap(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | None], int]:
+        @functools.wraps(main)
+        def inner(argv: list[str] | None = None) -> int:
+            args = sys.argv[1:] if argv is None else list(argv)
+            debug = "--debug" in args or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+            try:
+                return main(args)
+            except InputError as exc:
+                if debug:
+                    raise
+                print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+                return EXIT_INPUT
+            except KeyboardInterrupt as exc:
+                if debug:
+                    raise
+                at = f" at t={_clock(exc.t_s)}" if isinstance(exc, Interrupted) else ""
+                print(f"{prog}: interrupted{at}; nothing written", file=sys.stderr)
+                return EXIT_INTERRUPTED
+
+        return inner
+
+    return wrap
+
+
+def _clock(t_s: float) -> str:
+    return f"{int(t_s // 3600):02d}:{int(t_s % 3600 // 60):02d}:{int(t_s % 60):02d}"
+
+
+def add_debug_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--debug", action="store_true", help=f"show the traceback of an input error (also ${DEBUG_ENV}=1)")
 
 
 def add_data_dir_option(parser: argparse.ArgumentParser) -> None:

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from ridepool_sumo.cli import add_data_dir_option, setup_logging
-from ridepool_sumo.run import RunConfig, execute_run
+from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
+from ridepool_sumo.sim.simulation import RunConfig, execute_run
 
 
 def lambda_from_assignments(assignments: pd.DataFrame) -> tuple[float, float, float, int]:
@@ -35,6 +35,7 @@ def lambda_from_assignments(assignments: pd.DataFrame) -> tuple[float, float, fl
     return future / cost, future, cost, n
 
 
+@guarded("python -m ridepool_sumo.estimate_lambda")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.estimate_lambda", description=__doc__.splitlines()[0])
     parser.add_argument("--from-run", type=Path, default=None, help="an existing nm-rl run folder")
@@ -47,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iterate", type=int, default=1, help="runs, each with the previous estimate (fixed-point search)")
     parser.add_argument("--out", type=Path, default=None, help="keep the (last) nm-rl run here")
     add_data_dir_option(parser)
+    add_debug_option(parser)
     args = parser.parse_args(argv)
     setup_logging()
     if args.from_run is not None:

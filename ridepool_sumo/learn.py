@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.cli import add_data_dir_option, setup_logging
+from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
 from ridepool_sumo.data.zones import ZoneMap
 from ridepool_sumo.inputs import load_inputs
 from ridepool_sumo.learning.dates import LEARNING_DATES
@@ -27,7 +27,7 @@ from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, epis
 from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day
 from ridepool_sumo.learning.values_io import save_values
 from ridepool_sumo.results import git_commit, package_versions, read_tables
-from ridepool_sumo.run import RunConfig
+from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.executors import LocalExecutor
 from ridepool_sumo.study.grid import run_name
 from ridepool_sumo.study.runner import run_configs
@@ -100,9 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="parallel simulations (default: all cores)")
     p.add_argument("--out", type=Path, required=True, help="value table folder to write")
     add_data_dir_option(p)
+    add_debug_option(p)
     return p
 
 
+@guarded("python -m ridepool_sumo.learn")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging()

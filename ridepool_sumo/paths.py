@@ -13,6 +13,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from ridepool_sumo.data.errors import InputError
+
 DATA_ENV = "RIDEPOOL_DATA"
 CACHE_ENV = "RIDEPOOL_CACHE"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -80,7 +82,7 @@ DATA_FILES: dict[str, DataFile] = {
 }
 
 
-class DataFileMissing(FileNotFoundError):
+class DataFileMissing(FileNotFoundError, InputError):
     """An input file is not where the data directory says it should be."""
 
 
@@ -105,11 +107,8 @@ def data_file(data_dir: Path, relpath: str) -> Path:
         return path
     info = DATA_FILES.get(relpath)
     what = f" ({info.purpose})" if info else ""
-    where = f"\n  public original: {info.origin}" if info else ""
-    raise DataFileMissing(
-        f"missing input file {path}{what}.{where}\n"
-        f"  set the data directory with --data-dir or ${DATA_ENV} (now: {data_dir})"
-    )
+    where = f"; public original: {info.origin}" if info else ""
+    raise DataFileMissing(f"missing input file {path}{what}{where}; set the data directory with --data-dir or ${DATA_ENV} (now: {data_dir})")
 
 
 def cache_dir() -> Path:
@@ -118,6 +117,15 @@ def cache_dir() -> Path:
     root = Path(env).expanduser() if env else Path.home() / ".cache" / "ridepool-sumo"
     root.mkdir(parents=True, exist_ok=True)
     return root
+
+
+def usual_mode(path: Path) -> Path:
+    """Give a ``tempfile.mkdtemp`` / ``mkstemp`` result (private: 0700 / 0600) the permissions
+    an ordinary new file or folder gets under the user's umask, before it is renamed into place."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, (0o777 if Path(path).is_dir() else 0o666) & ~umask)
+    return Path(path)
 
 
 def sha256_of(path: Path, chunk: int = 1 << 20) -> str:

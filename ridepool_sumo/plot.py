@@ -25,7 +25,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.collections import PatchCollection  # noqa: E402
 from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 
-from ridepool_sumo.cli import add_data_dir_option, setup_logging  # noqa: E402
+from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, setup_logging  # noqa: E402
 from ridepool_sumo.data.roads import load_road_network  # noqa: E402
 from ridepool_sumo.data.zones import ZoneMap, build_zone_map  # noqa: E402
 from ridepool_sumo.learning.td import ValueTable  # noqa: E402
@@ -222,6 +222,7 @@ def _hours(text: str) -> list[int]:
     return hours
 
 
+@guarded("python -m ridepool_sumo.plot")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.plot", description="Pictures of value tables and runs.")
     sub = parser.add_subparsers(dest="what", required=True)
@@ -236,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--format", choices=("png", "svg"), default="png", help="image format (default png)")
     r.add_argument("--out", type=Path, default=None, help="folder for the figures (default: RUN/figures for one run, else required)")
     add_data_dir_option(r)
+    for sp in sub.choices.values():
+        add_debug_option(sp)
     args = parser.parse_args(argv)
     setup_logging()
     root = resolve_data_dir(args.data_dir)

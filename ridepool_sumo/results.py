@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from ridepool_sumo.paths import PROJECT_ROOT, sha256_of
+from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.paths import PROJECT_ROOT, sha256_of, usual_mode
 
 VERSIONED_PACKAGES = ("ridepool-sumo", "numpy", "pandas", "pyarrow", "scipy", "numba", "networkx", "shapely", "pyproj", "eclipse-sumo", "libsumo")
 
@@ -92,10 +93,7 @@ def write_run(
     if out_dir.exists() and not overwrite:
         raise FileExistsError(f"run folder {out_dir} exists; choose another --out or pass --overwrite")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=out_dir.name + ".tmp-", dir=out_dir.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; a run folder is an ordinary folder
+    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=out_dir.name + ".tmp-", dir=out_dir.parent)))
     try:
         (tmp / "events").mkdir()
         digests = {}
@@ -135,7 +133,7 @@ def read_run(run_dir: Path) -> tuple[dict[str, pd.DataFrame], dict, dict]:
     """(event tables, summary, manifest) of a run folder."""
     run_dir = Path(run_dir)
     if not (run_dir / "manifest.json").is_file():
-        raise FileNotFoundError(f"{run_dir} is not a run folder (no manifest.json)")
+        raise DataError(run_dir, "not a run folder (no manifest.json)")
     tables = {p.stem: pd.read_parquet(p) for p in sorted((run_dir / "events").glob("*.parquet"))}
     with open(run_dir / "summary.json", encoding="utf-8") as fh:
         summary = json.load(fh)

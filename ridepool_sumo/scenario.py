@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ridepool_sumo.cli import add_data_dir_option, setup_logging
+from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
+from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
 from ridepool_sumo.paths import PROJECT_ROOT, data_file, resolve_data_dir, sha256_of
 from ridepool_sumo.sumo_binaries import sumo_binary
@@ -80,7 +81,7 @@ def scenario_folder(name: str) -> Path:
     folder = SCENARIOS_DIR / name
     if not (folder / "scenario.toml").is_file():
         known = sorted(p.name for p in SCENARIOS_DIR.iterdir() if (p / "scenario.toml").is_file())
-        raise FileNotFoundError(f"no scenario {name!r} ({folder / 'scenario.toml'} missing); known: {', '.join(known)}")
+        raise UsageError(f"--scenario: no scenario {name!r} ({folder / 'scenario.toml'} missing); known: {', '.join(known)}")
     return folder
 
 
@@ -190,6 +191,7 @@ def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0
     return SumoScenario(Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length, key)
 
 
+@guarded("python -m ridepool_sumo.scenario")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.scenario", description="Build a SUMO scenario.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -203,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--workers", type=int, default=None, help="parallel SUMO batches (default: all cores)")
     c.add_argument("--force", action="store_true", help="recalibrate even if up to date")
     add_data_dir_option(c)
+    for sp in sub.choices.values():
+        add_debug_option(sp)
     args = parser.parse_args(argv)
     setup_logging()
     scenario = build_scenario(args.name, args.data_dir, force=args.force and args.command == "build")
@@ -218,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         print(report.read_text())
         print(f"stored in {report.parent}")
         return 0
-    print(f"open with: sumo-gui -c {scenario.net_file.with_suffix('').with_suffix('.sumocfg')}")
+    print(f"the network alone (no vehicles): sumo-gui -c {scenario.net_file.with_suffix('').with_suffix('.sumocfg')}")
+    print("to watch a run on it: python -m ridepool_sumo.replay RUN")
     return 0
 
 

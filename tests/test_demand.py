@@ -11,7 +11,7 @@ import pytest
 from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.data.requests import COLUMNS, load_requests, save_requests
 from ridepool_sumo.data.tlc import requests_from_tlc
-from ridepool_sumo.demand import calibration_inputs, hourly_counts
+from ridepool_sumo.data.day import calibration_inputs, hourly_counts
 from ridepool_sumo.data.calibrated import generate_calibrated_day
 from ridepool_sumo.learning.dates import LEARNING_DATES, TEST_DATES
 from ridepool_sumo.paths import data_file

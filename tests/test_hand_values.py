@@ -17,7 +17,7 @@ from ridepool_sumo.metrics import summarize
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.policies.rebalancing import ValueRebalancer
-from ridepool_sumo.run import RunConfig, execute_run
+from ridepool_sumo.sim.simulation import RunConfig, execute_run
 from test_controller import line_network
 from test_learning import candidates, nm_rl_with
 from test_rebalancing import one_node_zones, search_of, value_table

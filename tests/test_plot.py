@@ -8,7 +8,7 @@ import pytest
 
 from ridepool_sumo.plot import FLEET_STATES, fleet_states, hourly_requests, main
 from ridepool_sumo.results import read_tables
-from ridepool_sumo.run import RunConfig, execute_run
+from ridepool_sumo.sim.simulation import RunConfig, execute_run
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,8 @@ import pytest
 from invariants import check_run_invariants
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run, table_digest
-from ridepool_sumo.run import RunConfig, execute_run, main
+from ridepool_sumo.run import main
+from ridepool_sumo.sim.simulation import RunConfig, execute_run
 from ridepool_sumo.sim.recorder import EVENT_TABLES
 
 WINDOW = {"date": "2024-02-22", "start": "17:00", "end": "17:20", "fleet": 500}

@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from ridepool_sumo.run import RunConfig
+from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.__main__ import main as study_main
 from ridepool_sumo.study.collect import collect
 from ridepool_sumo.study.executors import LocalExecutor, RayExecutor

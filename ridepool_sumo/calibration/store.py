@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ridepool_sumo.paths import usual_mode
 from ridepool_sumo.calibration.legs import fit_leg_model
 from ridepool_sumo.calibration.probes import worker_count
 from ridepool_sumo.calibration.routes import covering_routes, random_od_routes
@@ -145,7 +146,7 @@ def calibrate_scenario(scenario: SumoScenario, hourly: bool = False, settings: C
 def _write(folder: Path, speeds: pd.DataFrame, info: dict) -> None:
     """All files at once: written to a temporary folder, then renamed over the old one."""
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="calibration.", dir=folder.parent))
+    tmp = usual_mode(Path(tempfile.mkdtemp(prefix="calibration.", dir=folder.parent)))
     speeds.to_parquet(tmp / "speeds.parquet", index=False)
     (tmp / "calibration.json").write_text(json.dumps(info, indent=2) + "\n")
     (tmp / "report.md").write_text(report_markdown(info))

@@ -81,7 +81,7 @@ class StopModel:
         (a :class:`~ridepool_sumo.network.TravelTimes` or its hourly stack)."""
         arrays = np.broadcast_arrays(np.asarray(depart_s, np.float64), np.asarray(a, np.int64), np.asarray(b, np.int64), np.asarray(from_stop, np.bool_))
         shape = arrays[0].shape
-        depart_s, a, b, from_stop = (np.ascontiguousarray(x).ravel() for x in arrays)  # writeable copies for numba
+        depart_s, a, b, from_stop = (np.array(x).ravel() for x in arrays)  # writeable copies for numba
         out = _legs(
             times.time_layers, float(times.layer_start_s), float(times.layer_len_s), depart_s, a, from_stop, b,
             self.leave_node, self.leave_s, self.approach_s, self.leg_overhead_s,

@@ -137,20 +137,32 @@ class CalibrationInputs:
         return post / post.sum(axis=1, keepdims=True)
 
     # -- the day's expected demand -------------------------------------------------------------
+    @cached_property
+    def covered_dates(self) -> tuple[dt.date, dt.date]:
+        """First and last date with daily, hourly and zone-hour counts: the days it can make."""
+        firsts = (self.daily.index.min().date(), self.hourly.index.min().date(), self.top_zone_hourly["timestamp"].min().date())
+        lasts = (self.daily.index.max().date(), self.hourly.index.max().date(), self.top_zone_hourly["timestamp"].max().date())
+        return max(firsts), min(lasts)
+
     def expected_day_total(self, date: dt.date) -> float:
+        first, last = self.covered_dates
         day = pd.Timestamp(date)
-        if day not in self.daily.index:
-            raise DataError(self.data_dir / DAILY_FILE, f"no citywide count for {date} (covers {self.daily.index.min().date()}..{self.daily.index.max().date()})")
+        if not first <= date <= last or day not in self.daily.index:
+            raise DataError(
+                self.data_dir / "trips", f"--date {date}: the calibrated demand covers {first}..{last} (the days of {DAILY_FILE.split('/')[-1]}, "
+                f"{HOURLY_FILE.split('/')[-1]} and {TOP_ZONES_FILE.split('/')[-1]}); for other days give --tlc or --demand",
+            )  # fmt: skip
         return float(self.daily[day]) * self.internal_share(_is_weekend(date))
 
     def expected_hourly(self, date: dt.date) -> np.ndarray:
+        total = self.expected_day_total(date)  # first: its message says which dates the data cover
         day = pd.Timestamp(date)
         hours = pd.date_range(day, periods=24, freq="h")
         missing = hours.difference(self.hourly.index)
         if len(missing):
             raise DataError(self.data_dir / HOURLY_FILE, f"no hourly count for {missing[0]}")
         weight = self.hourly.reindex(hours).to_numpy() * self.hourly_internal_share(_is_weekend(date))
-        return self.expected_day_total(date) * weight / weight.sum()
+        return total * weight / weight.sum()
 
     def expected_zone_hour(self, date: dt.date) -> np.ndarray:
         """(24, Z) expected Manhattan-internal pickups per hour and origin zone."""

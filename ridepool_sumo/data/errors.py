@@ -1,4 +1,8 @@
-"""Input validation errors that name the file, the row and the field."""
+"""Errors in what the user gave (options, files): they end a command with one line and exit 2.
+
+Every such error is an :class:`InputError`; anything else escaping a command is a bug and shows
+its traceback. Messages name the option, or the file, row and column.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,23 @@ import numpy as np
 import pandas as pd
 
 
-class DataError(ValueError):
+class InputError(ValueError):
+    """Bad input from the user (an option, a file): shown as one line, no traceback."""
+
+
+class UsageError(InputError):
+    """A command-line option (or a config field) that cannot be used; the message names it."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a simulation, with the simulated time it reached."""
+
+    def __init__(self, t_s: float):
+        super().__init__(t_s)
+        self.t_s = t_s
+
+
+class DataError(InputError):
     """Bad input data; the message says where (file, row, column) and what is wrong."""
 
     def __init__(self, path: Path | str, message: str, row: int | None = None, column: str | None = None):
@@ -19,6 +39,20 @@ class DataError(ValueError):
             where += f", column {column!r}"
         super().__init__(f"{where}: {message}")
         self.path, self.row, self.column = str(path), row, column
+
+
+def read_csv_table(path: Path, option: str | None = None, **read_csv_args) -> pd.DataFrame:
+    """``pandas.read_csv`` whose failures (no file, empty file, a malformed line) are a
+    :class:`DataError` naming the file (and the option that named it)."""
+    given = f" (given by {option})" if option else ""
+    try:
+        return pd.read_csv(path, **read_csv_args)
+    except FileNotFoundError:
+        raise DataError(path, f"file not found{given}") from None
+    except pd.errors.EmptyDataError:
+        raise DataError(path, f"empty file{given}: expected a header row and data") from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise DataError(path, f"not a readable CSV{given}: {' '.join(str(exc).split())}") from None
 
 
 def read_numeric_csv(
@@ -32,7 +66,7 @@ def read_numeric_csv(
 
     Rows are reported 1-based as a text editor shows them (the header, if any, is row 1).
     """
-    raw = pd.read_csv(path, header=0 if header else None, dtype=str, keep_default_na=False)
+    raw = read_csv_table(path, header=0 if header else None, dtype=str, keep_default_na=False)
     if raw.shape[1] != len(columns):
         raise DataError(path, f"expected {len(columns)} columns ({', '.join(columns[:4])}...), found {raw.shape[1]}")
     raw.columns = columns

@@ -29,7 +29,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.data.errors import DataError, read_csv_table
+from ridepool_sumo.paths import usual_mode
 
 COLUMNS: dict[str, str] = {
     "request_id": "int64",
@@ -41,6 +42,7 @@ COLUMNS: dict[str, str] = {
     "date": "str",
 }
 _META_KEY = b"ridepool_sumo.demand"
+DAY_S = 86_400.0  # a Requests table is one day
 
 
 def make_requests(columns: dict[str, np.ndarray], provenance: dict) -> pd.DataFrame:
@@ -64,7 +66,7 @@ def validate_requests(
     if missing:
         raise DataError(source, f"missing column(s) {missing}; a Requests table has {list(COLUMNS)}")
     checks = [
-        ("t_submit_s", lambda s: np.isfinite(s) & (s >= 0), "submission time must be a finite number >= 0"),
+        ("t_submit_s", lambda s: np.isfinite(s) & (s >= 0) & (s < DAY_S), f"submission time must be seconds after midnight, 0 <= t < {DAY_S:,.0f}"),
         ("origin_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
         ("dest_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
         ("origin_zone", lambda s: (s >= 0) & (s < n_zones), f"zone index must be in 0..{n_zones - 1}"),
@@ -75,7 +77,8 @@ def validate_requests(
         good = ok(np.nan_to_num(values, nan=-1.0)) & ~np.isnan(values)
         if not good.all():
             i = int(np.flatnonzero(~good)[0])
-            raise DataError(source, f"{message}, got {df[col].iloc[i]!r}", row=i + first_row, column=col)
+            bad = df[col].iloc[i]
+            raise DataError(source, f"{message}, got {bad.item() if hasattr(bad, 'item') else bad!r}", row=i + first_row, column=col)
     dup = df["request_id"].duplicated()
     if dup.any():
         i = int(np.flatnonzero(dup.to_numpy())[0])
@@ -93,6 +96,7 @@ def save_requests(df: pd.DataFrame, path: Path) -> None:
     table = table.replace_schema_metadata(meta)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
     os.close(fd)
+    usual_mode(Path(tmp))
     try:
         pq.write_table(table, tmp)
         os.replace(tmp, path)
@@ -102,17 +106,36 @@ def save_requests(df: pd.DataFrame, path: Path) -> None:
 
 
 def load_requests(path: Path, n_nodes: int, n_zones: int) -> pd.DataFrame:
-    """Read a Requests parquet (or CSV) file and validate it."""
+    """Read a Requests parquet (or CSV) file and validate it; requests from a node to itself are
+    dropped (counted in ``attrs["provenance"]["dropped"]``)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"demand file not found: {path}")
+        raise DataError(path, "demand file not found (given by --demand)")
     is_csv = path.suffix.lower() == ".csv"
     if is_csv:
-        df, provenance = pd.read_csv(path), {"source": "csv", "file": str(path)}
+        df, provenance = read_csv_table(path, "--demand"), {"source": "csv", "file": str(path)}
     else:
-        table = pq.read_table(path)
+        try:
+            table = pq.read_table(path)
+        except (OSError, pa.ArrowException) as exc:
+            raise DataError(path, f"not a readable parquet file (given by --demand): {' '.join(str(exc).split())}") from None
         raw = (table.schema.metadata or {}).get(_META_KEY)
         provenance = json.loads(raw) if raw else {"source": "parquet", "file": str(path)}
         df = table.to_pandas()
+    if df.empty:
+        raise DataError(path, "no requests in the demand file")
     df.attrs["provenance"] = provenance
-    return validate_requests(df, n_nodes, n_zones, source=path, first_row=2 if is_csv else 1)
+    requests = validate_requests(df, n_nodes, n_zones, source=path, first_row=2 if is_csv else 1)
+    return drop_self_loops(requests)
+
+
+def drop_self_loops(requests: pd.DataFrame) -> pd.DataFrame:
+    """Requests whose origin is their destination ask for no ride: drop and count them."""
+    loop = (requests["origin_node"] == requests["dest_node"]).to_numpy()
+    if not loop.any():
+        return requests
+    provenance = dict(requests.attrs.get("provenance", {}))
+    provenance["dropped"] = {**provenance.get("dropped", {}), "origin_equals_destination": int(loop.sum())}
+    kept = requests.loc[~loop].reset_index(drop=True)
+    kept.attrs["provenance"] = provenance
+    return kept

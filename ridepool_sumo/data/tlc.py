@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.data.errors import DataError, read_csv_table
 from ridepool_sumo.data.requests import make_requests
 from ridepool_sumo.data.zones import ZoneMap
 
@@ -48,11 +48,13 @@ class TlcLoadReport:
 def read_tlc_file(path: Path) -> pd.DataFrame:
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(
-            f"TLC trip file not found: {path} (monthly trip records: "
-            "https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page)"
-        )
-    return pd.read_csv(path) if path.suffix.lower() == ".csv" else pd.read_parquet(path)
+        raise DataError(path, "TLC trip file not found (given by --tlc; monthly trip records: https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page)")
+    if path.suffix.lower() == ".csv":
+        return read_csv_table(path, "--tlc")
+    try:
+        return pd.read_parquet(path)
+    except (OSError, ValueError) as exc:
+        raise DataError(path, f"not a readable parquet file (given by --tlc): {' '.join(str(exc).split())}") from None
 
 
 def requests_from_tlc(

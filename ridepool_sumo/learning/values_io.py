@@ -14,7 +14,7 @@ import pandas as pd
 
 from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.learning.td import TDConfig, ValueTable
-from ridepool_sumo.paths import PROJECT_ROOT
+from ridepool_sumo.paths import PROJECT_ROOT, usual_mode
 
 SHIPPED_VALUES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "values" / "static-myopic-f7000-14days"
 """The table that ships with the project (made by the learn command's defaults); nm-rl's default."""
@@ -35,7 +35,7 @@ def save_values(table: ValueTable, folder: Path, manifest: dict, location_ids: n
             "count": table.count.ravel(),
         }
     )
-    tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".tmp-", dir=folder.parent))
+    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=folder.name + ".tmp-", dir=folder.parent)))
     try:
         df.to_parquet(tmp / VALUES_FILE, index=False)
         full = {**manifest, "td": table.config.as_dict(), "days": list(table.days)}
@@ -49,15 +49,21 @@ def save_values(table: ValueTable, folder: Path, manifest: dict, location_ids: n
     return folder
 
 
-def load_values(path: Path) -> tuple[ValueTable, dict]:
+def load_values(path: Path, option: str | None = None) -> tuple[ValueTable, dict]:
     """A value table from its folder (or its values.parquet), with its manifest."""
     path = Path(path)
+    given = f" (given by {option})" if option else ""
+    if not path.exists():
+        raise DataError(path, f"no such value-table folder{given}; make one with python -m ridepool_sumo.learn")
     folder = path if path.is_dir() else path.parent
     values_file = folder / VALUES_FILE
     if not values_file.is_file():
-        raise FileNotFoundError(f"no value table at {path} (expected {values_file}; make one with python -m ridepool_sumo.learn)")
+        raise DataError(values_file, f"missing: a value-table folder{given} holds {VALUES_FILE} and {MANIFEST_FILE}")
     manifest = json.loads((folder / MANIFEST_FILE).read_text()) if (folder / MANIFEST_FILE).is_file() else {}
-    df = pd.read_parquet(values_file)
+    try:
+        df = pd.read_parquet(values_file)
+    except (OSError, ValueError) as exc:
+        raise DataError(values_file, f"not a readable parquet file: {' '.join(str(exc).split())}") from None
     for col in ("interval", "zone", "value", "count"):
         if col not in df.columns:
             raise DataError(values_file, "missing column", column=col)

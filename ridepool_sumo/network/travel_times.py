@@ -16,6 +16,7 @@ import logging
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numba
@@ -24,7 +25,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from ridepool_sumo.data.roads import RoadNetwork
-from ridepool_sumo.paths import cache_dir
+from ridepool_sumo.paths import cache_dir, usual_mode
 
 log = logging.getLogger(__name__)
 _TABLES = ("time_s", "next_hop", "dist_m")
@@ -84,9 +85,13 @@ class TravelTimes:
             tables = {t: np.load(folder / f"{t}.npy") for t in _TABLES}
             log.info("travel times loaded from cache %s", folder)
         else:
+            if folder is not None:
+                log.info("building all-pairs travel times and paths for %d nodes (once per set of link times, about 30 s; cached in %s)", self.network.n_nodes, folder)
+            t0 = time.perf_counter()
             tables = self._compute(edge_times_s)
             if folder is not None:
                 _save_atomically(folder, tables)
+                log.info("travel times built in %.0f s", time.perf_counter() - t0)
         self.time_s: np.ndarray = tables["time_s"]
         self.next_hop: np.ndarray = tables["next_hop"]
         self.dist_m: np.ndarray = tables["dist_m"]
@@ -168,7 +173,7 @@ def all_pairs_times_to_file(n_nodes: int, edge_from: np.ndarray, edge_to: np.nda
 
 def _save_atomically(folder: Path, tables: dict[str, np.ndarray]) -> None:
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
+    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent)))
     try:
         for name, arr in tables.items():
             np.save(tmp / f"{name}.npy", arr)

@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from ridepool_sumo.core.insertion import InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.data.errors import Interrupted
 from ridepool_sumo.core.state import ASSIGNED, DROPOFF, ONBOARD, PENDING, PICKUP, REJECTED, RELOCATE, SERVED, FleetState, RequestBook
 from ridepool_sumo.policies.base import MatchingPolicy
 from ridepool_sumo.policies.rebalancing import Rebalancer
@@ -90,8 +91,11 @@ class Controller:
         recorder = EventRecorder(self.node_zone, positions_period_s or p.step_s)
         timings = RunTimings()
         self.backend.start(fleet, book, start_s, end_s, window)
+        self.clock_s = start_s
         try:
             self._loop(book, fleet, window, start_s, end_s, recorder, timings, progress)
+        except KeyboardInterrupt:
+            raise Interrupted(self.clock_s) from None
         finally:
             self.backend.close()
         return RunOutput(recorder.tables(book, window), timings)
@@ -103,38 +107,39 @@ class Controller:
         rejected: list[int] = []  # since the last rebalancing round
         n_steps = int(np.floor((end_s - start_s) / p.step_s)) + 1
         bar = tqdm(total=n_steps, desc=f"{self.backend.name}/{self.policy.name}", unit="step", disable=not progress, mininterval=1.0)
-        t = start_s
-        while t <= end_s:
-            wall0 = time.perf_counter()
-            self._advance(t, book, recorder, timings)
-            first = next_req
-            while next_req < len(window) and book.t_submit[window[next_req]] <= t:
-                pending.append(int(window[next_req]))
-                book.state[window[next_req]] = PENDING
-                next_req += 1
-            if next_req > first:
-                new = window[first:next_req]
-                book.set_deadlines(new, self.search.direct_times(t, book.origin[new], book.dest[new]), p)
-            t1 = time.perf_counter()
-            pending, changed, newly_rejected = self._match(t, pending, fleet, book, recorder)
-            rejected += newly_rejected
-            if self.rebalancer is not None and is_multiple(t - start_s, self.rebalance_every_s):
-                changed |= self._rebalance(t, fleet, book, rejected, recorder)
-                rejected = []
-            t2 = time.perf_counter()
-            if changed:
-                self.backend.dispatch(np.array(sorted(changed), dtype=np.int32), t)
-            t3 = time.perf_counter()
-            recorder.snapshot(t, fleet)
-            timings.matching_s += t2 - t1
-            timings.dispatch_s += t3 - t2
-            timings.recording_s += time.perf_counter() - t3
-            timings.step_wall_s.append(time.perf_counter() - wall0)
-            timings.steps += 1
-            bar.update(1)
-            bar.set_postfix(pending=len(pending), refresh=False)
-            t += p.step_s
-        bar.close()
+        with bar:  # closed (and its line ended) before an interrupt's message
+            t = start_s
+            while t <= end_s:
+                self.clock_s = t
+                wall0 = time.perf_counter()
+                self._advance(t, book, recorder, timings)
+                first = next_req
+                while next_req < len(window) and book.t_submit[window[next_req]] <= t:
+                    pending.append(int(window[next_req]))
+                    book.state[window[next_req]] = PENDING
+                    next_req += 1
+                if next_req > first:
+                    new = window[first:next_req]
+                    book.set_deadlines(new, self.search.direct_times(t, book.origin[new], book.dest[new]), p)
+                t1 = time.perf_counter()
+                pending, changed, newly_rejected = self._match(t, pending, fleet, book, recorder)
+                rejected += newly_rejected
+                if self.rebalancer is not None and is_multiple(t - start_s, self.rebalance_every_s):
+                    changed |= self._rebalance(t, fleet, book, rejected, recorder)
+                    rejected = []
+                t2 = time.perf_counter()
+                if changed:
+                    self.backend.dispatch(np.array(sorted(changed), dtype=np.int32), t)
+                t3 = time.perf_counter()
+                recorder.snapshot(t, fleet)
+                timings.matching_s += t2 - t1
+                timings.dispatch_s += t3 - t2
+                timings.recording_s += time.perf_counter() - t3
+                timings.step_wall_s.append(time.perf_counter() - wall0)
+                timings.steps += 1
+                bar.update(1)
+                bar.set_postfix(pending=len(pending), refresh=False)
+                t += p.step_s
         for r in pending:  # the window closed before they could be matched
             book.state[r] = REJECTED
             book.t_reject[r] = end_s

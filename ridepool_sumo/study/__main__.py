@@ -15,11 +15,12 @@ import sys
 import time
 from pathlib import Path
 
-from ridepool_sumo.cli import add_data_dir_option, positive_int, setup_logging
+from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, positive_int, setup_logging
 from ridepool_sumo.study.collect import collect
 from ridepool_sumo.study.executors import make_executor
 from ridepool_sumo.study.fleet_for import fleet_configs, find_fleet, mean_service
-from ridepool_sumo.study.grid import EXECUTORS, STUDY_FILE, Study, StudyError, load_study
+from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.study.grid import EXECUTORS, STUDY_FILE, Study, load_study
 from ridepool_sumo.study.report import write_report
 from ridepool_sumo.study.runner import run_configs
 
@@ -101,43 +102,50 @@ def build_parser() -> argparse.ArgumentParser:
     quick.add_argument("--end", default="18:00")
     quick.add_argument("--seed", type=int, default=0)
     add_executor_options(quick)
+    for sp in sub.choices.values():
+        add_debug_option(sp)
     return p
 
 
+@guarded("python -m ridepool_sumo.study")
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging()
+    if args.command == "quick":
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / STUDY_FILE).write_text(quick_study_text(args), encoding="utf-8")
+        args.study = args.out
+    if args.command == "fleet-for":
+        return fleet_for_command(args)
+    study = load_study(args.study)
+    if args.command == "report":
+        print(f"written: {write_report(study, collect(study, recompute=args.recompute))}")
+        return 0
+    executor = make_executor(args.executor or study.executor, args.workers or study.workers, args.address)
     try:
-        if args.command == "quick":
-            args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / STUDY_FILE).write_text(quick_study_text(args), encoding="utf-8")
-            args.study = args.out
-        if args.command in ("run", "quick", "report"):
-            study = load_study(args.study)
-        if args.command == "report":
-            print(f"written: {write_report(study, collect(study, recompute=args.recompute))}")
-            return 0
-        executor = make_executor(args.executor or (study.executor if args.command != "fleet-for" else "local"), args.workers or (study.workers if args.command != "fleet-for" else None), args.address)
-    except StudyError as exc:
-        parser.exit(2, f"{parser.prog}: error: {exc}\n")
-    try:
-        if args.command == "fleet-for":
-            target = args.service / 100 if args.service > 1 else args.service
-            settings = {"start": args.start, "end": args.end, "backend": args.backend, **({"data_dir": args.data_dir} if args.data_dir else {})}
-            dates = [d.strip() for d in args.dates.split(",") if d.strip()]
-            try:
-                answer = find_fleet(settings, args.policy, dates, target, args.low, args.high, args.step, args.runs, executor, not args.no_progress)
-            except (StudyError, ValueError) as exc:
-                parser.exit(2, f"{parser.prog}: error: {exc}\n")
-            print(answer.line())
-            return 0
         failed = run_study(study, executor, progress=not args.no_progress)
-        print(f"written: {study.folder / 'report.md'}" + (f"; {failed} runs failed (see runs/*.failed.json)" if failed else ""))
-        return 1 if failed else 0
     finally:
         executor.close()
+    print(f"written: {study.folder / 'report.md'}" + (f"; {failed} runs failed (see runs/*.failed.json)" if failed else ""))
+    return 1 if failed else 0
 
+
+def fleet_for_command(args: argparse.Namespace) -> int:
+    target = args.service / 100 if args.service > 1 else args.service
+    settings = {"start": args.start, "end": args.end, "backend": args.backend, **({"data_dir": args.data_dir} if args.data_dir else {})}
+    dates = [d.strip() for d in args.dates.split(",") if d.strip()]
+    if not 0 < target <= 1:
+        raise UsageError(f"--service must be a rate in (0, 1] or a percentage, got {args.service}")
+    if args.low >= args.high:
+        raise UsageError(f"--low ({args.low}) must be below --high ({args.high})")
+    executor = make_executor(args.executor or "local", args.workers, args.address)
+    try:
+        answer = find_fleet(settings, args.policy, dates, target, args.low, args.high, args.step, args.runs, executor, not args.no_progress)
+    finally:
+        executor.close()
+    print(answer.line())
+    return 0
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -16,7 +16,7 @@ import pandas as pd
 from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run
-from ridepool_sumo.run import RunConfig
+from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.fleet_for import fleet_configs
 from ridepool_sumo.study.grid import Study, variant_of
 from ridepool_sumo.study.runner import failure_file

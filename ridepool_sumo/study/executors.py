@@ -22,8 +22,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from ridepool_sumo.paths import CACHE_ENV, DATA_ENV
-from ridepool_sumo.run import RunConfig, execute_run
+from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.paths import CACHE_ENV, DATA_ENV, usual_mode
+from ridepool_sumo.sim.simulation import RunConfig, execute_run
 
 Outcome = tuple[str, dict] | BaseException
 
@@ -86,7 +87,7 @@ def unpack_run(archive: bytes, out: Path, overwrite: bool) -> Path:
     if out.exists() and not overwrite:
         raise FileExistsError(f"run folder {out} exists")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent))
+    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent)))
     try:
         with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
             tar.extractall(tmp, filter="data")
@@ -108,7 +109,7 @@ class RayExecutor:
         try:
             import ray
         except ImportError:
-            raise RuntimeError('the ray executor needs Ray: pip install -e ".[ray]"') from None
+            raise UsageError('--executor ray needs Ray: pip install -e ".[ray]"') from None
         self.ray = ray
         self.started_here = not ray.is_initialized()
         if self.started_here:

@@ -1,6 +1,6 @@
 """A study's grid: ``study.toml`` read into the run configs it asks for.
 
-``[defaults]`` holds settings of every run (any :class:`~ridepool_sumo.run.RunConfig` field);
+``[defaults]`` holds settings of every run (any :class:`~ridepool_sumo.sim.simulation.RunConfig` field);
 each ``[[runs]]`` block is named and spans the product of its list-valued fields (scalars apply to
 the whole block). ``policy = "nm-rl+rl"`` names a matching policy with its rebalancer. A run asked
 for by several blocks is run once and carries every block's name (the report selects by block).
@@ -17,7 +17,8 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ridepool_sumo.run import RunConfig
+from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.sim.simulation import RunConfig
 
 STUDY_FILE = "study.toml"
 EXECUTORS = ("local", "ray")
@@ -27,7 +28,7 @@ _TYPES = typing.get_type_hints(RunConfig)
 _NOT_IDENTITY = ("data_dir",)
 
 
-class StudyError(ValueError):
+class StudyError(UsageError):
     """A study file that cannot be run; the message names the file and the field."""
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ridepool_sumo.results import code_digest
-from ridepool_sumo.run import RunConfig
+from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.executors import RunTask
 from ridepool_sumo.study.grid import config_identity
 

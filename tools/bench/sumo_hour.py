@@ -28,7 +28,7 @@ def main() -> None:
 
     from ridepool_sumo.inputs import load_inputs
     from ridepool_sumo.metrics import kpi_table
-    from ridepool_sumo.run import RunConfig, execute_run
+    from ridepool_sumo.sim.simulation import RunConfig, execute_run
 
     inputs = load_inputs()
     common = dict(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy)

@@ -1,0 +1,33 @@
+"""One day's demand: real TLC records when given, else the calibrated February-2024 generator."""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from ridepool_sumo.data.calibrated import CalibrationInputs, generate_calibrated_day, zone_travel_times
+from ridepool_sumo.data.tlc import requests_from_tlc
+
+if TYPE_CHECKING:
+    from ridepool_sumo.inputs import ManhattanInputs
+
+
+def calibration_inputs(inputs: ManhattanInputs) -> CalibrationInputs:
+    return CalibrationInputs(inputs.data_dir, inputs.zones, zone_travel_times(inputs.travel_times.time_s, inputs.zones))
+
+
+def demand_for_day(inputs: ManhattanInputs, date: dt.date, seed: int = 0, tlc_file: Path | None = None) -> pd.DataFrame:
+    """The Requests table of ``date``: from ``tlc_file`` if given (what it dropped, by reason, in
+    ``attrs["provenance"]["dropped"]``), else synthetic and calibrated."""
+    if tlc_file is not None:
+        requests, _ = requests_from_tlc(tlc_file, date, inputs.zones, seed=seed)
+        return requests
+    return generate_calibrated_day(calibration_inputs(inputs), date, seed=seed)
+
+
+def hourly_counts(requests: pd.DataFrame) -> np.ndarray:
+    return np.bincount((requests["t_submit_s"].to_numpy() // 3600).astype(int).clip(0, 23), minlength=24)

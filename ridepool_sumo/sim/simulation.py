@@ -1,0 +1,294 @@
+"""One simulation: a pure function of its :class:`RunConfig` to a run folder.
+
+:func:`execute_run` loads the inputs and the day's demand, builds the policy, rebalancer and backend,
+runs the controller, checks the books and writes the folder (events, summary, manifest) atomically.
+The ``run`` command, studies and learning all call it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import logging
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ridepool_sumo.audit import audit_books, failed_checks
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.data.calibrated import DAILY_FILE, HOURLY_FILE, SAMPLE_FILE, TOP_ZONES_FILE
+from ridepool_sumo.data.errors import DataError, UsageError, read_csv_table
+from ridepool_sumo.data.requests import load_requests
+from ridepool_sumo.data.roads import DAY_TYPES
+from ridepool_sumo.data.zones import ZONES_FILE
+from ridepool_sumo.data.day import demand_for_day
+from ridepool_sumo.inputs import ManhattanInputs, load_inputs
+from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values
+from ridepool_sumo.metrics import summarize
+from ridepool_sumo.network.hourly import HourlyTravelTimes
+from ridepool_sumo.paths import data_file, sha256_of, usual_mode
+from ridepool_sumo.policies import POLICIES, make_policy
+from ridepool_sumo.policies.rebalancing import REBALANCERS, make_rebalancer
+from ridepool_sumo.results import code_digest, data_checksums, git_commit, package_versions, write_run
+from ridepool_sumo.sim.controller import Controller
+from ridepool_sumo.sim.static_backend import StaticBackend
+
+log = logging.getLogger(__name__)
+BACKENDS = ("static", "sumo")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    date: str
+    start: str = "00:00"
+    end: str = "24:00"
+    fleet: int = 1000
+    policy: str = "myopic"
+    backend: str = "static"
+    seed: int = 0
+    beta: float | None = None
+    link_times: str = "daily"
+    scenario: str = "manhattan"
+    plan_times: str = "sumo"
+    tt_refresh_min: float = 5.0
+    sumo_hourly_speeds: bool = False
+    rebalancing: str = "none"
+    rebalance_every_s: float = 30.0
+    values: str | None = None
+    lam: float | None = None
+    positions_period_s: float = 30.0
+    demand_file: str | None = None
+    tlc_file: str | None = None
+    initial_positions: str | None = None
+    data_dir: str | None = None
+
+    def window_s(self) -> tuple[float, float]:
+        start, end = clock_to_seconds(self.start), clock_to_seconds(self.end)
+        if end <= start:
+            raise UsageError(f"--end ({self.end}) must be after --start ({self.start})")
+        return start, end
+
+
+def clock_to_seconds(text: str) -> float:
+    try:
+        hh, mm = text.split(":")
+        h, m = int(hh), int(mm)
+    except ValueError:
+        raise UsageError(f"not a clock time HH:MM: {text!r}") from None
+    if not (0 <= h <= 24 and 0 <= m < 60) or (h == 24 and m):
+        raise UsageError(f"clock time out of range: {text!r}")
+    return float(h * 3600 + m * 60)
+
+
+def service_date(text: str) -> dt.date:
+    try:
+        return dt.date.fromisoformat(text)
+    except ValueError:
+        raise UsageError(f"--date: not a date (YYYY-MM-DD): {text!r}") from None
+
+
+def day_type_of(date: str) -> str:
+    weekday = service_date(date).weekday()
+    return "sat" if weekday == 5 else "sun" if weekday == 6 else "week"
+
+
+def initial_nodes(config: RunConfig, n_nodes: int, node_index: dict[int, int]) -> np.ndarray:
+    """Seeded uniformly random start nodes, or the ``vehicle,node_id`` CSV given by the user."""
+    if config.initial_positions is None:
+        return np.random.default_rng([config.seed, 1]).integers(0, n_nodes, config.fleet).astype(np.int32)
+    path = Path(config.initial_positions)
+    df = read_csv_table(path, "--initial-positions")
+    if "node_id" not in df.columns:
+        raise DataError(path, "missing column", column="node_id")
+    if len(df) != config.fleet:
+        raise DataError(path, f"{len(df)} rows for a fleet of {config.fleet}")
+    nodes = np.empty(len(df), dtype=np.int32)
+    for i, node_id in enumerate(df["node_id"].tolist()):
+        if node_id not in node_index:
+            raise DataError(path, f"unknown node id {node_id!r}", row=i + 2, column="node_id")
+        nodes[i] = node_index[node_id]
+    return nodes
+
+
+def load_demand(config: RunConfig, inputs: ManhattanInputs) -> tuple[pd.DataFrame, list[Path]]:
+    """The day's requests and the input files they came from (for the manifest's checksums)."""
+    if config.demand_file:
+        path = Path(config.demand_file)
+        return load_requests(path, inputs.network.n_nodes, inputs.zones.n_zones), [path]
+    date = service_date(config.date)
+    if config.tlc_file:
+        return demand_for_day(inputs, date, config.seed, Path(config.tlc_file)), [Path(config.tlc_file)]
+    files = [data_file(inputs.data_dir, f) for f in (SAMPLE_FILE, DAILY_FILE, HOURLY_FILE, TOP_ZONES_FILE)]
+    return demand_for_day(inputs, date, config.seed), files
+
+
+def execute_run(
+    config: RunConfig, out: Path, overwrite: bool = False, progress: bool = True, inputs: ManhattanInputs | None = None
+) -> tuple[Path, dict]:
+    """Simulate ``config`` and write its run folder; returns (folder, summary)."""
+    wall0 = time.perf_counter()
+    validate(config)
+    if Path(out).exists() and not overwrite:
+        raise UsageError(f"--out {out}: the run folder exists; choose another --out or pass --overwrite")
+    start_s, end_s = config.window_s()
+    inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date))
+    requests, demand_files = load_demand(config, inputs)
+    for reason, n in requests.attrs.get("provenance", {}).get("dropped", {}).items():
+        if n:
+            log.warning("dropped %d requests from the demand: %s", n, reason.replace("_", " "))
+    params = ServiceParams()
+    policy = make_policy(config.policy, params, **policy_options(config, inputs))
+    values = load_table(config) if config.rebalancing == "rl" else None
+    rebalancer = make_rebalancer(config.rebalancing, params, policy, values=values, zones=inputs.zones, seed=config.seed)
+    nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
+    staging = usual_mode(Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None)))
+    try:
+        backend = make_backend(config, inputs, params, staging, start_s)
+        controller = Controller(backend, policy, backend.travel_times, params, inputs.zones.node_zone, rebalancer, config.rebalance_every_s)
+        try:
+            result = controller.run(requests, nodes, start_s, end_s, progress=progress, positions_period_s=config.positions_period_s)
+        finally:
+            if config.backend == "sumo":  # shared tables back to the daily mean
+                inputs.travel_times.refresh(inputs.network.time_s)
+        summary = run_summary(result, backend, wall0)
+        summary["dropped_requests"] = dict(requests.attrs.get("provenance", {}).get("dropped", {}))
+        summary["checks"] = audit_books(result.tables, params.capacity, staging if config.backend == "sumo" else None)
+        manifest = run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary)
+        extra = None
+        if config.backend == "sumo":  # a replay sumo-gui opens (moved out of staging first), and SUMO's outputs
+            from ridepool_sumo.replay import REPLAY_DIR, write_replay
+
+            extra = {REPLAY_DIR: write_replay(result.tables, backend.scenario, staging / REPLAY_DIR).parent, "sumo": staging}
+        folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite, extra=extra)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return folder, summary
+
+
+def validate(config: RunConfig) -> None:
+    """Every option checked before anything is loaded or simulated."""
+    choices = {"backend": (config.backend, BACKENDS), "policy": (config.policy, tuple(sorted(POLICIES))), "rebalancing": (config.rebalancing, REBALANCERS), "link-times": (config.link_times, ("daily", "hourly"))}
+    for option, (value, allowed) in choices.items():
+        if value not in allowed:
+            raise UsageError(f"--{option}: {value!r} is not one of {', '.join(allowed)}")
+    if not isinstance(config.fleet, int) or config.fleet <= 0:
+        raise UsageError(f"--fleet must be a positive whole number, got {config.fleet!r}")
+    for option, value in (("--rebalance-every", config.rebalance_every_s), ("--positions-period", config.positions_period_s), ("--tt-refresh-min", config.tt_refresh_min)):
+        if not value > 0:
+            raise UsageError(f"{option} must be positive, got {value!r}")
+    service_date(config.date)
+    config.window_s()
+
+
+def run_summary(result, backend, wall0: float) -> dict:
+    """KPIs from the events, plus where the wall time went."""
+    summary = summarize(result.tables)
+    t = result.timings
+    steps = np.asarray(t.step_wall_s)
+    summary["wall_time_s"] = time.perf_counter() - wall0
+    summary["timings"] = {
+        "backend_s": t.backend_s,
+        "matching_s": t.matching_s,
+        "dispatch_s": t.dispatch_s,
+        "recording_s": t.recording_s,
+        "steps": t.steps,
+        "step_mean_s": float(steps.mean()) if len(steps) else None,
+        "step_p99_s": float(np.quantile(steps, 0.99)) if len(steps) else None,
+    }
+    if backend.name == "sumo":
+        summary["timings"]["sumo"] = dict(backend.timings)
+    return summary
+
+
+def run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary) -> dict:
+    input_files = [data_file(inputs.data_dir, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[inputs.network.day_type], ZONES_FILE)]
+    manifest = {
+        "config": dataclasses.asdict(config),
+        "seed": config.seed,
+        "backend": config.backend,
+        "policy": policy.describe(),
+        "service_params": params.as_dict(),
+        "demand": requests.attrs.get("provenance", {}),
+        "versions": package_versions(),
+        "git_commit": git_commit(),
+        "code_digest": code_digest(),
+        "data_dir": str(inputs.data_dir),
+        "data_checksums": data_checksums(input_files + demand_files, inputs.data_dir),
+        "travel_time_key": inputs.travel_times.key,
+        "values": values_provenance(config),
+        "wall_time_s": summary["wall_time_s"],
+    }
+    if backend.name == "sumo":
+        manifest["sumo"] = {
+            "net_file": str(backend.scenario.net_file),
+            "version": sumo_version(),
+            "dispatch_errors": backend.dispatch_errors,
+            "out_of_order_stops": backend.out_of_order_stops,
+            "stale_stops_released": backend.stale_stops_released,
+            "idle_drives": backend.idle_drives,
+            "stops_resumed_after_redispatch": backend.stops_resumed,
+            "calibration": backend.calibration.key,
+            "leg_overhead_calibrated_s": backend.calibration.leg_overhead_s,
+            "leg_overhead_final_s": backend.stop_model.leg_overhead_s,
+        }
+    return manifest
+
+
+def policy_options(config: RunConfig, inputs: ManhattanInputs) -> dict:
+    """Keyword options of the policy factory: β for the cost policies, the value table for nm-rl."""
+    if config.policy == "nm-rl":
+        values = load_table(config)
+        if values.n_zones != inputs.zones.n_zones:
+            raise DataError(values_folder(config), f"value table has {values.n_zones} zones, the zone map {inputs.zones.n_zones}")
+        return {"values": values, "node_zone": inputs.zones.node_zone, **({} if config.lam is None else {"lam": config.lam})}
+    return {} if config.beta is None else {"beta": config.beta}
+
+
+def values_folder(config: RunConfig) -> Path:
+    return Path(config.values) if config.values else SHIPPED_VALUES
+
+
+def load_table(config: RunConfig):
+    """The value table of nm-rl matching and rl rebalancing: ``--values`` or the shipped one."""
+    return load_values(values_folder(config), option="--values" if config.values else None)[0]
+
+
+def values_provenance(config: RunConfig) -> dict | None:
+    """Which value table the run used (path and checksum), if any."""
+    if config.policy != "nm-rl" and config.rebalancing != "rl":
+        return None
+    folder = values_folder(config)
+    folder = folder if folder.is_dir() else folder.parent
+    return {"path": str(folder), "sha256": sha256_of(folder / "values.parquet")}
+
+
+def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path, start_s: float):
+    """The static-link-time simulator (daily-mean or clock-hour link times) or the SUMO backend, as the config asks."""
+    if config.backend == "static":
+        times = HourlyTravelTimes(inputs.network, start_s) if config.link_times == "hourly" else inputs.travel_times
+        return StaticBackend(times, params)
+    from ridepool_sumo.scenario import build_scenario
+    from ridepool_sumo.sim.sumo_backend import SumoBackend
+
+    scenario = build_scenario(config.scenario, inputs.data_dir)
+    return SumoBackend(
+        scenario, inputs.travel_times, params, sumo_output, plan_times=config.plan_times,
+        refresh_s=60.0 * config.tt_refresh_min, seed=config.seed, hourly_speeds=config.sumo_hourly_speeds,
+    )  # fmt: skip
+
+
+def sumo_version() -> str:
+    import libsumo
+
+    return str(libsumo.getVersion()) if hasattr(libsumo, "getVersion") else "unknown"
+
+
+def default_out(config: RunConfig) -> Path:
+    window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
+    rebalancing = "" if config.rebalancing == "none" else f"+{config.rebalancing}"
+    return Path("results") / f"{config.date}_{window}_{config.backend}_{config.policy}{rebalancing}_f{config.fleet}_s{config.seed}"
