@@ -8,8 +8,12 @@ original lives, so that a missing file produces an error a user can act on.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import shutil
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,6 +130,29 @@ def usual_mode(path: Path) -> Path:
     os.umask(umask)
     os.chmod(path, (0o777 if Path(path).is_dir() else 0o666) & ~umask)
     return Path(path)
+
+
+@contextlib.contextmanager
+def atomic_folder(target: Path, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary folder beside ``target``; when the block ends without error it replaces
+    ``target`` whole (a reader never sees a half-written folder), else it is removed."""
+    target = Path(target)
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"{target} exists")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=target.name + ".tmp-", dir=target.parent)))
+    try:
+        yield tmp
+        if target.exists():
+            trash = Path(tempfile.mkdtemp(prefix=target.name + ".old-", dir=target.parent))
+            os.replace(target, trash / "old")
+            os.replace(tmp, target)
+            shutil.rmtree(trash)
+        else:
+            os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def sha256_of(path: Path, chunk: int = 1 << 20) -> str:

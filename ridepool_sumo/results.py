@@ -9,17 +9,15 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
-import os
 import platform
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 
 from ridepool_sumo.data.errors import DataError
-from ridepool_sumo.paths import PROJECT_ROOT, sha256_of, usual_mode
+from ridepool_sumo.paths import PROJECT_ROOT, atomic_folder, sha256_of
 
 VERSIONED_PACKAGES = ("ridepool-sumo", "numpy", "pandas", "pyarrow", "scipy", "numba", "networkx", "shapely", "pyproj", "eclipse-sumo", "libsumo")
 
@@ -92,9 +90,7 @@ def write_run(
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
         raise FileExistsError(f"run folder {out_dir} exists; choose another --out or pass --overwrite")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=out_dir.name + ".tmp-", dir=out_dir.parent)))
-    try:
+    with atomic_folder(out_dir) as tmp:
         (tmp / "events").mkdir()
         digests = {}
         for name, df in tables.items():
@@ -105,16 +101,6 @@ def write_run(
             shutil.move(str(folder), tmp / name)
         _write_json(tmp / "summary.json", summary)
         _write_json(tmp / "manifest.json", manifest)
-        if out_dir.exists():
-            trash = Path(tempfile.mkdtemp(prefix=out_dir.name + ".old-", dir=out_dir.parent))
-            os.replace(out_dir, trash / "run")
-            os.replace(tmp, out_dir)
-            shutil.rmtree(trash)
-        else:
-            os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out_dir
 
 

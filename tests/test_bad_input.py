@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -177,3 +176,31 @@ def test_ctrl_c_is_one_line_exit_130_and_leaves_nothing(tmp_path):
     assert "Traceback" not in seen + err
     assert re.fullmatch(r"python -m ridepool_sumo.run: interrupted at t=\d\d:\d\d:\d\d; nothing written", lines[-1]), lines[-3:]
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(("run.tmp", "sumo-"))]
+
+
+def test_garbage_rows_of_a_tlc_file_are_printed_and_summarized(tmp_path, capsys):
+    path = tmp_path / "trips.csv"
+    pd.DataFrame(
+        {
+            "tpep_pickup_datetime": ["2024-02-22 17:01:00", "2024-02-22 17:02:00", "not a time", "2024-02-22 17:03:00"],
+            "tpep_dropoff_datetime": ["2024-02-22 17:20:00", "2024-02-22 17:25:00", "2024-02-22 17:30:00", "2024-02-22 17:40:00"],
+            "PULocationID": [161, 236, 161, 999],
+            "DOLocationID": [236, 161, 236, 161],
+        }
+    ).to_csv(path, index=False)
+    assert main([*WINDOW, "--tlc", str(path), "--out", str(tmp_path / "run")]) == 0
+    printed = capsys.readouterr().out
+    assert "dropped from the demand: 1 (unparsable time)" in printed and "dropped from the demand: 1 (unknown zone)" in printed
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["requests"] == 2 and summary["dropped_requests"]["unparsable_time"] == 1
+
+
+def test_written_files_get_the_usual_permissions(tmp_path, manhattan):
+    from ridepool_sumo.data.requests import save_requests
+
+    umask = os.umask(0o022)
+    try:
+        save_requests(demand().pipe(lambda d: d.astype({"origin_node": "int32", "dest_node": "int32", "origin_zone": "int16", "dest_zone": "int16"})), tmp_path / "d.parquet")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "d.parquet").stat().st_mode & 0o777 == 0o644

@@ -3,11 +3,11 @@ the run and every served passenger delivered by the vehicle that served them."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import xml.etree.ElementTree as ET
 
 import pandas as pd
-import pytest
 
 from ridepool_sumo.replay import main as replay_main
 from ridepool_sumo.results import read_tables
@@ -47,5 +47,10 @@ def test_static_run_replays_in_sumo(tmp_path, manhattan, capsys):
 
 def test_sumo_run_folder_holds_its_replay(tmp_path, manhattan):
     run = tmp_path / "sumo"
-    execute_run(RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=40, backend="sumo"), run, progress=False, inputs=manhattan)
+    umask = os.umask(0o022)
+    try:
+        execute_run(RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=40, backend="sumo"), run, progress=False, inputs=manhattan)
+    finally:
+        os.umask(umask)
+    assert {(p.name, p.stat().st_mode & 0o777) for p in (run, run / "sumo", run / "replay")} == {("sumo", 0o755), ("replay", 0o755), (run.name, 0o755)}
     check_replay(run, run / "replay" / "replay.sumocfg", tmp_path, 40)

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from invariants import check_run_invariants
+from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run, table_digest
 from ridepool_sumo.run import main
@@ -54,7 +55,7 @@ def test_same_seed_same_events_other_seed_other_events(tmp_path, base_run, manha
 
 
 def test_existing_run_folder_is_not_clobbered(tmp_path, base_run, manhattan):
-    with pytest.raises(FileExistsError, match="--overwrite"):
+    with pytest.raises(UsageError, match="--overwrite"):
         execute_run(RunConfig(**WINDOW), base_run, progress=False, inputs=manhattan)
 
 
@@ -70,14 +71,6 @@ def test_cli_nm_beta_with_demand_file(tmp_path, base_run, capsys):
     assert manifest["policy"]["beta"] == 0.005
     assert len(nm_tables["requests"]) == len(tables["requests"])
     check_run_invariants(nm_tables, capacity=6)
-
-
-def test_cli_rejects_bad_initial_positions(tmp_path):
-    pd.DataFrame({"vehicle": [0, 1], "node_id": [1, 999_999]}).to_csv(tmp_path / "init.csv", index=False)
-    args = ["--fleet", "2", "--start", "17:00", "--end", "17:05", "--initial-positions", str(tmp_path / "init.csv"), "--out", str(tmp_path / "x"), "--no-progress"]
-    with pytest.raises(Exception, match=r"init.csv, row 3, column 'node_id': unknown node id 999999"):
-        main(args)
-    assert not (tmp_path / "x").exists()
 
 
 def test_sumo_backend_on_a_short_manhattan_window(tmp_path, manhattan):

@@ -63,10 +63,9 @@ def test_bad_study_file_is_one_line_naming_file_and_field(tmp_path, capsys, extr
     folder = write_study(tmp_path / "s", TINY + extra)
     with pytest.raises(StudyError, match=message):
         load_study(folder)
-    with pytest.raises(SystemExit) as exit_info:
-        study_main(["report", str(folder)])
+    assert study_main(["report", str(folder)]) == 2
     err = capsys.readouterr().err
-    assert exit_info.value.code == 2 and "Traceback" not in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert str(folder / "study.toml") in err and message.split("'")[0] in err
 
 

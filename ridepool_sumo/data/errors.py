@@ -38,7 +38,10 @@ class DataError(InputError):
         if column is not None:
             where += f", column {column!r}"
         super().__init__(f"{where}: {message}")
-        self.path, self.row, self.column = str(path), row, column
+        self.path, self.row, self.column, self.message = str(path), row, column, message
+
+    def __reduce__(self):  # picklable (a study's worker process sends it back)
+        return type(self), (self.path, self.message, self.row, self.column)
 
 
 def read_csv_table(path: Path, option: str | None = None, **read_csv_args) -> pd.DataFrame:

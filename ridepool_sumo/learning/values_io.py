@@ -4,9 +4,6 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +11,7 @@ import pandas as pd
 
 from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.learning.td import TDConfig, ValueTable
-from ridepool_sumo.paths import PROJECT_ROOT, usual_mode
+from ridepool_sumo.paths import PROJECT_ROOT, atomic_folder
 
 SHIPPED_VALUES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "values" / "static-myopic-f7000-14days"
 """The table that ships with the project (made by the learn command's defaults); nm-rl's default."""
@@ -35,17 +32,10 @@ def save_values(table: ValueTable, folder: Path, manifest: dict, location_ids: n
             "count": table.count.ravel(),
         }
     )
-    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=folder.name + ".tmp-", dir=folder.parent)))
-    try:
+    with atomic_folder(folder) as tmp:
         df.to_parquet(tmp / VALUES_FILE, index=False)
         full = {**manifest, "td": table.config.as_dict(), "days": list(table.days)}
         (tmp / MANIFEST_FILE).write_text(json.dumps(full, indent=2, sort_keys=True, default=str) + "\n")
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(tmp, folder)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return folder
 
 

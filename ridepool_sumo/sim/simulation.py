@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.audit import audit_books, failed_checks
+from ridepool_sumo.audit import audit_books
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.calibrated import DAILY_FILE, HOURLY_FILE, SAMPLE_FILE, TOP_ZONES_FILE
 from ridepool_sumo.data.errors import DataError, UsageError, read_csv_table

@@ -55,7 +55,7 @@ def quick_study_text(args: argparse.Namespace) -> str:
         return "[" + ", ".join(x if number else f'"{x}"' for x in items) + "]"
 
     lines = [
-        "[study]", f'description = "Quick grid from the command line."', "",
+        "[study]", 'description = "Quick grid from the command line."', "",
         "[defaults]", f'start = "{args.start}"', f'end = "{args.end}"', f"seed = {args.seed}", "",
         "[[runs]]", 'name = "main"', f"date = {toml_list(args.dates)}", f"fleet = {toml_list(args.fleets, True)}",
         f"policy = {toml_list(args.policies)}", f"backend = {toml_list(args.backends)}",

@@ -15,19 +15,16 @@ import concurrent.futures
 import io
 import multiprocessing
 import os
-import shutil
 import tarfile
 import tempfile
+import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from ridepool_sumo.data.errors import UsageError
-from ridepool_sumo.paths import CACHE_ENV, DATA_ENV, usual_mode
+from ridepool_sumo.paths import CACHE_ENV, DATA_ENV, atomic_folder
 from ridepool_sumo.sim.simulation import RunConfig, execute_run
-
-Outcome = tuple[str, dict] | BaseException
-
 
 @dataclass(frozen=True)
 class RunTask:
@@ -36,10 +33,29 @@ class RunTask:
     overwrite: bool = False
 
 
-def execute_task(task: RunTask) -> tuple[str, dict]:
-    """Run one task in this process; returns (run folder, summary)."""
-    folder, summary = execute_run(task.config, Path(task.out), overwrite=task.overwrite, progress=False)
+@dataclass(frozen=True)
+class RunFailure:
+    """Why a run ended early, as plain text: any exception travels back from any worker."""
+
+    error: str  # "Type: first line of the message"
+    traceback: str
+
+
+Outcome = tuple[str, dict] | RunFailure
+
+
+def execute_task(task: RunTask) -> tuple[str, dict] | RunFailure:
+    """Run one task in this process; returns (run folder, summary) or the failure."""
+    try:
+        folder, summary = execute_run(task.config, Path(task.out), overwrite=task.overwrite, progress=False)
+    except Exception as exc:  # recorded as the run's failure; the other runs go on
+        return RunFailure(f"{type(exc).__name__}: {exc}".splitlines()[0], "".join(traceback.format_exception(exc)))
     return str(folder), summary
+
+
+def lost(exc: BaseException) -> RunFailure:
+    """A worker that died (crash, killed) rather than failed."""
+    return RunFailure(f"worker lost: {type(exc).__name__}: {exc}".splitlines()[0], "".join(traceback.format_exception(exc)))
 
 
 class LocalExecutor:
@@ -51,30 +67,26 @@ class LocalExecutor:
     def run(self, tasks: list[RunTask]) -> Iterator[tuple[int, Outcome]]:
         if self.workers == 1:
             for i, task in enumerate(tasks):
-                yield i, _call(task)
+                yield i, execute_task(task)
             return
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)) or 1, mp_context=context) as pool:
             futures = {pool.submit(execute_task, task): i for i, task in enumerate(tasks)}
             for future in concurrent.futures.as_completed(futures):
                 exc = future.exception()
-                yield futures[future], exc if exc is not None else future.result()
+                yield futures[future], lost(exc) if exc is not None else future.result()
 
     def close(self) -> None:
         """Nothing outlives :meth:`run` here."""
 
 
-def _call(task: RunTask) -> Outcome:
-    try:
-        return execute_task(task)
-    except Exception as exc:  # recorded as the run's failure by the caller
-        return exc
-
-
-def run_packed(task: RunTask) -> tuple[bytes, dict]:
+def run_packed(task: RunTask) -> tuple[bytes, dict] | RunFailure:
     """Run into a local temporary folder and return it as a tar archive (for remote workers)."""
     with tempfile.TemporaryDirectory(prefix="ridepool-run-") as tmp:
-        folder, summary = execute_task(RunTask(task.config, str(Path(tmp) / "run"), overwrite=True))
+        outcome = execute_task(RunTask(task.config, str(Path(tmp) / "run"), overwrite=True))
+        if isinstance(outcome, RunFailure):
+            return outcome
+        folder, summary = outcome
         buffer = io.BytesIO()
         with tarfile.open(fileobj=buffer, mode="w") as tar:
             tar.add(folder, arcname=".")
@@ -83,20 +95,8 @@ def run_packed(task: RunTask) -> tuple[bytes, dict]:
 
 def unpack_run(archive: bytes, out: Path, overwrite: bool) -> Path:
     """Put a shipped run folder at ``out`` whole (unpacked beside it, then renamed)."""
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"run folder {out} exists")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent)))
-    try:
-        with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
-            tar.extractall(tmp, filter="data")
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    with atomic_folder(out, overwrite) as tmp, tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(tmp, filter="data")
     return out
 
 
@@ -126,10 +126,15 @@ class RayExecutor:
             done, _ = self.ray.wait(list(pending), num_returns=1)
             i = pending.pop(done[0])
             try:
-                archive, summary = self.ray.get(done[0])
+                outcome = self.ray.get(done[0])
+            except Exception as exc:  # the worker died or Ray lost the task
+                yield i, lost(exc)
+                continue
+            if isinstance(outcome, RunFailure):
+                yield i, outcome
+            else:
+                archive, summary = outcome
                 yield i, (str(unpack_run(archive, Path(tasks[i].out), tasks[i].overwrite)), summary)
-            except Exception as exc:
-                yield i, getattr(exc, "cause", None) or exc
 
     def close(self) -> None:
         if self.started_here:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import logging
 import time
-import traceback
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,7 @@ from tqdm import tqdm
 
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.sim.simulation import RunConfig
-from ridepool_sumo.study.executors import RunTask
+from ridepool_sumo.study.executors import RunFailure, RunTask
 from ridepool_sumo.study.grid import config_identity
 
 log = logging.getLogger(__name__)
@@ -73,7 +72,7 @@ def run_configs(configs: Mapping[str, RunConfig], runs_dir: Path, executor, desc
     try:
         for i, outcome in executor.run([task for _, task in todo]):
             name, task = todo[i]
-            if isinstance(outcome, BaseException):
+            if isinstance(outcome, RunFailure):
                 done.failed[name] = record_failure(runs_dir, name, task.config, outcome, digest)
                 log.error("run %s failed: %s", name, done.failed[name])
             else:
@@ -88,16 +87,15 @@ def run_configs(configs: Mapping[str, RunConfig], runs_dir: Path, executor, desc
     return done
 
 
-def record_failure(runs_dir: Path, name: str, config: RunConfig, exc: BaseException, digest: str) -> str:
+def record_failure(runs_dir: Path, name: str, config: RunConfig, failure: RunFailure, digest: str) -> str:
     """Write the failure record beside the run folders; returns the one-line error."""
-    line = f"{type(exc).__name__}: {exc}".splitlines()[0]
     record = {
         "run": name,
         "config": config_identity(config),
-        "error": line,
-        "traceback": "".join(traceback.format_exception(exc)),
+        "error": failure.error,
+        "traceback": failure.traceback,
         "code_digest": digest,
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     failure_file(runs_dir, name).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    return line
+    return failure.error
