@@ -1,0 +1,158 @@
+"""Mutation testing with cosmic-ray: plant one small error at a time, run the fast tests, list the
+errors no test noticed (the survivors).
+
+    python tools/mutation.py                       # every group below (hours on 2 cores)
+    python tools/mutation.py --groups metrics,td   # some groups
+    python tools/mutation.py --report              # the last sessions' scores and survivors again
+    python tools/mutation.py --groups metrics --ref 5742fd6   # an older revision with its own tests
+
+Each group mutates its modules with the operators a tired developer's one-line slip resembles
+(+/-, *//, comparison swaps, numbers, booleans, and/or, not, loops run zero times) and runs the
+tests that guard them. The checkout is copied first (git's files, as they are in the working tree),
+so the working tree is never touched; sessions are kept in ``.cache/mutation/`` for ``--report``.
+Numba kernels get a fresh compile cache per mutant in the ``kernel`` group: a function inlined
+from another module is not seen by numba's own cache check.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+STORE = ROOT / ".cache" / "mutation"
+# group -> (modules mutated, tests run, fresh numba cache per mutant)
+GROUPS: dict[str, tuple[list[str], list[str], bool]] = {
+    "kernel": (["ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"], ["tests/test_insertion.py", "tests/test_controller.py"], True),
+    "core": (["ridepool_sumo/core/params.py", "ridepool_sumo/core/state.py"], ["tests/test_hand_values.py", "tests/test_controller.py", "tests/test_insertion.py"], False),
+    "metrics": (["ridepool_sumo/metrics.py"], ["tests/test_hand_values.py", "tests/test_metrics_by_hour.py", "tests/test_plot.py"], False),
+    "policies": (
+        ["ridepool_sumo/policies/base.py", "ridepool_sumo/policies/cost_based.py", "ridepool_sumo/policies/nm_rl.py", "ridepool_sumo/policies/rebalancing.py"],
+        ["tests/test_hand_values.py", "tests/test_rebalancing.py", "tests/test_learning.py", "tests/test_insertion.py"],
+        False,
+    ),
+    "td": (["ridepool_sumo/learning/td.py"], ["tests/test_learning.py"], False),
+    "calibrated": (["ridepool_sumo/data/calibrated.py"], ["tests/test_demand.py", "tests/test_hand_values.py"], False),
+}
+# every operator but the slips named above
+EXCLUDED_OPERATORS = [
+    r"core/ReplaceBinaryOperator_(?!Add_Sub|Sub_Add|Mul_Div|Div_Mul)",
+    r"core/ReplaceUnaryOperator_(?!USub_UAdd|Not_Nothing)",
+    r"core/(VariableReplacer|VariableInserter|ExceptionReplacer|RemoveDecorator|ReplaceBreakWithContinue|ReplaceContinueWithBreak)",
+    r"core/ReplaceComparisonOperator_(Is|IsNot|In|NotIn)_",
+    r"core/ReplaceComparisonOperator_.*_(Is|IsNot|In|NotIn)$",
+]
+
+
+def copy_checkout(dest: Path, ref: str | None = None) -> None:
+    """The working tree's files (or, with ``ref``, that revision's tree) into ``dest``."""
+    if ref is not None:
+        archive = subprocess.run(["git", "archive", ref], cwd=ROOT, capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+        return
+    files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    for rel in files:
+        src = ROOT / rel
+        if src.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+
+
+def config_text(modules: list[str], tests: list[str], fresh_cache: bool, timeout_s: float) -> str:
+    pytest = f"{sys.executable} -m pytest -x -q -p no:cacheprovider -k 'not sumo' {' '.join(tests)}"
+    command = f"{sys.executable} {ROOT / 'tools' / 'mutation.py'} --fresh-numba-cache -- {pytest}" if fresh_cache else pytest
+    excluded = ", ".join(repr(e) for e in EXCLUDED_OPERATORS)
+    return (
+        "[cosmic-ray]\n"
+        f"module-path = {modules!r}\n"
+        f"timeout = {timeout_s}\n"
+        "excluded-modules = []\n"
+        f"test-command = {command!r}\n\n"
+        "[cosmic-ray.distributor]\nname = \"local\"\n\n"
+        f"[cosmic-ray.filters.operators-filter]\nexclude-operators = [{excluded}]\n"
+    )
+
+
+def run_group(name: str, timeout_s: float, ref: str | None = None) -> Path:
+    modules, tests, fresh = GROUPS[name]
+    STORE.mkdir(parents=True, exist_ok=True)
+    session = session_file(name, ref)
+    session.unlink(missing_ok=True)
+    with tempfile.TemporaryDirectory(prefix="mutation-") as tmp:
+        work = Path(tmp)
+        copy_checkout(work, ref)
+        tests = [t for t in tests if (work / t).is_file()]  # an older revision may lack some
+        cfg = work / "cosmic-ray.toml"
+        cfg.write_text(config_text(modules, tests, fresh, timeout_s))
+        env = {**os.environ, "PYTHONPATH": str(work), "NUMBA_CACHE_DIR": str(work / ".numba-cache")}
+        for step in (["cosmic-ray", "init", str(cfg), str(session)], ["cr-filter-operators", str(session), str(cfg)], ["cosmic-ray", "exec", str(cfg), str(session)]):
+            print(f"[{name}] {' '.join(step[:2])}", flush=True)
+            subprocess.run(step, cwd=work, env=env, check=True)
+    return session
+
+
+def session_file(name: str, ref: str | None) -> Path:
+    return STORE / (f"{name}@{ref}.sqlite" if ref else f"{name}.sqlite")
+
+
+def report(session: Path) -> tuple[int, int, list[str]]:
+    """(killed, tested, survivor lines) of a session."""
+    from cosmic_ray.work_db import WorkDB
+    from cosmic_ray.work_item import TestOutcome, WorkerOutcome
+
+    db = WorkDB(str(session), WorkDB.Mode.open)
+    killed = tested = 0
+    survivors = []
+    try:
+        for item, result in db.completed_work_items:
+            if result.worker_outcome == WorkerOutcome.SKIPPED:
+                continue
+            tested += 1
+            if result.test_outcome == TestOutcome.SURVIVED:
+                m = item.mutations[0]
+                changed = next((line[1:].strip() for line in (result.diff or "").splitlines() if line.startswith("+") and not line.startswith("+++")), "")
+                survivors.append(f"{m.module_path}:{m.start_pos[0]}  {m.operator_name.split('/')[-1]}  -> {changed}")
+            else:
+                killed += 1
+    finally:
+        db.close()
+    return killed, tested, survivors
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--fresh-numba-cache":  # the kernel group's test command
+        with tempfile.TemporaryDirectory(prefix="numba-") as cache:
+            return subprocess.call(argv[2:], env={**os.environ, "NUMBA_CACHE_DIR": cache})
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--groups", default=",".join(GROUPS), help=f"comma-separated, of {', '.join(GROUPS)}")
+    p.add_argument("--timeout", type=float, default=600.0, help="seconds a mutant's tests may take (then it counts as killed)")
+    p.add_argument("--report", action="store_true", help="only print the stored sessions' results")
+    p.add_argument("--ref", default=None, help="mutate this git revision's code with its own tests (a 'before' score)")
+    args = p.parse_args(argv)
+    groups = [g.strip() for g in args.groups.split(",") if g.strip()]
+    unknown = [g for g in groups if g not in GROUPS]
+    if unknown:
+        p.error(f"unknown group(s) {unknown}; known: {', '.join(GROUPS)}")
+    total_killed = total_tested = 0
+    for name in groups:
+        session = session_file(name, args.ref) if args.report else run_group(name, args.timeout, args.ref)
+        if not session.is_file():
+            print(f"{name}: no session (run it first)")
+            continue
+        killed, tested, survivors = report(session)
+        total_killed, total_tested = total_killed + killed, total_tested + tested
+        print(f"\n{name}: {killed} of {tested} mutants killed ({killed / max(tested, 1):.0%}); survivors:")
+        for line in survivors:
+            print(f"  {line}")
+    print(f"\nall: {total_killed} of {total_tested} killed ({total_killed / max(total_tested, 1):.0%})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
