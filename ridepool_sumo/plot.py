@@ -142,8 +142,11 @@ def plot_runs(runs: list[Path], zones: ZoneMap, hours: list[int], out_dir: Path,
     ax1.set_title("Requests, served and rejected by hour of submission")
     ax1.legend(fontsize=8, ncol=len(runs))
     ax2.set_ylabel("mean wait of served [min]")
-    ax2.set_xlabel("hour of day")
-    ax2.set_xticks(range(0, 25, 2))
+    ax2.set_xlabel("hour of day (of submission)")
+    hours_seen = [int(h) for t in tables for h in hourly_requests(t["requests"]).index]
+    first, last = min(hours_seen), max(hours_seen)
+    ax2.set_xlim(first - 0.5, last + 0.5)
+    ax2.set_xticks(range(first, last + 1, 1 if last - first < 12 else 2))
     if len(runs) > 1:
         ax2.legend(fontsize=8)
     for ax in (ax1, ax2):
@@ -205,7 +208,9 @@ def plot_runs(runs: list[Path], zones: ZoneMap, hours: list[int], out_dir: Path,
                 ax.set_aspect(1.0 / np.cos(np.radians(40.78)))
                 ax.set_axis_off()
                 when = f"{hour:02d}:00-{hour + 1:02d}:00" if what == "rejections" else f"{hour:02d}:00"
-                ax.set_title(f"{when}: {values.sum():,.0f}" + (f"\n{name}" if len(runs) > 1 else ""), fontsize=9)
+                ax.set_title(f"{when}: {values.sum():,.0f}", fontsize=9)
+            if len(runs) > 1:  # the run's name down the left of its row
+                axes[r, 0].text(-0.05, 0.5, name, rotation=90, ha="right", va="center", fontsize=8, transform=axes[r, 0].transAxes)
         fig.colorbar(coll, ax=axes.ravel().tolist(), shrink=0.5, label=f"{what} per zone")
         fig.suptitle(f"{what.capitalize()} by zone" + (f": {names[0]}" if len(runs) == 1 else ""))
         written.append(_save(fig, out_dir / f"map_{what.replace(' ', '_')}.{fmt}"))
