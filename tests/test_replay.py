@@ -49,8 +49,9 @@ def test_sumo_run_folder_holds_its_replay(tmp_path, manhattan):
     run = tmp_path / "sumo"
     umask = os.umask(0o022)
     try:
-        execute_run(RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=40, backend="sumo"), run, progress=False, inputs=manhattan)
+        _, summary = execute_run(RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=40, backend="sumo"), run, progress=False, inputs=manhattan)
     finally:
         os.umask(umask)
+    assert summary["checks"]["passed"], summary["checks"]  # the books against SUMO's own outputs
     assert {(p.name, p.stat().st_mode & 0o777) for p in (run, run / "sumo", run / "replay")} == {("sumo", 0o755), ("replay", 0o755), (run.name, 0o755)}
     check_replay(run, run / "replay" / "replay.sumocfg", tmp_path, 40)

@@ -150,5 +150,29 @@ def test_report_headlines_are_computed_from_the_table(tmp_path):
     assert wait_row[2:5] == ["700: -20.0", "-20.0", "-27.3"]
 
 
+def test_report_twin_and_value_sections_from_the_table(tmp_path):
+    """Static: myopic 0.60, NM-RL 0.70 (+10 pp); SUMO: 0.55 and 0.63 (+8 pp): SUMO keeps 80 %.
+    NM-RL on SUMO with a SUMO-learned table (0.61) is listed beside the shipped table's 0.63."""
+    folder = write_study(tmp_path / "s", TINY)
+    rows = []
+    for backend, variant, values, service, block in (
+        ("static", "myopic", "shipped", 0.60, "twin"), ("static", "nm-rl", "shipped", 0.70, "twin"),
+        ("sumo", "myopic", "shipped", 0.55, "twin"), ("sumo", "nm-rl", "shipped", 0.63, "twin"), ("sumo", "nm-rl", "sumo-table", 0.61, "sumo-values"),
+    ):  # fmt: skip
+        rows.append({
+            "run": f"{backend}-{variant}-{values}", "blocks": block, "status": "ok", "date": "2024-02-22", "start": "16:00", "end": "20:00",
+            "backend": backend, "variant": variant, "fleet": 700, "seed": 0, "rebalance_every_s": 30.0, "values": values,
+            "service_rate": service, "mean_wait_s": 300.0, "mean_in_vehicle_s": 1200.0, "vmt_per_passenger_min": 8.0,
+            "relocation_vehicle_minutes": 0.0, "served": 100, "late_pickups": 1, "late_dropoffs": 2,
+            "rejections_by_hour": json.dumps([0] * 24), "checks_failed": "", "wall_time_s": 1.0, "code_digest": "x",
+        })  # fmt: skip
+    report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
+    gain = next(cells(line) for line in report.splitlines() if line.startswith("|") and cells(line)[:2] == ["700", "NM-RL"])
+    assert gain[2:] == ["+10.00 (1)", "+8.00 (1)", "80 %"]
+    values = [cells(line) for line in report.split("## NM-RL on SUMO")[1].splitlines() if line.startswith("| sumo")]
+    assert [(v[3], v[4]) for v in values] == [("shipped", "63.00"), ("sumo-table", "61.00")]
+    assert (folder / "figures" / "twin_static_vs_sumo.png").is_file()
+
+
 def cells(line: str) -> list[str]:
     return [c.strip() for c in line.strip().strip("|").split("|")]
