@@ -20,9 +20,9 @@ EXIT_INPUT = 2  # argparse's convention for a usage error
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
 
 
-def guarded(prog: str) -> Callable:
+def guarded(prog: str, on_interrupt: str = "nothing written") -> Callable:
     """Decorate a ``main(argv) -> int``: :class:`InputError` -> one line on stderr and exit 2;
-    Ctrl-C -> "interrupted at t=...; nothing written" and exit 130."""
+    Ctrl-C -> "interrupted at t=...; <on_interrupt>" and exit 130."""
 
     def wrap(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | None], int]:
         @functools.wraps(main)
@@ -40,7 +40,7 @@ def guarded(prog: str) -> Callable:
                 if debug:
                     raise
                 at = f" at t={_clock(exc.t_s)}" if isinstance(exc, Interrupted) else ""
-                print(f"{prog}: interrupted{at}; nothing written", file=sys.stderr)
+                print(f"{prog}: interrupted{at}; {on_interrupt}", file=sys.stderr)
                 return EXIT_INTERRUPTED
 
         return inner

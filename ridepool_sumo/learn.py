@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-@guarded("python -m ridepool_sumo.learn")
+@guarded("python -m ridepool_sumo.learn", on_interrupt="no value table written (finished learning runs are kept with --runs-dir)")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging()

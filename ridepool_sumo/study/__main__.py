@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-@guarded("python -m ridepool_sumo.study")
+@guarded("python -m ridepool_sumo.study", on_interrupt="finished runs are kept, the one in progress is not written; study run resumes")
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
