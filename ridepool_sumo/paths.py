@@ -8,10 +8,16 @@ original lives, so that a missing file produces an error a user can act on.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import shutil
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
+from ridepool_sumo.data.errors import InputError
 
 DATA_ENV = "RIDEPOOL_DATA"
 CACHE_ENV = "RIDEPOOL_CACHE"
@@ -80,7 +86,7 @@ DATA_FILES: dict[str, DataFile] = {
 }
 
 
-class DataFileMissing(FileNotFoundError):
+class DataFileMissing(FileNotFoundError, InputError):
     """An input file is not where the data directory says it should be."""
 
 
@@ -105,11 +111,8 @@ def data_file(data_dir: Path, relpath: str) -> Path:
         return path
     info = DATA_FILES.get(relpath)
     what = f" ({info.purpose})" if info else ""
-    where = f"\n  public original: {info.origin}" if info else ""
-    raise DataFileMissing(
-        f"missing input file {path}{what}.{where}\n"
-        f"  set the data directory with --data-dir or ${DATA_ENV} (now: {data_dir})"
-    )
+    where = f"; public original: {info.origin}" if info else ""
+    raise DataFileMissing(f"missing input file {path}{what}{where}; set the data directory with --data-dir or ${DATA_ENV} (now: {data_dir})")
 
 
 def cache_dir() -> Path:
@@ -118,6 +121,38 @@ def cache_dir() -> Path:
     root = Path(env).expanduser() if env else Path.home() / ".cache" / "ridepool-sumo"
     root.mkdir(parents=True, exist_ok=True)
     return root
+
+
+def usual_mode(path: Path) -> Path:
+    """Give a ``tempfile.mkdtemp`` / ``mkstemp`` result (private: 0700 / 0600) the permissions
+    an ordinary new file or folder gets under the user's umask, before it is renamed into place."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, (0o777 if Path(path).is_dir() else 0o666) & ~umask)
+    return Path(path)
+
+
+@contextlib.contextmanager
+def atomic_folder(target: Path, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary folder beside ``target``; when the block ends without error it replaces
+    ``target`` whole (a reader never sees a half-written folder), else it is removed."""
+    target = Path(target)
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"{target} exists")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = usual_mode(Path(tempfile.mkdtemp(prefix=target.name + ".tmp-", dir=target.parent)))
+    try:
+        yield tmp
+        if target.exists():
+            trash = Path(tempfile.mkdtemp(prefix=target.name + ".old-", dir=target.parent))
+            os.replace(target, trash / "old")
+            os.replace(tmp, target)
+            shutil.rmtree(trash)
+        else:
+            os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def sha256_of(path: Path, chunk: int = 1 << 20) -> str:
