@@ -18,13 +18,18 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import shutil
 import subprocess
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from ridepool_sumo.paths import DATA_ENV, resolve_data_dir  # noqa: E402
+
 STORE = ROOT / ".cache" / "mutation"
 # group -> (modules mutated, tests run, fresh numba cache per mutant)
 GROUPS: dict[str, tuple[list[str], list[str], bool]] = {
@@ -89,7 +94,11 @@ def run_group(name: str, timeout_s: float, ref: str | None = None) -> Path:
         tests = [t for t in tests if (work / t).is_file()]  # an older revision may lack some
         cfg = work / "cosmic-ray.toml"
         cfg.write_text(config_text(modules, tests, fresh, timeout_s))
-        env = {**os.environ, "PYTHONPATH": str(work), "NUMBA_CACHE_DIR": str(work / ".numba-cache")}
+        # the copy lives elsewhere: give it this checkout's data directory (its default is relative to the checkout)
+        env = {**os.environ, "PYTHONPATH": str(work), "NUMBA_CACHE_DIR": str(work / ".numba-cache"), DATA_ENV: str(resolve_data_dir())}
+        baseline = subprocess.run(shlex.split(tomllib.loads(cfg.read_text())["cosmic-ray"]["test-command"]), cwd=work, env=env, capture_output=True, text=True)
+        if baseline.returncode != 0:  # else every mutant would count as killed
+            raise SystemExit(f"[{name}] the unmutated tests fail in the copy; fix that first:\n{baseline.stdout[-2000:]}")
         for step in (["cosmic-ray", "init", str(cfg), str(session)], ["cr-filter-operators", str(session), str(cfg)], ["cosmic-ray", "exec", str(cfg), str(session)]):
             print(f"[{name}] {' '.join(step[:2])}", flush=True)
             subprocess.run(step, cwd=work, env=env, check=True)
