@@ -132,8 +132,8 @@ def plot_runs(runs: list[Path], zones: ZoneMap, hours: list[int], out_dir: Path,
     written = []
 
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
-    for name, t in zip(names, tables):
-        h = hourly_requests(t["requests"])
+    hourly = [hourly_requests(t["requests"]) for t in tables]
+    for name, h in zip(names, hourly):
         (line,) = ax1.plot(h.index, h["requests"], lw=2, label=f"requests ({name})" if len(runs) > 1 else "requests")
         ax1.plot(h.index, h["served"], ls="--", color=line.get_color(), label="served")
         ax1.plot(h.index, h["rejected"], ls=":", color=line.get_color(), label="rejected")
@@ -143,7 +143,7 @@ def plot_runs(runs: list[Path], zones: ZoneMap, hours: list[int], out_dir: Path,
     ax1.legend(fontsize=8, ncol=len(runs))
     ax2.set_ylabel("mean wait of served [min]")
     ax2.set_xlabel("hour of day (of submission)")
-    hours_seen = [int(h) for t in tables for h in hourly_requests(t["requests"]).index]
+    hours_seen = [int(hour) for h in hourly for hour in h.index]
     first, last = min(hours_seen), max(hours_seen)
     ax2.set_xlim(first - 0.5, last + 0.5)
     ax2.set_xticks(range(first, last + 1, 1 if last - first < 12 else 2))

@@ -64,8 +64,8 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
     """Write the replay's routes and sumocfg for event tables ``t`` into ``folder``."""
     net, ids = scenario.network, scenario.sumo_edge_ids
     model = StopModel.on_stop_links(net, net.time_s)
-    edge_of = lambda node: ids[int(model.stop_edge[node])]  # noqa: E731
-    pos_of = lambda node: float(model.stop_pos_m[node])  # noqa: E731
+    stop_edge_id = [ids[int(e)] for e in model.stop_edge]  # per node: its stop link's SUMO id
+    stop_pos = model.stop_pos_m.astype(float)
     pos = t["positions"]
     t0 = float(pos["t_s"].min())
     t_end = float(max(pos["t_s"].max(), t["legs"]["t_arrive_s"].max() if len(t["legs"]) else t0)) + 600.0
@@ -77,21 +77,21 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
     ET.SubElement(root, "vType", VTYPE)
     for (v, node), entry in zip(zip(first["vehicle"].tolist(), first["node"].tolist()), entries.tolist()):
         mine = visits[visits["vehicle"] == v]
-        last = edge_of(int(mine["node"].iloc[-1])) if len(mine) else ids[entry]
+        last = stop_edge_id[int(mine["node"].iloc[-1])] if len(mine) else ids[entry]
         trip = ET.SubElement(root, "trip", {"id": f"v{v}", "type": "replay", "depart": f"{t0:.2f}", "departPos": "last", "from": ids[entry], "to": last})
         for row in mine.itertuples():
-            end = pos_of(row.node)
-            ET.SubElement(trip, "stop", {"lane": f"{edge_of(row.node)}_0", "startPos": "0", "endPos": f"{end:.2f}", "until": f"{row.until:.2f}", "parking": "true"})
+            end = stop_pos[row.node]
+            ET.SubElement(trip, "stop", {"lane": f"{stop_edge_id[row.node]}_0", "startPos": "0", "endPos": f"{end:.2f}", "until": f"{row.until:.2f}", "parking": "true"})
         end_node = int(mine["node"].iloc[-1]) if len(mine) else int(node)
         final = {"lane": f"{last}_0", "until": f"{t_end:.2f}", "parking": "true"}
         if len(mine):
-            final.update(startPos="0", endPos=f"{pos_of(end_node):.2f}")
+            final.update(startPos="0", endPos=f"{stop_pos[end_node]:.2f}")
         ET.SubElement(trip, "stop", final)
     served = t["requests"][t["requests"]["status"] == "served"].sort_values("t_submit_s", kind="stable")
     for r in served.itertuples():
         o, d = int(r.origin_node), int(r.dest_node)
-        person = ET.SubElement(root, "person", {"id": f"p{r.request_id}", "depart": f"{max(r.t_submit_s, t0):.2f}", "departPos": f"{pos_of(o):.2f}"})
-        ET.SubElement(person, "ride", {"from": edge_of(o), "to": edge_of(d), "arrivalPos": f"{pos_of(d):.2f}", "lines": f"v{int(r.vehicle)}"})
+        person = ET.SubElement(root, "person", {"id": f"p{r.request_id}", "depart": f"{max(r.t_submit_s, t0):.2f}", "departPos": f"{stop_pos[o]:.2f}"})
+        ET.SubElement(person, "ride", {"from": stop_edge_id[o], "to": stop_edge_id[d], "arrivalPos": f"{stop_pos[d]:.2f}", "lines": f"v{int(r.vehicle)}"})
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     ET.indent(root)
