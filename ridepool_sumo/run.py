@@ -11,6 +11,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from ridepool_sumo.scenario.build import SCENARIOS_DIR
 from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, positive_int, setup_logging
 from ridepool_sumo.data.errors import UsageError
@@ -36,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lambda", dest="lam", type=float, default=None, help="nm-rl: λ scaling the immediate cost gain (default: measured)")
     p.add_argument("--positions-period", dest="positions_period_s", type=float, default=30.0, help="seconds between recorded vehicle positions")
     p.add_argument("--link-times", choices=("daily", "hourly"), default="daily", help="static link times: daily mean (paper) or by clock hour")
-    p.add_argument("--scenario", default="manhattan", help="SUMO scenario under sumo_scenarios/ (backend sumo)")
+    known = ", ".join(sorted(d.name for d in SCENARIOS_DIR.iterdir() if (d / "scenario.toml").is_file()))
+    p.add_argument("--scenario", default="manhattan", help=f"SUMO scenario under sumo_scenarios/ (backend sumo): {known}")
     p.add_argument("--tt", dest="plan_times", choices=("sumo", "static"), default="sumo", help="backend sumo: plan with SUMO-measured (default) or static link times")
     p.add_argument("--tt-refresh-min", type=float, default=5.0, help="backend sumo: minutes between travel-time refreshes from SUMO")
     p.add_argument("--sumo-hourly-speeds", action="store_true", help="backend sumo: set link speeds from the data's hourly times every hour")

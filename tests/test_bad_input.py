@@ -90,6 +90,7 @@ def test_empty_demand_files(write, message, tmp_path, capsys):
         (["--initial-positions", "/nonexistent/positions.csv"], "/nonexistent/positions.csv: file not found (given by --initial-positions)"),
         (["--data-dir", "/nonexistent-data"], "missing input file /nonexistent-data/manhattan/points.csv"),
         (["--scenario", "atlantis", "--backend", "sumo"], "--scenario: no scenario 'atlantis'"),
+        (["--scenario", "manhattan-background"], "--scenario manhattan-background: scenarios are SUMO worlds; use it with --backend sumo"),
     ],
 )
 def test_missing_inputs_are_named(extra, message, tmp_path, capsys):

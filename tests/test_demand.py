@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import datetime as dt
+import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -12,7 +14,7 @@ from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.data.requests import COLUMNS, load_requests, save_requests
 from ridepool_sumo.data.tlc import requests_from_tlc
 from ridepool_sumo.data.day import calibration_inputs, hourly_counts
-from ridepool_sumo.data.calibrated import generate_calibrated_day
+from ridepool_sumo.data.calibrated import CalibrationInputs, generate_calibrated_day
 from ridepool_sumo.learning.dates import LEARNING_DATES, TEST_DATES
 from ridepool_sumo.paths import data_file
 
@@ -119,3 +121,35 @@ def test_requests_roundtrip_and_validation(tmp_path, manhattan, day):
     with pytest.raises(DataError) as err:
         load_requests(bad_path, manhattan.network.n_nodes, 69)
     assert err.value.column == "dest_node" and err.value.row == 6 and "bad.csv" in str(err.value)
+
+
+def data_copy_with(tmp_path, manhattan, relpath: str, edit) -> Path:
+    """The data directory as symlinks, one file replaced by ``edit(its DataFrame)``."""
+    root = tmp_path / "data"
+    for f in manhattan.data_dir.rglob("*"):
+        if f.is_file():
+            (root / f.relative_to(manhattan.data_dir)).parent.mkdir(parents=True, exist_ok=True)
+            (root / f.relative_to(manhattan.data_dir)).symlink_to(f)
+    target = root / relpath
+    df = pd.read_csv(manhattan.data_dir / relpath)
+    target.unlink()
+    edit(df).to_csv(target, index=False)
+    return root
+
+
+@pytest.mark.parametrize(
+    "relpath, edit, attribute, message",
+    [
+        ("trips/yellow_2024-01_04_daily_pickups_citywide.csv", lambda d: d.assign(Volume=d["Volume"].where(d.index != 2, -5)), "daily", "row 4, column 'Volume': unparsable timestamp or count"),
+        ("trips/yellow_2024-01_04_daily_pickups_citywide.csv", lambda d: d.assign(TimePeriod=d["TimePeriod"].where(d.index != 0, "noon")), "daily", "row 2, column 'TimePeriod': unparsable timestamp or count"),
+        ("trips/yellow_2024-01_04_hourly_pickups_citywide.csv", lambda d: d.drop(columns="Volume"), "hourly", "column 'Volume': required column is missing"),
+        ("trips/yellow_2024-02_03_top20zones_hourly_pickups.csv", lambda d: d.drop(columns="pickups"), "top_zone_hourly", "column 'pickups': required column is missing"),
+        ("trips/yellow_2024-02_03_top20zones_hourly_pickups.csv", lambda d: d.assign(pickups=d["pickups"].where(d.index != 5, None)), "top_zone_hourly", "row 7: unparsable timestamp or pickups"),
+    ],
+)
+def test_bad_count_files_name_file_row_and_column(tmp_path, manhattan, relpath, edit, attribute, message):
+    root = data_copy_with(tmp_path, manhattan, relpath, edit)
+    inputs = CalibrationInputs(root, manhattan.zones, np.zeros((manhattan.zones.n_zones, manhattan.zones.n_zones)))
+    with pytest.raises(DataError, match=re.escape(message)) as err:
+        getattr(inputs, attribute)
+    assert relpath in str(err.value)

@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.core.state import PICKUP, FleetState
-from ridepool_sumo.data.calibrated import CalibrationInputs, zone_travel_times
+from ridepool_sumo.core.state import PICKUP, REQUEST_STATES, UNSEEN, FleetState, RequestBook
+from ridepool_sumo.data.calibrated import CalibrationInputs, fit_gravity, generate_calibrated_day, zone_travel_times
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
@@ -120,10 +120,31 @@ def test_algorithm_2_moves_idle_vehicles_of_balanced_zones_never_of_deficit_zone
     fleet = FleetState.create(np.array([0, 1, 2, 2]), 6, 0.0)
     for v in (2, 3):
         fleet.stop_node[v, 0], fleet.stop_kind[v, 0], fleet.stop_req[v, 0], fleet.n_stops[v] = 0, PICKUP, 0, 1
-    reb = ValueRebalancer(ServiceParams(), make_policy("myopic", ServiceParams()), value_table([1.0, 2.0, 1.0]), one_node_zones(3))
+    reb = ValueRebalancer(ServiceParams(), make_policy("myopic", ServiceParams()), value_table([1.0, 2.0, 1.0]), one_node_zones(3), seed=0)
     assert reb.imbalance(0.0, fleet).tolist() == [0.0, -0.25, 0.25]
     orders = reb.plan(0.0, fleet, None, [], search_of(travel))
     assert [(o.vehicle, o.node) for o in orders] == [(0, 1)]
+
+
+@pytest.mark.parametrize("name", ["myopic", "nm-beta", "nm-rl"])
+def test_every_policy_leaves_a_request_without_candidates_pending(name):
+    values = np.ones((288, 1))
+    options = {"values": nm_rl_with(values, np.array([0])).values, "node_zone": np.array([0])} if name == "nm-rl" else {}
+    policy = make_policy(name, ServiceParams(), **options)
+    assert policy.choose(candidates(cost_after=np.zeros(0)), now=0.0) == -1
+
+
+def test_nm_rl_costs_insertions_without_the_lookahead_term():
+    """NM-RL's immediate gain is paper Eq. 1 (θ, α, no β term): the myopic policy's weights."""
+    nm = nm_rl_with(np.ones((288, 1)), np.array([0]))
+    assert nm.weights == make_policy("myopic", ServiceParams()).weights and nm.weights.beta == 0.0
+
+
+def test_nm_beta_defaults_to_the_papers_beta_and_myopic_to_none():
+    """Paper section 4: β = 0.005 for NM-beta; the myopic policy is β = 0."""
+    params = ServiceParams()
+    assert make_policy("nm-beta", params).weights.beta == 0.005 and make_policy("myopic", params).weights.beta == 0.0
+    assert make_policy("nm-beta", params, beta=0.01).weights.beta == 0.01
 
 
 def test_nm_rl_discounts_intervals_counted_from_now():
@@ -185,3 +206,84 @@ def test_zone_shares_against_a_slow_twin(calib):
     counts = top[top["timestamp"].dt.hour == 3].groupby("zone")["pickups"].sum()
     assert (counts * slow.reindex(counts.index)).sum() < 0.95 * calib.expected_hourly(day)[3]
     assert table[3, int(row["zone"])] == pytest.approx(counts[row["zone"]] * slow[row["zone"]], rel=1e-9)
+
+
+def test_gravity_model_keeps_marginals_and_the_mean_trip_cost():
+    """Doubly constrained: row and column sums are the sample's; β so that the model's mean cost
+    equals the sample's (Hyman). Counts [[8, 2], [1, 9]], cost [[100, 1000], [1000, 100]] s: mean (800 + 2000 + 1000 + 900) / 20 = 235 s."""
+    counts = np.array([[8.0, 2.0], [1.0, 9.0]])
+    cost = np.array([[100.0, 1000.0], [1000.0, 100.0]])
+    t = fit_gravity(counts, cost)
+    np.testing.assert_allclose(t.sum(axis=1), [10.0, 10.0], rtol=1e-6)
+    np.testing.assert_allclose(t.sum(axis=0), [9.0, 11.0], rtol=1e-6)
+    assert (t * cost).sum() / t.sum() == pytest.approx(235.0, abs=0.01)
+    assert t[0, 1] / t[0, 0] < 1.0  # deterrence: the far cell is rarer than the near one
+
+
+def test_destination_probabilities_against_a_slow_twin(calib):
+    """P(d | o) = (sample counts + 10 pseudo-trips spread by the gravity rows) / row total."""
+    gravity = fit_gravity(calib.od_counts, calib.zone_time_s)
+    o = int(np.argmax(calib.od_counts.sum(axis=1)))
+    row = calib.od_counts[o] + 10.0 * gravity[o] / gravity[o].sum()
+    np.testing.assert_allclose(calib.destination_probabilities[o], row / row.sum(), rtol=1e-9)
+    np.testing.assert_allclose(calib.destination_probabilities.sum(axis=1), 1.0, rtol=1e-12)
+
+
+def test_weekend_shares_against_a_slow_twin(calib):
+    s = calib.sample[calib.sample["weekend"]]
+    assert calib.internal_share(weekend=True) == pytest.approx(((s["o"] >= 0) & (s["d"] >= 0)).mean(), rel=1e-12)
+    near = s[s["hour"].isin([23, 0, 1])]
+    assert calib.hourly_internal_share(weekend=True)[0] == pytest.approx(((near["o"] >= 0) & (near["d"] >= 0)).mean(), rel=1e-12)
+
+
+def test_a_generated_day_by_its_rules(calib):
+    """Each request is submitted within the day, origin and destination nodes are nodes of their
+    zones (a zone without nodes uses its nearest node), and the day's hourly counts are Poisson around the expected hourly demand."""
+    day = dt.date(2024, 2, 24)  # a Saturday: the weekend shares
+    req = generate_calibrated_day(calib, day, seed=3)
+    zones = calib.zones
+    for end in ("origin", "dest"):
+        for z, nodes in req.groupby(f"{end}_zone")[f"{end}_node"]:
+            assert np.isin(nodes, zones.zone_nodes[z]).all()
+    assert req["t_submit_s"].between(0.0, 86_400.0, inclusive="left").all() and req["t_submit_s"].is_monotonic_increasing
+    per_hour = np.bincount((req["t_submit_s"] // 3600).astype(int), minlength=24)
+    expected = calib.expected_hourly(day)
+    assert (np.abs(per_hour - expected) <= 4 * np.sqrt(expected) + 1).all()
+    assert req.attrs["provenance"]["day_type"] == "weekend" and req.attrs["provenance"]["expected_total"] == pytest.approx(expected.sum(), abs=0.06)
+    # within the hour uniformly: the first and last ten minutes each hold about a sixth
+    minute = (req["t_submit_s"] % 3600) / 60
+    assert abs((minute < 10).mean() - 1 / 6) < 0.02 and abs((minute >= 50).mean() - 1 / 6) < 0.02
+
+
+def test_service_defaults_are_the_papers():
+    """Paper section 4: θ = 0.5, α = 1.4, 6 seats, 10 min maximum wait, 30 s time step."""
+    p = ServiceParams()
+    assert (p.theta, p.alpha, p.capacity, p.max_wait_s, p.step_s) == (0.5, 1.4, 6, 600.0, 30.0)
+
+
+def test_a_fresh_fleet_and_book_hold_no_stops_and_no_vehicle(manhattan):
+    """Empty stop slots, 'not standing at a stop' and 'no vehicle' are -1 (node 0 is a real node),
+    and every request state has its own code."""
+    fleet = FleetState.create(np.array([0, 5]), 6, 0.0, max_stops=4)
+    assert (fleet.dwell_node == -1).all() and (fleet.n_stops == 0).all()
+    assert (fleet.stop_node == -1).all() and (fleet.stop_kind == -1).all() and (fleet.stop_req == -1).all()
+    requests = pd.DataFrame({"request_id": [7], "t_submit_s": [0.0], "origin_node": [1], "dest_node": [2], "origin_zone": [0], "dest_zone": [0]})
+    book = RequestBook.from_requests(requests, manhattan.travel_times.time_s, ServiceParams())
+    assert book.vehicle.tolist() == [-1] and book.state.tolist() == [UNSEEN]
+    assert len(set(REQUEST_STATES)) == 6 and len(set(REQUEST_STATES.values())) == 6
+
+
+def test_stop_matrices_grow_by_doubling_and_keep_every_stop():
+    fleet = FleetState.create(np.array([0, 1]), 6, 0.0, max_stops=4)
+    fleet.stop_node[0, :3], fleet.stop_kind[0, :3], fleet.stop_req[0, :3], fleet.n_stops[0] = [5, 6, 7], PICKUP, [1, 2, 3], 3
+    before = fleet.stop_node
+    fleet.ensure_room(1)  # 3 + 1 = 4 stops fit in 4
+    assert fleet.stop_node is before
+    fleet.ensure_room(2)  # 5 > 4: twice as wide
+    assert fleet.max_stops == 8 and fleet.stop_node.shape == fleet.stop_kind.shape == fleet.stop_req.shape == (2, 8)
+    assert fleet.stop_node[0, :3].tolist() == [5, 6, 7] and fleet.stop_req[0, :3].tolist() == [1, 2, 3] and (fleet.stop_kind[0, :3] == PICKUP).all()
+    assert (fleet.stop_node[:, 3:] == -1).all() and (fleet.stop_kind[:, 3:] == -1).all() and (fleet.stop_req[:, 3:] == -1).all()
+    fleet.ensure_room(11)  # 14 > 8 and below 2 x 8: 16
+    assert fleet.max_stops == 16
+    fleet.ensure_room(40)  # 43 > 2 x 16: as wide as needed
+    assert fleet.max_stops == 43 and fleet.stop_node[0, :3].tolist() == [5, 6, 7]

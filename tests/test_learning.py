@@ -44,6 +44,42 @@ def test_episode_ending_early_truncates_at_its_last_state():
     assert np.isnan(g[3:]).all()
 
 
+def test_a_gap_in_the_samples_stops_the_bootstrap_but_not_the_rewards():
+    """Zone -1 at interval 2 (no sample there), states again at 3: with n = 2, G_0 = r_0 + γ r_1 and
+    no γ² V(S_2); G_1 = r_1 + γ r_2 + γ² V(S_3) = 1 + 0 + 0.25 · 100."""
+    ep = Episodes(zone=np.array([[0, 0, -1, 0]], np.int16), reward=np.array([[1, 1, 0, 1]]))
+    g = n_step_returns(ep, np.full((4, 1), 100.0), n=2, gamma=0.5)[0]
+    assert g[[0, 1, 3]] == pytest.approx([1.5, 26.0, 1.0]) and np.isnan(g[2])
+
+
+def test_a_vehicle_without_any_state_has_no_returns():
+    ep = Episodes(zone=np.array([[-1, -1, -1], [0, 0, 0]], np.int16), reward=np.array([[5, 5, 5], [1, 1, 1]]))
+    g = n_step_returns(ep, np.ones((3, 1)), n=1, gamma=0.5)
+    assert np.isnan(g[0]).all() and g[1] == pytest.approx([1.5, 1.5, 1.0])
+
+
+def test_interval_of_clips_to_the_day():
+    """300 s intervals: before midnight -> 0, the day's last second -> 287, past the day -> 287."""
+    table = ValueTable.zeros(1)
+    assert table.interval_of([-5.0, 0.0, 299.9, 300.0, 86_399.0, 86_400.0, 1e6]).tolist() == [0, 0, 0, 1, 287, 287, 287]
+    table.value[287, 0], table.value[0, 0] = 7.0, 3.0
+    assert table.lookup([1e6, -1.0], [0, 0]).tolist() == [7.0, 3.0]
+
+
+@pytest.mark.parametrize("n_intervals", [287, 289])
+def test_learn_day_refuses_episodes_of_another_length(n_intervals):
+    ep = Episodes(np.zeros((1, n_intervals), np.int16), np.zeros((1, n_intervals)), "d")
+    with pytest.raises(ValueError, match="intervals"):
+        learn_day(ValueTable.zeros(2), ep)
+
+
+@pytest.mark.parametrize("zone", [2, 3])
+def test_learn_day_refuses_zones_outside_the_table(zone):
+    ep = Episodes(np.full((1, 288), zone, np.int16), np.zeros((1, 288)), "d")
+    with pytest.raises(ValueError, match="outside the table"):
+        learn_day(ValueTable.zeros(2), ep)
+
+
 def test_incremental_mean_across_two_days():
     cfg = TDConfig(n=1, gamma=0.9, n_intervals=2)
     table = ValueTable.zeros(1, cfg)

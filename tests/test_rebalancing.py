@@ -17,7 +17,9 @@ from ridepool_sumo.core.state import PICKUP, RELOCATE, FleetState, RequestBook
 from ridepool_sumo.learning.td import TDConfig, ValueTable
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
-from ridepool_sumo.policies.rebalancing import RejectionRebalancer, ValueRebalancer
+from ridepool_sumo.core.insertion import Candidates
+from ridepool_sumo.policies.base import MatchingPolicy
+from ridepool_sumo.policies.rebalancing import RejectionRebalancer, ValueRebalancer, make_rebalancer
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
 from ridepool_sumo.sim.sumo_backend import SumoBackend
@@ -48,7 +50,7 @@ def test_algorithm_2_on_a_hand_made_case():
     travel = TravelTimes(line_network(100.0, n=5), use_cache=False)
     fleet = FleetState.create(np.array([0, 0, 4, 2]), 6, 0.0)
     fleet.stop_node[3, 0], fleet.stop_kind[3, 0], fleet.stop_req[3, 0], fleet.n_stops[3] = 3, PICKUP, 0, 1
-    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([0, 4, 1, 3, 0]), one_node_zones(5))
+    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([0, 4, 1, 3, 0]), one_node_zones(5), seed=0)
     assert reb.imbalance(0.0, fleet) == pytest.approx([0.5, -0.5, 0.125, -0.375, 0.25])
     orders = reb.plan(0.0, fleet, None, [], search_of(travel))
     assert [(o.vehicle, o.node, o.reason) for o in orders] == [(0, 1, "rl"), (2, 3, "rl")]
@@ -61,7 +63,7 @@ def test_algorithm_2_with_nm_rl_matching_uses_the_values():
     fleet = FleetState.create(np.array([0, 2]), 6, 0.0)
     table = value_table([1.0, 6.0, 0.2])  # zone 1 is the deficit; node 0 worth 1.0, node 2 worth 0.2
     policy = make_policy("nm-rl", PARAMS, values=table, node_zone=np.arange(3))
-    orders = ValueRebalancer(PARAMS, policy, table, one_node_zones(3)).plan(0.0, fleet, None, [], search_of(travel))
+    orders = ValueRebalancer(PARAMS, policy, table, one_node_zones(3), seed=0).plan(0.0, fleet, None, [], search_of(travel))
     assert [(o.vehicle, o.node) for o in orders] == [(1, 1)]
 
 
@@ -72,6 +74,79 @@ def search_of(travel) -> InsertionSearch:
 def book_of(origins, dests, t_submit, time_s) -> RequestBook:
     df = requests_frame(t_submit, origins, dests)
     return RequestBook.from_requests(df, time_s, PARAMS)
+
+
+def test_a_zero_demand_zone_with_delta_zero_receives_no_vehicle():
+    """Line 0-1-2, zone = node; v0 idle at 0, v1..v3 idle at 2: A = [.25, 0, .75]. V = [1, 2, 1]:
+    D = [.25, .5, .25], Δ = [0, -.5, .5]. Only zone 1 is a deficit (Δ < 0): one vehicle moves
+    (v0 and v1 are both 100 s away; the lowest index wins), and zone 0 (Δ = 0) gets none."""
+    travel = TravelTimes(line_network(100.0, n=3), use_cache=False)
+    fleet = FleetState.create(np.array([0, 2, 2, 2]), 6, 0.0)
+    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([1.0, 2.0, 1.0]), one_node_zones(3), seed=0)
+    assert reb.imbalance(0.0, fleet).tolist() == [0.0, -0.5, 0.5]
+    assert [(o.vehicle, o.node) for o in reb.plan(0.0, fleet, None, [], search_of(travel))] == [(0, 1)]
+
+
+@pytest.mark.parametrize("row", [[0.0, 0.0, 0.0], [-1.0, -2.0, 0.0]])
+def test_values_without_a_demand_signal_move_nothing(row):
+    travel = TravelTimes(line_network(100.0, n=3), use_cache=False)
+    fleet = FleetState.create(np.array([0, 0, 0]), 6, 0.0)
+    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table(row), one_node_zones(3), seed=0)
+    assert reb.imbalance(0.0, fleet).tolist() == [0.0, 0.0, 0.0]
+    assert reb.plan(0.0, fleet, None, [], search_of(travel)) == []
+
+
+def test_values_summing_to_one_are_a_demand_signal():
+    """V = [.25, .75] sums to 1: D = V; two vehicles at node 0: Δ = [.75, -.75]."""
+    fleet = FleetState.create(np.array([0, 0]), 6, 0.0)
+    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([0.25, 0.75]), one_node_zones(2), seed=0)
+    assert reb.imbalance(0.0, fleet).tolist() == [0.75, -0.75]
+
+
+def test_a_step_with_nothing_to_move_draws_no_random_nodes():
+    """Zones of five nodes on a line of ten: a balanced step (no deficit zone) must leave the random
+    stream alone, so the next step's relocation equals what a fresh rebalancer decides."""
+    travel = TravelTimes(line_network(100.0, n=10), use_cache=False)
+    zones = SimpleNamespace(n_zones=2, node_zone=np.repeat([0, 1], 5).astype(np.int32), zone_nodes=[np.arange(5), np.arange(5, 10)])
+    balanced = FleetState.create(np.array([0, 9]), 6, 0.0)  # A = D = [.5, .5]
+    skewed = FleetState.create(np.array([0, 1]), 6, 0.0)  # A = [1, 0]: zone 1 is a deficit
+    policy = make_policy("myopic", PARAMS)
+    reb = ValueRebalancer(PARAMS, policy, value_table([1.0, 1.0]), zones, seed=3)
+    assert reb.plan(0.0, balanced, None, [], search_of(travel)) == []
+    after = reb.plan(0.0, skewed, None, [], search_of(travel))
+    fresh = ValueRebalancer(PARAMS, policy, value_table([1.0, 1.0]), zones, seed=3).plan(0.0, skewed, None, [], search_of(travel))
+    assert len(after) == 1 and after == fresh
+
+
+class Declining(MatchingPolicy):
+    """A policy that leaves every request pending (the contract's -1)."""
+
+    name = "declining"
+    weights = make_policy("myopic", PARAMS).weights
+
+    def choose(self, candidates: Candidates, now: float) -> int:
+        return -1
+
+
+def test_rebalancers_respect_a_policy_that_declines():
+    travel = TravelTimes(line_network(100.0, n=3), use_cache=False)
+    fleet = FleetState.create(np.array([0, 2]), 6, 0.0)
+    book = book_of([1], [2], [0.0], travel.time_s)
+    assert ValueRebalancer(PARAMS, Declining(), value_table([0.0, 1.0, 0.0]), one_node_zones(3), seed=0).plan(0.0, fleet, book, [], search_of(travel)) == []
+    assert RejectionRebalancer(PARAMS, Declining()).plan(0.0, fleet, book, [0], search_of(travel)) == []
+
+
+def test_make_rebalancer_by_name():
+    policy, table, zones = make_policy("myopic", PARAMS), value_table([1.0, 1.0]), one_node_zones(2)
+    assert make_rebalancer("none", PARAMS, policy, seed=0) is None
+    assert type(make_rebalancer("rejection", PARAMS, policy, seed=0)) is RejectionRebalancer
+    assert type(make_rebalancer("rl", PARAMS, policy, values=table, zones=zones, seed=0)) is ValueRebalancer
+    for values, zones_ in ((None, zones), (table, None), (None, None)):
+        with pytest.raises(ValueError, match="needs a value table"):
+            make_rebalancer("rl", PARAMS, policy, values=values, zones=zones_, seed=0)
+    for name in ("alonso-mora", "random", "zonal", "RL", ""):  # sorting before and after the known names
+        with pytest.raises(ValueError, match="unknown rebalancing"):
+            make_rebalancer(name, PARAMS, policy, values=table, zones=zones, seed=0)
 
 
 def test_rejection_rebalancing_sends_the_preferred_idle_vehicle():

@@ -35,7 +35,7 @@ STORE = ROOT / ".cache" / "mutation"
 GROUPS: dict[str, tuple[list[str], list[str], bool]] = {
     "kernel": (["ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"], ["tests/test_insertion.py", "tests/test_controller.py"], True),
     "core": (["ridepool_sumo/core/params.py", "ridepool_sumo/core/state.py"], ["tests/test_hand_values.py", "tests/test_controller.py", "tests/test_insertion.py"], False),
-    "metrics": (["ridepool_sumo/metrics.py"], ["tests/test_hand_values.py", "tests/test_metrics_by_hour.py", "tests/test_plot.py"], False),
+    "metrics": (["ridepool_sumo/metrics.py"], ["tests/test_hand_values.py", "tests/test_metrics_rules.py", "tests/test_metrics_by_hour.py", "tests/test_plot.py"], False),
     "policies": (
         ["ridepool_sumo/policies/base.py", "ridepool_sumo/policies/cost_based.py", "ridepool_sumo/policies/nm_rl.py", "ridepool_sumo/policies/rebalancing.py"],
         ["tests/test_hand_values.py", "tests/test_rebalancing.py", "tests/test_learning.py", "tests/test_insertion.py"],

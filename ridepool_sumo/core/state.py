@@ -68,7 +68,7 @@ class FleetState:
     def max_stops(self) -> int:
         return self.stop_node.shape[1]
 
-    def ensure_room(self, extra: int = 2) -> None:
+    def ensure_room(self, extra: int) -> None:
         """Grow the stop matrices when some route could not take ``extra`` more stops."""
         need = int(self.n_stops.max(initial=0)) + extra
         if need <= self.max_stops:

@@ -52,7 +52,7 @@ def _read_counts(path: Path, time_col: str, value_col: str) -> pd.Series:
         if col not in df.columns:
             raise DataError(path, "required column is missing", column=col)
     # these files carry local NYC time, although some are suffixed "+00:00": drop the offset
-    stamps = pd.to_datetime(df[time_col].astype(str).str.slice(0, 19), errors="coerce")
+    stamps = pd.to_datetime(df[time_col].astype(str).str.slice(0, 19), format="%Y-%m-%d %H:%M:%S", errors="coerce")
     values = pd.to_numeric(df[value_col], errors="coerce")
     bad = stamps.isna() | values.isna() | (values < 0)
     if bad.any():

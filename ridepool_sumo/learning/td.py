@@ -10,7 +10,8 @@ date order.
 
 Truncation: a vehicle's episode ends at its last state of the day (interval 287 for a full day).
 Where k + n passes that end, the return sums the rewards up to the end and does not bootstrap:
-the day's end is terminal, as nothing is simulated after it.
+the day's end is terminal, as nothing is simulated after it. A vehicle without a state at k + n
+(a gap in its samples) gets no bootstrap either.
 
 Vectorization is exact: Algorithm 1 walks intervals in increasing order and updates only states
 of the current interval, while a return at interval k reads V at interval k + n > k, which no
@@ -69,21 +70,18 @@ def n_step_returns(episodes: Episodes, value: np.ndarray, n: int, gamma: float) 
     zone, reward = episodes.zone, episodes.reward.astype(np.float64)
     n_v, n_k = zone.shape
     has_state = zone >= 0
-    last = np.where(has_state.any(axis=1), n_k - 1 - np.argmax(has_state[:, ::-1], axis=1), -1)
+    last = n_k - 1 - np.argmax(has_state[:, ::-1], axis=1)  # a row without any state ends NaN anyway
     k = np.arange(n_k)[None, :]
     g = np.zeros((n_v, n_k))
     for i in range(min(n, n_k)):
         shifted = np.zeros_like(reward)
         shifted[:, : n_k - i] = reward[:, i:]
         g += np.where(k + i <= last[:, None], gamma**i * shifted, 0.0)
-    boot_k = k + n
-    can_boot = boot_k <= last[:, None]
-    boot_zone = np.full((n_v, n_k), -1, dtype=np.int64)
+    boot_zone = np.full((n_v, n_k), -1, dtype=np.int64)  # the state at k + n, -1 past the day or in a gap
     boot_zone[:, : max(n_k - n, 0)] = zone[:, n:]
-    can_boot &= boot_zone >= 0
+    can_boot = boot_zone >= 0  # a state at k + n lies at or before the episode's last one
     boot = np.zeros((n_v, n_k))
-    idx_k, idx_z = np.minimum(boot_k, n_k - 1), np.maximum(boot_zone, 0)
-    boot[can_boot] = value[np.broadcast_to(idx_k, (n_v, n_k))[can_boot], idx_z[can_boot]]
+    boot[can_boot] = value[np.broadcast_to(k + n, (n_v, n_k))[can_boot], boot_zone[can_boot]]
     g += gamma**n * boot
     return np.where(has_state, g, np.nan)
 
@@ -92,12 +90,12 @@ def learn_day(table: ValueTable, episodes: Episodes) -> ValueTable:
     """Update ``table`` in place with one day of episodes; returns it."""
     if episodes.n_intervals != table.config.n_intervals:
         raise ValueError(f"episodes have {episodes.n_intervals} intervals, the table {table.config.n_intervals}")
+    if episodes.zone.size and episodes.zone.max() >= table.n_zones:
+        raise ValueError(f"zone index {int(episodes.zone.max())} outside the table's {table.n_zones} zones")
     g = n_step_returns(episodes, table.value, table.config.n, table.config.gamma)
     ok = ~np.isnan(g)
     k = np.broadcast_to(np.arange(episodes.n_intervals)[None, :], g.shape)[ok]
     z = episodes.zone[ok].astype(np.int64)
-    if (z >= table.n_zones).any():
-        raise ValueError(f"zone index {int(z.max())} outside the table's {table.n_zones} zones")
     flat = k * table.n_zones + z
     size = table.value.size
     m = np.bincount(flat, minlength=size).reshape(table.value.shape)

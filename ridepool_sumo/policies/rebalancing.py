@@ -84,12 +84,13 @@ class ValueRebalancer(Rebalancer):
 
     name = "rl"
 
-    def __init__(self, params: ServiceParams, policy: MatchingPolicy, values: ValueTable, zones: ZoneMap, seed: int = 0):
+    def __init__(self, params: ServiceParams, policy: MatchingPolicy, values: ValueTable, zones: ZoneMap, seed: int):
         self.params, self.policy, self.values, self.zones = params, policy, values, zones
         self.rng = np.random.default_rng([seed, 6])
 
     def imbalance(self, now: float, fleet: FleetState) -> np.ndarray:
-        """Δ(t, z) = A(t, z) - D(t, z) (paper Eqs. 8-10); all zeros when the values sum to zero."""
+        """Δ(t, z) = A(t, z) - D(t, z) (paper Eqs. 8-10); all zeros when the values sum to zero or
+        less (no demand signal: nothing moves)."""
         v = self.values.value[self.values.interval_of(now)]
         if v.sum() <= 0:
             return np.zeros(self.zones.n_zones)
@@ -124,7 +125,7 @@ class ValueRebalancer(Rebalancer):
 REBALANCERS = ("none", "rejection", "rl")
 
 
-def make_rebalancer(name: str, params: ServiceParams, policy: MatchingPolicy, values: ValueTable | None = None, zones: ZoneMap | None = None, seed: int = 0) -> Rebalancer | None:
+def make_rebalancer(name: str, params: ServiceParams, policy: MatchingPolicy, *, seed: int, values: ValueTable | None = None, zones: ZoneMap | None = None) -> Rebalancer | None:
     if name == "none":
         return None
     if name == "rejection":

@@ -31,6 +31,9 @@ from ridepool_sumo.inputs import ManhattanInputs, load_inputs
 from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.network.hourly import HourlyTravelTimes
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.scenario.build import SCENARIOS_DIR
+from ridepool_sumo.scenario.spec import read_spec
 from ridepool_sumo.paths import data_file, sha256_of, usual_mode
 from ridepool_sumo.policies import POLICIES, make_policy
 from ridepool_sumo.policies.rebalancing import REBALANCERS, make_rebalancer
@@ -183,6 +186,10 @@ def validate(config: RunConfig) -> None:
             raise UsageError(f"{option} must be positive, got {value!r}")
     service_date(config.date)
     config.window_s()
+    if config.backend == "sumo":
+        read_spec(config.scenario, SCENARIOS_DIR)  # an unknown or bad scenario file: one line now, not after loading
+    elif config.scenario != RunConfig.scenario:
+        raise UsageError(f"--scenario {config.scenario}: scenarios are SUMO worlds; use it with --backend sumo")
 
 
 def run_summary(result, backend, wall0: float) -> dict:
@@ -202,6 +209,7 @@ def run_summary(result, backend, wall0: float) -> dict:
     }
     if backend.name == "sumo":
         summary["timings"]["sumo"] = dict(backend.timings)
+        summary["sumo_traffic"] = dict(backend.traffic_stats)
     return summary
 
 
@@ -235,6 +243,12 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
             "calibration": backend.calibration.key,
             "leg_overhead_calibrated_s": backend.calibration.leg_overhead_s,
             "leg_overhead_final_s": backend.stop_model.leg_overhead_s,
+            "scenario": backend.scenario.name,
+            "traffic": backend.scenario.traffic,
+            "mesosim": backend.scenario.mesosim,
+            "background_trips": backend.background_trips,
+            "background_factors": backend.scenario.background.hour_factors() if backend.scenario.background else None,
+            "closed_edges": [int(backend.scenario.network.edge_id[e]) for e in backend.scenario.closed_edges],
         }
     return manifest
 
@@ -276,8 +290,9 @@ def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServicePara
     from ridepool_sumo.sim.sumo_backend import SumoBackend
 
     scenario = build_scenario(config.scenario, inputs.data_dir)
+    travel_times = TravelTimes(scenario.planning_network) if len(scenario.closed_edges) else inputs.travel_times
     return SumoBackend(
-        scenario, inputs.travel_times, params, sumo_output, plan_times=config.plan_times,
+        scenario, travel_times, params, sumo_output, plan_times=config.plan_times,
         refresh_s=60.0 * config.tt_refresh_min, seed=config.seed, hourly_speeds=config.sumo_hourly_speeds,
     )  # fmt: skip
 
@@ -291,4 +306,5 @@ def sumo_version() -> str:
 def default_out(config: RunConfig) -> Path:
     window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
     rebalancing = "" if config.rebalancing == "none" else f"+{config.rebalancing}"
-    return Path("results") / f"{config.date}_{window}_{config.backend}_{config.policy}{rebalancing}_f{config.fleet}_s{config.seed}"
+    scenario = f"_{config.scenario}" if config.backend == "sumo" and config.scenario != RunConfig.scenario else ""
+    return Path("results") / f"{config.date}_{window}_{config.backend}{scenario}_{config.policy}{rebalancing}_f{config.fleet}_s{config.seed}"

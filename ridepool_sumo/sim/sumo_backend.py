@@ -39,6 +39,14 @@ realises), and the per-leg term becomes the mean extra time of the period's legs
 calibrated value); an edge keeps its time unless that moved it by more than 5 %, and only when some edge
 moved does the all-pairs rebuild run, in a worker process while SUMO keeps stepping, swapped in
 one refresh period later, with the targets of the hour it is swapped in.
+
+Background traffic (a scenario with ``[traffic] mode = "background"``): SUMO starts
+``BACKGROUND_WARMUP_S`` before the window with the scenario's background trips
+(:mod:`ridepool_sumo.traffic`), speeds stay at free flow, and the planner's prior for an undriven
+link is the data's time of the clock hour. A background car standing 300 s at a junction jumps
+ahead (its vType's ``timeToTeleport``: SUMO's gridlock rule); a taxi never does, as a jump would
+skip its stops (with a global teleport time, +20 % traffic lost a taxi so). A scenario's closed links are disallowed on their lanes at the
+start, and the planner's network gives them the closure time.
 """
 
 from __future__ import annotations
@@ -67,6 +75,9 @@ from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
 from ridepool_sumo.sumo_binaries import sumo_binary
+from ridepool_sumo.traffic.calibrate import calibrated_volumes
+from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, write_trips
+from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
 SUBSCRIBED = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX)
@@ -75,6 +86,8 @@ TAXI_SPACE_M = 7.5
 """A standing taxi's length plus its gap (SUMO's 5 m + 2.5 m)."""
 WARMUP_S = 300.0
 """Taxis are inserted this long before the window and have parked at the end of their entry link by then."""
+BACKGROUND_WARMUP_S = 1800.0
+"""With background traffic, SUMO starts this long before the window, so the streets have filled up."""
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 MIN_CONGESTION_FACTOR = 0.8
@@ -100,6 +113,7 @@ class SumoBackend:
         seed: int = 0,
         hourly_speeds: bool = False,
         calibration: Calibration | None = None,
+        background_volumes: np.ndarray | None = None,
     ):
         if plan_times not in ("sumo", "static"):
             raise ValueError(f"plan_times must be 'sumo' or 'static', got {plan_times!r}")
@@ -111,9 +125,14 @@ class SumoBackend:
         self.refresh_s = refresh_s
         self.seed = seed
         self.hourly_speeds = hourly_speeds
-        self.calibration = calibration or ensure_calibration(scenario, hourly=hourly_speeds)
+        self.background = scenario.traffic == "background"
+        self.free_flow_hour = free_flow_hour(scenario) if self.background else None
+        self.calibration = calibration or ensure_calibration(scenario, hourly=hourly_speeds or self.free_flow_hour is not None)
+        self.background_volumes = background_volumes
+        self.background_trips = 0
+        self.traffic_stats: dict = {}
         self.traci = libsumo
-        net = scenario.network
+        net = scenario.planning_network
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
         self.stop_model = StopModel.on_stop_links(net, net.time_s, self.calibration.leg_overhead_s)
         self._stop_edge = self.stop_model.stop_edge
@@ -128,19 +147,31 @@ class SumoBackend:
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
         traci, sc = self.traci, self.scenario
         self.fleet, self.book, self.rows = fleet, book, rows
+        self._window = (t0, t_end)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         out = self.output_dir
+        begin = max(0.0, t0 - (BACKGROUND_WARMUP_S if self.background else WARMUP_S))
+        additional = [sc.vtype_file]
+        if self.background:  # its vType, and SUMO's realised link times per hour (to check against the data)
+            edgedata = out / "edgedata.add.xml"
+            edgedata.write_text(f'<additional>\n    <edgeData id="traffic" file="edgedata.xml" begin="{t0}" period="3600" excludeEmpty="true"/>\n</additional>\n')
+            additional += [sc.background.vtype_file, edgedata]
         cmd = [
-            sumo_binary("sumo"), "-n", str(sc.net_file), "-a", str(sc.vtype_file),
-            "--begin", str(max(0.0, t0 - WARMUP_S)), "--step-length", str(sc.step_length), "--seed", str(self.seed),
+            sumo_binary("sumo"), "-n", str(sc.net_file), "-a", ",".join(map(str, additional)),
+            "--begin", str(begin), "--step-length", str(sc.step_length), "--seed", str(self.seed),
             "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop",
-            "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1",
+            "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1",  # taxis never jump (background cars: their vType's rule)
             "--no-step-log", "true", "--no-warnings", "true",
             "--fcd-output", str(out / "fcd.xml"), "--device.fcd.period", str(FCD_PERIOD_S), "--device.fcd.begin", str(t0),
             "--tripinfo-output", str(out / "tripinfo.xml"), "--tripinfo-output.write-unfinished", "true",
-            "--stop-output", str(out / "stopinfo.xml"),
+            "--stop-output", str(out / "stopinfo.xml"), "--statistic-output", str(out / "statistics.xml"),
         ]  # fmt: skip
+        if self.background:
+            cmd += ["-r", str(self._write_background(begin, t0, t_end, out))]
+        if sc.mesosim:
+            cmd.append("--mesosim")
         traci.start(cmd)
+        self._close_edges()
         seats = traci.vehicletype.getPersonCapacity("taxi")
         if seats != self.params.capacity:
             traci.close()
@@ -150,7 +181,7 @@ class SumoBackend:
         self._set_speeds(t0)
         self._edge_time = self._targets_at(t0).copy()
         self._set_planning_times(self._edge_time)
-        if self.hourly_speeds and self.plan_times == "sumo":
+        if (self.hourly_speeds or self.background) and self.plan_times == "sumo":
             self.travel_times.refresh(self._edge_time)
         self._routes: set[str] = set()
         room: dict[int, int] = {}
@@ -180,13 +211,34 @@ class SumoBackend:
         self._planning_until = t_end
         self._add_persons_until(t0 + self.params.step_s)
         self.traci.simulationStep(t0)
-        if len(traci.vehicle.getIDList()) != n:
-            raise RuntimeError(f"SUMO inserted {len(traci.vehicle.getIDList())} of {n} taxis by t={t0:.0f} s")
+        inserted = sum(1 for vid in traci.vehicle.getIDList() if vid.startswith("v"))
+        if inserted != n:
+            raise RuntimeError(f"SUMO inserted {inserted} of {n} taxis by t={t0:.0f} s")
         for v in range(n):
             traci.vehicle.subscribe(f"v{v}", SUBSCRIBED)
         self._sync(t0)
         self._odometer_start = self._odometers()
         self._leg_odo[:] = self._odometer_start
+
+    def _write_background(self, begin: float, t0: float, t_end: float, out: Path) -> Path:
+        """The background trips of [begin, t_end): the calibrated volumes x the scenario's factors
+        (the warm-up before t0 at the window's first hour's), seeded by the run's seed."""
+        sc = self.scenario
+        window = sorted({int(t // 3600) % 24 for t in np.arange(t0, t_end, 60.0)})
+        base = calibrated_volumes(sc, window) if self.background_volumes is None else self.background_volumes
+        volumes = np.asarray(base, dtype=float) * np.asarray(sc.background.hour_factors())
+        for h in {int(t // 3600) % 24 for t in np.arange(begin, t0, 60.0)} - set(window):
+            volumes[h] = volumes[window[0]]
+        trips = BackgroundWorld.of(sc).trips(volumes, begin, t_end, self.seed)
+        self.background_trips = len(trips)
+        return write_trips(trips, sc.sumo_edge_ids, out / "background.rou.xml")
+
+    def _close_edges(self) -> None:
+        """The scenario's closed links: no vehicle class may use their lanes."""
+        for e in self.scenario.closed_edges.tolist():
+            eid = self.scenario.sumo_edge_ids[e]
+            for lane in range(self.traci.edge.getLaneNumber(eid)):
+                self.traci.lane.setDisallowed(f"{eid}_{lane}", ["all"])
 
     def _odometers(self) -> np.ndarray:
         return np.array([self.traci.vehicle.getDistance(f"v{v}") for v in range(self.fleet.n_vehicles)])
@@ -327,6 +379,7 @@ class SumoBackend:
                 traci.vehicle.resume(vid)
         traci.simulationStep(traci.simulation.getTime() + self.scenario.step_length)
         traci.close()
+        self.traffic_stats = traffic_statistics(self.output_dir, self._window)
         fcd = self.output_dir / "fcd.xml"
         if fcd.is_file():
             fcd_to_parquet(fcd, self.output_dir / "fcd.parquet")
@@ -576,14 +629,14 @@ class SumoBackend:
             if not moved.any():
                 return
             self._pending_edge_times = np.where(moved, measured, self._edge_time)
-            net = self.scenario.network
+            net = self.scenario.planning_network
             path = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}.npy")
             self._pending_refresh = self._pool.submit(all_pairs_times_to_file, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times, path)
 
     def _set_planning_times(self, edge_times_s: np.ndarray) -> None:
         """Plan and route with the same edge times: the stop model's link times and SUMO's routing
         weights (only those that changed are sent)."""
-        self.stop_model.set_edge_times(self.scenario.network, edge_times_s)
+        self.stop_model.set_edge_times(self.scenario.planning_network, edge_times_s)
         changed = np.flatnonzero(edge_times_s != self._routing_times) if self._routing_times is not None else np.arange(len(edge_times_s))
         ids = self.scenario.sumo_edge_ids
         for e in changed.tolist():
@@ -591,19 +644,47 @@ class SumoBackend:
         self._routing_times = edge_times_s.copy()
 
     def _targets_at(self, t: float) -> np.ndarray:
-        """What a lone taxi realises at time t: the daily-mean link times, or the clock hour's."""
-        net = self.scenario.network
-        return net.hourly_time_s(int(t // 3600) % 24) if self.hourly_speeds else net.time_s
+        """The planner's prior for a link nobody drove lately: what a lone taxi realises at time t
+        (the daily-mean link times, or the clock hour's); with background traffic, the clock
+        hour's data times, which the background volumes are calibrated to. Closed links: closed."""
+        net = self.scenario.planning_network
+        return net.hourly_time_s(int(t // 3600) % 24) if self.hourly_speeds or self.free_flow_hour is not None else net.time_s
 
     def _set_speeds(self, t: float) -> None:
-        """The calibrated speeds of the daily targets, or of the clock hour (changed on the hour)."""
-        hour = int(t // 3600) % 24 if self.hourly_speeds else None
+        """The calibrated speeds of the daily targets, or of the clock hour (changed on the hour);
+        with background traffic, the free-flow hour's at all times."""
+        hour = self.free_flow_hour if self.background else int(t // 3600) % 24 if self.hourly_speeds else None
         if self._speeds_of == (hour,):
             return
         speeds = self.calibration.speeds_for(hour)
         for e, v in zip(self.scenario.sumo_edge_ids, speeds.tolist()):
             self.traci.edge.setMaxSpeed(e, v)
         self._speeds_of = (hour,)
+
+
+def traffic_statistics(sumo_dir: Path, window: tuple[float, float]) -> dict:
+    """SUMO's teleports (gridlock jumps, all vehicles) and, with background traffic, its trips
+    that departed in the window: how many, how many finished, their mean duration and time loss."""
+    stats: dict = {}
+    root = ET.parse(sumo_dir / "statistics.xml").getroot() if (sumo_dir / "statistics.xml").is_file() else None
+    teleports = root.find("teleports") if root is not None else None
+    if teleports is not None:
+        stats["teleports"] = int(teleports.get("total", 0))
+    rows = [
+        (float(el.get("depart")), float(el.get("arrival", -1)), float(el.get("duration", "nan")), float(el.get("timeLoss", "nan")), float(el.get("routeLength", "nan")))
+        for el in ET.parse(sumo_dir / "tripinfo.xml").getroot().iter("tripinfo")
+        if el.get("id", "").startswith(BACKGROUND_PREFIX)
+    ]
+    if rows:
+        df = pd.DataFrame(rows, columns=["depart", "arrival", "duration", "time_loss", "length_m"])
+        df = df[(df["depart"] >= window[0]) & (df["depart"] < window[1])]
+        done = df[df["arrival"] >= 0]
+        stats["background"] = {
+            "trips_departed": len(df), "trips_finished": len(done),
+            "mean_duration_s": float(done["duration"].mean()), "mean_time_loss_s": float(done["time_loss"].mean()),
+            "mean_length_m": float(done["length_m"].mean()),
+        }  # fmt: skip
+    return stats
 
 
 def realised_edge_times(real_s: np.ndarray, planned_s: np.ndarray, planning_s: np.ndarray, target_s: np.ndarray) -> np.ndarray:

@@ -72,6 +72,18 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
     return table.sort_values(["blocks", "backend", "variant", "fleet", "date", "seed", "run"], kind="stable").reset_index(drop=True)
 
 
+def traffic_columns(summary: dict) -> dict:
+    """SUMO's side of a run: its background trips, gridlock teleports and where the wall time went."""
+    traffic = summary.get("sumo_traffic", {})
+    background = traffic.get("background", {})
+    sumo = summary.get("timings", {}).get("sumo", {})
+    return {
+        "background_trips": background.get("trips_departed"), "background_finished": background.get("trips_finished"),
+        "background_mean_duration_s": background.get("mean_duration_s"), "background_mean_time_loss_s": background.get("mean_time_loss_s"),
+        "teleports": traffic.get("teleports"), "sumo_stepping_s": sumo.get("stepping_s"),
+    }  # fmt: skip
+
+
 def _run_columns(runs_dir: Path, name: str, recompute: bool) -> dict:
     folder = runs_dir / name
     if (folder / "manifest.json").is_file():
@@ -84,6 +96,7 @@ def _run_columns(runs_dir: Path, name: str, recompute: bool) -> dict:
             "rejections_by_hour": json.dumps(summary.get("rejections_by_hour")),
             "checks_failed": ";".join(failed_checks(summary["checks"])) if "checks" in summary else "not checked",
             "wall_time_s": summary.get("wall_time_s"),
+            **traffic_columns(summary),
             "code_digest": manifest.get("code_digest"),
             "requests_digest": manifest.get("event_digests", {}).get("requests", "")[:16],
         }

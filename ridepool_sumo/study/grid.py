@@ -81,8 +81,9 @@ def run_name(config: RunConfig) -> str:
     """Readable folder name; a short hash is added when fields beyond the readable ones differ
     from their defaults, so that two different runs never share a folder."""
     window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
-    base = f"{config.date}_{window}_{config.backend}_{variant_of(config)}_f{config.fleet}_s{config.seed}"
-    shown = {"date", "start", "end", "backend", "policy", "rebalancing", "fleet", "seed"}
+    scenario = f"_{config.scenario}" if config.backend == "sumo" and config.scenario != RunConfig.scenario else ""
+    base = f"{config.date}_{window}_{config.backend}{scenario}_{variant_of(config)}_f{config.fleet}_s{config.seed}"
+    shown = {"date", "start", "end", "backend", "policy", "rebalancing", "fleet", "seed", *(["scenario"] if scenario else [])}
     default = config_identity(RunConfig(date=config.date))
     extra = {k: v for k, v in config_identity(config).items() if k not in shown and v != default[k]}
     if not extra:

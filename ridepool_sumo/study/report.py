@@ -21,6 +21,7 @@ import pandas as pd  # noqa: E402
 from ridepool_sumo.study import paper_values as paper  # noqa: E402
 from ridepool_sumo.study.collect import FLEET_FOR_BLOCK  # noqa: E402
 from ridepool_sumo.study.fleet_for import FleetAnswer  # noqa: E402
+from ridepool_sumo.sim.simulation import clock_to_seconds  # noqa: E402
 from ridepool_sumo.study.grid import Study  # noqa: E402
 
 LABELS = {"myopic": "Myopic", "nm-beta": "NM-beta", "nm-rl": "NM-RL", "nm-rl+rejection": "NM-RL R-B", "nm-rl+rl": "NM-RL R-RL"}
@@ -112,7 +113,7 @@ class Report:
     def write(self) -> Path:
         self.figures.mkdir(parents=True, exist_ok=True)
         self.header()
-        sections = ((("main",), self.main), (("seeds",), self.seeds), (("tau",), self.tau), (("twin", "twin-seeds"), self.twin), (("sumo-values",), self.sumo_values))
+        sections = ((("main",), self.main), (("seeds",), self.seeds), (("tau",), self.tau), (("twin", "twin-seeds"), self.twin), (("sumo-values",), self.sumo_values), (("traffic", "traffic-no-fleet"), self.traffic))
         for blocks, section in sections:
             if len(in_block(self.table, *blocks)):
                 section(in_block(self.table, *blocks))
@@ -345,6 +346,67 @@ class Report:
         self.add("## NM-RL on SUMO: values learned on SUMO vs the static-learned table", "")
         self.add("`shipped` is the static-learned 14-day table; the other table's `manifest.json` names its learning runs (backend, days, fleet).", "")
         self.add(stats_table(stats, ["backend", "variant", "fleet", "values"]), "")
+
+    def traffic(self, rows: pd.DataFrame) -> None:
+        """The fleet on each scenario; its promises; SUMO's realised link times against the data;
+        what the fleet does to background traffic; SUMO's wall time."""
+        fleet_rows = in_block(rows, "traffic")
+        stats = mean_sd(fleet_rows, ["scenario", "variant", "fleet"])
+        windows = sorted(set(zip(rows["start"], rows["end"])))
+        hours = (clock_to_seconds(windows[0][1]) - clock_to_seconds(windows[0][0])) / 3600.0
+        self.add("## The fleet in traffic: scenarios", "", f"Day {', '.join(sorted(rows['date'].unique()))}; window {', '.join(f'{a}–{b}' for a, b in windows)}; seed {rows['seed'].min()}.", "")
+        self.add(stats_table(stats, ["scenario", "variant", "fleet"]), "")
+        promises = fleet_rows[["scenario", "variant", "served", "late_pickups", "late_dropoffs", "plan_end_error_p50_s"]].assign(variant=fleet_rows["variant"].map(label))
+        self.add("Promises under each scenario's traffic (late = after the latest pickup / drop-off the planner promised; plan end: realised − planned end of completed plans, median):", "")
+        self.add(promises.rename(columns={"plan_end_error_p50_s": "plan end error p50 [s]"}).to_markdown(index=False, floatfmt=".1f"), "")
+        self.realised_vs_data(rows[rows["background_trips"].notna()])
+        bg = rows[rows["background_trips"].notna()].copy()
+        if len(bg):
+            cols = {"background_trips": "background trips", "background_finished": "finished", "background_mean_duration_s": "mean trip [s]",
+                    "background_mean_time_loss_s": "mean time loss [s]", "teleports": "teleports"}  # fmt: skip
+            table = bg.assign(fleet=[f"{label(v)}, {f:,}" for v, f in zip(bg["variant"], bg["fleet"])])[["scenario", "fleet", *cols]]
+            for c in ("background_trips", "background_finished", "teleports"):
+                table[c] = table[c].astype("Int64")
+            self.add("Background traffic (trips departing in the window; a fleet of 1 taxi is the run without the fleet; teleports: background cars that stood 300 s at a junction and jumped ahead):", "")
+            self.add(table.rename(columns=cols).sort_values(["scenario", "fleet"]).to_markdown(index=False, floatfmt=".1f"), "")
+            for scenario, g in bg.groupby("scenario"):
+                alone = g[g["fleet"] == 1]["background_mean_duration_s"]
+                for _, r in g[g["fleet"] > 1].iterrows():
+                    if len(alone):
+                        self.add(f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes the mean background trip {change_pct(r['background_mean_duration_s'], alone.mean()):+.1f} % longer than without the fleet ({r['background_mean_duration_s']:.0f} s vs {alone.mean():.0f} s).")
+            self.add("")
+        sumo = rows[rows["backend"] == "sumo"]
+        per_hour = pd.DataFrame({"scenario": sumo["scenario"], "policy": sumo["variant"].map(label), "fleet": sumo["fleet"],
+                                 "wall min per window hour": sumo["wall_time_s"] / 60 / hours, "SUMO stepping share": sumo["sumo_stepping_s"] / sumo["wall_time_s"]})  # fmt: skip
+        self.add("Wall time per window hour (background runs also simulate a 30 min warm-up) and SUMO's share of it (the rest is the controller: matching, state sync, dispatch, planning-time refresh):", "")
+        self.add(per_hour.sort_values(["scenario", "fleet", "policy"]).to_markdown(index=False, floatfmt=".2f"), "")
+
+    def realised_vs_data(self, rows: pd.DataFrame) -> None:
+        """SUMO's own edgeData of each background run against the data's link times of its hour."""
+        if rows.empty:
+            return
+        from ridepool_sumo.calibration.routes import random_od_routes
+        from ridepool_sumo.network import TravelTimes
+        from ridepool_sumo.scenario import build_scenario
+        from ridepool_sumo.traffic.match import match_of, read_edgedata
+        from ridepool_sumo.traffic.world import free_flow_times
+
+        out, routes, scenario = [], {}, None
+        for _, r in rows.sort_values(["scenario", "fleet"]).iterrows():
+            path = self.study.runs_dir / r["run"] / "sumo" / "edgedata.xml"
+            if not path.is_file():
+                continue
+            scenario = scenario if scenario is not None and scenario.name == r["scenario"] else build_scenario(r["scenario"])
+            net = scenario.network
+            for begin, (realised, entered) in read_edgedata(path, scenario.sumo_edge_ids).items():
+                hour = int(begin // 3600) % 24
+                if hour not in routes:
+                    routes[hour] = random_od_routes(TravelTimes(net, net.hourly_time_s(hour)), 1000, np.random.default_rng([0, hour]), scenario.turns())
+                m = match_of(realised, entered, net.hourly_time_s(hour), free_flow_times(scenario), routes[hour])
+                out.append([r["scenario"], f"{label(r['variant'])}, {r['fleet']:,}", f"{hour:02d}", *(f"{a:.2f} / **{b:.2f}** / {c:.2f}" for a, b, c in (m.routes, m.edges))])
+        if out:
+            self.add("SUMO's realised link times in each background run (its edgeData) over the data's times of the hour, p10 / median / p90: over 1,000 random routes (the calibration target) and over edges weighted by the vehicles that entered them:", "")
+            self.add(pd.DataFrame(out, columns=["scenario", "fleet", "hour", "routes", "edges (flow-weighted)"]).to_markdown(index=False, disable_numparse=True), "")
 
     def failures(self) -> None:
         bad = self.table[self.table["status"] != "ok"]

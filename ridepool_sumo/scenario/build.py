@@ -1,29 +1,28 @@
-"""SUMO scenarios: ``sumo_scenarios/<name>/scenario.toml`` + vTypes, built into ``build/``.
+"""SUMO scenario builds: ``sumo_scenarios/<name>/scenario.toml`` (see :mod:`.spec`) -> ``build/``.
 
 ``python -m ridepool_sumo.scenario build manhattan`` writes the plain-XML nodes and edges of the
 road network (UTM 18N metres; one lane; length = the network's link length; speed = length /
 daily-mean link time), runs netconvert, and writes a ``.sumocfg`` that opens in sumo-gui. The
 build is keyed by a hash of its inputs (scenario files, network data, netconvert options and
 version) and is redone only when they change. SUMO edge ids are the network's edge ids, so a link
-is the same object in both simulators.
+is the same object in both simulators. A derived scenario that keeps its parent's network build
+uses the parent's build folder (net, speed calibration, background calibration).
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import logging
 import subprocess
-import sys
-import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
-from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.scenario.closures import closed_edges, with_closures
+from ridepool_sumo.scenario.spec import BackgroundSpec, read_spec
 from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
 from ridepool_sumo.paths import PROJECT_ROOT, data_file, resolve_data_dir, sha256_of
 from ridepool_sumo.sumo_binaries import sumo_binary
@@ -44,19 +43,36 @@ class SumoScenario:
     sumo_edge_ids: list[str]  # aligned with network edges
     step_length: float = 1.0
     build_key: str = ""  # hash of everything the net was built from (calibrations are keyed on it)
+    traffic: str = "imposed"
+    background: BackgroundSpec | None = None
+    closed_edges: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    mesosim: bool = False
+    zone_of_node: np.ndarray | None = None  # TLC LocationID per node (the background OD model's zones)
+    data_dir: Path | None = None  # the data directory it was built from
 
     @property
     def build_dir(self) -> Path:
         return self.net_file.parent
+
+    @cached_property
+    def planning_network(self) -> RoadNetwork:
+        """The network the planner and SUMO's routing see: closed links take ``CLOSED_TIME_S``."""
+        return with_closures(self.network, self.closed_edges)
+
+    def open_edge_mask(self) -> np.ndarray:
+        mask = np.ones(self.network.n_edges, dtype=bool)
+        mask[self.closed_edges] = False
+        return mask
 
     def entry_edges(self, nodes: np.ndarray) -> np.ndarray:
         """Where vehicles starting at ``nodes`` are inserted: the node's incoming edges, longest
         first, the k-th vehicle at a node on the k-th edge (cycling), so that co-located vehicles
         do not compete for room on one edge."""
         net = self.network
-        order = np.lexsort((-net.length_m, net.edge_to))  # by node, longest first
+        open_edges = np.flatnonzero(self.open_edge_mask())
+        order = open_edges[np.lexsort((-net.length_m[open_edges], net.edge_to[open_edges]))]  # by node, longest first
         start = np.searchsorted(net.edge_to[order], np.arange(net.n_nodes))
-        count = np.bincount(net.edge_to, minlength=net.n_nodes)
+        count = np.bincount(net.edge_to[open_edges], minlength=net.n_nodes)
         nodes = np.asarray(nodes, dtype=np.int64)
         if (count[nodes] == 0).any():
             raise ValueError(f"node {int(nodes[count[nodes] == 0][0])} has no incoming edge")
@@ -75,19 +91,6 @@ class SumoScenario:
         index = {e: k for k, e in enumerate(self.sumo_edge_ids)}
         net = sumolib.net.readNet(str(self.net_file))
         return {(index[e.getID()], index[o.getID()]) for e in net.getEdges() if e.getID() in index for o in e.getOutgoing() if o.getID() in index}
-
-
-def scenario_folder(name: str) -> Path:
-    folder = SCENARIOS_DIR / name
-    if not (folder / "scenario.toml").is_file():
-        known = sorted(p.name for p in SCENARIOS_DIR.iterdir() if (p / "scenario.toml").is_file())
-        raise UsageError(f"--scenario: no scenario {name!r} ({folder / 'scenario.toml'} missing); known: {', '.join(known)}")
-    return folder
-
-
-def read_config(folder: Path) -> dict:
-    with open(folder / "scenario.toml", "rb") as fh:
-        return tomllib.load(fh)
 
 
 def _netconvert_version() -> str:
@@ -113,49 +116,49 @@ def write_plain_xml(network: RoadNetwork, nodes_file: Path, edges_file: Path) ->
 
 
 def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = False) -> SumoScenario:
-    """Build (or reuse) ``sumo_scenarios/<name>/build`` and return the scenario."""
-    folder = scenario_folder(name)
-    cfg = read_config(folder)
-    source = cfg["network"]["source"]
-    if source != "data:manhattan":
-        raise ValueError(f"{folder / 'scenario.toml'}: unsupported network source {source!r}")
+    """Build (or reuse) the scenario's build folder and return the scenario."""
+    spec = read_spec(name, SCENARIOS_DIR)
+    owner = SCENARIOS_DIR / spec.build_owner
     root = resolve_data_dir(data_dir)
-    day_type = cfg["network"].get("day_type", "week")
-    inputs = [data_file(root, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[day_type])]
-    vtypes = folder / cfg["sumo"]["vtypes"]
-    options = list(cfg["netconvert"]["options"])
+    inputs = [data_file(root, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[spec.day_type])]
+    options = list(spec.netconvert_options)
     digest = hashlib.sha256(_BUILD_FORMAT.encode())
-    for part in [sha256_of(folder / "scenario.toml"), sha256_of(vtypes), *map(sha256_of, inputs), json.dumps(options), _netconvert_version()]:
+    for part in [sha256_of(owner / "scenario.toml"), sha256_of(spec.vtype_file), *map(sha256_of, inputs), json.dumps(options), _netconvert_version()]:
         digest.update(part.encode())
     key = digest.hexdigest()[:16]
-    build = folder / "build"
+    build = owner / "build"
     stamp = build / "build.json"
-    net_file = build / f"{name}.net.xml"
-    network = load_road_network(root, day_type)
+    net_file = build / f"{spec.build_owner}.net.xml"
+    network = load_road_network(root, spec.day_type)
     if force or not stamp.is_file() or json.loads(stamp.read_text()).get("key") != key or not net_file.is_file():
         build.mkdir(exist_ok=True)
-        log.info("building SUMO scenario %s (inputs changed)", name)
-        write_plain_xml(network, build / f"{name}.nod.xml", build / f"{name}.edg.xml")
-        cmd = [sumo_binary("netconvert"), "-n", str(build / f"{name}.nod.xml"), "-e", str(build / f"{name}.edg.xml"), "-o", str(net_file), *options]
+        log.info("building SUMO scenario %s (inputs changed)", spec.build_owner)
+        stem = build / spec.build_owner
+        write_plain_xml(network, stem.with_suffix(".nod.xml"), stem.with_suffix(".edg.xml"))
+        cmd = [sumo_binary("netconvert"), "-n", str(stem.with_suffix(".nod.xml")), "-e", str(stem.with_suffix(".edg.xml")), "-o", str(net_file), *options]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(f"netconvert failed ({res.returncode}): {res.stderr[-2000:]}")
-        (build / f"{name}.sumocfg").write_text(
+        (build / f"{spec.build_owner}.sumocfg").write_text(
             "<configuration>\n"
-            f'    <input><net-file value="{net_file.name}"/><additional-files value="../{vtypes.name}"/></input>\n'
-            f'    <time><step-length value="{cfg["sumo"].get("step_length", 1.0)}"/></time>\n'
+            f'    <input><net-file value="{net_file.name}"/><additional-files value="{spec.vtype_file.resolve()}"/></input>\n'
+            f'    <time><step-length value="{spec.step_length}"/></time>\n'
             "</configuration>\n"
         )
         stamp.write_text(json.dumps({"key": key, "netconvert": _netconvert_version(), "options": options}, indent=2) + "\n")
+    zone_of_node = None
+    if spec.closures.zone_ids or spec.traffic == "background":
+        from ridepool_sumo.data.zones import build_zone_map
+
+        zones = build_zone_map(network, root)
+        zone_of_node = zones.location_id[zones.node_zone]
     return SumoScenario(
-        name=name,
-        net_file=net_file,
-        vtype_file=vtypes,
-        network=network,
-        sumo_edge_ids=[str(e) for e in network.edge_id],
-        step_length=float(cfg["sumo"].get("step_length", 1.0)),
-        build_key=key,
-    )
+        name=name, net_file=net_file, vtype_file=spec.vtype_file, network=network,
+        sumo_edge_ids=[str(e) for e in network.edge_id], step_length=spec.step_length, build_key=key,
+        traffic=spec.traffic, background=spec.background,
+        closed_edges=closed_edges(spec.closures, network, zone_of_node, str(spec.file)),
+        mesosim=spec.mesosim, zone_of_node=zone_of_node, data_dir=root,
+    )  # fmt: skip
 
 
 def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0) -> SumoScenario:
@@ -189,43 +192,3 @@ def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0
     )  # fmt: skip
     key = hashlib.sha256((sha256_of(Path(net_file)) + sha256_of(Path(vtype_file))).encode()).hexdigest()[:16]
     return SumoScenario(Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length, key)
-
-
-@guarded("python -m ridepool_sumo.scenario")
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.scenario", description="Build a SUMO scenario.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("build", help="build sumo_scenarios/<name>/build (only when inputs changed)")
-    b.add_argument("name")
-    b.add_argument("--force", action="store_true", help="rebuild even if up to date")
-    add_data_dir_option(b)
-    c = sub.add_parser("calibrate", help="calibrate per-edge speeds and the leg model to the data's link times (stored in build/)")
-    c.add_argument("name")
-    c.add_argument("--hourly", action="store_true", help="also every clock hour's link times (for --sumo-hourly-speeds)")
-    c.add_argument("--workers", type=int, default=None, help="parallel SUMO batches (default: all cores)")
-    c.add_argument("--force", action="store_true", help="recalibrate even if up to date")
-    add_data_dir_option(c)
-    for sp in sub.choices.values():
-        add_debug_option(sp)
-    args = parser.parse_args(argv)
-    setup_logging()
-    scenario = build_scenario(args.name, args.data_dir, force=args.force and args.command == "build")
-    print(f"scenario {scenario.name}: {scenario.net_file} ({scenario.network.n_nodes} nodes, {scenario.network.n_edges} edges)")
-    if args.command == "calibrate":
-        from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
-
-        if args.force:
-            calibrate_scenario(scenario, args.hourly, workers=args.workers)
-        else:
-            ensure_calibration(scenario, args.hourly, workers=args.workers)
-        report = calibration_dir(scenario) / "report.md"
-        print(report.read_text())
-        print(f"stored in {report.parent}")
-        return 0
-    print(f"the network alone (no vehicles): sumo-gui -c {scenario.net_file.with_suffix('').with_suffix('.sumocfg')}")
-    print("to watch a run on it: python -m ridepool_sumo.replay RUN")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

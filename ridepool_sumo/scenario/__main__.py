@@ -1,0 +1,70 @@
+"""``python -m ridepool_sumo.scenario build|calibrate NAME``: build a scenario; calibrate its link
+speeds to the data (and, for a background-traffic scenario, its background volumes per hour)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
+from ridepool_sumo.scenario.build import build_scenario
+
+
+@guarded("python -m ridepool_sumo.scenario")
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.scenario", description="Build and calibrate SUMO scenarios.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="build the scenario's net (only when inputs changed)")
+    b.add_argument("name")
+    b.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    c = sub.add_parser("calibrate", help="calibrate per-edge speeds and the leg model to the data's link times; background scenarios: also the hourly background volumes")
+    c.add_argument("name")
+    c.add_argument("--hourly", action="store_true", help="also every clock hour's link times (for --sumo-hourly-speeds; implied by background traffic)")
+    c.add_argument("--workers", type=int, default=None, help="parallel SUMO batches of the speed calibration (default: all cores)")
+    c.add_argument("--force", action="store_true", help="recalibrate the speeds even if up to date")
+    c.add_argument("--hours", default="0-24", help="background volumes: the clock hours START-END to calibrate (default 0-24)")
+    c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs (default 4)")
+    for sp in (b, c):
+        add_data_dir_option(sp)
+        add_debug_option(sp)
+    args = parser.parse_args(argv)
+    setup_logging()
+    scenario = build_scenario(args.name, args.data_dir, force=args.force and args.command == "build")
+    print(f"scenario {scenario.name}: {scenario.net_file} ({scenario.network.n_nodes} nodes, {scenario.network.n_edges} edges, {len(scenario.closed_edges)} closed)")
+    if args.command == "build":
+        print(f"the network alone (no vehicles): sumo-gui -c {scenario.net_file.with_suffix('').with_suffix('.sumocfg')}")
+        print("to watch a run on it: python -m ridepool_sumo.replay RUN")
+        return 0
+    calibrate(scenario, args)
+    return 0
+
+
+def calibrate(scenario, args: argparse.Namespace) -> None:
+    from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
+
+    hourly = args.hourly or scenario.traffic == "background"
+    if args.force:
+        calibrate_scenario(scenario, hourly, workers=args.workers)
+    else:
+        ensure_calibration(scenario, hourly, workers=args.workers)
+    report = calibration_dir(scenario) / "report.md"
+    print(report.read_text())
+    print(f"speeds stored in {report.parent}")
+    if scenario.traffic != "background":
+        return
+    import dataclasses
+
+    from ridepool_sumo.data.errors import UsageError
+    from ridepool_sumo.traffic.calibrate import VolumeSettings, background_dir, calibrate_volumes, parse_hours
+
+    if args.rounds is not None and args.rounds < 1:
+        raise UsageError(f"--rounds must be at least 1, got {args.rounds}")
+    settings = VolumeSettings() if args.rounds is None else dataclasses.replace(VolumeSettings(), rounds=args.rounds)
+    calibrate_volumes(scenario, parse_hours(args.hours), settings, args.data_dir)
+    folder = background_dir(scenario, settings)
+    print((folder / "report.md").read_text())
+    print(f"background volumes stored in {folder}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""How well SUMO's realised link times match the data's: SUMO's edgeData against the hourly targets.
+
+Two views, each as (p10, median, p90) of realised / data:
+
+- *edges weighted by flow*: every edge SUMO saw traffic on, weighted by the vehicles that
+  entered it (a jammed side street counts for the few cars that used it);
+- *routes*: the data's shortest paths between random node pairs, realised time = the sum of the
+  edges' realised times (an edge nobody drove takes its free-flow time).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Match:
+    edges: tuple[float, float, float]
+    routes: tuple[float, float, float]
+    edges_seen: int
+
+    def as_dict(self) -> dict:
+        return {"edges_p10_median_p90": list(self.edges), "routes_p10_median_p90": list(self.routes), "edges_seen": self.edges_seen}
+
+
+def read_edgedata(path: Path, sumo_edge_ids: list[str]) -> dict[float, tuple[np.ndarray, np.ndarray]]:
+    """Per interval begin (s): (travel time, vehicles entered) per edge, NaN / 0 where none drove."""
+    index = {e: k for k, e in enumerate(sumo_edge_ids)}
+    out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    for interval in ET.parse(path).getroot().iter("interval"):
+        tt, entered = np.full(len(index), np.nan), np.zeros(len(index))
+        for edge in interval.iter("edge"):
+            k = index.get(edge.get("id"))
+            if k is not None and edge.get("traveltime") is not None:
+                tt[k] = float(edge.get("traveltime"))
+                entered[k] = float(edge.get("entered", 0.0))
+        out[float(interval.get("begin"))] = (tt, entered)
+    return out
+
+
+def weighted_quantiles(values: np.ndarray, weights: np.ndarray, q: tuple[float, ...] = (0.1, 0.5, 0.9)) -> tuple[float, ...]:
+    """Quantiles of ``values`` where each counts ``weights`` times (the lower value at a tie)."""
+    order = np.argsort(values, kind="stable")
+    cum = np.cumsum(weights[order]) / weights.sum()
+    return tuple(float(values[order][min(np.searchsorted(cum, x), len(values) - 1)]) for x in q)
+
+
+def match_of(realised_s: np.ndarray, entered: np.ndarray, target_s: np.ndarray, free_flow_s: np.ndarray, routes: list[np.ndarray]) -> Match:
+    seen = np.isfinite(realised_s) & (entered > 0)
+    if not seen.any():
+        raise ValueError("SUMO saw no traffic on any edge in the interval")
+    ratio = realised_s[seen] / target_s[seen]
+    edges = weighted_quantiles(ratio, entered[seen])
+    filled = np.where(seen, realised_s, free_flow_s)
+    route_ratio = np.array([filled[r].sum() / target_s[r].sum() for r in routes])
+    return Match(edges, tuple(float(x) for x in np.quantile(route_ratio, [0.1, 0.5, 0.9])), int(seen.sum()))

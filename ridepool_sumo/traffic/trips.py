@@ -1,0 +1,90 @@
+"""Background trips for a time window, written as SUMO ``<trip>`` elements that SUMO routes itself.
+
+Per clock hour h the number of trips starting in it is Poisson(volume[h] x the hour's share of the
+window), departures uniform within it; an origin node's trip starts on one of its open outgoing
+links, a destination's ends on one of its open incoming links (both drawn). SUMO computes each
+route when the vehicle departs, on the network as it is then (closed links excluded).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from ridepool_sumo.data.roads import RoadNetwork
+from ridepool_sumo.traffic.od import ODModel
+
+BACKGROUND_VTYPE = "background"
+BACKGROUND_PREFIX = "bg"
+"""Background vehicle ids are ``bg<k>``; the fleet's are ``v<k>``."""
+
+
+@dataclass(frozen=True)
+class Trips:
+    depart_s: np.ndarray
+    origin: np.ndarray  # node index
+    dest: np.ndarray
+    from_edge: np.ndarray  # edge index
+    to_edge: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.depart_s)
+
+
+def trip_counts(volume_per_hour: np.ndarray, t0: float, t1: float, rng: np.random.Generator) -> list[tuple[float, float, int]]:
+    """(start, end, number of trips) of each clock-hour piece of [t0, t1)."""
+    pieces = []
+    t = t0
+    while t < t1:
+        end = min((np.floor(t / 3600.0) + 1) * 3600.0, t1)
+        hour = int(t // 3600) % 24
+        pieces.append((t, end, int(rng.poisson(volume_per_hour[hour] * (end - t) / 3600.0))))
+        t = end
+    return pieces
+
+
+def sample_trips(model: ODModel, volume_per_hour: np.ndarray, t0: float, t1: float, network: RoadNetwork, time_s: np.ndarray, seed: int, open_edge: np.ndarray | None = None) -> Trips:
+    """The background trips departing in [t0, t1), sorted by departure (reproducible per seed)."""
+    volume_per_hour = np.asarray(volume_per_hour, dtype=float)
+    if volume_per_hour.shape != (24,) or (volume_per_hour < 0).any():
+        raise ValueError("volume_per_hour must be 24 non-negative numbers")
+    open_edge = np.ones(network.n_edges, bool) if open_edge is None else np.asarray(open_edge, bool)
+    out_links = _links_by_node(network.edge_from, open_edge, network.n_nodes)
+    in_links = _links_by_node(network.edge_to, open_edge, network.n_nodes)
+    can_end = np.array([len(a) > 0 for a in out_links]) & np.array([len(a) > 0 for a in in_links])
+    rng = np.random.default_rng([seed, 77])
+    parts = []
+    for start, end, n in trip_counts(volume_per_hour, t0, t1, rng):
+        o, d = model.sample(n, time_s, rng, allowed=can_end)
+        parts.append((rng.uniform(start, end, len(o)), o, d))
+    depart = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
+    origin = np.concatenate([p[1] for p in parts]).astype(np.int64) if parts else np.zeros(0, np.int64)
+    dest = np.concatenate([p[2] for p in parts]).astype(np.int64) if parts else np.zeros(0, np.int64)
+    order = np.argsort(depart, kind="stable")
+    depart, origin, dest = depart[order], origin[order], dest[order]
+    from_edge = np.array([out_links[o][rng.integers(len(out_links[o]))] for o in origin.tolist()], dtype=np.int64)
+    to_edge = np.array([in_links[d][rng.integers(len(in_links[d]))] for d in dest.tolist()], dtype=np.int64)
+    return Trips(depart, origin, dest, from_edge, to_edge)
+
+
+def _links_by_node(end_node: np.ndarray, open_edge: np.ndarray, n_nodes: int) -> list[np.ndarray]:
+    edges = np.flatnonzero(open_edge)
+    order = edges[np.argsort(end_node[edges], kind="stable")]
+    cut = np.searchsorted(end_node[order], np.arange(n_nodes + 1))
+    return [order[cut[i] : cut[i + 1]] for i in range(n_nodes)]
+
+
+def write_trips(trips: Trips, sumo_edge_ids: list[str], path: Path, first_id: int = 0) -> Path:
+    """A SUMO route file of ``trips`` (vType ``background``, ids ``bg<k>``)."""
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("<routes>\n")
+        for k, (t, a, b) in enumerate(zip(trips.depart_s.tolist(), trips.from_edge.tolist(), trips.to_edge.tolist())):
+            fh.write(
+                f'    <trip id="{BACKGROUND_PREFIX}{first_id + k}" type="{BACKGROUND_VTYPE}" depart="{t:.2f}" '
+                f'from={quoteattr(sumo_edge_ids[a])} to={quoteattr(sumo_edge_ids[b])} departLane="best" departSpeed="max"/>\n'
+            )
+        fh.write("</routes>\n")
+    return path

@@ -1,0 +1,213 @@
+"""Background traffic and what-if scenarios: the scenario file, closures, the volume calibration and
+a run with background traffic, with the real libsumo on the generated 6x6 grid."""
+
+from __future__ import annotations
+
+import dataclasses
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ridepool_sumo.audit import audit_books, failed_checks
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.policies import make_policy
+from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
+from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
+from ridepool_sumo.scenario.spec import BackgroundSpec, ClosureSpec, read_spec
+from ridepool_sumo.sim.controller import Controller
+from ridepool_sumo.sim.sumo_backend import SumoBackend
+from ridepool_sumo.traffic.calibrate import VolumeSettings, background_dir, calibrate_volumes, calibrated_volumes, next_volume
+from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
+from ridepool_sumo.traffic.od import ODModel, even_weights
+from ridepool_sumo.traffic.trips import sample_trips
+from test_sumo_backend import dense_demand
+
+BACKGROUND_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background" / "background.add.xml"
+
+
+def background_grid(grid, slow_hour: int | None = None, slowdown: float = 1.0, closed: tuple[int, ...] = ()):
+    """The grid with background traffic; the data's hour ``slow_hour`` takes ``slowdown`` x the
+    free-flow link times (the target the volumes are calibrated to)."""
+    net = grid.network
+    hourly = np.repeat(net.time_s[:, None], 24, axis=1)
+    if slow_hour is not None:
+        hourly[:, (slow_hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
+    network = dataclasses.replace(net, hourly_by_column_s=hourly)
+    closed_idx = closed_edges(ClosureSpec(edge_ids=closed), network, None, "test") if closed else np.zeros(0, np.int64)
+    return dataclasses.replace(grid, network=network, traffic="background", background=BackgroundSpec(vtype_file=BACKGROUND_VTYPES, fleet_proxy=0), closed_edges=closed_idx)
+
+
+# -- the scenario files -------------------------------------------------------------------------------
+def write_scenario(root, name: str, text: str) -> None:
+    (root / name).mkdir()
+    (root / name / "scenario.toml").write_text(text)
+
+
+BASE = '[network]\nsource = "data:manhattan"\n[sumo]\nvtypes = "%s"\n' % (SCENARIOS_DIR / "manhattan" / "vtypes.add.xml")
+
+
+def test_a_derived_scenario_inherits_field_by_field_and_shares_the_build(tmp_path):
+    write_scenario(tmp_path, "base", BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ntau_s = 600.0\n' % BACKGROUND_VTYPES)
+    write_scenario(tmp_path, "more", '[scenario]\nextends = "base"\n[background]\nfactor = 1.2\nfactor_by_hour = {"17" = 1.5}\n[closures]\nedges = [1]\n')
+    write_scenario(tmp_path, "meso", '[scenario]\nextends = "more"\n[sumo]\nmesosim = true\nvtypes = "%s"\n' % BACKGROUND_VTYPES)
+    spec = read_spec("more", tmp_path)
+    assert (spec.background.tau_s, spec.background.factor, spec.build_owner) == (600.0, 1.2, "base")
+    assert spec.background.hour_factors()[17] == pytest.approx(1.8) and spec.background.hour_factors()[16] == 1.2
+    assert spec.closures.edge_ids == (1,)
+    meso = read_spec("meso", tmp_path)
+    assert meso.mesosim and meso.build_owner == "meso"  # another vType file: its own build
+    assert not meso.closures and meso.background.factor == 1.2  # closures are not inherited, the rest is
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('[scenario]\nextends = "loop"\n', "cycle"),
+        ('[scenario]\nextends = "nowhere"\n', "no scenario 'nowhere'"),
+        (BASE + "[background]\nfactr = 2\n", "unknown field 'factr'"),
+        (BASE + '[traffic]\nmode = "heavy"\n', "[traffic] mode"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor = -1\n' % BACKGROUND_VTYPES, "[background] factor"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor_by_hour = {"25" = 1.1}\n' % BACKGROUND_VTYPES, "not a clock hour"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\n' % (SCENARIOS_DIR / "manhattan" / "vtypes.add.xml"), 'no vType id="background"'),
+        (BASE + "[closures]\npolygon = [[1.0, 2.0]]\n", "polygon"),
+    ],
+)
+def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, message):
+    write_scenario(tmp_path, "loop", text)
+    with pytest.raises(UsageError, match=message.replace("[", r"\[").replace("]", r"\]")) as err:
+        read_spec("loop", tmp_path)
+    assert "\n" not in str(err.value)
+
+
+def test_the_shipped_scenarios_resolve():
+    specs = {name: read_spec(name, SCENARIOS_DIR) for name in ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-fifth-avenue-holiday")}
+    assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
+    assert specs["manhattan-background-120"].background.hour_factors() == [1.2] * 24
+    assert all(s.build_owner == "manhattan" for s in specs.values())
+    assert specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
+
+
+def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
+    """The strip along Fifth Avenue between 48th and 57th Street closes its ten links, all heading
+    south-west (Fifth Avenue is one-way southbound), and no cross street."""
+    sc = build_scenario("manhattan-fifth-avenue-holiday", manhattan.data_dir)
+    net = sc.network
+    e = sc.closed_edges
+    assert len(e) == 10
+    assert (net.lat[net.edge_to[e]] < net.lat[net.edge_from[e]]).all() and (net.lon[net.edge_to[e]] < net.lon[net.edge_from[e]]).all()
+    assert (sc.planning_network.time_s[e] == CLOSED_TIME_S).all() and (sc.network.time_s[e] < 100).all()
+
+
+def test_a_closure_that_cuts_nodes_off_is_refused(grid):
+    net = grid.network
+    node = int(net.edge_to[0])
+    into = tuple(int(net.edge_id[k]) for k in np.flatnonzero(net.edge_to == node))
+    with pytest.raises(UsageError, match="cut 1 node"):
+        closed_edges(ClosureSpec(edge_ids=into), net, None, "test.toml")
+
+
+# -- trips and the match ----------------------------------------------------------------------------
+def test_trips_follow_the_volume_and_avoid_closed_links(grid):
+    net = grid.network
+    time_s = TravelTimes(net, use_cache=False).time_s
+    volume = np.zeros(24)
+    volume[8], volume[9] = 600.0, 1200.0
+    closed = np.array([0, 1])
+    open_edge = np.ones(net.n_edges, bool)
+    open_edge[closed] = False
+    trips = sample_trips(ODModel(even_weights(net.n_nodes), 900.0), volume, 8.5 * 3600, 10 * 3600, net, time_s, seed=4, open_edge=open_edge)
+    in_8 = (trips.depart_s < 9 * 3600).sum()
+    assert abs(in_8 - 300) < 4 * np.sqrt(300) and abs((len(trips) - in_8) - 1200) < 4 * np.sqrt(1200)
+    assert (np.diff(trips.depart_s) >= 0).all() and (trips.origin != trips.dest).all()
+    assert not np.isin(trips.from_edge, closed).any() and not np.isin(trips.to_edge, closed).any()
+    assert (net.edge_from[trips.from_edge] == trips.origin).all() and (net.edge_to[trips.to_edge] == trips.dest).all()
+    again = sample_trips(ODModel(even_weights(net.n_nodes), 900.0), volume, 8.5 * 3600, 10 * 3600, net, time_s, seed=4, open_edge=open_edge)
+    assert np.array_equal(again.depart_s, trips.depart_s) and np.array_equal(again.to_edge, trips.to_edge)
+
+
+def test_weighted_quantiles_by_hand():
+    """Values 1, 2, 3 with weights 1, 1, 2: cumulative 0.25, 0.5, 1 -> p10 = 1, median = 2, p90 = 3."""
+    assert weighted_quantiles(np.array([3.0, 1.0, 2.0]), np.array([2.0, 1.0, 1.0])) == (1.0, 2.0, 3.0)
+
+
+def test_volume_steps_by_hand():
+    """First step: v · m^-3, capped at x2; then the secant through two rounds in log-log."""
+    assert next_volume([(1000.0, 0.9)]) == pytest.approx(1000.0 * 0.9**-3)
+    assert next_volume([(1000.0, 0.5)]) == pytest.approx(2000.0)
+    # log m = a + b log v through (1000, 0.8) and (1500, 0.95): the v with m = 1
+    b = (np.log(0.95) - np.log(0.8)) / (np.log(1500) - np.log(1000))
+    assert next_volume([(1000.0, 0.8), (1500.0, 0.95)]) == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b))
+
+
+# -- with SUMO ----------------------------------------------------------------------------------------
+def test_calibration_reaches_its_target_and_is_stored(grid):
+    """The data's 08:00 is 1.2 x free flow on the grid: the calibrated volume makes SUMO realise it
+    (route median within ±10 %); more cars than the first guess are needed."""
+    sc = background_grid(grid, slow_hour=8, slowdown=1.2)
+    settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0)
+    result = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
+    assert abs(result.match.routes[1] - 1.0) <= 0.10, result.history
+    assert result.history[0][1] < 0.95  # the first guess was not already there
+    assert calibrated_volumes(sc, [8], settings)[8] == result.volume
+    report = (background_dir(sc, settings) / "report.md").read_text()
+    assert f"| 08 | {result.volume:,.0f} |" in report and (background_dir(sc, settings) / "hourly_match.png").stat().st_size > 10_000
+    with pytest.raises(UsageError, match="calibrate"):
+        calibrated_volumes(sc, [8, 9], settings)
+
+
+@pytest.fixture(scope="module")
+def closed_background_run(grid, tmp_path_factory):
+    """20 minutes on the grid with 400 background trips an hour, one street link pair closed."""
+    net = grid.network
+    interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
+    a = int(np.flatnonzero(np.isin(net.edge_from, interior) & np.isin(net.edge_to, interior))[0])
+    pair = np.flatnonzero(((net.edge_from == net.edge_from[a]) & (net.edge_to == net.edge_to[a])) | ((net.edge_from == net.edge_to[a]) & (net.edge_to == net.edge_from[a])))
+    sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair))
+    out = tmp_path_factory.mktemp("background_run")
+    params = ServiceParams()
+    tt = TravelTimes(sc.planning_network, use_cache=False)
+    backend = SumoBackend(sc, tt, params, out, refresh_s=300.0, background_volumes=np.full(24, 400.0))
+    requests, initial = dense_demand(grid, n=30, horizon=900.0)
+    ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(net.n_nodes, np.int32))
+    requests = requests.assign(t_submit_s=requests["t_submit_s"] + 3600.0)
+    tables = ctl.run(requests, np.asarray(initial), 3600.0, 3600.0 + 1200.0, progress=False).tables
+    return sc, tt, tables, out, backend
+
+
+def test_event_checks_hold_with_background_traffic(closed_background_run):
+    sc, _, tables, out, backend = closed_background_run
+    result = audit_books(tables, ServiceParams().capacity, out)
+    assert result["passed"], failed_checks(result)
+    assert (tables["requests"]["status"] == "served").sum() >= 20
+    assert backend.background_trips > 100 and backend.traffic_stats["background"]["trips_finished"] > 50
+
+
+def test_a_closure_is_respected_by_every_route(closed_background_run):
+    """No vehicle (SUMO's edgeData) and no taxi (its FCD) ever enters a closed link, and no path the
+    planner plans uses one."""
+    sc, tt, _, out, _ = closed_background_run
+    closed = set(sc.closed_edges.tolist())
+    (realised, entered), = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
+    assert entered.sum() > 200 and entered[sc.closed_edges].sum() == 0
+    fcd = pd.read_parquet(out / "fcd.parquet")
+    assert set(fcd["vehicle"].unique()) <= set(range(3)), "the FCD output is the fleet's only"
+    assert not fcd["edge"].isin([sc.sumo_edge_ids[e] for e in closed]).any()
+    net = sc.network
+    pairs = {(int(net.edge_from[e]), int(net.edge_to[e])) for e in closed}
+    for a in range(net.n_nodes):
+        for b in range(net.n_nodes):
+            if a != b:
+                path = tt.path(a, b)
+                assert not pairs & set(zip(path[:-1], path[1:]))
+
+
+def test_stopping_taxis_pull_over(closed_background_run):
+    """SUMO's taxi stops are parking stops (off the lane): background cars pass a dwelling taxi."""
+    _, _, _, out, _ = closed_background_run
+    stops = list(ET.parse(out / "stopinfo.xml").getroot().iter("stopinfo"))
+    assert stops and all(el.get("parking") in ("1", "true") for el in stops)  # 1: off-road parking
