@@ -92,8 +92,8 @@ def summarize(tables: dict[str, pd.DataFrame]) -> dict:
         # rebalancing: driving while relocating (a relocation cut short by a match counts up to the
         # node the vehicle reached next); included in vehicle_minutes / VMT above
         "relocations": int(len(tables["relocations"])) if "relocations" in tables else 0,
-        "relocation_vehicle_minutes": float(dur[legs["relocation"]].sum() / 60.0) if "relocation" in legs else 0.0,
-        "relocation_vehicle_km": float(legs.loc[legs["relocation"], "dist_m"].sum() / 1000.0) if "relocation" in legs else 0.0,
+        "relocation_vehicle_minutes": float(dur[legs["relocation"]].sum() / 60.0),
+        "relocation_vehicle_km": float(legs.loc[legs["relocation"], "dist_m"].sum() / 1000.0),
         "empty_vehicle_minutes": float(dur[~loaded].sum() / 60.0),
         "occupancy_time_weighted": float((legs["load"] * dur).sum() / dur.sum()) if dur.sum() > 0 else None,
         "occupancy_distance_weighted": float((legs["load"] * legs["dist_m"]).sum() / legs["dist_m"].sum()) if legs["dist_m"].sum() > 0 else None,

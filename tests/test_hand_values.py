@@ -278,7 +278,8 @@ def test_stop_matrices_grow_by_doubling_and_keep_every_stop():
     fleet.stop_node[0, :3], fleet.stop_kind[0, :3], fleet.stop_req[0, :3], fleet.n_stops[0] = [5, 6, 7], PICKUP, [1, 2, 3], 3
     before = fleet.stop_node
     fleet.ensure_room(1)  # 3 + 1 = 4 stops fit in 4
-    assert fleet.stop_node is before
+    fleet.ensure_room(0)
+    assert fleet.stop_node is before and fleet.max_stops == 4
     fleet.ensure_room(2)  # 5 > 4: twice as wide
     assert fleet.max_stops == 8 and fleet.stop_node.shape == fleet.stop_kind.shape == fleet.stop_req.shape == (2, 8)
     assert fleet.stop_node[0, :3].tolist() == [5, 6, 7] and fleet.stop_req[0, :3].tolist() == [1, 2, 3] and (fleet.stop_kind[0, :3] == PICKUP).all()

@@ -58,6 +58,17 @@ def test_an_hour_of_two_served_and_no_driving():
     assert out.loc[5, "vmt_per_passenger_min"] == 0.0 and out.loc[5, "late_dropoff_share"] == 1.0 and out.loc[5, "late_pickup_share"] == 0.0
 
 
+def test_late_night_hours_and_a_drop_off_exactly_at_its_deadline():
+    """Hour 23: two served, 12 min of driving departing 23:10 -> VMT per passenger 6 min; hour 0:
+    one served, no driving. A drop-off exactly at its latest drop-off is on time."""
+    req = requests_at([23 * H, 23 * H + 60, 60.0], ["served"] * 3, [23 * H + 100, 23 * H + 200, 100.0], [23 * H + 900, 23 * H + 1000, 700.0],
+                      [24 * H] * 3, [23 * H + 900, 23 * H + 1000, 700.0])  # fmt: skip
+    out = kpis_by_hour({"requests": req, "legs": pd.DataFrame({"t_depart_s": [23 * H + 600], "t_arrive_s": [23 * H + 1320]})})
+    assert out.loc[23, "vmt_per_passenger_min"] == pytest.approx(6.0) and out.loc[0, "vmt_per_passenger_min"] == 0.0
+    assert out.loc[23, "late_dropoff_share"] == 0.0
+    assert summarize({**tiny_run_tables(), "requests": req})["late_dropoffs"] == 0
+
+
 def test_relocation_driving_and_empty_minutes_by_hand():
     """The tiny run plus one relocation leg of 90 s and 1.5 km (empty): 1 relocation, 1.5 relocation
     veh-min, 1.5 km; empty driving 100 + 50 + 90 = 240 s = 4 min; p95 of waits 45, 100, 190 = 181 s."""
@@ -116,6 +127,23 @@ def plan_tables() -> dict[str, pd.DataFrame]:
 
 def test_plan_end_errors_by_hand():
     assert sorted(plan_end_errors(plan_tables()).tolist()) == [30.0, 50.0]
+
+
+def test_plan_end_edges():
+    """A busy step between the last stop and the next assignment is not idling; a last stop at
+    another node than planned (lower or higher) is no completion even when the vehicle idles; a
+    stop at the very time of the next assignment belongs to the next plan; a plan completed by a
+    stop at its own assignment time counts."""
+    t = plan_tables()
+    busy = pd.DataFrame({"t_s": [600.0, 250.0, 1320.0, 1010.0], "vehicle": [0, 1, 0, 2], "n_stops": [1, 0, 0, 0]})
+    t["positions"] = pd.concat([t["positions"][t["positions"]["t_s"] != 540.0], busy], ignore_index=True)
+    # v0's first plan: busy at 600, no idle row before 900 -> gone; v1 idles at 250 after a pickup at
+    # node 1 (planned end 3) -> no completion; v0's second plan ends at node 8, not 7, idles at 1320 -> none
+    t["stops"] = pd.concat([t["stops"], pd.DataFrame({"t_s": [900.0, 1000.0], "vehicle": [0, 2], "node": [6, 4], "kind": ["pickup", "dropoff"]})], ignore_index=True)
+    t["assignments"] = pd.concat([t["assignments"], pd.DataFrame({"t_s": [1000.0], "vehicle": [2], "end_node_after": [4], "end_time_after_s": [990.0]})], ignore_index=True)
+    assert sorted(plan_end_errors(t).tolist()) == [10.0, 50.0]
+    t["positions"] = pd.concat([t["positions"], pd.DataFrame({"t_s": [540.0], "vehicle": [0], "n_stops": [0]})], ignore_index=True)
+    assert sorted(plan_end_errors(t).tolist()) == [10.0, 30.0, 50.0]  # idle at 540 again: the stop at 900 is the next plan's
 
 
 def test_a_plan_whose_vehicle_never_idles_before_the_next_assignment_is_not_completed():

@@ -53,7 +53,7 @@ class BackgroundSpec:
     vtype_file: Path
     tau_s: float = 900.0
     portal_share: float = 0.25
-    fleet_proxy: int = 700
+    fleet_proxy: int = 2000
     factor: float = 1.0
     factor_by_hour: dict[int, float] = field(default_factory=dict)
 
@@ -224,7 +224,7 @@ def _background(where: str, bg: dict) -> BackgroundSpec:
         if not (hour.isdigit() and 0 <= int(hour) <= 23):
             raise UsageError(f"{where}: [background] factor_by_hour: {hour!r} is not a clock hour 0..23")
         factors[int(hour)] = _number(where, "background", f"factor_by_hour.{hour}", value)
-    fleet_proxy = bg.get("fleet_proxy", 700)
+    fleet_proxy = bg.get("fleet_proxy", 2000)
     if not isinstance(fleet_proxy, int) or isinstance(fleet_proxy, bool) or fleet_proxy < 0:
         raise UsageError(f"{where}: [background] fleet_proxy must be a whole number >= 0, got {fleet_proxy!r}")
     vtype_file = _file(where, "background", "vtypes", bg["vtypes"])
