@@ -94,10 +94,6 @@ class ScenarioSpec:
     build_owner: str  # the scenario whose build folder (net, calibrations) this one uses
     rationale: str = ""
 
-    @property
-    def folder(self) -> Path:
-        return self.file.parent
-
 
 def read_spec(name: str, scenarios_dir: Path) -> ScenarioSpec:
     """The scenario ``name`` with everything it inherits, checked."""
