@@ -211,3 +211,14 @@ def test_stopping_taxis_pull_over(closed_background_run):
     _, _, _, out, _ = closed_background_run
     stops = list(ET.parse(out / "stopinfo.xml").getroot().iter("stopinfo"))
     assert stops and all(el.get("parking") in ("1", "true") for el in stops)  # 1: off-road parking
+
+
+def test_the_warm_up_drives_at_the_windows_first_hour():
+    """Window from 17:00 after a 30 min warm-up: 16:30-17:00 uses 17:00's volume; a window from
+    17:20 warms up within hour 17 itself, and nothing changes."""
+    from ridepool_sumo.traffic.trips import with_warmup
+
+    v = np.arange(24, dtype=float) * 100
+    warm = with_warmup(v, 16.5 * 3600, 17 * 3600)
+    assert warm[16] == 1700.0 and warm[17] == 1700.0 and warm[15] == 1500.0 and v[16] == 1600.0
+    assert np.array_equal(with_warmup(v, 17 * 3600 + 200, 17 * 3600 + 1200), v)

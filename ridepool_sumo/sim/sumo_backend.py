@@ -76,7 +76,7 @@ from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
-from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, write_trips
+from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
@@ -226,9 +226,7 @@ class SumoBackend:
         sc = self.scenario
         window = sorted({int(t // 3600) % 24 for t in np.arange(t0, t_end, 60.0)})
         base = calibrated_volumes(sc, window) if self.background_volumes is None else self.background_volumes
-        volumes = np.asarray(base, dtype=float) * np.asarray(sc.background.hour_factors())
-        for h in {int(t // 3600) % 24 for t in np.arange(begin, t0, 60.0)} - set(window):
-            volumes[h] = volumes[window[0]]
+        volumes = with_warmup(np.asarray(base, dtype=float) * np.asarray(sc.background.hour_factors()), begin, t0)
         trips = BackgroundWorld.of(sc).trips(volumes, begin, t_end, self.seed)
         self.background_trips = len(trips)
         return write_trips(trips, sc.sumo_edge_ids, out / "background.rou.xml")

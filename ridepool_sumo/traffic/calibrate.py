@@ -36,7 +36,7 @@ from ridepool_sumo.paths import atomic_folder
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.match import Match, match_of, read_edgedata
-from ridepool_sumo.traffic.trips import write_trips
+from ridepool_sumo.traffic.trips import with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
@@ -136,11 +136,7 @@ def simulate_hours(world: BackgroundWorld, volumes: np.ndarray, hours: range, sp
     sc = world.scenario
     t_measure, t_end = hours.start * 3600.0, hours.stop * 3600.0
     t_begin = max(0.0, t_measure - settings.warmup_s)
-    run_volumes = volumes + proxy_volume
-    if t_begin < t_measure:  # the warm-up drives at the first hour's volume
-        run_volumes = run_volumes.copy()
-        run_volumes[int(t_begin // 3600) % 24] = volumes[hours.start] + proxy_volume
-    trips = world.trips(run_volumes, t_begin, t_end, settings.seed)
+    trips = world.trips(with_warmup(volumes + proxy_volume, t_begin, t_measure), t_begin, t_end, settings.seed)
     routes = write_trips(trips, sc.sumo_edge_ids, folder / "background.rou.xml")
     additional = folder / "edgedata.add.xml"
     additional.write_text(f'<additional>\n    <edgeData id="match" file="edgedata.xml" begin="{t_measure}" end="{t_end}" period="3600" excludeEmpty="true"/>\n</additional>\n')

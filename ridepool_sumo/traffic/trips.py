@@ -34,6 +34,16 @@ class Trips:
         return len(self.depart_s)
 
 
+def with_warmup(volume_per_hour: np.ndarray, begin: float, t0: float) -> np.ndarray:
+    """The volumes with the warm-up [begin, t0) driving at t0's hour's volume (a warm-up hour is
+    another clock hour, whose own volume is not what the window starts with)."""
+    out = np.asarray(volume_per_hour, dtype=float).copy()
+    first = int(t0 // 3600) % 24
+    for h in {int(t // 3600) % 24 for t in np.arange(begin, t0, 60.0)} - {first}:
+        out[h] = out[first]
+    return out
+
+
 def trip_counts(volume_per_hour: np.ndarray, t0: float, t1: float, rng: np.random.Generator) -> list[tuple[float, float, int]]:
     """(start, end, number of trips) of each clock-hour piece of [t0, t1)."""
     pieces = []
@@ -56,9 +66,10 @@ def sample_trips(model: ODModel, volume_per_hour: np.ndarray, t0: float, t1: flo
     in_links = _links_by_node(network.edge_to, open_edge, network.n_nodes)
     can_end = np.array([len(a) > 0 for a in out_links]) & np.array([len(a) > 0 for a in in_links])
     rng = np.random.default_rng([seed, 77])
+    sampler = model.sampler(time_s, allowed=can_end)  # the N x N matrix once, not once per hour
     parts = []
     for start, end, n in trip_counts(volume_per_hour, t0, t1, rng):
-        o, d = model.sample(n, time_s, rng, allowed=can_end)
+        o, d = sampler.draw(n, rng)
         parts.append((rng.uniform(start, end, len(o)), o, d))
     depart = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
     origin = np.concatenate([p[1] for p in parts]).astype(np.int64) if parts else np.zeros(0, np.int64)
@@ -77,13 +88,13 @@ def _links_by_node(end_node: np.ndarray, open_edge: np.ndarray, n_nodes: int) ->
     return [order[cut[i] : cut[i + 1]] for i in range(n_nodes)]
 
 
-def write_trips(trips: Trips, sumo_edge_ids: list[str], path: Path, first_id: int = 0) -> Path:
+def write_trips(trips: Trips, sumo_edge_ids: list[str], path: Path) -> Path:
     """A SUMO route file of ``trips`` (vType ``background``, ids ``bg<k>``)."""
     with open(path, "w", encoding="utf-8") as fh:
         fh.write("<routes>\n")
         for k, (t, a, b) in enumerate(zip(trips.depart_s.tolist(), trips.from_edge.tolist(), trips.to_edge.tolist())):
             fh.write(
-                f'    <trip id="{BACKGROUND_PREFIX}{first_id + k}" type="{BACKGROUND_VTYPE}" depart="{t:.2f}" '
+                f'    <trip id="{BACKGROUND_PREFIX}{k}" type="{BACKGROUND_VTYPE}" depart="{t:.2f}" '
                 f'from={quoteattr(sumo_edge_ids[a])} to={quoteattr(sumo_edge_ids[b])} departLane="best" departSpeed="max"/>\n'
             )
         fh.write("</routes>\n")
