@@ -140,11 +140,11 @@ def data_copy_with(tmp_path, manhattan, relpath: str, edit) -> Path:
 @pytest.mark.parametrize(
     "relpath, edit, attribute, message",
     [
-        ("trips/yellow_2024-01_04_daily_pickups_citywide.csv", lambda d: d.assign(Volume=d["Volume"].where(d.index != 2, -5)), "daily", "row 4, column 'Volume': unparsable timestamp or count"),
+        ("trips/yellow_2024-01_04_daily_pickups_citywide.csv", lambda d: d.assign(Volume=d["Volume"].where(~d.index.isin([2, 7]), -1)), "daily", "row 4, column 'Volume': unparsable timestamp or count"),  # the first of two
         ("trips/yellow_2024-01_04_daily_pickups_citywide.csv", lambda d: d.assign(TimePeriod=d["TimePeriod"].where(d.index != 0, "noon")), "daily", "row 2, column 'TimePeriod': unparsable timestamp or count"),
         ("trips/yellow_2024-01_04_hourly_pickups_citywide.csv", lambda d: d.drop(columns="Volume"), "hourly", "column 'Volume': required column is missing"),
         ("trips/yellow_2024-02_03_top20zones_hourly_pickups.csv", lambda d: d.drop(columns="pickups"), "top_zone_hourly", "column 'pickups': required column is missing"),
-        ("trips/yellow_2024-02_03_top20zones_hourly_pickups.csv", lambda d: d.assign(pickups=d["pickups"].where(d.index != 5, None)), "top_zone_hourly", "row 7: unparsable timestamp or pickups"),
+        ("trips/yellow_2024-02_03_top20zones_hourly_pickups.csv", lambda d: d.assign(pickups=d["pickups"].where(~d.index.isin([5, 9]), None)), "top_zone_hourly", "row 7: unparsable timestamp or pickups"),
     ],
 )
 def test_bad_count_files_name_file_row_and_column(tmp_path, manhattan, relpath, edit, attribute, message):
@@ -153,3 +153,100 @@ def test_bad_count_files_name_file_row_and_column(tmp_path, manhattan, relpath, 
     with pytest.raises(DataError, match=re.escape(message)) as err:
         getattr(inputs, attribute)
     assert relpath in str(err.value)
+
+
+def inputs_with(tmp_path, manhattan, relpath: str, edit) -> CalibrationInputs:
+    root = data_copy_with(tmp_path, manhattan, relpath, edit)
+    return CalibrationInputs(root, manhattan.zones, np.zeros((manhattan.zones.n_zones, manhattan.zones.n_zones)))
+
+
+def test_a_missing_hourly_count_names_the_file_and_the_first_missing_hour(tmp_path, manhattan):
+    relpath = "trips/yellow_2024-01_04_hourly_pickups_citywide.csv"
+    gone = ("2024-02-22 05:00:00", "2024-02-22 09:00:00")
+    inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: d[~d["TimePeriod"].astype(str).str.slice(0, 19).isin(gone)])
+    with pytest.raises(DataError, match=re.escape(f"no hourly count for {gone[0]}")) as err:
+        inputs.expected_hourly(DAY)
+    assert relpath in str(err.value)
+
+
+def test_a_day_without_zone_hour_counts_names_the_file(tmp_path, manhattan):
+    relpath = "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv"
+    inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: d[~d["timestamp"].astype(str).str.startswith(DAY.isoformat())])
+    with pytest.raises(DataError, match=f"no zone-hour counts for {DAY}") as err:
+        inputs.expected_zone_hour(DAY)
+    assert relpath in str(err.value)
+
+
+def test_the_covered_days_are_the_generators(calib):
+    """The last covered day makes a day; the next one, still in the daily counts, is refused with
+    the three files that bound the coverage named."""
+    first, last = calib.covered_dates
+    assert calib.expected_day_total(last) > 0 and calib.expected_day_total(first) > 0
+    after = last + dt.timedelta(days=1)
+    assert pd.Timestamp(after) in calib.daily.index
+    with pytest.raises(DataError) as err:
+        calib.expected_day_total(after)
+    text = str(err.value)
+    assert f"covers {first}..{last}" in text
+    assert all(name in text for name in ("yellow_2024-01_04_daily_pickups_citywide.csv", "yellow_2024-01_04_hourly_pickups_citywide.csv", "yellow_2024-02_03_top20zones_hourly_pickups.csv"))
+
+
+def test_the_top_zones_never_claim_more_than_95_percent_of_an_hour(tmp_path, manhattan):
+    """With the top zones' counts of 18:00 made 50 x larger, they get exactly 95 % of the hour's
+    expected demand, the other zones the remaining 5 % (other hours unchanged)."""
+    relpath = "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv"
+    at = f"{DAY.isoformat()} 18:00"
+    inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: d.assign(pickups=d["pickups"].where(~d["timestamp"].astype(str).str.startswith(at), d["pickups"] * 50)))
+    table, lam = inputs.expected_zone_hour(DAY), inputs.expected_hourly(DAY)
+    top = inputs.top_zone_hourly
+    zones = top[top["timestamp"].dt.date == DAY]["zone"].unique()
+    assert table[18, zones].sum() == pytest.approx(0.95 * lam[18], rel=1e-9)
+    assert np.delete(table[18], zones).sum() == pytest.approx(0.05 * lam[18], rel=1e-9)
+    assert table[3, zones].sum() < 0.95 * lam[3]
+
+
+def test_weekend_days_are_saturday_and_sunday(calib):
+    """Friday 23 and Monday 26 February 2024 are weekdays, the days between the weekend: the day's
+    total uses the sample's weekday or weekend Manhattan share."""
+    share = {d: calib.expected_day_total(dt.date(2024, 2, d)) / float(calib.daily[pd.Timestamp(dt.date(2024, 2, d))]) for d in (23, 24, 25, 26)}
+    weekday, weekend = calib.internal_share(weekend=False), calib.internal_share(weekend=True)
+    assert weekday != pytest.approx(weekend, rel=1e-6)
+    assert [share[d] for d in (23, 24, 25, 26)] == pytest.approx([weekday, weekend, weekend, weekday], rel=1e-12)
+
+
+def test_zone_tables_against_slow_twins(calib):
+    """The zone-hour counts keep every row of a Manhattan zone (index 0 too) and no other; the OD
+    counts are the sample's internal trips counted by (origin, destination) pair."""
+    top = pd.read_csv(data_file(calib.data_dir, "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv"))
+    manhattan_rows = top["PULocationID"].isin(calib.zones.location_id)
+    assert len(calib.top_zone_hourly) == manhattan_rows.sum() and (~manhattan_rows).any()
+    internal = calib.sample[calib.sample["internal"]]
+    slow = np.zeros((calib.zones.n_zones, calib.zones.n_zones))
+    for (o, d), n in internal.groupby(["o", "d"]).size().items():
+        slow[o, d] = n
+    np.testing.assert_array_equal(calib.od_counts, slow)
+
+
+def test_a_row_of_the_first_zone_is_kept(tmp_path, manhattan, calib):
+    """Zone index 0 (LocationID 4) is not among the real top zones: a row of it is added."""
+    relpath = "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv"
+    first = int(calib.zones.location_id[0])
+    inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: pd.concat([d, d.head(1).assign(PULocationID=first)]))
+    assert (inputs.top_zone_hourly["zone"] == 0).sum() == 1 and len(inputs.top_zone_hourly) == len(calib.top_zone_hourly) + 1
+
+
+def test_every_zone_is_a_possible_destination(calib):
+    """Zones without sample trips keep a floor in the gravity model: P(d | o) > 0 everywhere."""
+    assert (calib.od_counts.sum(axis=0) == 0).any() or (calib.od_counts.sum(axis=1) == 0).any()
+    assert (calib.destination_probabilities > 0).all()
+
+
+def test_generated_destinations_follow_p_d_given_o(calib, day):
+    """The destination zones drawn for the busiest origin zone follow its row of P(d | o): every
+    zone within 4 sigma of its expected count."""
+    o = int(day["origin_zone"].value_counts().idxmax())
+    drawn = day.loc[day["origin_zone"] == o, "dest_zone"]
+    expected = len(drawn) * calib.destination_probabilities[o]
+    counts = np.bincount(drawn, minlength=len(expected))
+    assert len(drawn) > 2000
+    assert (np.abs(counts - expected) <= 4 * np.sqrt(expected) + 1).all()

@@ -208,6 +208,16 @@ def test_zone_shares_against_a_slow_twin(calib):
     assert table[3, int(row["zone"])] == pytest.approx(counts[row["zone"]] * slow[row["zone"]], rel=1e-9)
 
 
+def test_zone_travel_times_by_hand():
+    """Zone A = nodes {0, 1}, zone B = {2}: A->B = (t02 + t12) / 2 = (30 + 50) / 2 = 40 s,
+    A->A = (0 + 10 + 20 + 0) / 4 = 7.5 s, B->A = (60 + 80) / 2 = 70 s, B->B = 0."""
+    from ridepool_sumo.data.zones import ZoneMap
+
+    time_s = np.array([[0.0, 10.0, 30.0], [20.0, 0.0, 50.0], [60.0, 80.0, 0.0]], dtype=np.float32)
+    zones = ZoneMap(np.array([1, 2]), ["A", "B"], [None, None], np.array([0, 0, 1], np.int32), np.array(["interior"] * 3), [np.array([0, 1]), np.array([2])], np.zeros(2, bool))
+    np.testing.assert_allclose(zone_travel_times(time_s, zones), [[7.5, 40.0], [70.0, 0.0]])
+
+
 def test_gravity_model_keeps_marginals_and_the_mean_trip_cost():
     """Doubly constrained: row and column sums are the sample's; β so that the model's mean cost
     equals the sample's (Hyman). Counts [[8, 2], [1, 9]], cost [[100, 1000], [1000, 100]] s: mean (800 + 2000 + 1000 + 900) / 20 = 235 s."""

@@ -192,3 +192,15 @@ def test_realised_edge_times_by_hand():
     planning = np.array([20.0, 10.0, 40.0, 8.0])
     target = np.array([20.0, 10.0, 30.0, 8.0])
     assert realised_edge_times(real, planned, planning, target) == pytest.approx([27.5, 10.0, 50.0 / 1.5, 80.0])
+
+
+@pytest.mark.parametrize("backend_name, where", [("static", r"vehicle \d+ at node \d+ until t=\d+ s, next stop node \d+"), ("sumo", r"taxi v\d+ on \S+ at \d+ m, [\d.]+ m/s, (driving|at its stop).*planned for requests \[\d")])
+def test_a_fleet_that_does_not_finish_says_where_it_stands(grid, tmp_path, monkeypatch, backend_name, where):
+    """With no time to drain, the run fails naming how many vehicles still have stops and where
+    the first of them stand, from the backend's own state."""
+    import ridepool_sumo.sim.controller as controller
+
+    monkeypatch.setattr(controller, "MAX_DRAIN_S", 0.0)
+    requests, initial = dense_demand(grid, n=12, horizon=280.0)
+    with pytest.raises(RuntimeError, match=r"\d+ vehicles still have stops 0 s after the window: " + where):
+        run(grid, backend_name, requests, initial, 300.0, tmp_path)

@@ -224,7 +224,7 @@ def fit_gravity(od_counts: np.ndarray, cost: np.ndarray, iterations: int = 200) 
     return balanced(beta)
 
 
-def generate_calibrated_day(inputs: CalibrationInputs, date: dt.date, seed: int = 0) -> pd.DataFrame:
+def generate_calibrated_day(inputs: CalibrationInputs, date: dt.date, seed: int) -> pd.DataFrame:
     """One synthetic day of requests calibrated to the real 2024 aggregates (see module docstring)."""
     rng = np.random.default_rng([seed, date.toordinal()])
     lam = inputs.expected_zone_hour(date)

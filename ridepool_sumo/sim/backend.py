@@ -50,5 +50,9 @@ class Backend(Protocol):
     def dispatch(self, vehicles: np.ndarray, t: float) -> None:
         """The stop lists of ``vehicles`` were changed by the controller at time ``t``."""
 
+    def describe(self, v: int) -> str:
+        """Where vehicle v is and what it waits for, in one line (for the error of a fleet that
+        does not finish its plans)."""
+
     def close(self) -> None:
         """Release resources and flush outputs."""

@@ -207,7 +207,8 @@ class Controller:
         while fleet.n_stops.any():
             if t > deadline:
                 stuck = np.flatnonzero(fleet.n_stops)
-                raise RuntimeError(f"{len(stuck)} vehicles still have stops {MAX_DRAIN_S:.0f} s after the window (e.g. vehicle {stuck[0]})")
+                seen = "; ".join(self.backend.describe(int(v)) for v in stuck[:3])
+                raise RuntimeError(f"{len(stuck)} vehicles still have stops {MAX_DRAIN_S:.0f} s after the window: {seen}")
             self._advance(t, book, recorder, timings)
             recorder.snapshot(t, fleet)
             t += self.params.step_s

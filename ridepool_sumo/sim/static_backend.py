@@ -141,5 +141,9 @@ class StaticBackend:
                 self._leg_start[v] = -1.0  # the next leg starts when it leaves that node
                 self._leg_reloc[v] = False
 
+    def describe(self, v: int) -> str:
+        f = self.fleet
+        return f"vehicle {v} at node {f.pos_node[v]} until t={f.pos_time[v]:.0f} s, next stop node {f.stop_node[v, 0]} ({f.n_stops[v]} stops)"
+
     def close(self) -> None:
         pass

@@ -45,7 +45,8 @@ Background traffic (a scenario with ``[traffic] mode = "background"``): SUMO sta
 (:mod:`ridepool_sumo.traffic`), speeds stay at free flow, and the planner's prior for an undriven
 link is the data's time of the clock hour. A background car standing 300 s at a junction jumps
 ahead (its vType's ``timeToTeleport``: SUMO's gridlock rule); a taxi never does, as a jump would
-skip its stops (with a global teleport time, +20 % traffic lost a taxi so). A scenario's closed links are disallowed on their lanes at the
+skip its stops (with a global teleport time, +20 % traffic lost a taxi so): a taxi standing as
+long at the front of its lane gets room on its next link instead (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
 start, and the planner's network gives them the closure time.
 """
 
@@ -74,13 +75,14 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
+from ridepool_sumo.sim.gridlock import GRIDLOCK_S, make_room_ahead
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
-SUBSCRIBED = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX)
+SUBSCRIBED = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX, tc.VAR_WAITING_TIME)
 """What the state sync reads of every taxi every step, in one call."""
 TAXI_SPACE_M = 7.5
 """A standing taxi's length plus its gap (SUMO's 5 m + 2.5 m)."""
@@ -142,6 +144,7 @@ class SumoBackend:
         self.stale_stops_released = 0
         self.idle_drives = 0
         self.stops_resumed = 0
+        self.gridlock_removals = 0
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -290,6 +293,9 @@ class SumoBackend:
         self.timings["stepping_s"] += t1 - t0
         self._set_speeds(t)
         report = self._sync(t)
+        for v in self._gridlocked.tolist():
+            if make_room_ahead(self.traci, f"v{v}", TAXI_SPACE_M) is not None:
+                self.gridlock_removals += 1
         t2 = time.perf_counter()
         self.timings["sync_s"] += t2 - t1
         self._refresh_travel_times(t)
@@ -361,6 +367,25 @@ class SumoBackend:
         else:
             traci.vehicle.insertStop(vid, 0, *args, flags=1)
 
+    def describe(self, v: int) -> str:
+        traci, f, vid = self.traci, self.fleet, f"v{v}"
+        if vid not in traci.vehicle.getIDList():
+            return f"taxi {vid} is not in SUMO ({f.n_stops[v]} stops planned)"
+        nxt = traci.vehicle.getStops(vid, 1)
+        stop = f"at its stop ({nxt[0].actType or 'idling'}, {max(nxt[0].duration, 0.0):.0f} s left)" if traci.vehicle.getStopState(vid) & 1 and nxt else "driving"
+        leader = traci.vehicle.getLeader(vid, 50.0)
+        ahead = f", behind {leader[0]} at {leader[1]:.0f} m" if leader else ""
+        route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
+        if 0 <= index < len(route) - 1:
+            queue = traci.edge.getLastStepVehicleIDs(route[index + 1])
+            ahead += f", next link {route[index + 1]} holds {len(queue)} vehicles ({sum(q.startswith('v') for q in queue)} taxis)"
+        persons = [int(self.book.request_id[r]) for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0]
+        return (
+            f"taxi {vid} on {traci.vehicle.getRoadID(vid)} at {traci.vehicle.getLanePosition(vid):.0f} m, {traci.vehicle.getSpeed(vid):.1f} m/s, "
+            f"{stop}, standing {traci.vehicle.getWaitingTime(vid):.0f} s{ahead}; planned for requests {persons}, "
+            f"SUMO customers {list(traci.vehicle.getParameter(vid, 'device.taxi.currentCustomers').split())}"
+        )
+
     def close(self) -> None:
         if self._pool is not None:
             if self._pending_refresh is not None and not self._pending_refresh.cancel():
@@ -377,7 +402,7 @@ class SumoBackend:
                 traci.vehicle.resume(vid)
         traci.simulationStep(traci.simulation.getTime() + self.scenario.step_length)
         traci.close()
-        self.traffic_stats = traffic_statistics(self.output_dir, self._window)
+        self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), "gridlock_removals": self.gridlock_removals}
         fcd = self.output_dir / "fcd.xml"
         if fcd.is_file():
             fcd_to_parquet(fcd, self.output_dir / "fcd.parquet")
@@ -503,6 +528,9 @@ class SumoBackend:
         node[on_net] = self.stop_model.position_nodes(net, edge[on_net], lane_pos[on_net])
         at_stop_link = on_net & (node == net.edge_from[np.maximum(edge, 0)])
         rest = np.where(on_net, np.maximum(0.0, 1.0 - lane_pos / net.length_m[np.maximum(edge, 0)]) * self._edge_time[np.maximum(edge, 0)], 0.0)
+        waiting = np.array([r[tc.VAR_WAITING_TIME] if r else 0.0 for r in rows])
+        at_lane_end = net.length_m[np.maximum(edge, 0)] - lane_pos < TAXI_SPACE_M
+        self._gridlocked = np.flatnonzero(on_net & ~stopped & at_lane_end & (waiting >= GRIDLOCK_S))
         moving = np.flatnonzero(on_net & ~stopped)
         f.pos_node[moving], f.dwell_node[moving] = node[moving], -1
         f.pos_time[moving] = np.where(at_stop_link[moving], t, t + rest[moving])
