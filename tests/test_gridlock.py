@@ -1,5 +1,6 @@
 """Gridlock relief for never-teleporting taxis, with the real libsumo on the generated grid: a taxi
-waiting at the front of its link for room on a full next link gets room from a background car."""
+waiting at the front of its link for room on a full next link gets room from a background car, or
+takes another way when the link is full of taxis."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import libsumo
 import numpy as np
 import pytest
 
-from ridepool_sumo.sim.gridlock import make_room_ahead
+from ridepool_sumo.sim.gridlock import relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from test_background import BACKGROUND_VTYPES
 
@@ -56,21 +57,31 @@ def test_a_taxi_in_a_gridlock_gets_room_from_the_background_car_nearest_the_entr
     queue = libsumo.edge.getLastStepVehicleIDs(e2)
     assert len(queue) >= 18 and libsumo.vehicle.getRoadID("v0") == e1 and libsumo.vehicle.getSpeed("v0") < 0.1
     nearest = min((x for x in queue if x.startswith("bg")), key=libsumo.vehicle.getLanePosition)
-    assert make_room_ahead(libsumo, "v0", SPACE_M) == nearest
-    assert nearest not in libsumo.vehicle.getIDList()
+    assert relieve_gridlock(libsumo, "v0", SPACE_M) == "removed"
+    assert nearest not in libsumo.vehicle.getIDList() and len(libsumo.edge.getLastStepVehicleIDs(e2)) == len(queue) - 1
     libsumo.simulationStep(300)
     assert libsumo.vehicle.getRoadID("v0") == e2, "the taxi moved onto the link it waited for"
 
 
-def test_no_car_leaves_when_the_next_link_has_room_or_holds_only_taxis(jam):
+def test_a_taxi_before_a_link_full_of_taxis_takes_another_way(jam):
     e1, e2 = jam("v1", 40)  # the queue: taxis v10, v11, ...
-    assert len(libsumo.edge.getLastStepVehicleIDs(e2)) >= 18
-    assert make_room_ahead(libsumo, "v0", SPACE_M) is None
-    assert len(libsumo.edge.getLastStepVehicleIDs(e2)) >= 18
+    queue = libsumo.edge.getLastStepVehicleIDs(e2)
+    assert len(queue) >= 18
+    assert relieve_gridlock(libsumo, "v0", SPACE_M) == "rerouted"
+    route = libsumo.vehicle.getRoute("v0")
+    assert route[0] == e1 and e2 not in route[1:2]
+    assert libsumo.edge.getLastStepVehicleIDs(e2) == queue, "no taxi leaves"
+    seen = set()
+    for t in range(261, 400):
+        libsumo.simulationStep(t)
+        if "v0" not in libsumo.vehicle.getIDList():
+            break
+        seen.add(libsumo.vehicle.getRoadID("v0"))
+    assert e2 not in seen and seen - {e1}, "it drove on, around the full link"
 
 
-def test_no_car_leaves_while_the_next_link_has_room(jam):
+def test_nothing_happens_while_the_next_link_has_room(jam):
     e1, e2 = jam("bg", 3)
-    n = len(libsumo.edge.getLastStepVehicleIDs(e2))
-    assert make_room_ahead(libsumo, "v0", SPACE_M) is None
-    assert len(libsumo.edge.getLastStepVehicleIDs(e2)) == n
+    n, route = len(libsumo.edge.getLastStepVehicleIDs(e2)), libsumo.vehicle.getRoute("v0")
+    assert relieve_gridlock(libsumo, "v0", SPACE_M) is None
+    assert len(libsumo.edge.getLastStepVehicleIDs(e2)) == n and libsumo.vehicle.getRoute("v0") == route

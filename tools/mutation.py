@@ -5,6 +5,7 @@ errors no test noticed (the survivors).
     python tools/mutation.py --groups metrics,td   # some groups
     python tools/mutation.py --report              # the last sessions' scores and survivors again
     python tools/mutation.py --groups metrics --ref 5742fd6   # an older revision with its own tests
+    python tools/mutation.py --groups kernel --sample 60      # a seeded random sample of the mutants
 
 Each group mutates its modules with the operators a tired developer's one-line slip resembles
 (+/-, *//, comparison swaps, numbers, booleans, and/or, not, loops run zero times) and runs the
@@ -83,7 +84,25 @@ def config_text(modules: list[str], tests: list[str], fresh_cache: bool, timeout
     )
 
 
-def run_group(name: str, timeout_s: float, ref: str | None = None) -> Path:
+def keep_sample(session: Path, n: int, seed: int = 0) -> int:
+    """Skip all but a seeded random sample of ``n`` of the session's pending mutants (for groups
+    too slow to run whole: the score of a sample estimates the group's); returns how many there were."""
+    import random
+
+    from cosmic_ray.work_db import WorkDB
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    db = WorkDB(str(session), WorkDB.Mode.open)
+    try:
+        pending = sorted(item.job_id for item in db.pending_work_items)
+        kept = set(random.Random(seed).sample(pending, min(n, len(pending))))
+        db.set_multiple_results([job for job in pending if job not in kept], WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+    finally:
+        db.close()
+    return len(pending)
+
+
+def run_group(name: str, timeout_s: float, ref: str | None = None, sample: int | None = None) -> Path:
     modules, tests, fresh = GROUPS[name]
     STORE.mkdir(parents=True, exist_ok=True)
     session = session_file(name, ref)
@@ -100,6 +119,9 @@ def run_group(name: str, timeout_s: float, ref: str | None = None) -> Path:
         if baseline.returncode != 0:  # else every mutant would count as killed
             raise SystemExit(f"[{name}] the unmutated tests fail in the copy; fix that first:\n{baseline.stdout[-2000:]}")
         for step in (["cosmic-ray", "init", str(cfg), str(session)], ["cr-filter-operators", str(session), str(cfg)], ["cosmic-ray", "exec", str(cfg), str(session)]):
+            if step[0] == "cosmic-ray" and step[1] == "exec" and sample is not None:
+                pool = keep_sample(session, sample)
+                print(f"[{name}] a random sample of {min(sample, pool)} of its {pool} mutants (seed 0)", flush=True)
             print(f"[{name}] {' '.join(step[:2])}", flush=True)
             subprocess.run(step, cwd=work, env=env, check=True)
     return session
@@ -143,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--timeout", type=float, default=600.0, help="seconds a mutant's tests may take (then it counts as killed)")
     p.add_argument("--report", action="store_true", help="only print the stored sessions' results")
     p.add_argument("--ref", default=None, help="mutate this git revision's code with its own tests (a 'before' score)")
+    p.add_argument("--sample", type=int, default=None, help="test only a seeded random sample of this many mutants per group")
     args = p.parse_args(argv)
     groups = [g.strip() for g in args.groups.split(",") if g.strip()]
     unknown = [g for g in groups if g not in GROUPS]
@@ -150,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"unknown group(s) {unknown}; known: {', '.join(GROUPS)}")
     total_killed = total_tested = 0
     for name in groups:
-        session = session_file(name, args.ref) if args.report else run_group(name, args.timeout, args.ref)
+        session = session_file(name, args.ref) if args.report else run_group(name, args.timeout, args.ref, args.sample)
         if not session.is_file():
             print(f"{name}: no session (run it first)")
             continue

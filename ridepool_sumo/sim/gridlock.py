@@ -5,10 +5,14 @@ SUMO ends a gridlock by teleporting the front vehicle of a lane that has stood `
 jump skips their stops), so a jam whose front vehicles are all taxis would last for good: in
 saturated traffic the background cars at the front of a jammed cycle of links teleport one by one
 until taxis head every link, and from then on nothing moves (at 20,500 background trips an hour
-42 taxis were still stuck 4 h after the window). The same rule, applied from the taxi's side: a
-taxi that has stood ``GRIDLOCK_S`` at the front of its lane, with no room at the entry of its next
-route link, gets room there: the background car nearest that entry leaves the network (as SUMO's
-teleport would have taken it out of the jam). A link full of taxis only is left alone.
+42 taxis were still stuck 4 h after the window). The rule, applied from the taxi's side: a taxi
+that has stood ``GRIDLOCK_S`` at the front of its lane, with no room at the entry of its next
+route link, gets out of it:
+
+- if a background car is on that link, the one nearest the entry leaves the network (as SUMO's
+  teleport would have taken it out of the jam), and the taxi keeps its route;
+- else (a link full of taxis) the taxi takes another way: it is rerouted, with that link closed
+  to it alone for ``GRIDLOCK_S`` (a driver turning off a blocked street), which breaks the cycle.
 """
 
 from __future__ import annotations
@@ -17,21 +21,28 @@ from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX
 
 GRIDLOCK_S = 300.0
 """A taxi standing this long at the front of its lane is in a gridlock (SUMO's teleport time)."""
+BLOCKED_LINK_S = 1.0e6
+"""The travel time a rerouted taxi's router gives the link it is stuck before."""
 
 
-def make_room_ahead(traci, vid: str, space_m: float) -> str | None:
-    """Remove the background car nearest the entry of taxi ``vid``'s next route link if that
-    entry has less than ``space_m`` free; return its id, or None if there is room or no such car."""
+def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
+    """Get taxi ``vid`` out of a gridlock if the entry of its next route link has less than
+    ``space_m`` free: ``"removed"`` (a background car left), ``"rerouted"`` (another way), or None
+    (room there, or no other way)."""
     route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
     if not 0 <= index < len(route) - 1:
         return None  # its stop is on this link: nothing ahead to wait for
-    ahead = traci.edge.getLastStepVehicleIDs(route[index + 1])
+    blocked = route[index + 1]
+    ahead = traci.edge.getLastStepVehicleIDs(blocked)
     tails = {x: traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x) for x in ahead}
     if not tails or min(tails.values()) >= space_m:
         return None  # room at the entry: it waits for right of way, which comes
     background = [x for x in ahead if x.startswith(BACKGROUND_PREFIX)]
-    if not background:
-        return None
-    nearest = min(background, key=tails.__getitem__)
-    traci.vehicle.remove(nearest)
-    return nearest
+    if background:
+        traci.vehicle.remove(min(background, key=tails.__getitem__))
+        return "removed"
+    now = traci.simulation.getTime()
+    traci.vehicle.setAdaptedTraveltime(vid, blocked, BLOCKED_LINK_S, now, now + GRIDLOCK_S)
+    traci.vehicle.rerouteTraveltime(vid, False)  # False: keep the routing weights the planner set
+    route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
+    return "rerouted" if index < len(route) - 1 and route[index + 1] != blocked else None

@@ -46,7 +46,7 @@ Background traffic (a scenario with ``[traffic] mode = "background"``): SUMO sta
 link is the data's time of the clock hour. A background car standing 300 s at a junction jumps
 ahead (its vType's ``timeToTeleport``: SUMO's gridlock rule); a taxi never does, as a jump would
 skip its stops (with a global teleport time, +20 % traffic lost a taxi so): a taxi standing as
-long at the front of its lane gets room on its next link instead (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
+long at the front of its lane gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
 start, and the planner's network gives them the closure time.
 """
 
@@ -75,7 +75,7 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
-from ridepool_sumo.sim.gridlock import GRIDLOCK_S, make_room_ahead
+from ridepool_sumo.sim.gridlock import GRIDLOCK_S, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, with_warmup, write_trips
@@ -144,7 +144,7 @@ class SumoBackend:
         self.stale_stops_released = 0
         self.idle_drives = 0
         self.stops_resumed = 0
-        self.gridlock_removals = 0
+        self.gridlock_relief = {"removed": 0, "rerouted": 0}  # background cars taken out of a taxi's gridlock, taxis sent another way
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -294,8 +294,9 @@ class SumoBackend:
         self._set_speeds(t)
         report = self._sync(t)
         for v in self._gridlocked.tolist():
-            if make_room_ahead(self.traci, f"v{v}", TAXI_SPACE_M) is not None:
-                self.gridlock_removals += 1
+            action = relieve_gridlock(self.traci, f"v{v}", TAXI_SPACE_M)
+            if action is not None:
+                self.gridlock_relief[action] += 1
         t2 = time.perf_counter()
         self.timings["sync_s"] += t2 - t1
         self._refresh_travel_times(t)
@@ -402,7 +403,7 @@ class SumoBackend:
                 traci.vehicle.resume(vid)
         traci.simulationStep(traci.simulation.getTime() + self.scenario.step_length)
         traci.close()
-        self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), "gridlock_removals": self.gridlock_removals}
+        self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), **{f"gridlock_{k}": n for k, n in self.gridlock_relief.items()}}
         fcd = self.output_dir / "fcd.xml"
         if fcd.is_file():
             fcd_to_parquet(fcd, self.output_dir / "fcd.parquet")

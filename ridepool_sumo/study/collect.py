@@ -73,14 +73,14 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
 
 
 def traffic_columns(summary: dict) -> dict:
-    """SUMO's side of a run: its background trips, gridlock teleports and removals (for taxis) and where the wall time went."""
+    """SUMO's side of a run: its background trips, gridlock teleports and reliefs (for taxis) and where the wall time went."""
     traffic = summary.get("sumo_traffic", {})
     background = traffic.get("background", {})
     sumo = summary.get("timings", {}).get("sumo", {})
     return {
         "background_trips": background.get("trips_departed"), "background_finished": background.get("trips_finished"),
         "background_mean_duration_s": background.get("mean_duration_s"), "background_mean_time_loss_s": background.get("mean_time_loss_s"),
-        "teleports": traffic.get("teleports"), "gridlock_removals": traffic.get("gridlock_removals"), "sumo_stepping_s": sumo.get("stepping_s"),
+        "teleports": traffic.get("teleports"), "gridlock_removed": traffic.get("gridlock_removed"), "gridlock_rerouted": traffic.get("gridlock_rerouted"), "sumo_stepping_s": sumo.get("stepping_s"),
     }  # fmt: skip
 
 
