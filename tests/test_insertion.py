@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from reference_insertion import best_insertion, link_stops, node_stops, route_cost, simulate_route
+from reference_insertion import best_insertion, first_clock_of, hourly_node_stops, link_stops, node_stops, route_cost, simulate_route
 from helpers import random_travel_times
 from ridepool_sumo.core.insertion import CostWeights, InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
@@ -102,6 +102,7 @@ def as_reference_vehicle(fleet: FleetState, v: int) -> dict:
         "load": int(fleet.load[v]),
         "capacity": int(fleet.capacity[v]),
         "stops": fleet.stops_of(v),
+        "drive_clock": float(fleet.drive_clock_s[v]),
     }
 
 
@@ -130,21 +131,19 @@ def stop_models(travel, kind: str):
     return model, link_stops(tt, travel.network.edge_to[model.stop_edge], times, frac, 12.0)
 
 
-@pytest.mark.parametrize("stops", ["nodes", "links"])
-@pytest.mark.parametrize("graph_seed", [1, 2, 3])
-def test_kernel_agrees_with_brute_force(graph_seed, stops):
-    travel = random_travel_times(25, graph_seed, extent_m=1500.0)
-    tt = travel.time_s
-    model, leg = stop_models(travel, stops)
-    search = InsertionSearch(one_layer(tt), BASE, PAX, model)
-    rng = np.random.default_rng(100 + graph_seed)
+def agree_with_brute_force(search, leg, tt, rng, n_cases, stop_model=None, clocks=False, fastest_leg=None) -> int:
+    """The kernel's best insertion against the reference's on ``n_cases`` random cases; with
+    ``clocks``, half the vehicles are on the way since a random earlier time. Feasible cases seen."""
     n_feasible = 0
-    for _case in range(1500):
-        now, fleet, book, r = random_case(rng, tt, model)
+    for _case in range(n_cases):
+        now, fleet, book, r = random_case(rng, tt, stop_model)
+        if clocks and fleet.n_stops[0] and rng.random() < 0.5:
+            fleet.drive_clock_s[0] = now - rng.uniform(0.0, 600.0)
         beta = float(rng.choice([0.0, 0.005]))
         weights = CostWeights(beta=beta)
         cand = search.for_request(now, r, fleet, book, weights)
-        ref = best_insertion(now, as_reference_vehicle(fleet, 0), r, as_reference_requests(book), leg, 0.5, 1.4, beta, BASE, PAX)
+        veh = as_reference_vehicle(fleet, 0)
+        ref = best_insertion(now, veh, r, as_reference_requests(book), leg, 0.5, 1.4, beta, BASE, PAX, fastest_leg)
         if ref is None:
             assert len(cand) == 0
             continue
@@ -152,15 +151,45 @@ def test_kernel_agrees_with_brute_force(graph_seed, stops):
         assert len(cand) == 1
         assert cand.cost_increase[0] == pytest.approx(ref[0], abs=1e-3)
         # the kernel's chosen positions must cost what the reference says the optimum costs
-        veh = as_reference_vehicle(fleet, 0)
         stops = veh["stops"] if not (len(veh["stops"]) == 1 and veh["stops"][0][1] == RELOCATE) else []
         i, j = int(cand.pickup_pos[0]), int(cand.dropoff_pos[0])
         route = stops[:i] + [(int(book.origin[r]), PICKUP, r)] + stops[i:j] + [(int(book.dest[r]), DROPOFF, r)] + stops[j:]
-        arr = simulate_route(veh["pos_node"], max(veh["pos_time"], now), veh["dwell_node"], route, leg, BASE, PAX)
+        arr = simulate_route(veh["pos_node"], max(veh["pos_time"], now), veh["dwell_node"], route, leg, BASE, PAX, first_clock_of(veh, stops))
         assert cand.end_time_after[0] == pytest.approx(arr[-1], abs=1e-3)
         assert cand.end_node_after[0] == route[-1][0]
         assert cand.cost_after[0] == pytest.approx(route_cost(now, route, arr, as_reference_requests(book), 0.5, 1.4, beta), abs=1e-3)
+    return n_feasible
+
+
+@pytest.mark.parametrize("stops", ["nodes", "links"])
+@pytest.mark.parametrize("graph_seed", [1, 2, 3])
+def test_kernel_agrees_with_brute_force(graph_seed, stops):
+    travel = random_travel_times(25, graph_seed, extent_m=1500.0)
+    tt = travel.time_s
+    model, leg = stop_models(travel, stops)
+    search = InsertionSearch(one_layer(tt), BASE, PAX, model)
+    n_feasible = agree_with_brute_force(search, leg, tt, np.random.default_rng(100 + graph_seed), 1500, model)
     assert n_feasible > 350  # the generator produces enough feasible cases to mean something
+
+
+@pytest.mark.parametrize("graph_seed", [1, 2])
+def test_kernel_agrees_with_brute_force_on_hourly_layers(graph_seed):
+    """Three layers of link times (x1, x1.6, x0.7), 300 s each, starting 400 s before now: every
+    leg takes the times of the layer it departs in, a vehicle on the way those of the layer it set
+    off in, times before the first layer the first's and after the last the last's; a vehicle is
+    pruned when its direct drive to the pickup is too late even at the fastest layer (x0.7): a later
+    insertion position may arrive earlier than an earlier one (a faster later layer), so none is cut
+    short otherwise."""
+    travel = random_travel_times(25, graph_seed, extent_m=1500.0)
+    tt = travel.time_s
+    layers = (tt[None] * np.array([1.0, 1.6, 0.7])[:, None, None]).astype(np.float32)
+    now = 10_000.0  # random_case's
+    hourly = SimpleNamespace(time_s=tt, time_layers=layers, layer_start_s=now - 400.0, layer_len_s=300.0)
+    search = InsertionSearch(hourly, BASE, PAX, StopModel.at_nodes(tt.shape[0]))
+    leg = hourly_node_stops(layers, now - 400.0, 300.0)
+    fastest = hourly_node_stops(layers[2:], 0.0, 1.0)
+    n_feasible = agree_with_brute_force(search, leg, tt, np.random.default_rng(200 + graph_seed), 1500, clocks=True, fastest_leg=lambda a, s, b: fastest(a, s, b, 0.0))
+    assert n_feasible > 350
 
 
 def line_graph_tt():
@@ -255,3 +284,16 @@ def test_empty_route_closed_form_agrees_with_the_kernel(stops):
             assert len(kernel) == 12
             for name in ("cost_after", "end_time_after", "end_node_after", "end_node_before", "end_time_before"):
                 assert np.allclose(getattr(kernel, name), getattr(closed, name), atol=1e-6), name
+
+
+def test_a_requests_direct_time_is_stop_to_stop():
+    """A request's direct time (its deadlines' base) leaves the origin's stop along its stop link
+    and ends at the destination's stop: the reference's leg from a stop, for every pair."""
+    travel = random_travel_times(25, 5, extent_m=1500.0)
+    model, leg = stop_models(travel, "links")
+    search = InsertionSearch(one_layer(travel.time_s), BASE, PAX, model)
+    o, d = np.meshgrid(np.arange(25), np.arange(25))
+    o, d = o.ravel(), d.ravel()
+    expected = [leg(int(a), True, int(b), 0.0) for a, b in zip(o, d)]
+    assert search.direct_times(0.0, o, d) == pytest.approx(expected, abs=1e-3)
+    assert not np.allclose(expected, [leg(int(a), False, int(b), 0.0) for a, b in zip(o, d)])  # from the node differs

@@ -16,7 +16,11 @@ once per vehicle; behind the new drop-off the old stops shift by one common dela
 checked and costed in O(1) and a vehicle in O(n²) instead of O(n³). Arrival at P and at D never
 decreases with i or j (triangle inequality of shortest-path times), which allows early exits.
 With hourly travel-time layers (a leg takes the times of the hour it departs in) a common delay
-no longer holds, so the tail behind the new drop-off is re-driven stop by stop: O(n³), exact.
+no longer holds, so the tail behind the new drop-off is re-driven stop by stop: O(n³); nor does
+the early exit (a later departure may arrive earlier when the next hour is faster), so later
+positions are still tried, and a vehicle is passed over only when even the fastest hour's direct
+drive misses the latest pickup (a detour through its stops into a much faster hour could, in
+principle, still make it: the one approximation).
 
 A stop already late in the current plan (possible when SUMO's traffic delays a vehicle) may not be
 delayed further, rather than blocking every insertion.
@@ -112,7 +116,11 @@ def _insertion_search(
             n = 0  # a relocation is dropped when the vehicle is matched
         # the drive from s0 keeps the link times of the hour it departed in
         tt0 = tt1 if one else layers[layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)]
-        if t0 + leg_time(tt0, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead) > lp_new + EPS:
+        direct = leg_time(tt0, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
+        if not one:  # through its other stops it may reach o in a faster later hour: prune by the fastest hour
+            for k in range(n_layers):
+                direct = min(direct, leg_time(layers[k], s0, at_stop0, o, leave_node, leave_s, approach_s, overhead))
+        if t0 + direct > lp_new + EPS:
             continue
         cap = capacity[v]
         pn0 = s0 if at_stop0 else -1
@@ -175,7 +183,9 @@ def _insertion_search(
             tt = tt0 if one or i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
             a_p = b_t + leg_time(tt, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
             if a_p > lp_new + EPS:
-                break  # later pickup positions arrive no earlier
+                if one:
+                    break  # later pickup positions arrive no earlier (with hourly layers a later departure may arrive earlier)
+                continue
             c_node = o
             c_dep = a_p + _dwell(b_prev, o, PICKUP, dwell_base, dwell_pax)
             c_prev = o
@@ -184,7 +194,9 @@ def _insertion_search(
                 tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
                 a_d = c_dep + leg_time(tt, c_node, True, d, leave_node, leave_s, approach_s, overhead)
                 if a_d > ld_new + EPS:
-                    break  # later drop-off positions arrive no earlier
+                    if one:
+                        break  # later drop-off positions arrive no earlier (not so with hourly layers)
+                    continue
                 d_dep = a_d + _dwell(c_prev, d, DROPOFF, dwell_base, dwell_pax)
                 total = c_cum + a_d
                 feasible = True
