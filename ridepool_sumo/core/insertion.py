@@ -87,7 +87,7 @@ def _insertion_search(
     now, o, d, t_sub_new, lp_new, ld_new,
     pos_node, pos_time, dwell_node, drive_clock, load, capacity, n_stops, stop_node, stop_kind, stop_req,
     req_submit, req_lp, req_ld, req_pickup,
-    layers, layer_start, layer_len, theta, alpha, beta, dwell_base, dwell_pax, leave_node, leave_s, approach_s, overhead,
+    layers, fastest, layer_start, layer_len, theta, alpha, beta, dwell_base, dwell_pax, leave_node, leave_s, approach_s, overhead,
     out_v, out_i, out_j, out_cb, out_ca, out_enb, out_etb, out_ena, out_eta,
 ):  # fmt: skip
     n_veh = pos_node.shape[0]
@@ -116,11 +116,8 @@ def _insertion_search(
             n = 0  # a relocation is dropped when the vehicle is matched
         # the drive from s0 keeps the link times of the hour it departed in
         tt0 = tt1 if one else layers[layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)]
-        direct = leg_time(tt0, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
-        if not one:  # through its other stops it may reach o in a faster later hour: prune by the fastest hour
-            for k in range(n_layers):
-                direct = min(direct, leg_time(layers[k], s0, at_stop0, o, leave_node, leave_s, approach_s, overhead))
-        if t0 + direct > lp_new + EPS:
+        # through its other stops it may reach o in a faster later hour: prune by the fastest hour's times
+        if t0 + leg_time(tt0 if one else fastest, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead) > lp_new + EPS:
             continue
         cap = capacity[v]
         pn0 = s0 if at_stop0 else -1
@@ -276,6 +273,15 @@ class InsertionSearch:
         self.dwell_per_passenger_s = float(dwell_per_passenger_s)
         self.stop_model = stop_model or StopModel.at_nodes(travel_times.time_s.shape[0])
         self._buffers: tuple[np.ndarray, ...] = ()
+        self._fastest: tuple[np.ndarray, np.ndarray] | None = None  # (layers, their elementwise minimum)
+
+    def _fastest_of(self, layers: np.ndarray) -> np.ndarray:
+        """Each pair's time at its fastest layer (the pruning bound with hourly layers), once per stack."""
+        if layers.shape[0] == 1:
+            return layers[0]
+        if self._fastest is None or self._fastest[0] is not layers:
+            self._fastest = (layers, layers.min(axis=0))
+        return self._fastest[1]
 
     def _out(self, n: int) -> tuple[np.ndarray, ...]:
         if not self._buffers or len(self._buffers[0]) < n:
@@ -302,7 +308,7 @@ class InsertionSearch:
             fleet.pos_node, fleet.pos_time, fleet.dwell_node, fleet.drive_clock_s, fleet.load, fleet.capacity, fleet.n_stops,
             fleet.stop_node, fleet.stop_kind, fleet.stop_req,
             book.t_submit, book.latest_pickup, book.latest_dropoff, book.t_pickup,
-            tt.time_layers, float(tt.layer_start_s), float(tt.layer_len_s), weights.theta, weights.alpha, weights.beta,
+            tt.time_layers, self._fastest_of(tt.time_layers), float(tt.layer_start_s), float(tt.layer_len_s), weights.theta, weights.alpha, weights.beta,
             self.dwell_base_s, self.dwell_per_passenger_s, sm.leave_node, sm.leave_s, sm.approach_s, sm.leg_overhead_s, *out,
         )  # fmt: skip
         return Candidates(*(a[:count].copy() for a in out))
