@@ -3,7 +3,7 @@
 Runs 2024-02-22 (calibrated demand), 2,000 vehicles, myopic by default, and prints requests per
 second of wall time, the time per 30 s step (mean, p99), the split of wall time and peak memory.
 
-    python tools/bench/static_day.py [--fleet 2000] [--policy myopic] [--date 2024-02-22]
+    python tools/bench/static_day.py [--fleet 2000] [--policy myopic] [--date 2024-02-22] [--link-times hourly]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ def main() -> None:
     parser.add_argument("--date", default="2024-02-22")
     parser.add_argument("--start", default="00:00")
     parser.add_argument("--end", default="24:00")
+    parser.add_argument("--link-times", default="daily", choices=("daily", "hourly"))
     parser.add_argument("--data-dir", default=None)
     args = parser.parse_args()
 
@@ -30,7 +31,7 @@ def main() -> None:
     from ridepool_sumo.sim.simulation import RunConfig, day_type_of, execute_run
 
     inputs = load_inputs(args.data_dir, day_type_of(args.date))
-    config = RunConfig(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy, data_dir=args.data_dir)
+    config = RunConfig(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy, link_times=args.link_times, data_dir=args.data_dir)
     # warm-up: compile the kernels on a 5-minute window so the day measures steady-state speed
     with tempfile.TemporaryDirectory() as tmp:
         execute_run(RunConfig(date=args.date, start="08:00", end="08:05", fleet=50), Path(tmp) / "warm", progress=False, inputs=inputs)
@@ -38,7 +39,7 @@ def main() -> None:
         _, summary = execute_run(config, Path(tmp) / "run", progress=True, inputs=inputs)
         wall = time.perf_counter() - t0
     tm = summary["timings"]
-    print(f"\n{args.date} {args.start}-{args.end}, fleet {args.fleet}, policy {args.policy}")
+    print(f"\n{args.date} {args.start}-{args.end}, fleet {args.fleet}, policy {args.policy}, link times {args.link_times}")
     print(f"requests: {summary['requests']:,}  wall (incl. demand, events, writing): {wall:.1f} s")
     print(f"requests/s: {summary['requests'] / wall:,.0f}")
     print(f"per 30 s step: mean {1000 * tm['step_mean_s']:.2f} ms, p99 {1000 * tm['step_p99_s']:.2f} ms over {tm['steps']} steps")
