@@ -25,14 +25,19 @@ BLOCKED_LINK_S = 1.0e6
 """The travel time a rerouted taxi's router gives the link it is stuck before."""
 
 
+def next_link(traci, vid: str) -> str | None:
+    """The link after the one vehicle ``vid`` is on, along its route (None on the route's last)."""
+    route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
+    return route[index + 1] if 0 <= index < len(route) - 1 else None
+
+
 def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
     """Get taxi ``vid`` out of a gridlock if the entry of its next route link has less than
     ``space_m`` free: ``"removed"`` (a background car left), ``"rerouted"`` (another way), or None
     (room there, or no other way)."""
-    route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
-    if not 0 <= index < len(route) - 1:
+    blocked = next_link(traci, vid)
+    if blocked is None:
         return None  # its stop is on this link: nothing ahead to wait for
-    blocked = route[index + 1]
     ahead = traci.edge.getLastStepVehicleIDs(blocked)
     tails = {x: traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x) for x in ahead}
     if not tails or min(tails.values()) >= space_m:
@@ -44,5 +49,4 @@ def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
     now = traci.simulation.getTime()
     traci.vehicle.setAdaptedTraveltime(vid, blocked, BLOCKED_LINK_S, now, now + GRIDLOCK_S)
     traci.vehicle.rerouteTraveltime(vid, False)  # False: keep the routing weights the planner set
-    route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
-    return "rerouted" if index < len(route) - 1 and route[index + 1] != blocked else None
+    return "rerouted" if next_link(traci, vid) not in (None, blocked) else None

@@ -75,7 +75,7 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
-from ridepool_sumo.sim.gridlock import GRIDLOCK_S, relieve_gridlock
+from ridepool_sumo.sim.gridlock import GRIDLOCK_S, next_link, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, with_warmup, write_trips
@@ -376,10 +376,10 @@ class SumoBackend:
         stop = f"at its stop ({nxt[0].actType or 'idling'}, {max(nxt[0].duration, 0.0):.0f} s left)" if traci.vehicle.getStopState(vid) & 1 and nxt else "driving"
         leader = traci.vehicle.getLeader(vid, 50.0)
         ahead = f", behind {leader[0]} at {leader[1]:.0f} m" if leader else ""
-        route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
-        if 0 <= index < len(route) - 1:
-            queue = traci.edge.getLastStepVehicleIDs(route[index + 1])
-            ahead += f", next link {route[index + 1]} holds {len(queue)} vehicles ({sum(q.startswith('v') for q in queue)} taxis)"
+        link = next_link(traci, vid)
+        if link is not None:
+            queue = traci.edge.getLastStepVehicleIDs(link)
+            ahead += f", next link {link} holds {len(queue)} vehicles ({sum(q.startswith('v') for q in queue)} taxis)"
         persons = [int(self.book.request_id[r]) for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0]
         return (
             f"taxi {vid} on {traci.vehicle.getRoadID(vid)} at {traci.vehicle.getLanePosition(vid):.0f} m, {traci.vehicle.getSpeed(vid):.1f} m/s, "
