@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from helpers import random_network
 from invariants import check_run_invariants
 from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import RELOCATE, FleetState
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET, RoadNetwork
 from ridepool_sumo.metrics import plan_end_errors
 from ridepool_sumo.network import TravelTimes
@@ -155,3 +156,15 @@ def test_window_excludes_early_requests_and_rejects_leftovers_at_end():
     assert 0 not in out.index  # submitted before the window
     # request 2 is still pending (unreachable) when the window closes at 300 s
     assert out.loc[2, "status"] == "rejected" and out.loc[2, "t_reject_s"] == 300.0
+
+
+def test_a_relocation_ends_at_its_arrival_without_a_dwell():
+    """Three 100 s hops from node 0 to node 3: the vehicle is idle at node 3 from t = 300 s, since a
+    relocation serves nobody (no stop dwell)."""
+    travel = TravelTimes(line_network(100.0), use_cache=False)
+    backend = StaticBackend(travel, ServiceParams())
+    fleet = FleetState.create(np.array([0]), 6, 0.0)
+    fleet.stop_node[0, 0], fleet.stop_kind[0, 0], fleet.stop_req[0, 0], fleet.n_stops[0] = 3, RELOCATE, -1, 1
+    backend.start(fleet, None, 0.0, 3600.0, np.array([], dtype=np.int64))
+    backend.advance_to(1000.0)
+    assert fleet.n_stops[0] == 0 and fleet.pos_node[0] == 3 and fleet.pos_time[0] == pytest.approx(300.0)

@@ -250,3 +250,17 @@ def test_generated_destinations_follow_p_d_given_o(calib, day):
     counts = np.bincount(drawn, minlength=len(expected))
     assert len(drawn) > 2000
     assert (np.abs(counts - expected) <= 4 * np.sqrt(expected) + 1).all()
+
+
+def test_each_request_is_submitted_in_the_hour_it_was_drawn_for(calib, day):
+    """Slow twin of the first draw: the day's Poisson counts per (clock hour, origin zone), drawn
+    from the same seeded stream, are exactly the requests submitted in that clock hour from that
+    zone; and submissions fill every hour to its edges (uniform over [h, h + 1) h: across the day
+    some fall in the first and some in the last second of their hour, ~25 expected in each)."""
+    counts = np.random.default_rng([0, DAY.toordinal()]).poisson(calib.expected_zone_hour(DAY))
+    t = day["t_submit_s"].to_numpy()
+    seen = np.zeros_like(counts)
+    np.add.at(seen, ((t // 3600).astype(int), day["origin_zone"].to_numpy()), 1)
+    assert np.array_equal(seen, counts)
+    second = t % 3600.0
+    assert (second < 1.0).sum() > 0 and (second >= 3599.0).sum() > 0

@@ -1,6 +1,7 @@
 """Gridlock relief for never-teleporting taxis, with the real libsumo on the generated grid: a taxi
-waiting at the front of its link for room on a full next link gets room from a background car, or
-takes another way when the link is full of taxis."""
+queued short of a stop on its link serves it where it stands; a taxi waiting at the front of its
+link for room on a full next link gets room from a background car, or takes another way when the
+link is full of taxis."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import libsumo
 import numpy as np
 import pytest
 
-from ridepool_sumo.sim.gridlock import relieve_gridlock
+from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, let_in, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from test_background import BACKGROUND_VTYPES
 
@@ -80,8 +81,106 @@ def test_a_taxi_before_a_link_full_of_taxis_takes_another_way(jam):
     assert e2 not in seen and seen - {e1}, "it drove on, around the full link"
 
 
+def test_a_taxi_whose_stop_is_on_a_link_full_of_taxis_drives_around_the_block_back_to_it(jam):
+    """As above, but the taxi's next stop lies on the full link: no way to it avoids that link, so
+    the taxi leaves by another exit and comes back to it around the block (its stop kept)."""
+    e1, e2 = jam("v1", 40)
+    libsumo.vehicle.setStop("v0", e2, pos=100.0, duration=10)
+    assert relieve_gridlock(libsumo, "v0", SPACE_M) == "rerouted"
+    route = libsumo.vehicle.getRoute("v0")
+    assert route[0] == e1 and route[1] != e2 and e2 in route[2:], "out by another exit, back to the stop's link later"
+    assert [s.lane for s in libsumo.vehicle.getStops("v0")] == [f"{e2}_0"]
+    libsumo.simulationStep(300)
+    assert libsumo.vehicle.getRoadID("v0") not in (e1, e2), "it drove off"
+
+
 def test_nothing_happens_while_the_next_link_has_room(jam):
     e1, e2 = jam("bg", 3)
     n, route = len(libsumo.edge.getLastStepVehicleIDs(e2)), libsumo.vehicle.getRoute("v0")
     assert relieve_gridlock(libsumo, "v0", SPACE_M) is None
     assert len(libsumo.edge.getLastStepVehicleIDs(e2)) == n and libsumo.vehicle.getRoute("v0") == route
+
+
+def start_taxi_sumo(grid) -> None:
+    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}", "--time-to-teleport", "-1",
+                   "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop", "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+
+
+def test_a_taxi_queued_short_of_its_stop_serves_it_where_it_stands(grid):
+    """The passenger waits near the end of e2; a car stands mid-link before it, so the taxi queues
+    behind that car for good. Once it has stood GRIDLOCK_S it stops where it is and the passenger
+    boards there (walking the rest); a taxi queued behind the front with its stop elsewhere is left alone."""
+    e1, e2, e3 = straight_pair(grid)
+    start_taxi_sumo(grid)
+    try:
+        length = libsumo.lane.getLength(f"{e2}_0")
+        libsumo.route.add("through", [e2, e3])
+        libsumo.route.add("taxi", [e1, e2, e3])
+        libsumo.vehicle.add("blocker", "through", typeID="background")
+        libsumo.vehicle.setStop("blocker", e2, pos=length / 2, duration=100000)
+        libsumo.person.add("p1", e2, length - 5.0, depart=1)
+        libsumo.person.appendDrivingStage("p1", e3, "taxi")
+        libsumo.vehicle.add("v0", "taxi", typeID="taxi", depart="5")
+        libsumo.vehicle.add("v1", "taxi", typeID="background", depart="60")  # queues behind v0
+        libsumo.simulationStep(20)
+        libsumo.vehicle.dispatchTaxi("v0", [libsumo.person.getTaxiReservations(0)[0].id])
+        libsumo.simulationStep(61)
+        libsumo.vehicle.setStop("v1", e3, pos=10.0, duration=10)
+        libsumo.simulationStep(20 + GRIDLOCK_S + 40)
+        pos = libsumo.vehicle.getLanePosition("v0")
+        assert libsumo.vehicle.getRoadID("v0") == e2 and pos < length / 2 and libsumo.vehicle.getWaitingTime("v0") >= GRIDLOCK_S
+        assert libsumo.person.getVehicle("p1") == "", "not yet boarded"
+        assert relieve_gridlock(libsumo, "v1", SPACE_M) is None, "v1 queues behind v0 and its stop is on the next link"
+        assert relieve_gridlock(libsumo, "v0", SPACE_M) == "stopped_short"
+        libsumo.simulationStep(libsumo.simulation.getTime() + 30)
+        assert libsumo.vehicle.getStopState("v0") & 1, "it pulled over where it stood"
+        assert libsumo.person.getVehicle("p1") == "v0" and libsumo.vehicle.getLanePosition("v0") == pytest.approx(pos)
+    finally:
+        libsumo.close()
+
+
+def test_a_taxi_that_finds_no_gap_to_leave_its_stop_is_let_in(grid):
+    """The taxi picks up at 60 m of e2 while a queue forms past it behind a car standing at the end
+    of e2 for 200 s. Its stop ends with the passenger aboard, and it waits for a gap; once it has
+    waited MERGE_S, the nearest car at least its minimum gap behind it holds still each step (a
+    nearer one must pass: held, it would block the gap), so when the queue
+    moves the taxi pulls out ahead of that car (without, the whole queue would pass first)."""
+    e1, e2, e3 = straight_pair(grid)
+    start_taxi_sumo(grid)
+    try:
+        libsumo.route.add("r", [e1, e2, e3])
+        libsumo.person.add("p1", e2, 60.0, depart=1)
+        libsumo.person.appendDrivingStage("p1", e3, "taxi")
+        libsumo.vehicle.add("v0", "r", typeID="taxi", depart="1")
+        libsumo.simulationStep(3)
+        libsumo.vehicle.dispatchTaxi("v0", [libsumo.person.getTaxiReservations(0)[0].id])
+        libsumo.vehicle.add("blocker", "r", typeID="background", depart="30")
+        libsumo.simulationStep(31)
+        libsumo.vehicle.setStop("blocker", e2, pos=53.5 + 12 * 7.5, duration=200)  # the queue stands every 7.5 m, one car at 53.5 m
+        for k in range(40):
+            libsumo.vehicle.add(f"bg{k}", "r", typeID="background", depart=str(35 + 2 * k))
+        libsumo.simulationStep(100)
+        assert libsumo.vehicle.getStopState("v0") & 1 and libsumo.vehicle.getPersonNumber("v0") == 1
+        libsumo.simulationStep(100 + MERGE_S)
+        assert libsumo.vehicle.getWaitingTime("v0") >= MERGE_S, "its stop ended and it found no gap"
+        rear = libsumo.vehicle.getLanePosition("v0") - libsumo.vehicle.getLength("v0")
+        queue = {x: libsumo.vehicle.getLanePosition(x) for x in libsumo.lane.getLastStepVehicleIDs(f"{e2}_0")}
+        too_close = [x for x, pos in queue.items() if rear - libsumo.vehicle.getMinGap(x) < pos <= rear]
+        assert too_close, "a car stands behind the taxi but within its minimum gap: it must pass, not hold"
+        nearest = max((x for x, pos in queue.items() if pos <= rear - libsumo.vehicle.getMinGap(x)), key=queue.__getitem__)
+        held: list[str] = []
+        for t in range(int(100 + MERGE_S) + 10, 600, 10):  # as the backend does each step: release, then hold again
+            release(libsumo, held)
+            held = [let_in(libsumo, "v0")] if libsumo.vehicle.getStopState("v0") & 1 else []
+            assert held in ([], [nearest]), "the same car holds still until the taxi is out"
+            libsumo.simulationStep(t)
+            if not libsumo.vehicle.getStopState("v0") & 1:
+                break
+        assert not libsumo.vehicle.getStopState("v0") & 1 and libsumo.vehicle.getRoadID("v0") == e2, "the taxi pulled out"
+        assert libsumo.vehicle.getRoadID(nearest) == e2 and libsumo.vehicle.getLanePosition(nearest) < libsumo.vehicle.getLanePosition("v0"), "ahead of the car that held still"
+        release(libsumo, held)
+        before = libsumo.vehicle.getLanePosition(nearest)
+        libsumo.simulationStep(libsumo.simulation.getTime() + 20)
+        assert libsumo.vehicle.getRoadID(nearest) != e2 or libsumo.vehicle.getLanePosition(nearest) > before, "released, it drives on"
+    finally:
+        libsumo.close()

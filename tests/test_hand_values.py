@@ -218,45 +218,6 @@ def test_zone_travel_times_by_hand():
     np.testing.assert_allclose(zone_travel_times(time_s, zones), [[7.5, 40.0], [70.0, 0.0]])
 
 
-def star_network(lengths_m, times_s):
-    """Node 0 with one outgoing link to each of nodes 1.. of the given lengths and times, and a
-    link back from each."""
-    import dataclasses
-
-    from test_controller import line_network
-
-    n = len(lengths_m)
-    base = line_network(1.0, n + 1)
-    e_from = np.r_[np.zeros(n), np.arange(1, n + 1)].astype(np.int32)
-    e_to = np.r_[np.arange(1, n + 1), np.zeros(n)].astype(np.int32)
-    length = np.r_[lengths_m, lengths_m].astype(float)
-    time = np.r_[times_s, times_s].astype(float)
-    return dataclasses.replace(base, edge_id=np.arange(1, 2 * n + 1), edge_from=e_from, edge_to=e_to, length_m=length, time_s=time, hourly_by_column_s=np.repeat(time[:, None], 24, axis=1))
-
-
-def test_a_nodes_stop_link_is_its_quickest_link_of_at_least_20_m():
-    """Out of node 0: 15 m in 1 s, exactly 20 m in 2 s, 60 m in 3 s: the 20 m link (the 15 m one is
-    too short); the stop 10 m into it (25 m, at most half the link)."""
-    from ridepool_sumo.core.stops import stop_links
-
-    edge, pos = stop_links(star_network([15.0, 20.0, 60.0], [1.0, 2.0, 3.0]))
-    assert edge[0] == 1 and pos[0] == pytest.approx(10.0)
-    edge, _ = stop_links(star_network([15.0, 12.0], [1.0, 2.0]))
-    assert edge[0] == 0  # none long enough: the longest
-
-
-def test_positions_on_a_stop_link_are_its_node_until_the_stop():
-    """Node 0's stop link is 60 m with the stop 25 m in: up to 25.1 m a taxi is at node 0 (it stands
-    at or brakes into the stop), beyond it and on any other link it is at the link's head."""
-    from ridepool_sumo.core.stops import StopModel
-
-    net = star_network([60.0, 70.0], [3.0, 4.0])
-    model = StopModel.on_stop_links(net, net.time_s, 0.0)
-    assert model.stop_edge[0] == 0 and model.stop_pos_m[0] == pytest.approx(25.0)
-    nodes = model.position_nodes(net, np.array([0, 0, 0, 0, 1]), np.array([0.0, 25.0, 25.1, 25.2, 3.0]))
-    assert nodes.tolist() == [0, 0, 0, 1, 2]
-
-
 def test_gravity_model_keeps_marginals_and_the_mean_trip_cost():
     """Doubly constrained: row and column sums are the sample's; β so that the model's mean cost
     equals the sample's (Hyman). Counts [[8, 2], [1, 9]], cost [[100, 1000], [1000, 100]] s: mean (800 + 2000 + 1000 + 900) / 20 = 235 s."""

@@ -84,7 +84,8 @@ def random_case(rng: np.random.Generator, tt: np.ndarray, stop_model=None):
     if rng.random() < 0.1:
         ok_plan = [(int(rng.integers(0, n_nodes)), RELOCATE, -1)]
         n_onboard = 0
-    fleet = FleetState.create(np.array([int(rng.integers(0, n_nodes))]), cap, now + rng.uniform(-50, 40))
+    # the stop matrix exactly as wide as the plan: the kernel's buffers must hold a full matrix
+    fleet = FleetState.create(np.array([int(rng.integers(0, n_nodes))]), cap, now + rng.uniform(-50, 40), max_stops=max(len(ok_plan), 1))
     fleet.capacity[0] = cap
     fleet.load[0] = n_onboard
     fleet.dwell_node[0] = fleet.pos_node[0] if rng.random() < 0.3 else -1
@@ -252,6 +253,19 @@ def test_capacity_blocks_insertion():
     assert len(cand) == 1 and int(cand.pickup_pos[0]) == 1
 
 
+def test_one_search_serves_fleets_of_any_size():
+    """A search keeps its output buffers between calls: a larger fleet later must get larger ones
+    (the same candidates as a fresh search), not a write past their end."""
+    tt = line_graph_tt()
+    book = make_book([0], [3], [0.0], tt)
+    search = InsertionSearch(one_layer(tt), BASE, PAX)
+    search.for_request(0.0, 0, FleetState.create(np.array([0]), 6, 0.0), book, CostWeights())
+    fleet = FleetState.create(np.array([0, 1, 2, 3, 0]), 6, 0.0)
+    got = search.for_request(0.0, 0, fleet, book, CostWeights())
+    fresh = InsertionSearch(one_layer(tt), BASE, PAX).for_request(0.0, 0, fleet, book, CostWeights())
+    assert len(got) == 5 and got.vehicle.tolist() == fresh.vehicle.tolist() and np.allclose(got.cost_increase, fresh.cost_increase)
+
+
 def test_commit_insertion_orders_stops():
     fleet = FleetState.create(np.array([0]), 6, 0.0, max_stops=2)
     fleet.stop_node[0, :2] = [5, 6]
@@ -261,6 +275,15 @@ def test_commit_insertion_orders_stops():
     commit_insertion(fleet, 0, 1, 2, 1, origin=7, dest=8)
     assert fleet.stops_of(0) == [(5, PICKUP, 0), (7, PICKUP, 1), (6, DROPOFF, 0), (8, DROPOFF, 1)]
     assert fleet.max_stops >= 4
+
+
+def test_a_matched_vehicle_drops_its_relocation():
+    """A vehicle driving to a relocation target (its only stop) is matched: the relocation goes and
+    the plan is the new request's pickup and drop-off alone (as the kernel costed it)."""
+    fleet = FleetState.create(np.array([0]), 6, 0.0, max_stops=2)
+    fleet.stop_node[0, 0], fleet.stop_kind[0, 0], fleet.stop_req[0, 0], fleet.n_stops[0] = 9, RELOCATE, -1, 1
+    commit_insertion(fleet, 0, 0, 0, 3, origin=7, dest=8)
+    assert fleet.stops_of(0) == [(7, PICKUP, 3), (8, DROPOFF, 3)]
 
 
 @pytest.mark.parametrize("stops", ["nodes", "links"])

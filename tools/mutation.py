@@ -6,13 +6,15 @@ errors no test noticed (the survivors).
     python tools/mutation.py --report              # the last sessions' scores and survivors again
     python tools/mutation.py --groups metrics --ref 5742fd6   # an older revision with its own tests
     python tools/mutation.py --groups kernel --sample 60      # a seeded random sample of the mutants
+    python tools/mutation.py --groups kernel --survivors      # only the stored session's survivors, with today's tests
 
 Each group mutates its modules with the operators a tired developer's one-line slip resembles
 (+/-, *//, comparison swaps, numbers, booleans, and/or, not, loops run zero times) and runs the
 tests that guard them. The checkout is copied first (git's files, as they are in the working tree),
 so the working tree is never touched; sessions are kept in ``.cache/mutation/`` for ``--report``.
-Numba kernels get a fresh compile cache per mutant in the ``kernel`` group: a function inlined
-from another module is not seen by numba's own cache check.
+Numba kernels get a fresh compile cache per mutant in the ``kernel`` group (a function inlined
+from another module is not seen by numba's own cache check), compiled with bounds checks: a
+buffer one element short is otherwise a silent write past its end, not a failing test.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import argparse
 import os
 import shlex
 import shutil
+import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -34,7 +37,7 @@ from ridepool_sumo.paths import DATA_ENV, resolve_data_dir  # noqa: E402
 STORE = ROOT / ".cache" / "mutation"
 # group -> (modules mutated, tests run, fresh numba cache per mutant)
 GROUPS: dict[str, tuple[list[str], list[str], bool]] = {
-    "kernel": (["ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"], ["tests/test_insertion.py", "tests/test_controller.py"], True),
+    "kernel": (["ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"], ["tests/test_insertion.py", "tests/test_stops.py", "tests/test_controller.py"], True),
     "core": (["ridepool_sumo/core/params.py", "ridepool_sumo/core/state.py"], ["tests/test_hand_values.py", "tests/test_controller.py", "tests/test_insertion.py"], False),
     "metrics": (["ridepool_sumo/metrics.py"], ["tests/test_hand_values.py", "tests/test_metrics_rules.py", "tests/test_metrics_by_hour.py", "tests/test_plot.py"], False),
     "policies": (
@@ -102,11 +105,30 @@ def keep_sample(session: Path, n: int, seed: int = 0) -> int:
     return len(pending)
 
 
-def run_group(name: str, timeout_s: float, ref: str | None = None, sample: int | None = None) -> Path:
+def mutant_specs(session: Path) -> set[tuple]:
+    """Where and how each of a session's mutants changes the code."""
+    with sqlite3.connect(session) as db:
+        return set(db.execute("SELECT module_path, operator_name, occurrence, start_pos_row, start_pos_col FROM mutation_specs"))
+
+
+def reopen_survivors(session: Path, fresh: Path) -> int:
+    """Make the survivors of ``session`` pending again (the killed keep their results); ``fresh``
+    is a new session of the same group, which must hold the same mutants (else the modules changed
+    and the stored positions would plant other slips). Returns how many were reopened."""
+    if mutant_specs(session) != mutant_specs(fresh):
+        raise SystemExit(f"{session.name}: the mutated modules changed since this session; run the group anew")
+    with sqlite3.connect(session) as db:
+        return db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'").rowcount
+
+
+def run_group(name: str, timeout_s: float, ref: str | None = None, sample: int | None = None, survivors: bool = False) -> Path:
     modules, tests, fresh = GROUPS[name]
     STORE.mkdir(parents=True, exist_ok=True)
     session = session_file(name, ref)
-    session.unlink(missing_ok=True)
+    if survivors and not session.is_file():
+        raise SystemExit(f"[{name}] no stored session to re-test; run the group first")
+    if not survivors:
+        session.unlink(missing_ok=True)
     with tempfile.TemporaryDirectory(prefix="mutation-") as tmp:
         work = Path(tmp)
         copy_checkout(work, ref)
@@ -118,6 +140,13 @@ def run_group(name: str, timeout_s: float, ref: str | None = None, sample: int |
         baseline = subprocess.run(shlex.split(tomllib.loads(cfg.read_text())["cosmic-ray"]["test-command"]), cwd=work, env=env, capture_output=True, text=True)
         if baseline.returncode != 0:  # else every mutant would count as killed
             raise SystemExit(f"[{name}] the unmutated tests fail in the copy; fix that first:\n{baseline.stdout[-2000:]}")
+        if survivors:
+            new = work / "fresh.sqlite"
+            for step in (["cosmic-ray", "init", str(cfg), str(new)], ["cr-filter-operators", str(new), str(cfg)]):
+                subprocess.run(step, cwd=work, env=env, check=True, capture_output=True)
+            print(f"[{name}] re-testing the {reopen_survivors(session, new)} survivors of the stored session", flush=True)
+            subprocess.run(["cosmic-ray", "exec", str(cfg), str(session)], cwd=work, env=env, check=True)
+            return session
         for step in (["cosmic-ray", "init", str(cfg), str(session)], ["cr-filter-operators", str(session), str(cfg)], ["cosmic-ray", "exec", str(cfg), str(session)]):
             if step[0] == "cosmic-ray" and step[1] == "exec" and sample is not None:
                 pool = keep_sample(session, sample)
@@ -159,13 +188,14 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--fresh-numba-cache":  # the kernel group's test command
         with tempfile.TemporaryDirectory(prefix="numba-") as cache:
-            return subprocess.call(argv[2:], env={**os.environ, "NUMBA_CACHE_DIR": cache})
+            return subprocess.call(argv[2:], env={**os.environ, "NUMBA_CACHE_DIR": cache, "NUMBA_BOUNDSCHECK": "1"})
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--groups", default=",".join(GROUPS), help=f"comma-separated, of {', '.join(GROUPS)}")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds a mutant's tests may take (then it counts as killed)")
     p.add_argument("--report", action="store_true", help="only print the stored sessions' results")
     p.add_argument("--ref", default=None, help="mutate this git revision's code with its own tests (a 'before' score)")
     p.add_argument("--sample", type=int, default=None, help="test only a seeded random sample of this many mutants per group")
+    p.add_argument("--survivors", action="store_true", help="re-test only the stored session's survivors with the current tests (after adding tests)")
     args = p.parse_args(argv)
     groups = [g.strip() for g in args.groups.split(",") if g.strip()]
     unknown = [g for g in groups if g not in GROUPS]
@@ -173,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"unknown group(s) {unknown}; known: {', '.join(GROUPS)}")
     total_killed = total_tested = 0
     for name in groups:
-        session = session_file(name, args.ref) if args.report else run_group(name, args.timeout, args.ref, args.sample)
+        session = session_file(name, args.ref) if args.report else run_group(name, args.timeout, args.ref, args.sample, args.survivors)
         if not session.is_file():
             print(f"{name}: no session (run it first)")
             continue

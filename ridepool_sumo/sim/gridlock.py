@@ -5,14 +5,22 @@ SUMO ends a gridlock by teleporting the front vehicle of a lane that has stood `
 jump skips their stops), so a jam whose front vehicles are all taxis would last for good: in
 saturated traffic the background cars at the front of a jammed cycle of links teleport one by one
 until taxis head every link, and from then on nothing moves (at 20,500 background trips an hour
-42 taxis were still stuck 4 h after the window). The rule, applied from the taxi's side: a taxi
-that has stood ``GRIDLOCK_S`` at the front of its lane, with no room at the entry of its next
-route link, gets out of it:
+42 taxis were still stuck 4 h after the window). The rules, applied from the side of a taxi that
+has stood ``GRIDLOCK_S`` (not at a stop):
 
-- if a background car is on that link, the one nearest the entry leaves the network (as SUMO's
-  teleport would have taken it out of the jam), and the taxi keeps its route;
-- else (a link full of taxis) the taxi takes another way: it is rerouted, with that link closed
-  to it alone for ``GRIDLOCK_S`` (a driver turning off a blocked street), which breaks the cycle.
+- if its next stop lies ahead of it on the link it stands on, it serves the stop where it stands
+  (a driver stuck a few metres short lets the passenger walk: the stop's range is widened back to
+  the taxi, which then pulls over, and a waiting passenger boards from anywhere in the range);
+- else, at the front of its link, with no room at the entry of its next route link:
+
+  - if a background car is on that link, the one nearest the entry leaves the network (as SUMO's
+    teleport would have taken it out of the jam), and the taxi keeps its route;
+  - else (a link full of taxis) the taxi takes another way: it is rerouted, with that link closed
+    to it alone for ``GRIDLOCK_S`` (a driver turning off a blocked street), which breaks the cycle;
+    if its next stop is on that link, it leaves by another exit and drives around the block back
+    to it (this ends the ring of taxis on the two directions of a short street, each front taxi
+    waiting to U-turn onto the other direction, where its stop is: at +20 % traffic such a ring
+    held 64 taxis for good).
 """
 
 from __future__ import annotations
@@ -20,7 +28,9 @@ from __future__ import annotations
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX
 
 GRIDLOCK_S = 300.0
-"""A taxi standing this long at the front of its lane is in a gridlock (SUMO's teleport time)."""
+"""A taxi standing this long (not at a stop) is in a gridlock (SUMO's teleport time)."""
+MERGE_S = 60.0
+"""A taxi that has waited this long to pull out of its ended stop is let in (a driver waves it in)."""
 BLOCKED_LINK_S = 1.0e6
 """The travel time a rerouted taxi's router gives the link it is stuck before."""
 
@@ -32,21 +42,79 @@ def next_link(traci, vid: str) -> str | None:
 
 
 def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
-    """Get taxi ``vid`` out of a gridlock if the entry of its next route link has less than
-    ``space_m`` free: ``"removed"`` (a background car left), ``"rerouted"`` (another way), or None
-    (room there, or no other way)."""
+    """Get taxi ``vid``, standing for ``GRIDLOCK_S``, out of a gridlock: ``"stopped_short"`` (its
+    next stop, ahead on its link, served where it stands), ``"removed"`` (a background car left the
+    next link's entry, which had less than ``space_m`` free), ``"rerouted"`` (another way), or None
+    (not at the front of its link, room ahead, or no other way)."""
+    lane, pos = traci.vehicle.getLaneID(vid), traci.vehicle.getLanePosition(vid)
+    stop = traci.vehicle.getStops(vid, 1)
+    if stop and stop[0].lane == lane and stop[0].startPos > pos:
+        traci.vehicle.setStopParameter(vid, 0, "startPos", str(pos))
+        return "stopped_short"
+    if traci.lane.getLength(lane) - pos >= space_m:
+        return None  # queued behind others on its link: the front decides
     blocked = next_link(traci, vid)
     if blocked is None:
         return None  # its stop is on this link: nothing ahead to wait for
-    ahead = traci.edge.getLastStepVehicleIDs(blocked)
-    tails = {x: traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x) for x in ahead}
-    if not tails or min(tails.values()) >= space_m:
+    if entry_free(traci, blocked, space_m):
         return None  # room at the entry: it waits for right of way, which comes
-    background = [x for x in ahead if x.startswith(BACKGROUND_PREFIX)]
+    background = [x for x in traci.edge.getLastStepVehicleIDs(blocked) if x.startswith(BACKGROUND_PREFIX)]
     if background:
-        traci.vehicle.remove(min(background, key=tails.__getitem__))
+        traci.vehicle.remove(min(background, key=lambda x: traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x)))
         return "removed"
+    if stop and stop[0].lane.rpartition("_")[0] == blocked:  # its stop is on that link: around the block and back to it
+        return "rerouted" if drive_around(traci, vid, blocked, space_m) else None
     now = traci.simulation.getTime()
     traci.vehicle.setAdaptedTraveltime(vid, blocked, BLOCKED_LINK_S, now, now + GRIDLOCK_S)
     traci.vehicle.rerouteTraveltime(vid, False)  # False: keep the routing weights the planner set
     return "rerouted" if next_link(traci, vid) not in (None, blocked) else None
+
+
+def entry_free(traci, edge: str, space_m: float) -> bool:
+    """Whether the first ``space_m`` of ``edge`` are free of vehicles."""
+    tails = [traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x) for x in traci.edge.getLastStepVehicleIDs(edge)]
+    return not tails or min(tails) >= space_m
+
+
+def drive_around(traci, vid: str, blocked: str, space_m: float) -> bool:
+    """Send taxi ``vid`` out of its link by another exit with room and along the quickest way back
+    to ``blocked`` (which holds its next stop), keeping its route after it; False if no exit has room."""
+    road, route, index = traci.vehicle.getRoadID(vid), traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
+    best = None
+    for link in traci.lane.getLinks(traci.vehicle.getLaneID(vid)):
+        exit_edge = traci.lane.getEdgeID(link[0])
+        if exit_edge == blocked or not entry_free(traci, exit_edge, space_m):
+            continue
+        way = traci.simulation.findRoute(exit_edge, blocked, vType=traci.vehicle.getTypeID(vid))
+        if way.edges and (best is None or way.travelTime < best.travelTime):
+            best = way
+    if best is None:
+        return False
+    traci.vehicle.setRoute(vid, [road, *best.edges, *route[index + 2 :]])
+    return True
+
+def let_in(traci, vid: str) -> str | None:
+    """Hold still the vehicle that would follow parked taxi ``vid`` out of its stop (the nearest one
+    on the stop's lane whose front is at least its minimum gap behind the taxi's rear) and return
+    its id, to be released after a step; None if no vehicle is that far behind it."""
+    stop = traci.vehicle.getStops(vid, 1)
+    if not stop:
+        return None
+    rear = traci.vehicle.getLanePosition(vid) - traci.vehicle.getLength(vid)
+    behind = [(traci.vehicle.getLanePosition(x), x) for x in traci.lane.getLastStepVehicleIDs(stop[0].lane)]
+    behind = [(pos, x) for pos, x in behind if pos <= rear - traci.vehicle.getMinGap(x) and x != vid]
+    if not behind:
+        return None
+    follower = max(behind)[1]
+    traci.vehicle.setSpeed(follower, 0.0)
+    return follower
+
+
+def release(traci, held: list[str]) -> None:
+    """Give the vehicles :func:`let_in` held back to their car-following model."""
+    if not held:
+        return
+    present = set(traci.vehicle.getIDList())
+    for x in held:
+        if x in present:
+            traci.vehicle.setSpeed(x, -1.0)

@@ -46,7 +46,7 @@ Background traffic (a scenario with ``[traffic] mode = "background"``): SUMO sta
 link is the data's time of the clock hour. A background car standing 300 s at a junction jumps
 ahead (its vType's ``timeToTeleport``: SUMO's gridlock rule); a taxi never does, as a jump would
 skip its stops (with a global teleport time, +20 % traffic lost a taxi so): a taxi standing as
-long at the front of its lane gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
+long gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
 start, and the planner's network gives them the closure time.
 """
 
@@ -75,7 +75,7 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
-from ridepool_sumo.sim.gridlock import GRIDLOCK_S, next_link, relieve_gridlock
+from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, let_in, next_link, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, with_warmup, write_trips
@@ -144,7 +144,8 @@ class SumoBackend:
         self.stale_stops_released = 0
         self.idle_drives = 0
         self.stops_resumed = 0
-        self.gridlock_relief = {"removed": 0, "rerouted": 0}  # background cars taken out of a taxi's gridlock, taxis sent another way
+        self.gridlock_relief = {"stopped_short": 0, "removed": 0, "rerouted": 0, "let_in": 0}  # see sim/gridlock.py
+        self._held: list[str] = []  # vehicles holding still this step to let a taxi out of its stop
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -282,6 +283,16 @@ class SumoBackend:
             self._waiting.add(r)
         self.timings["persons_s"] += time.perf_counter() - t0
 
+    def _relieve_gridlocks(self) -> None:
+        """Apply :mod:`~ridepool_sumo.sim.gridlock`'s rules to the taxis that stood too long this step."""
+        release(self.traci, self._held)
+        self._held = [x for x in (let_in(self.traci, f"v{v}") for v in self._unmerged.tolist()) if x is not None]
+        self.gridlock_relief["let_in"] += len(self._held)
+        for v in self._gridlocked.tolist():
+            action = relieve_gridlock(self.traci, f"v{v}", TAXI_SPACE_M)
+            if action is not None:
+                self.gridlock_relief[action] += 1
+
     def _stop_pos(self, node: int) -> float:
         return float(self.stop_model.stop_pos_m[node])
 
@@ -293,10 +304,7 @@ class SumoBackend:
         self.timings["stepping_s"] += t1 - t0
         self._set_speeds(t)
         report = self._sync(t)
-        for v in self._gridlocked.tolist():
-            action = relieve_gridlock(self.traci, f"v{v}", TAXI_SPACE_M)
-            if action is not None:
-                self.gridlock_relief[action] += 1
+        self._relieve_gridlocks()
         t2 = time.perf_counter()
         self.timings["sync_s"] += t2 - t1
         self._refresh_travel_times(t)
@@ -530,8 +538,8 @@ class SumoBackend:
         at_stop_link = on_net & (node == net.edge_from[np.maximum(edge, 0)])
         rest = np.where(on_net, np.maximum(0.0, 1.0 - lane_pos / net.length_m[np.maximum(edge, 0)]) * self._edge_time[np.maximum(edge, 0)], 0.0)
         waiting = np.array([r[tc.VAR_WAITING_TIME] if r else 0.0 for r in rows])
-        at_lane_end = net.length_m[np.maximum(edge, 0)] - lane_pos < TAXI_SPACE_M
-        self._gridlocked = np.flatnonzero(on_net & ~stopped & at_lane_end & (waiting >= GRIDLOCK_S))
+        self._gridlocked = np.flatnonzero(on_net & ~stopped & (waiting >= GRIDLOCK_S))
+        self._unmerged = np.flatnonzero(on_net & stopped & (waiting >= MERGE_S))  # a parked taxi waits only once its stop has ended
         moving = np.flatnonzero(on_net & ~stopped)
         f.pos_node[moving], f.dwell_node[moving] = node[moving], -1
         f.pos_time[moving] = np.where(at_stop_link[moving], t, t + rest[moving])

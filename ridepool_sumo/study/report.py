@@ -363,11 +363,11 @@ class Report:
         bg = rows[rows["background_trips"].notna()].copy()
         if len(bg):
             cols = {"background_trips": "background trips", "background_finished": "finished", "background_mean_duration_s": "mean trip [s]",
-                    "background_mean_time_loss_s": "mean time loss [s]", "teleports": "teleports", "gridlock_removed": "removed for taxis", "gridlock_rerouted": "taxis rerouted"}  # fmt: skip
+                    "background_mean_time_loss_s": "mean time loss [s]", "teleports": "teleports", "gridlock_stopped_short": "stops served short", "gridlock_removed": "removed for taxis", "gridlock_rerouted": "taxis rerouted", "gridlock_let_in": "let in"}  # fmt: skip
             table = bg.assign(fleet=[f"{label(v)}, {f:,}" for v, f in zip(bg["variant"], bg["fleet"])])[["scenario", "fleet", *cols]]
-            for c in ("background_trips", "background_finished", "teleports", "gridlock_removed", "gridlock_rerouted"):
+            for c in ("background_trips", "background_finished", "teleports", "gridlock_stopped_short", "gridlock_removed", "gridlock_rerouted", "gridlock_let_in"):
                 table[c] = table[c].astype("Int64")
-            self.add("Background traffic (trips departing in the window; a fleet of 1 taxi is the run without the fleet; teleports: background cars that stood 300 s at a junction and jumped ahead; removed for taxis: background cars taken out of a gridlock that held a taxi 300 s, as their teleport would have; taxis rerouted: taxis that stood 300 s before a link full of taxis and took another way):", "")
+            self.add("Background traffic (trips departing in the window; a fleet of 1 taxi is the run without the fleet; teleports: background cars that stood 300 s at a junction and jumped ahead; stops served short: taxis that stood 300 s queued short of a stop on their link and served it where they stood; removed for taxis: background cars taken out of a gridlock that held a taxi 300 s, as their teleport would have; taxis rerouted: taxis that stood 300 s before a link full of taxis and took another way; let in: controller steps in which a car held still so that a taxi that had waited 60 s to pull out of its ended stop could):", "")
             self.add(table.rename(columns=cols).sort_values(["scenario", "fleet"]).to_markdown(index=False, floatfmt=".1f"), "")
             for scenario, g in bg.groupby("scenario"):
                 alone = g[g["fleet"] == 1]["background_mean_duration_s"]
