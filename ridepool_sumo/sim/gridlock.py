@@ -81,7 +81,7 @@ def drive_around(traci, vid: str, blocked: str, space_m: float) -> bool:
     to ``blocked`` (which holds its next stop), keeping its route after it; False if no exit has room."""
     road, route, index = traci.vehicle.getRoadID(vid), traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
     best = None
-    for link in traci.lane.getLinks(traci.vehicle.getLaneID(vid)):
+    for link in traci.lane.getLinks(traci.vehicle.getLaneID(vid)):  # the connections out of its lane
         exit_edge = traci.lane.getEdgeID(link[0])
         if exit_edge == blocked or not entry_free(traci, exit_edge, space_m):
             continue
@@ -92,6 +92,7 @@ def drive_around(traci, vid: str, blocked: str, space_m: float) -> bool:
         return False
     traci.vehicle.setRoute(vid, [road, *best.edges, *route[index + 2 :]])
     return True
+
 
 def let_in(traci, vid: str) -> str | None:
     """Hold still the vehicle that would follow parked taxi ``vid`` out of its stop (the nearest one
