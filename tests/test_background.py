@@ -18,10 +18,12 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
 from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
-from ridepool_sumo.scenario.spec import BackgroundSpec, ClosureSpec, read_spec
+from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import SumoBackend
-from ridepool_sumo.traffic.calibrate import VolumeSettings, background_dir, calibrate_volumes, calibrated_volumes, next_volume
+from ridepool_sumo.traffic.calibrate import (
+    VolumeSettings, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume, stored_hours,
+)  # fmt: skip
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
 from ridepool_sumo.traffic.trips import sample_trips
@@ -75,6 +77,10 @@ def test_a_derived_scenario_inherits_field_by_field_and_shares_the_build(tmp_pat
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor_by_hour = {"25" = 1.1}\n' % BACKGROUND_VTYPES, "not a clock hour"),
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\n' % (SCENARIOS_DIR / "manhattan" / "vtypes.add.xml"), 'no vType id="background"'),
         (BASE + "[closures]\npolygon = [[1.0, 2.0]]\n", "polygon"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 2000, policy = "myopic" }\n' % BACKGROUND_VTYPES, "calibration_fleet must be a table"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 0, policy = "myopic", date = "2024-02-22" }\n' % BACKGROUND_VTYPES, "calibration_fleet.size"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "greedy", date = "2024-02-22" }\n' % BACKGROUND_VTYPES, "calibration_fleet.policy"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "nm-rl", date = "2024-02-30" }\n' % BACKGROUND_VTYPES, "calibration_fleet.date"),
     ],
 )
 def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, message):
@@ -85,8 +91,11 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 
 def test_the_shipped_scenarios_resolve():
-    specs = {name: read_spec(name, SCENARIOS_DIR) for name in ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-fifth-avenue-holiday")}
+    names = ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-background-fleet", "manhattan-fifth-avenue-holiday")
+    specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
+    assert specs["manhattan-background"].background.calibration_fleet is None
+    assert specs["manhattan-background-fleet"].background.calibration_fleet == CalibrationFleet(2000, "myopic", "2024-02-22")
     assert specs["manhattan-background-120"].background.hour_factors() == [1.2] * 24
     assert all(s.build_owner == "manhattan" for s in specs.values())
     assert specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
@@ -101,6 +110,25 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
     assert len(e) == 10
     assert (net.lat[net.edge_to[e]] < net.lat[net.edge_from[e]]).all() and (net.lon[net.edge_to[e]] < net.lon[net.edge_from[e]]).all()
     assert (sc.planning_network.time_s[e] == CLOSED_TIME_S).all() and (sc.network.time_s[e] < 100).all()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["manhattan-background-120"], "what-if on calibrated volumes; calibrate the scenario it extends"),
+        (["manhattan-fifth-avenue-holiday"], "what-if on calibrated volumes"),
+        (["manhattan", "--with-fleet"], "--with-fleet: sumo_scenarios/manhattan/scenario.toml"),
+        (["manhattan-background", "--with-fleet"], "no [traffic] mode = \"background\" with a [background] calibration_fleet"),
+        (["manhattan-background", "--rounds", "0"], "--rounds must be at least 1"),
+        (["manhattan-background", "--hours", "20-17"], "--hours"),
+    ],
+)
+def test_calibrate_refuses_bad_requests_before_any_sumo_run(manhattan, capsys, argv, message):
+    from ridepool_sumo.scenario.__main__ import main
+
+    assert main(["calibrate", *argv, "--data-dir", str(manhattan.data_dir)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
 
 
 def test_a_closure_that_cuts_nodes_off_is_refused(grid):
@@ -144,6 +172,16 @@ def test_volume_steps_by_hand():
     assert next_volume([(1000.0, 0.8), (1500.0, 0.95)]) == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b))
 
 
+def test_elasticity_by_hand():
+    """The proxy rounds' log-log slope seeds the fleet rounds' first step: median = c v^0.8 gives
+    0.8; one round, or rounds at one volume, say nothing (1/3); a runaway slope is capped."""
+    v = np.array([1000.0, 1400.0, 2000.0])
+    assert elasticity_of(list(zip(v, 0.5 * (v / 1000.0) ** 0.8))) == pytest.approx(0.8)
+    assert elasticity_of([(1000.0, 0.9)]) == elasticity_of([(1000.0, 0.9), (1000.0, 1.1)]) == pytest.approx(1 / 3)
+    assert elasticity_of([(1000.0, 0.5), (1010.0, 1.5)]) == 2.0
+    assert next_volume([(1000.0, 0.8)], elasticity=0.8) == pytest.approx(1000.0 * 0.8 ** (-1 / 0.8))
+
+
 # -- with SUMO ----------------------------------------------------------------------------------------
 def test_calibration_reaches_its_target_and_is_stored(grid):
     """The data's 08:00 is 1.2 x free flow on the grid: the calibrated volume makes SUMO realise it
@@ -155,9 +193,44 @@ def test_calibration_reaches_its_target_and_is_stored(grid):
     assert result.history[0][1] < 0.95  # the first guess was not already there
     assert calibrated_volumes(sc, [8], settings)[8] == result.volume
     report = (background_dir(sc, settings) / "report.md").read_text()
-    assert f"| 08 | {result.volume:,.0f} |" in report and (background_dir(sc, settings) / "hourly_match.png").stat().st_size > 10_000
+    assert f"| 08 | proxy | {result.volume:,.0f} |" in report and (background_dir(sc, settings) / "hourly_match.png").stat().st_size > 10_000
     with pytest.raises(UsageError, match="calibrate"):
         calibrated_volumes(sc, [8, 9], settings)
+
+
+def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
+    """The proxy of 0 vehicles leaves out the fleet: 30 busy taxis on the road slow the grid, so
+    the fleet's rounds find a smaller volume that still realises the data's 1.2 x free flow, store
+    it with the fleet and the proxy result; the scenario without the fleet keeps the proxy's
+    volume, and one with another fleet refuses it."""
+    fleet = CalibrationFleet(30, "myopic", "2024-02-22")
+    base = background_grid(grid, slow_hour=8, slowdown=1.2)
+    sc = dataclasses.replace(base, background=dataclasses.replace(base.background, calibration_fleet=fleet))
+    settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0, seed=1)
+    proxy = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
+    params = ServiceParams()
+    requests, _ = dense_demand(grid, n=900, horizon=3600.0, seed=5)
+    requests = requests.assign(t_submit_s=requests["t_submit_s"] + 8 * 3600.0)
+    initial = np.random.default_rng(2).integers(0, grid.network.n_nodes, fleet.size)
+
+    def fleet_run(volumes, folder):
+        tt = TravelTimes(sc.planning_network, use_cache=False)
+        backend = SumoBackend(sc, tt, params, folder, refresh_s=300.0, seed=settings.seed, background_volumes=volumes)
+        ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
+        tables = ctl.run(requests, initial, 8 * 3600.0, 9 * 3600.0, progress=False, drain=False).tables  # as calibrate's runs: no drain
+        assert (tables["requests"]["status"] == "served").sum() > 300
+        return folder / "edgedata.xml"
+
+    result = calibrate_with_fleet(sc, range(8, 9), fleet_run, settings, progress=False)[8]
+    assert result.history[0][0] == proxy.volume and result.history[0][1] > proxy.match.routes[1] + 0.02, (proxy.history, result.history)
+    assert abs(result.match.routes[1] - 1.0) <= 0.10 and result.volume < proxy.volume, result.history
+    record = stored_hours(sc, settings)[8]
+    assert record["fleet"] == fleet.as_dict() and record["proxy"]["volume"] == proxy.volume and len(record["round_wall_s"]) == len(result.history)
+    assert calibrated_volumes(sc, [8], settings)[8] == result.volume and calibrated_volumes(base, [8], settings)[8] == proxy.volume
+    assert "| 08 | fleet 30 myopic 2024-02-22 |" in (background_dir(sc, settings) / "report.md").read_text()
+    other = dataclasses.replace(sc, background=dataclasses.replace(sc.background, calibration_fleet=CalibrationFleet(40, "myopic", "2024-02-22")))
+    with pytest.raises(UsageError, match="calibrated with its calibration_fleet .* --with-fleet"):
+        calibrated_volumes(other, [8], settings)
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,9 @@ from ridepool_sumo.study.__main__ import main as study_main
 from ridepool_sumo.study.collect import collect
 from ridepool_sumo.study.executors import LocalExecutor, RayExecutor
 from ridepool_sumo.study.fleet_for import bisect_fleet
-from ridepool_sumo.study.grid import StudyError, load_study, run_name
+from ridepool_sumo.study.grid import StudyError, config_identity, load_study, run_name
 from ridepool_sumo.study.report import write_report
-from ridepool_sumo.study.runner import run_configs
+from ridepool_sumo.study.runner import is_reusable, run_configs
 
 TINY = """
 [study]
@@ -92,6 +92,32 @@ def test_study_runs_reuses_records_failures_and_reports(tmp_path):
     assert "## Main results" in report and broken in report
     assert (folder / "figures" / "matching_static.png").stat().st_size > 10_000
     assert pd.read_csv(folder / "comparison.csv").shape[0] == 3
+
+
+def test_a_background_run_is_stale_once_its_volumes_are_recalibrated(tmp_path):
+    """Same config and code: an imposed-traffic run is reused; a background run only while the
+    volumes calibrated for its window (17:00-18:30 drives hours 17 and 18) are the ones it drove,
+    and never when its manifest does not say (an older run) or the hours are not calibrated now."""
+    config = RunConfig(date="2024-02-22", start="17:00", end="18:30", backend="sumo", scenario="manhattan-background")
+    drove = [0.0] * 17 + [20_000.0, 15_000.0] + [0.0] * 5
+
+    def folder_with(sumo: dict) -> Path:
+        folder = tmp_path / str(len(list(tmp_path.iterdir())))
+        folder.mkdir()
+        manifest = {"config": {**config_identity(config), "data_dir": "/anywhere"}, "code_digest": "abc", "sumo": sumo}
+        (folder / "manifest.json").write_text(json.dumps(manifest))
+        return folder
+
+    background = folder_with({"traffic": "background", "background_volumes": drove})
+    now = list(drove)
+    assert is_reusable(background, config, "abc", lambda c: now) and not is_reusable(background, config, "abd", lambda c: now)
+    now[16] = 1.0  # an hour outside the window
+    assert is_reusable(background, config, "abc", lambda c: now)
+    now[18] = 16_000.0
+    assert not is_reusable(background, config, "abc", lambda c: now)
+    assert not is_reusable(background, config, "abc", lambda c: None)
+    assert not is_reusable(folder_with({"traffic": "background"}), config, "abc", lambda c: drove)
+    assert is_reusable(folder_with({"traffic": "imposed"}), config, "abc", lambda c: None)
 
 
 def test_ray_executor_gives_the_local_digests(tmp_path):

@@ -24,6 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--force", action="store_true", help="recalibrate the speeds even if up to date")
     c.add_argument("--hours", default="0-24", help="background volumes: the clock hours START-END to calibrate (default 0-24)")
     c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs (default 4)")
+    c.add_argument("--with-fleet", action="store_true",
+                   help="background volumes: then refine each hour with runs of the controller and the scenario's [background] calibration_fleet "
+                        "(hours with a stored proxy calibration skip the proxy rounds; ~10-15 min per peak hour and round here)")  # fmt: skip
     for sp in (b, c):
         add_data_dir_option(sp)
         add_debug_option(sp)
@@ -40,8 +43,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def calibrate(scenario, args: argparse.Namespace) -> None:
-    from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
+    import dataclasses
 
+    from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
+    from ridepool_sumo.traffic.calibrate import VolumeSettings, background_dir, calibrate_volumes, calibrate_with_fleet, controller_fleet_run, parse_hours, stored_hours
+
+    check_calibrate_options(scenario, args)
     hourly = args.hourly or scenario.traffic == "background"
     if args.force:
         calibrate_scenario(scenario, hourly, workers=args.workers)
@@ -52,18 +59,30 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
     print(f"speeds stored in {report.parent}")
     if scenario.traffic != "background":
         return
-    import dataclasses
-
-    from ridepool_sumo.data.errors import UsageError
-    from ridepool_sumo.traffic.calibrate import VolumeSettings, background_dir, calibrate_volumes, parse_hours
-
-    if args.rounds is not None and args.rounds < 1:
-        raise UsageError(f"--rounds must be at least 1, got {args.rounds}")
     settings = VolumeSettings() if args.rounds is None else dataclasses.replace(VolumeSettings(), rounds=args.rounds)
-    calibrate_volumes(scenario, parse_hours(args.hours), settings, args.data_dir)
+    hours = parse_hours(args.hours)
+    if not args.with_fleet or any(h not in stored_hours(scenario, settings) for h in hours):
+        calibrate_volumes(scenario, hours, settings, args.data_dir)
+    if args.with_fleet:
+        calibrate_with_fleet(scenario, hours, controller_fleet_run(scenario, hours, settings.seed, args.data_dir), settings)
     folder = background_dir(scenario, settings)
     print((folder / "report.md").read_text())
     print(f"background volumes stored in {folder}")
+
+
+def check_calibrate_options(scenario, args: argparse.Namespace) -> None:
+    """Every calibrate option checked before the first (long) SUMO run."""
+    from ridepool_sumo.data.errors import UsageError
+    from ridepool_sumo.traffic.calibrate import parse_hours
+
+    bg, where = scenario.background, f"sumo_scenarios/{scenario.name}/scenario.toml (or what it extends)"
+    if bg and (any(f != 1.0 for f in bg.hour_factors()) or len(scenario.closed_edges)):
+        raise UsageError(f"scenario {scenario.name}: its volume factors or closures are a what-if on calibrated volumes; calibrate the scenario it extends")
+    if args.rounds is not None and args.rounds < 1:
+        raise UsageError(f"--rounds must be at least 1, got {args.rounds}")
+    parse_hours(args.hours)
+    if args.with_fleet and (bg is None or bg.calibration_fleet is None):
+        raise UsageError(f"--with-fleet: {where} has no [traffic] mode = \"background\" with a [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }}")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ Tables and fields (every field is checked; a bad one is one line naming the file
 - ``[background]`` (mode ``background``): ``vtypes`` (a file with the vType ``background``),
   ``tau_s`` and ``portal_share`` of the OD model (:mod:`ridepool_sumo.traffic.od`),
   ``fleet_proxy`` (vehicles standing in for a typical fleet while the volume is calibrated),
+  ``calibration_fleet`` (``{ size, policy, date }``: the real fleet that ``calibrate --with-fleet``
+  puts on the road instead of the proxy),
   ``factor`` (x every hour's calibrated volume) and ``factor_by_hour`` (``{"17" = 1.3}``, x that
   clock hour on top).
 - ``[closures]`` closed links: ``edges`` (network edge ids), ``zones`` (TLC LocationIDs: every link
@@ -26,6 +28,7 @@ parent's shares the parent's build folder, so its SUMO net and speed calibration
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import tomllib
 from dataclasses import dataclass, field
@@ -42,10 +45,23 @@ _FIELDS = {
     "netconvert": {"options"},
     "sumo": {"vtypes", "step_length", "mesosim"},
     "traffic": {"mode"},
-    "background": {"vtypes", "tau_s", "portal_share", "fleet_proxy", "factor", "factor_by_hour"},
+    "background": {"vtypes", "tau_s", "portal_share", "fleet_proxy", "calibration_fleet", "factor", "factor_by_hour"},
     "closures": {"edges", "zones", "polygon", "rationale"},
 }
 _FILE_FIELDS = {("sumo", "vtypes"), ("background", "vtypes")}
+
+
+@dataclass(frozen=True)
+class CalibrationFleet:
+    """The fleet on the road while ``calibrate --with-fleet`` refines the background volumes: the
+    controller itself, this many taxis of this policy serving this day's demand."""
+
+    size: int
+    policy: str
+    date: str
+
+    def as_dict(self) -> dict:
+        return {"size": self.size, "policy": self.policy, "date": self.date}
 
 
 @dataclass(frozen=True)
@@ -56,6 +72,7 @@ class BackgroundSpec:
     fleet_proxy: int = 2000
     factor: float = 1.0
     factor_by_hour: dict[int, float] = field(default_factory=dict)
+    calibration_fleet: CalibrationFleet | None = None
 
     def hour_factors(self) -> list[float]:
         """The volume factor of each clock hour 0..23."""
@@ -233,7 +250,26 @@ def _background(where: str, bg: dict) -> BackgroundSpec:
         fleet_proxy=fleet_proxy,
         factor=_number(where, "background", "factor", bg.get("factor", 1.0)),
         factor_by_hour=factors,
+        calibration_fleet=_calibration_fleet(where, bg["calibration_fleet"]) if "calibration_fleet" in bg else None,
     )
+
+
+def _calibration_fleet(where: str, fleet) -> CalibrationFleet:
+    from ridepool_sumo.policies import POLICIES
+
+    field_ = f"{where}: [background] calibration_fleet"
+    if not isinstance(fleet, dict) or set(fleet) != {"size", "policy", "date"}:
+        raise UsageError(f"{field_} must be a table {{ size = 2000, policy = \"myopic\", date = \"2024-02-22\" }}, got {fleet!r}")
+    size, policy, date = fleet["size"], fleet["policy"], fleet["date"]
+    if not isinstance(size, int) or isinstance(size, bool) or size < 1:
+        raise UsageError(f"{field_}.size must be a whole number >= 1, got {size!r}")
+    if policy not in POLICIES:
+        raise UsageError(f"{field_}.policy must be one of {', '.join(sorted(POLICIES))}, got {policy!r}")
+    try:
+        dt.date.fromisoformat(str(date))
+    except ValueError:
+        raise UsageError(f"{field_}.date must be a date YYYY-MM-DD, got {date!r}") from None
+    return CalibrationFleet(size, policy, str(date))
 
 
 def _closures(where: str, closures: dict) -> ClosureSpec:

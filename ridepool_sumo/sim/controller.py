@@ -81,9 +81,11 @@ class Controller:
         end_s: float,
         progress: bool = True,
         positions_period_s: float | None = None,
+        drain: bool = True,
     ) -> RunOutput:
         """Simulate the window; vehicle positions are recorded every ``positions_period_s``
-        (default: every step) at multiples of that period."""
+        (default: every step) at multiples of that period. ``drain=False`` stops at the window's
+        end with plans unfinished (for the traffic the fleet makes in the window, not its books)."""
         p = self.params
         book = RequestBook.from_requests(requests, self.travel_times.time_s, p)
         window = np.flatnonzero((book.t_submit >= start_s) & (book.t_submit < end_s))
@@ -93,14 +95,14 @@ class Controller:
         self.backend.start(fleet, book, start_s, end_s, window)
         self.clock_s = start_s
         try:
-            self._loop(book, fleet, window, start_s, end_s, recorder, timings, progress)
+            self._loop(book, fleet, window, start_s, end_s, recorder, timings, progress, drain)
         except KeyboardInterrupt:
             raise Interrupted(self.clock_s) from None
         finally:
             self.backend.close()
         return RunOutput(recorder.tables(book, window), timings)
 
-    def _loop(self, book, fleet, window, start_s, end_s, recorder, timings, progress) -> None:
+    def _loop(self, book, fleet, window, start_s, end_s, recorder, timings, progress, drain: bool) -> None:
         p = self.params
         next_req = 0  # index into ``window``
         pending: list[int] = []
@@ -143,7 +145,8 @@ class Controller:
         for r in pending:  # the window closed before they could be matched
             book.state[r] = REJECTED
             book.t_reject[r] = end_s
-        self._drain(t, fleet, book, recorder, timings)
+        if drain:
+            self._drain(t, fleet, book, recorder, timings)
 
     def _advance(self, t: float, book: RequestBook, recorder: EventRecorder, timings: RunTimings) -> StepReport:
         t0 = time.perf_counter()

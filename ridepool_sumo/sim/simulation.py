@@ -1,8 +1,10 @@
 """One simulation: a pure function of its :class:`RunConfig` to a run folder.
 
-:func:`execute_run` loads the inputs and the day's demand, builds the policy, rebalancer and backend,
-runs the controller, checks the books and writes the folder (events, summary, manifest) atomically.
-The ``run`` command, studies and learning all call it.
+:func:`execute_run` loads the inputs and the day's demand, builds the policy, rebalancer and backend
+(:func:`prepare_run` does all but the backend), runs the controller, checks the books and writes
+the folder (events, summary, manifest) atomically. The ``run`` command, studies and learning all
+call it; :func:`fleet_traffic` runs the same up to the window's end on given background volumes,
+for the traffic alone (the rounds of ``calibrate --with-fleet``).
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ from ridepool_sumo.scenario.build import SCENARIOS_DIR
 from ridepool_sumo.scenario.spec import read_spec
 from ridepool_sumo.paths import data_file, sha256_of, usual_mode
 from ridepool_sumo.policies import POLICIES, make_policy
-from ridepool_sumo.policies.rebalancing import REBALANCERS, make_rebalancer
+from ridepool_sumo.policies.base import MatchingPolicy
+from ridepool_sumo.policies.rebalancing import REBALANCERS, Rebalancer, make_rebalancer
 from ridepool_sumo.results import code_digest, data_checksums, git_commit, package_versions, write_run
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
@@ -130,15 +133,35 @@ def load_demand(config: RunConfig, inputs: ManhattanInputs) -> tuple[pd.DataFram
     return demand_for_day(inputs, date, config.seed), files
 
 
-def execute_run(
-    config: RunConfig, out: Path, overwrite: bool = False, progress: bool = True, inputs: ManhattanInputs | None = None
-) -> tuple[Path, dict]:
-    """Simulate ``config`` and write its run folder; returns (folder, summary)."""
-    wall0 = time.perf_counter()
+@dataclass
+class PreparedRun:
+    """What a run simulates, loaded and built: inputs, demand, policy, rebalancer, start nodes."""
+
+    config: RunConfig
+    inputs: ManhattanInputs
+    requests: pd.DataFrame
+    demand_files: list[Path]
+    params: ServiceParams
+    policy: MatchingPolicy
+    rebalancer: Rebalancer | None
+    nodes: np.ndarray
+
+    def controller(self, backend) -> Controller:
+        return Controller(backend, self.policy, backend.travel_times, self.params, self.inputs.zones.node_zone, self.rebalancer, self.config.rebalance_every_s)
+
+    def simulate(self, backend, progress: bool, drain: bool = True):
+        """Run the controller on ``backend`` over the window (shared tables back to the daily mean after a SUMO run)."""
+        start_s, end_s = self.config.window_s()
+        try:
+            return self.controller(backend).run(self.requests, self.nodes, start_s, end_s, progress=progress, positions_period_s=self.config.positions_period_s, drain=drain)
+        finally:
+            if self.config.backend == "sumo":
+                self.inputs.travel_times.refresh(self.inputs.network.time_s)
+
+
+def prepare_run(config: RunConfig, inputs: ManhattanInputs | None = None) -> PreparedRun:
+    """Check ``config`` and load and build everything its run needs but the backend."""
     validate(config)
-    if Path(out).exists() and not overwrite:
-        raise UsageError(f"--out {out}: the run folder exists; choose another --out or pass --overwrite")
-    start_s, end_s = config.window_s()
     inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date))
     requests, demand_files = load_demand(config, inputs)
     for reason, n in requests.attrs.get("provenance", {}).get("dropped", {}).items():
@@ -149,19 +172,27 @@ def execute_run(
     values = load_table(config) if config.rebalancing == "rl" else None
     rebalancer = make_rebalancer(config.rebalancing, params, policy, values=values, zones=inputs.zones, seed=config.seed)
     nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
+    return PreparedRun(config, inputs, requests, demand_files, params, policy, rebalancer, nodes)
+
+
+def execute_run(
+    config: RunConfig, out: Path, overwrite: bool = False, progress: bool = True, inputs: ManhattanInputs | None = None
+) -> tuple[Path, dict]:
+    """Simulate ``config`` and write its run folder; returns (folder, summary)."""
+    wall0 = time.perf_counter()
+    if Path(out).exists() and not overwrite:
+        validate(config)
+        raise UsageError(f"--out {out}: the run folder exists; choose another --out or pass --overwrite")
+    run = prepare_run(config, inputs)
+    inputs, params, requests = run.inputs, run.params, run.requests
     staging = usual_mode(Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None)))
     try:
-        backend = make_backend(config, inputs, params, staging, start_s)
-        controller = Controller(backend, policy, backend.travel_times, params, inputs.zones.node_zone, rebalancer, config.rebalance_every_s)
-        try:
-            result = controller.run(requests, nodes, start_s, end_s, progress=progress, positions_period_s=config.positions_period_s)
-        finally:
-            if config.backend == "sumo":  # shared tables back to the daily mean
-                inputs.travel_times.refresh(inputs.network.time_s)
+        backend = make_backend(config, inputs, params, staging, config.window_s()[0])
+        result = run.simulate(backend, progress)
         summary = run_summary(result, backend, wall0)
         summary["dropped_requests"] = dict(requests.attrs.get("provenance", {}).get("dropped", {}))
         summary["checks"] = audit_books(result.tables, params.capacity, staging if config.backend == "sumo" else None)
-        manifest = run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary)
+        manifest = run_manifest(config, inputs, run.policy, params, requests, run.demand_files, backend, summary)
         extra = None
         if config.backend == "sumo":  # a replay sumo-gui opens (moved out of staging first), and SUMO's outputs
             from ridepool_sumo.replay import REPLAY_DIR, write_replay
@@ -171,6 +202,17 @@ def execute_run(
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return folder, summary
+
+
+def fleet_traffic(config: RunConfig, folder: Path, background_volumes: np.ndarray, inputs: ManhattanInputs | None = None) -> tuple[Path, dict]:
+    """The SUMO traffic of ``config``'s fleet in its window on these 24 base background volumes
+    (instead of the calibrated ones): the rounds of ``calibrate --with-fleet``. Stops at the
+    window's end (no drain, no books); returns SUMO's edgeData file and the run's timings."""
+    run = prepare_run(config, inputs)
+    backend = make_backend(config, run.inputs, run.params, Path(folder), config.window_s()[0], background_volumes)
+    wall0 = time.perf_counter()
+    run.simulate(backend, progress=False, drain=False)
+    return Path(folder) / "edgedata.xml", {"wall_s": time.perf_counter() - wall0, "sumo": dict(backend.timings), "traffic": dict(backend.traffic_stats)}
 
 
 def validate(config: RunConfig) -> None:
@@ -247,6 +289,7 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
             "traffic": backend.scenario.traffic,
             "mesosim": backend.scenario.mesosim,
             "background_trips": backend.background_trips,
+            "background_volumes": backend.background_base,
             "background_factors": backend.scenario.background.hour_factors() if backend.scenario.background else None,
             "closed_edges": [int(backend.scenario.network.edge_id[e]) for e in backend.scenario.closed_edges],
         }
@@ -281,7 +324,7 @@ def values_provenance(config: RunConfig) -> dict | None:
     return {"path": str(folder), "sha256": sha256_of(folder / "values.parquet")}
 
 
-def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path, start_s: float):
+def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path, start_s: float, background_volumes: np.ndarray | None = None):
     """The static-link-time simulator (daily-mean or clock-hour link times) or the SUMO backend, as the config asks."""
     if config.backend == "static":
         times = HourlyTravelTimes(inputs.network, start_s) if config.link_times == "hourly" else inputs.travel_times
@@ -293,7 +336,7 @@ def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServicePara
     travel_times = TravelTimes(scenario.planning_network) if len(scenario.closed_edges) else inputs.travel_times
     return SumoBackend(
         scenario, travel_times, params, sumo_output, plan_times=config.plan_times,
-        refresh_s=60.0 * config.tt_refresh_min, seed=config.seed, hourly_speeds=config.sumo_hourly_speeds,
+        refresh_s=60.0 * config.tt_refresh_min, seed=config.seed, hourly_speeds=config.sumo_hourly_speeds, background_volumes=background_volumes,
     )  # fmt: skip
 
 

@@ -78,7 +78,7 @@ from ridepool_sumo.sim.backend import StepReport
 from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, let_in, next_link, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
-from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, with_warmup, write_trips
+from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, window_hours, with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
@@ -131,6 +131,7 @@ class SumoBackend:
         self.free_flow_hour = free_flow_hour(scenario) if self.background else None
         self.calibration = calibration or ensure_calibration(scenario, hourly=hourly_speeds or self.free_flow_hour is not None)
         self.background_volumes = background_volumes
+        self.background_base: list[float] | None = None  # the 24 base volumes a background run drove (before the factors)
         self.background_trips = 0
         self.traffic_stats: dict = {}
         self.traci = libsumo
@@ -228,9 +229,9 @@ class SumoBackend:
         """The background trips of [begin, t_end): the calibrated volumes x the scenario's factors
         (the warm-up before t0 at the window's first hour's), seeded by the run's seed."""
         sc = self.scenario
-        window = sorted({int(t // 3600) % 24 for t in np.arange(t0, t_end, 60.0)})
-        base = calibrated_volumes(sc, window) if self.background_volumes is None else self.background_volumes
-        volumes = with_warmup(np.asarray(base, dtype=float) * np.asarray(sc.background.hour_factors()), begin, t0)
+        base = np.asarray(calibrated_volumes(sc, window_hours(t0, t_end)) if self.background_volumes is None else self.background_volumes, dtype=float)
+        self.background_base = base.tolist()
+        volumes = with_warmup(base * np.asarray(sc.background.hour_factors()), begin, t0)
         trips = BackgroundWorld.of(sc).trips(volumes, begin, t_end, self.seed)
         self.background_trips = len(trips)
         return write_trips(trips, sc.sumo_edge_ids, out / "background.rou.xml")

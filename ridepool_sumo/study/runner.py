@@ -1,7 +1,9 @@
 """Run what a study is missing: reuse finished runs, record failures, show progress.
 
-A run folder is reused when its manifest has the same config (less the data directory) and the
-same code digest (:func:`ridepool_sumo.results.code_digest`). A run that fails leaves
+A run folder is reused when its manifest has the same config (less the data directory), the
+same code digest (:func:`ridepool_sumo.results.code_digest`) and, for a run with background
+traffic, the background volumes calibrated now for its window (an input that is in neither: a
+recalibration makes the run stale). A run that fails leaves
 ``runs/<name>.failed.json`` (config, error, traceback) and the others go on; the next
 ``study run`` tries it again.
 """
@@ -11,16 +13,19 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
+from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.executors import RunFailure, RunTask
 from ridepool_sumo.study.grid import config_identity
+from ridepool_sumo.traffic.trips import window_hours
 
 log = logging.getLogger(__name__)
 FAILED_SUFFIX = ".failed.json"
@@ -42,13 +47,34 @@ def failure_file(runs_dir: Path, name: str) -> Path:
     return Path(runs_dir) / f"{name}{FAILED_SUFFIX}"
 
 
-def is_reusable(folder: Path, config: RunConfig, digest: str) -> bool:
+VolumesOf = Callable[[RunConfig], "np.ndarray | None"]
+"""The 24 base background volumes a run of this config would drive now (None: not calibrated)."""
+
+
+def is_reusable(folder: Path, config: RunConfig, digest: str, volumes_of: VolumesOf | None = None) -> bool:
     try:
         manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
     same_config = {k: v for k, v in manifest.get("config", {}).items() if k != "data_dir"} == config_identity(config)
-    return same_config and manifest.get("code_digest") == digest
+    if not (same_config and manifest.get("code_digest") == digest):
+        return False
+    sumo = manifest.get("sumo") or {}
+    if sumo.get("traffic") != "background":
+        return True
+    used, now = sumo.get("background_volumes"), (volumes_of or calibrated_volumes_of)(config)
+    hours = window_hours(*config.window_s())
+    return used is not None and now is not None and all(used[h] == now[h] for h in hours)
+
+
+def calibrated_volumes_of(config: RunConfig) -> np.ndarray | None:
+    from ridepool_sumo.scenario import build_scenario
+    from ridepool_sumo.traffic.calibrate import calibrated_volumes
+
+    try:
+        return calibrated_volumes(build_scenario(config.scenario, config.data_dir), window_hours(*config.window_s()))
+    except UsageError:
+        return None
 
 
 def run_configs(configs: Mapping[str, RunConfig], runs_dir: Path, executor, desc: str = "runs", progress: bool = True) -> Progress:

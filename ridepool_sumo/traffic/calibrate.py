@@ -14,6 +14,17 @@ match, rounds), ``report.md`` and ``hourly_match.png``. The key covers the build
 calibration, the OD model's settings, the fleet proxy, SUMO's model and step, and these settings;
 the scenario's volume factors and closures are not in it: they are the what-ifs applied to it.
 Calibrating more hours later adds them to the same store.
+
+*With the fleet* (``calibrate --with-fleet``): the proxy is only a stand-in, and a poor one (on
+Manhattan at 17:00 the proxy-calibrated volume left the runs' routes at 0.84 of the data's times
+with the real 2,000 taxis on the road, against 0.98 with the proxy). So each hour's proxy result
+is refined by rounds that are real runs of the controller (``[background] calibration_fleet``: a
+fleet size, policy and day) over the hours, measured by the run's own edgeData, the secant's first
+step taking its slope from the proxy rounds. The hour then stores the fleet's volume and match,
+the fleet it was found with and the proxy result it started from (one fleet per hour: a
+scenario with another ``calibration_fleet`` refuses the stored volume rather than use it
+silently). A scenario with a ``calibration_fleet`` drives the fleet's volumes, one without it the
+proxy's, so both can share the store.
 """
 
 from __future__ import annotations
@@ -22,7 +33,9 @@ import hashlib
 import json
 import logging
 import tempfile
-from dataclasses import asdict, dataclass
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +50,7 @@ from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.match import Match, match_of, read_edgedata
 from ridepool_sumo.traffic.trips import with_warmup, write_trips
-from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
+from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_flow_times
 
 log = logging.getLogger(__name__)
 _FORMAT = "background-v1"
@@ -55,14 +68,24 @@ class VolumeSettings:
     seed: int = 0
 
 
+FleetRun = Callable[[np.ndarray, Path], Path]
+"""Runs the fleet with these 24 base volumes in a folder; returns the run's SUMO edgeData file."""
+
+
 @dataclass
 class HourResult:
     volume: float
     match: Match
     history: list[tuple[float, float]]  # (volume, route median) of every round
+    fleet: dict | None = None  # the calibration fleet, when the rounds ran it (else the proxy's)
+    proxy: dict | None = None  # with the fleet: the proxy result the rounds started from
+    round_wall_s: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict:
-        return {"volume": self.volume, **self.match.as_dict(), "history": [list(h) for h in self.history]}
+        doc = {"volume": self.volume, **self.match.as_dict(), "history": [list(h) for h in self.history]}
+        if self.fleet is not None:
+            doc.update(fleet=self.fleet, proxy=self.proxy, round_wall_s=self.round_wall_s)
+        return doc
 
 
 def parse_hours(text: str) -> range:
@@ -97,16 +120,24 @@ def stored_hours(scenario: SumoScenario, settings: VolumeSettings = VolumeSettin
 
 
 def calibrated_volumes(scenario: SumoScenario, hours: list[int], settings: VolumeSettings = VolumeSettings()) -> np.ndarray:
-    """The 24 base volumes (trips per hour) for a run over ``hours``; every one must be calibrated."""
+    """The 24 base volumes (trips per hour) for a run over ``hours``; every one must be calibrated:
+    the proxy's volume, or for a scenario with a ``calibration_fleet`` the volume found with it."""
     stored = stored_hours(scenario, settings)
-    missing = [h for h in hours if h not in stored]
+    fleet = scenario.background.calibration_fleet
+    wanted = fleet.as_dict() if fleet else None
+    missing = [h for h in hours if h not in stored or (wanted is not None and stored[h].get("fleet") != wanted)]
     if missing:
-        span = f"{min(missing)}-{max(missing) + 1}"
+        span, how = f"{min(missing)}-{max(missing) + 1}", f" with its calibration_fleet {wanted}" if wanted else ""
         raise UsageError(
-            f"scenario {scenario.name}: no calibrated background volume for clock hour(s) {', '.join(map(str, missing))}; "
-            f"run: python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {span}"
+            f"scenario {scenario.name}: no background volume calibrated{how} for clock hour(s) {', '.join(map(str, missing))}; "
+            f"run: python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {span}" + (" --with-fleet" if wanted else "")
         )
-    return np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)])
+    return np.array([0.0 if h not in stored else stored[h]["volume"] if wanted else proxy_result(stored[h])["volume"] for h in range(24)])
+
+
+def proxy_result(record: dict) -> dict:
+    """The proxy calibration of a stored hour (the hour itself unless a fleet refined it)."""
+    return record.get("proxy") or record
 
 
 def first_guess(world: BackgroundWorld, settings: VolumeSettings) -> np.ndarray:
@@ -118,15 +149,30 @@ def first_guess(world: BackgroundWorld, settings: VolumeSettings) -> np.ndarray:
     return peak * slowdown / slowdown.max()
 
 
-def next_volume(history: list[tuple[float, float]]) -> float:
-    """The volume whose route median should be 1, from the rounds so far (secant in log-log)."""
+def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0) -> float:
+    """The volume whose route median should be 1, from the rounds so far (secant in log-log; the
+    first step assumes median ~ volume^elasticity)."""
     v, m = history[-1]
-    step = -3.0 * np.log(m)
+    step = -np.log(m) / elasticity
     if len(history) >= 2:
         (v0, m0) = history[-2]
         if abs(np.log(m) - np.log(m0)) > 1e-3 and v != v0:
             step = -np.log(m) * (np.log(v) - np.log(v0)) / (np.log(m) - np.log(m0))
     return float(v * np.exp(np.clip(step, -np.log(2.0), np.log(2.0))))
+
+
+def elasticity_of(history: list[tuple[float, float]]) -> float:
+    """d log median / d log volume fitted over rounds (1/3 when they cannot tell), within [0.2, 2]."""
+    v, m = np.log(np.array(history, dtype=float)).T if history else (np.zeros(0), np.zeros(0))
+    if len(v) < 2 or np.ptp(v) < 1e-3:
+        return 1.0 / 3.0
+    return float(np.clip(np.polyfit(v, m, 1)[0], 0.2, 2.0))
+
+
+def route_sets(scenario: SumoScenario, hours: range, settings: VolumeSettings) -> dict[int, list]:
+    """Each hour's random OD routes on the data's times of that hour (seeded by hour)."""
+    net = scenario.network
+    return {h: random_od_routes(TravelTimes(net, net.hourly_time_s(h)), settings.od_routes, np.random.default_rng([settings.seed, h]), scenario.turns()) for h in hours}
 
 
 def simulate_hours(world: BackgroundWorld, volumes: np.ndarray, hours: range, speeds: np.ndarray, settings: VolumeSettings, proxy_volume: float, folder: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -159,44 +205,113 @@ def simulate_hours(world: BackgroundWorld, volumes: np.ndarray, hours: range, sp
 
 
 def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSettings = VolumeSettings(), data_dir: Path | str | None = None, progress: bool = True) -> dict[int, HourResult]:
-    """Calibrate ``hours``, store them beside any stored before, write the report; returns them."""
+    """Calibrate ``hours`` with the fleet proxy, store them beside any stored before, write the
+    report; returns them."""
     world = BackgroundWorld.of(scenario, data_dir)
     hour = free_flow_hour(scenario)
     speeds = ensure_calibration(scenario, hourly=hour is not None).speeds_for(hour)
     proxy = world.fleet_proxy_volume(scenario.background.fleet_proxy)
-    net = scenario.network
     volumes = first_guess(world, settings)
     stored = stored_hours(scenario, settings)
     for h in hours:
         if h in stored:
-            volumes[h] = stored[h]["volume"]  # start from what an earlier calibration found
-    route_sets = {h: random_od_routes(TravelTimes(net, net.hourly_time_s(h)), settings.od_routes, np.random.default_rng([settings.seed, h]), scenario.turns()) for h in hours}
-    history: dict[int, list[tuple[float, float]]] = {h: [] for h in hours}
-    matches: dict[int, Match] = {}
-    bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h", unit="round", disable=not progress)
-    for round_no in bar:
-        with tempfile.TemporaryDirectory(prefix="background-") as tmp:
-            measured = simulate_hours(world, volumes, hours, speeds, settings, proxy, Path(tmp))
-        for h in hours:
-            realised, entered = measured.get(h, (np.full(net.n_edges, np.nan), np.zeros(net.n_edges)))
-            matches[h] = match_of(realised, entered, net.hourly_time_s(h), world.free_flow_s, route_sets[h])
-            history[h].append((float(volumes[h]), matches[h].routes[1]))
-        worst = max(abs(matches[h].routes[1] - 1.0) for h in hours)
-        log.info("round %d: route medians %s", round_no + 1, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in hours))
-        bar.set_postfix(worst=f"{worst:.2f}")
-        if worst <= settings.tolerance or round_no == settings.rounds - 1:
-            break
-        for h in hours:
-            volumes[h] = next_volume(history[h])
+            volumes[h] = proxy_result(stored[h])["volume"]  # start from what an earlier calibration found
+
+    def measure(volumes: np.ndarray, folder: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        return simulate_hours(world, volumes, hours, speeds, settings, proxy, folder)
+
+    history, matches, _ = _rounds(scenario, hours, volumes, measure, {h: 1.0 / 3.0 for h in hours}, settings, "with the fleet proxy", progress)
     results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h]) for h in hours}
     store(scenario, settings, results, proxy)
     return results
 
 
-def store(scenario: SumoScenario, settings: VolumeSettings, results: dict[int, HourResult], proxy_volume: float) -> Path:
-    """Merge ``results`` into the stored calibration and rewrite its report (atomically)."""
+def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetRun, settings: VolumeSettings = VolumeSettings(), progress: bool = True) -> dict[int, HourResult]:
+    """Refine ``hours``' stored proxy calibration with the real fleet on the road (``fleet_run``:
+    one run over ``hours`` with given volumes), store and report them; returns them."""
+    fleet = scenario.background.calibration_fleet
+    if fleet is None:
+        raise UsageError(f"scenario {scenario.name}: --with-fleet needs [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }} in its file")
+    stored = stored_hours(scenario, settings)
+    missing = [h for h in hours if h not in stored]
+    if missing:
+        raise UsageError(f"scenario {scenario.name}: clock hour(s) {', '.join(map(str, missing))} have no proxy calibration to start from; run calibrate without --with-fleet first")
+    volumes = np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)])
+    proxies = {h: proxy_result(stored[h]) for h in hours}
+    for h in hours:
+        volumes[h] = proxies[h]["volume"]
+
+    def measure(volumes: np.ndarray, folder: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        data = read_edgedata(fleet_run(volumes, folder), scenario.sumo_edge_ids)
+        measured = {int(begin // 3600) % 24: v for begin, v in data.items()}
+        if any(h not in measured for h in hours):
+            raise RuntimeError(f"the fleet run measured clock hours {sorted(measured)}, not all of {list(hours)}")
+        return measured
+
+    elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
+    history, matches, walls = _rounds(scenario, hours, volumes, measure, elasticity, settings, f"with {fleet.size} {fleet.policy} taxis", progress)
+    results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h], fleet.as_dict(), proxies[h], walls) for h in hours}
+    store(scenario, settings, results)
+    return results
+
+
+def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: Callable[[np.ndarray, Path], dict], elasticity: dict[int, float],
+            settings: VolumeSettings, what: str, progress: bool) -> tuple[dict[int, list[tuple[float, float]]], dict[int, Match], list[float]]:  # fmt: skip
+    """Measure, match and step the volumes until every hour's route median is within tolerance
+    of 1 or the rounds are used up; (history per hour, last match per hour, wall time per round)."""
+    net = scenario.network
+    free = free_flow_times(scenario)
+    routes = route_sets(scenario, hours, settings)
+    history: dict[int, list[tuple[float, float]]] = {h: [] for h in hours}
+    matches: dict[int, Match] = {}
+    walls: list[float] = []
+    bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
+    for round_no in bar:
+        wall0 = time.perf_counter()
+        with tempfile.TemporaryDirectory(prefix="background-") as tmp:
+            measured = measure(volumes, Path(tmp))
+        walls.append(time.perf_counter() - wall0)
+        for h in hours:
+            realised, entered = measured.get(h, (np.full(net.n_edges, np.nan), np.zeros(net.n_edges)))
+            matches[h] = match_of(realised, entered, net.hourly_time_s(h), free, routes[h])
+            history[h].append((float(volumes[h]), matches[h].routes[1]))
+        worst = max(abs(matches[h].routes[1] - 1.0) for h in hours)
+        log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, walls[-1], " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in hours))
+        bar.set_postfix(worst=f"{worst:.2f}")
+        if worst <= settings.tolerance or round_no == settings.rounds - 1:
+            break
+        for h in hours:
+            volumes[h] = next_volume(history[h], elasticity[h])
+    return history, matches, walls
+
+
+def controller_fleet_run(scenario: SumoScenario, hours: range, seed: int = 0, data_dir: Path | str | None = None) -> FleetRun:
+    """A :data:`FleetRun` of the scenario's calibration fleet: the controller as ``run --backend
+    sumo`` runs it over ``hours`` of the fleet's day, up to the window's end (the hours' traffic
+    does not depend on the drain after it, which at gridlock volumes can last for hours)."""
+    from ridepool_sumo.sim.simulation import RunConfig, fleet_traffic
+
+    fleet = scenario.background.calibration_fleet
+    config = RunConfig(date=fleet.date, start=f"{hours.start:02d}:00", end=f"{hours.stop:02d}:00", fleet=fleet.size, policy=fleet.policy,
+                       backend="sumo", seed=seed, scenario=scenario.name, data_dir=None if data_dir is None else str(data_dir))  # fmt: skip
+
+    def run(volumes: np.ndarray, folder: Path) -> Path:
+        edgedata, info = fleet_traffic(config, folder, volumes)
+        bg = info["traffic"].get("background", {})
+        log.info("fleet run: %.0f s wall, SUMO stepping %.0f s; %s background trips, %s teleports", info["wall_s"], info["sumo"]["stepping_s"],
+                 bg.get("trips_departed", "?"), info["traffic"].get("teleports", "?"))  # fmt: skip
+        return edgedata
+
+    return run
+
+
+def store(scenario: SumoScenario, settings: VolumeSettings, results: dict[int, HourResult], proxy_volume: float | None = None) -> Path:
+    """Merge ``results`` into the stored calibration and rewrite its report (atomically);
+    ``proxy_volume`` None keeps the stored one."""
     folder = background_dir(scenario, settings)
     hours = {**stored_hours(scenario, settings), **{h: r.as_dict() for h, r in results.items()}}
+    if proxy_volume is None:
+        proxy_volume = json.loads((folder / "volumes.json").read_text())["fleet_proxy_trips_per_hour"]
     doc = {"key": background_key(scenario, settings), "scenario": scenario.name, "settings": asdict(settings),
            "fleet_proxy_trips_per_hour": proxy_volume, "hours": {str(h): hours[h] for h in sorted(hours)}}  # fmt: skip
     with atomic_folder(folder) as staging:
@@ -216,14 +331,19 @@ def write_report(doc: dict, folder: Path) -> None:
     s = doc["settings"]
     lines = [
         f"# Background traffic calibration: {doc['scenario']}", "",
-        f"Volumes of background trips per clock hour, with {doc['fleet_proxy_trips_per_hour']:.0f} fleet-proxy trips per hour on top, "
-        f"calibrated so that the median realised / data time over {s['od_routes']} random routes is 1 (goal: within ±10 %; "
-        f"stop at ±{100 * s['tolerance']:.0f} % or after {s['rounds']} rounds). Realised / data (p10 / median / p90):", "",
-        "| hour | trips / h | routes | edges (flow-weighted) | edges seen | rounds |", "|---|---|---|---|---|---|",
+        f"Volumes of background trips per clock hour, calibrated so that the median realised / data time over {s['od_routes']} random routes "
+        f"is 1 (goal: within ±10 %; stop at ±{100 * s['tolerance']:.0f} % or after {s['rounds']} rounds), with a fleet on the road: "
+        f"*proxy*: {doc['fleet_proxy_trips_per_hour']:.0f} trips per hour of the OD model on top; *fleet*: the controller's own runs "
+        "with the calibration fleet (size, policy, day), starting from the proxy's volume. Realised / data (p10 / median / p90):", "",
+        "| hour | with | trips / h | routes | edges (flow-weighted) | edges seen | rounds | proxy: trips / h, route median |",
+        "|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     for h, v in sorted(hours.items()):
         r, e = v["routes_p10_median_p90"], v["edges_p10_median_p90"]
-        lines.append(f"| {h:02d} | {v['volume']:,.0f} | {r[0]:.2f} / **{r[1]:.2f}** / {r[2]:.2f} | {e[0]:.2f} / **{e[1]:.2f}** / {e[2]:.2f} | {v['edges_seen']} | {len(v['history'])} |")
+        f, p = v.get("fleet"), proxy_result(v)
+        with_ = f"fleet {f['size']:,} {f['policy']} {f['date']}" if f else "proxy"
+        lines.append(f"| {h:02d} | {with_} | {v['volume']:,.0f} | {r[0]:.2f} / **{r[1]:.2f}** / {r[2]:.2f} | {e[0]:.2f} / **{e[1]:.2f}** / {e[2]:.2f} "
+                     f"| {v['edges_seen']} | {len(v['history'])} | {p['volume']:,.0f}, {p['routes_p10_median_p90'][1]:.2f} |")  # fmt: skip
     within = [h for h, v in hours.items() if abs(v["routes_p10_median_p90"][1] - 1.0) <= 0.10]
     lines += ["", f"Route median within ±10 %: {len(within)} of {len(hours)} calibrated hours. Hours not listed are not calibrated.", "",
               "![hourly match](hourly_match.png)", ""]  # fmt: skip

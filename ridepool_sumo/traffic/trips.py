@@ -34,6 +34,11 @@ class Trips:
         return len(self.depart_s)
 
 
+def window_hours(t0: float, t_end: float) -> list[int]:
+    """The clock hours a window [t0, t_end) touches (whose volumes a run drives)."""
+    return sorted({int(t // 3600) % 24 for t in np.arange(t0, t_end, 60.0)})
+
+
 def with_warmup(volume_per_hour: np.ndarray, begin: float, t0: float) -> np.ndarray:
     """The volumes with the warm-up [begin, t0) driving at t0's hour's volume (a warm-up hour is
     another clock hour, whose own volume is not what the window starts with)."""
