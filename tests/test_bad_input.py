@@ -164,7 +164,8 @@ def test_ctrl_c_is_one_line_exit_130_and_leaves_nothing(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "ridepool_sumo.run", "--date", "2024-02-22", "--fleet", "500", "--out", str(out)]
     env = {**os.environ, DATA_ENV: str(resolve_data_dir())}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # SIGINT back to its default first: a shell's background job (a CI runner's, too) starts with it ignored, and Python keeps that
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     seen = ""
     while time.time() < deadline and "static/myopic" not in seen:  # the progress bar: simulating
