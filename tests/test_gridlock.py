@@ -1,5 +1,5 @@
 """Gridlock relief for never-teleporting taxis, with the real libsumo on the generated grid: a taxi
-queued short of a stop on its link serves it where it stands; a taxi waiting at the front of its
+creeping in a queue is stalled though SUMO's waiting time never builds up; a taxi queued short of a stop on its link serves it where it stands; a taxi waiting at the front of its
 link for room on a full next link gets room from a background car, or takes another way when the
 link is full of taxis."""
 
@@ -9,7 +9,7 @@ import libsumo
 import numpy as np
 import pytest
 
-from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, let_in, release, relieve_gridlock
+from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, let_in, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from test_background import BACKGROUND_VTYPES
 
@@ -27,6 +27,50 @@ def straight_pair(grid) -> tuple[str, str, str]:
                 if straight(a, b) and straight(b, c) and net.edge_to[c] != net.edge_from[a] and net.edge_to[b] != net.edge_from[a]:
                     return ids[a], ids[int(b)], ids[int(c)]
     raise AssertionError("the grid has no three straight links")
+
+
+def test_stall_marks_by_hand():
+    """Taxi 0 creeps 1.5 m a minute: stalled at t=300 and 360 (7.5 and 9 m since its mark at t=0),
+    free again at 420 (10.5 m: the mark moves on); taxi 1 drives 12 m a minute (every check moves its
+    mark on); taxi 2 drives 4 m a minute, then parks from t=240 (its mark moves on while it stands
+    at its stop): neither is ever stalled."""
+    watch = StallWatch(3)
+    seen = {}
+    for minute in range(8):
+        t = 60.0 * minute
+        driving = np.array([True, True, minute < 4])
+        odometer = np.array([1.5 * minute, 12.0 * minute, 4.0 * min(minute, 4)])
+        seen[t] = watch.stalled(driving, odometer, t).tolist()
+    assert seen == {0.0: [], 60.0: [], 120.0: [], 180.0: [], 240.0: [], 300.0: [0], 360.0: [0], 420.0: []}
+    assert watch.mark_m.tolist() == [10.5, 84.0, 16.0] and watch.mark_t.tolist() == [420.0, 420.0, 420.0]
+
+
+def test_a_taxi_creeping_in_a_queue_is_stalled_though_sumo_never_sees_it_wait(grid):
+    """The car ahead of taxi v0 moves on for a second every 80 s: v0 creeps after it, so SUMO's
+    waiting time restarts every 80 s and never reaches GRIDLOCK_S, but it has driven less than
+    STALL_M in GRIDLOCK_S; a taxi driving freely on another street is never stalled."""
+    e1, e2, e3 = straight_pair(grid)
+    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}",
+                   "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+    try:
+        libsumo.route.add("line", [e1, e2, e3])
+        libsumo.vehicle.add("creeper", "line", typeID="background")
+        libsumo.vehicle.add("v0", "line", typeID="background", depart="3")
+        libsumo.simulationStep(8)
+        libsumo.vehicle.setSpeed("creeper", 0.0)
+        watch, max_wait, stalled_at = StallWatch(1), 0.0, None
+        for t in range(9, 1000):
+            libsumo.vehicle.setSpeed("creeper", 1.0 if t % 80 == 0 else 0.0)
+            libsumo.simulationStep(t)
+            max_wait = max(max_wait, libsumo.vehicle.getWaitingTime("v0"))
+            if t % 30 == 0 and stalled_at is None and watch.stalled(np.array([True]), np.array([libsumo.vehicle.getDistance("v0")]), t).size:
+                stalled_at = t
+        crept = libsumo.vehicle.getDistance("v0")
+    finally:
+        libsumo.close()
+    assert max_wait < GRIDLOCK_S / 2, "SUMO's waiting time restarts as the taxi creeps"
+    assert stalled_at is not None and stalled_at <= 60 + GRIDLOCK_S + 30
+    assert crept > STALL_M, "it did creep"
 
 
 @pytest.fixture()

@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs (default 4)")
     c.add_argument("--with-fleet", action="store_true",
                    help="background volumes: then refine each hour with runs of the controller and the scenario's [background] calibration_fleet "
-                        "(hours with a stored proxy calibration skip the proxy rounds; ~10-15 min per peak hour and round here)")  # fmt: skip
+                        "(hours with a stored proxy calibration skip the proxy rounds; ~6-13 min per peak hour and round here, one run at a time)")  # fmt: skip
     for sp in (b, c):
         add_data_dir_option(sp)
         add_debug_option(sp)

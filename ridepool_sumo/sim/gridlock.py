@@ -5,8 +5,12 @@ SUMO ends a gridlock by teleporting the front vehicle of a lane that has stood `
 jump skips their stops), so a jam whose front vehicles are all taxis would last for good: in
 saturated traffic the background cars at the front of a jammed cycle of links teleport one by one
 until taxis head every link, and from then on nothing moves (at 20,500 background trips an hour
-42 taxis were still stuck 4 h after the window). The rules, applied from the side of a taxi that
-has stood ``GRIDLOCK_S`` (not at a stop):
+42 taxis were still stuck 4 h after the window). A taxi is in a gridlock when it has driven less
+than ``STALL_M`` in the last ``GRIDLOCK_S`` (not at a stop; :class:`StallWatch`): SUMO's own
+waiting time, which its teleports count, restarts whenever a vehicle creeps a metre, and a queue
+that creeps never reaches ``GRIDLOCK_S`` of it (at 24,207 background trips an hour 5 taxis crept
+for 4 h after the window, none ever standing more than 78 s). The rules, applied from the side of
+such a taxi:
 
 - if its next stop lies ahead of it on the link it stands on, it serves the stop where it stands
   (a driver stuck a few metres short lets the passenger walk: the stop's range is widened back to
@@ -25,14 +29,34 @@ has stood ``GRIDLOCK_S`` (not at a stop):
 
 from __future__ import annotations
 
+import numpy as np
+
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX
 
 GRIDLOCK_S = 300.0
-"""A taxi standing this long (not at a stop) is in a gridlock (SUMO's teleport time)."""
+"""A taxi that has made no headway for this long (not at a stop) is in a gridlock (SUMO's teleport time)."""
+STALL_M = 10.0
+"""No headway: less than this in ``GRIDLOCK_S`` (a car length and its gap; a queue that flows at all moves far more)."""
 MERGE_S = 60.0
 """A taxi that has waited this long to pull out of its ended stop is let in (a driver waves it in)."""
 BLOCKED_LINK_S = 1.0e6
 """The travel time a rerouted taxi's router gives the link it is stuck before."""
+
+
+class StallWatch:
+    """Which of n taxis have driven less than ``STALL_M`` in the last ``GRIDLOCK_S`` while on the
+    road (not at a stop): each taxi keeps a mark (odometer, time), moved on whenever it is at a stop
+    or has driven ``STALL_M`` past it."""
+
+    def __init__(self, n: int) -> None:
+        self.mark_m = np.full(n, -np.inf)  # the first observation sets every mark
+        self.mark_t = np.zeros(n)
+
+    def stalled(self, driving: np.ndarray, odometer_m: np.ndarray, t: float) -> np.ndarray:
+        """The taxis (indices) in a gridlock at time ``t``; ``driving``: on the road and not at a stop."""
+        moved_on = ~driving | (odometer_m - self.mark_m >= STALL_M)
+        self.mark_m[moved_on], self.mark_t[moved_on] = odometer_m[moved_on], t
+        return np.flatnonzero(driving & (t - self.mark_t >= GRIDLOCK_S))
 
 
 def next_link(traci, vid: str) -> str | None:
@@ -42,7 +66,7 @@ def next_link(traci, vid: str) -> str | None:
 
 
 def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
-    """Get taxi ``vid``, standing for ``GRIDLOCK_S``, out of a gridlock: ``"stopped_short"`` (its
+    """Get taxi ``vid``, stalled (:class:`StallWatch`), out of a gridlock: ``"stopped_short"`` (its
     next stop, ahead on its link, served where it stands), ``"removed"`` (a background car left the
     next link's entry, which had less than ``space_m`` free), ``"rerouted"`` (another way), or None
     (not at the front of its link, room ahead, or no other way)."""

@@ -45,8 +45,8 @@ Background traffic (a scenario with ``[traffic] mode = "background"``): SUMO sta
 (:mod:`ridepool_sumo.traffic`), speeds stay at free flow, and the planner's prior for an undriven
 link is the data's time of the clock hour. A background car standing 300 s at a junction jumps
 ahead (its vType's ``timeToTeleport``: SUMO's gridlock rule); a taxi never does, as a jump would
-skip its stops (with a global teleport time, +20 % traffic lost a taxi so): a taxi standing as
-long gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
+skip its stops (with a global teleport time, +20 % traffic lost a taxi so): a taxi that has made
+no headway as long gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
 start, and the planner's network gives them the closure time.
 """
 
@@ -75,14 +75,14 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
-from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, let_in, next_link, release, relieve_gridlock
+from ridepool_sumo.sim.gridlock import MERGE_S, StallWatch, let_in, next_link, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, window_hours, with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
-SUBSCRIBED = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX, tc.VAR_WAITING_TIME)
+SUBSCRIBED = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX, tc.VAR_WAITING_TIME, tc.VAR_DISTANCE)
 """What the state sync reads of every taxi every step, in one call."""
 TAXI_SPACE_M = 7.5
 """A standing taxi's length plus its gap (SUMO's 5 m + 2.5 m)."""
@@ -200,6 +200,7 @@ class SumoBackend:
         self._leg_t = np.full(n, np.nan)
         self._leg_from = np.full(n, -1, dtype=np.int32)
         self._leg_odo = np.zeros(n)
+        self._stalls = StallWatch(n)
         self._idle_since = np.full(n, t0)
         self._last_stop: dict[int, tuple] = {}  # vehicle -> (act, stop edge, arrival) of its last booked act
         self._waiting: set[int] = set()  # rows of persons added to SUMO and not yet delivered
@@ -285,7 +286,7 @@ class SumoBackend:
         self.timings["persons_s"] += time.perf_counter() - t0
 
     def _relieve_gridlocks(self) -> None:
-        """Apply :mod:`~ridepool_sumo.sim.gridlock`'s rules to the taxis that stood too long this step."""
+        """Apply :mod:`~ridepool_sumo.sim.gridlock`'s rules to the taxis stalled this step."""
         release(self.traci, self._held)
         self._held = [x for x in (let_in(self.traci, f"v{v}") for v in self._unmerged.tolist()) if x is not None]
         self.gridlock_relief["let_in"] += len(self._held)
@@ -392,9 +393,14 @@ class SumoBackend:
         persons = [int(self.book.request_id[r]) for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0]
         return (
             f"taxi {vid} on {traci.vehicle.getRoadID(vid)} at {traci.vehicle.getLanePosition(vid):.0f} m, {traci.vehicle.getSpeed(vid):.1f} m/s, "
-            f"{stop}, standing {traci.vehicle.getWaitingTime(vid):.0f} s{ahead}; planned for requests {persons}, "
+            f"{stop}, standing {traci.vehicle.getWaitingTime(vid):.0f} s, {self._headway(v)}{ahead}; planned for requests {persons}, "
             f"SUMO customers {list(traci.vehicle.getParameter(vid, 'device.taxi.currentCustomers').split())}"
         )
+
+    def _headway(self, v: int) -> str:
+        """How far taxi v has driven since its stall mark (:class:`StallWatch`)."""
+        w, t = self._stalls, self.traci.simulation.getTime()
+        return f"{self.traci.vehicle.getDistance(f'v{v}') - w.mark_m[v]:.0f} m in the last {t - w.mark_t[v]:.0f} s"
 
     def close(self) -> None:
         if self._pool is not None:
@@ -539,7 +545,8 @@ class SumoBackend:
         at_stop_link = on_net & (node == net.edge_from[np.maximum(edge, 0)])
         rest = np.where(on_net, np.maximum(0.0, 1.0 - lane_pos / net.length_m[np.maximum(edge, 0)]) * self._edge_time[np.maximum(edge, 0)], 0.0)
         waiting = np.array([r[tc.VAR_WAITING_TIME] if r else 0.0 for r in rows])
-        self._gridlocked = np.flatnonzero(on_net & ~stopped & (waiting >= GRIDLOCK_S))
+        odometer = np.array([r[tc.VAR_DISTANCE] if r else 0.0 for r in rows])
+        self._gridlocked = self._stalls.stalled(on_net & ~stopped, odometer, t)
         self._unmerged = np.flatnonzero(on_net & stopped & (waiting >= MERGE_S))  # a parked taxi waits only once its stop has ended
         moving = np.flatnonzero(on_net & ~stopped)
         f.pos_node[moving], f.dwell_node[moving] = node[moving], -1

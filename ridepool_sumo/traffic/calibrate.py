@@ -350,12 +350,17 @@ def write_report(doc: dict, folder: Path) -> None:
     (folder / "report.md").write_text("\n".join(lines))
     fig, ax = plt.subplots(figsize=(8, 4))
     hs = sorted(hours)
-    for key, label, color in (("routes_p10_median_p90", "routes", "tab:blue"), ("edges_p10_median_p90", "edges (flow-weighted)", "tab:orange")):
+    for key, label, color, dx in (("routes_p10_median_p90", "routes", "tab:blue", -0.1), ("edges_p10_median_p90", "edges (flow-weighted)", "tab:orange", 0.1)):
         q = np.array([hours[h][key] for h in hs])
-        ax.plot(hs, q[:, 1], "o-", color=color, label=f"{label}: median")
-        ax.fill_between(hs, q[:, 0], q[:, 2], color=color, alpha=0.2, label=f"{label}: p10-p90")
+        x = np.array(hs) + dx
+        ax.errorbar(x, q[:, 1], yerr=[q[:, 1] - q[:, 0], q[:, 2] - q[:, 1]], fmt="o-", color=color, capsize=3, label=f"{label}: median, p10-p90")
+    refined = [h for h in hs if hours[h].get("fleet")]
+    if refined:  # what the proxy alone gave at the hours the fleet refined
+        ax.plot(refined, [proxy_result(hours[h])["routes_p10_median_p90"][1] for h in refined], "x", color="tab:blue", label="routes: median with the proxy")
     ax.axhspan(0.9, 1.1, color="grey", alpha=0.15, label="goal ±10 %")
-    ax.set_xlabel("clock hour")
+    ax.set_xlim(-0.5, 23.5)  # the whole day, so that the hours not calibrated show
+    ax.set_xticks(range(0, 24, 2))
+    ax.set_xlabel("clock hour (not shown: not calibrated)")
     ax.set_ylabel("realised / data link time")
     ax.set_title(f"{doc['scenario']}: SUMO with background traffic vs the data's hourly times")
     ax.legend(fontsize=7)
