@@ -41,3 +41,16 @@ def random_network(n_nodes: int, seed: int, extra_edges: int | None = None, exte
 
 def random_travel_times(n_nodes: int, seed: int, extent_m: float = 3000.0) -> TravelTimes:
     return TravelTimes(random_network(n_nodes, seed, extent_m=extent_m), use_cache=False)
+
+
+def straight_pair(grid) -> tuple[str, str, str]:
+    """Three consecutive links of the grid going straight: e1 -> e2 -> e3."""
+    net = grid.network
+    ids = grid.sumo_edge_ids
+    for a in range(net.n_edges):
+        for b in np.flatnonzero(net.edge_from == net.edge_to[a]):
+            for c in np.flatnonzero(net.edge_from == net.edge_to[b]):
+                straight = lambda p, q: np.isclose(net.x_m[net.edge_from[p]] - net.x_m[net.edge_to[p]], net.x_m[net.edge_from[q]] - net.x_m[net.edge_to[q]])  # noqa: E731
+                if straight(a, b) and straight(b, c) and net.edge_to[c] != net.edge_from[a] and net.edge_to[b] != net.edge_from[a]:
+                    return ids[a], ids[int(b)], ids[int(c)]
+    raise AssertionError("the grid has no three straight links")

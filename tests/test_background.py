@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import xml.etree.ElementTree as ET
 
+import libsumo
 import numpy as np
 import pandas as pd
 import pytest
@@ -21,27 +22,30 @@ from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
 from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import SumoBackend
+from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
     VolumeSettings, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume, stored_hours,
 )  # fmt: skip
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
 from ridepool_sumo.traffic.trips import sample_trips
+from helpers import straight_pair  # noqa: I001
 from test_sumo_backend import dense_demand
 
 BACKGROUND_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background" / "background.add.xml"
+REROUTING_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background-rerouting" / "background.add.xml"
 
 
-def background_grid(grid, slow_hour: int | None = None, slowdown: float = 1.0, closed: tuple[int, ...] = ()):
-    """The grid with background traffic; the data's hour ``slow_hour`` takes ``slowdown`` x the
-    free-flow link times (the target the volumes are calibrated to)."""
+def background_grid(grid, slow_hour: int | None = None, slowdown: float = 1.0, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES):
+    """The grid with background traffic (vType file ``vtypes``); the data's hour ``slow_hour``
+    takes ``slowdown`` x the free-flow link times (the target the volumes are calibrated to)."""
     net = grid.network
     hourly = np.repeat(net.time_s[:, None], 24, axis=1)
     if slow_hour is not None:
         hourly[:, (slow_hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
     network = dataclasses.replace(net, hourly_by_column_s=hourly)
     closed_idx = closed_edges(ClosureSpec(edge_ids=closed), network, None, "test") if closed else np.zeros(0, np.int64)
-    return dataclasses.replace(grid, network=network, traffic="background", background=BackgroundSpec(vtype_file=BACKGROUND_VTYPES, fleet_proxy=0), closed_edges=closed_idx)
+    return dataclasses.replace(grid, network=network, traffic="background", background=BackgroundSpec(vtype_file=vtypes, fleet_proxy=0), closed_edges=closed_idx)
 
 
 # -- the scenario files -------------------------------------------------------------------------------
@@ -91,12 +95,14 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 
 def test_the_shipped_scenarios_resolve():
-    names = ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-background-fleet", "manhattan-fifth-avenue-holiday")
+    names = ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-background-fleet", "manhattan-background-rerouting",
+             "manhattan-fifth-avenue-holiday")  # fmt: skip
     specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
     assert specs["manhattan-background"].background.calibration_fleet is None
     assert specs["manhattan-background-fleet"].background.calibration_fleet == CalibrationFleet(2000, "myopic", "2024-02-22")
     assert specs["manhattan-background-120"].background.hour_factors() == [1.2] * 24
+    assert specs["manhattan-background-rerouting"].background.vtype_file == REROUTING_VTYPES
     assert all(s.build_owner == "manhattan" for s in specs.values())
     assert specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
 
@@ -233,14 +239,15 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
         calibrated_volumes(other, [8], settings)
 
 
-@pytest.fixture(scope="module")
-def closed_background_run(grid, tmp_path_factory):
-    """20 minutes on the grid with 400 background trips an hour, one street link pair closed."""
+@pytest.fixture(scope="module", params=[BACKGROUND_VTYPES, REROUTING_VTYPES], ids=["routed-once", "rerouting"])
+def closed_background_run(grid, tmp_path_factory, request):
+    """20 minutes on the grid with 400 background trips an hour, one street link pair closed; the
+    background routed once at departure, or with SUMO's rerouting device."""
     net = grid.network
     interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
     a = int(np.flatnonzero(np.isin(net.edge_from, interior) & np.isin(net.edge_to, interior))[0])
     pair = np.flatnonzero(((net.edge_from == net.edge_from[a]) & (net.edge_to == net.edge_to[a])) | ((net.edge_from == net.edge_to[a]) & (net.edge_to == net.edge_from[a])))
-    sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair))
+    sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair), vtypes=request.param)
     out = tmp_path_factory.mktemp("background_run")
     params = ServiceParams()
     tt = TravelTimes(sc.planning_network, use_cache=False)
@@ -277,6 +284,57 @@ def test_a_closure_is_respected_by_every_route(closed_background_run):
             if a != b:
                 path = tt.path(a, b)
                 assert not pairs & set(zip(path[:-1], path[1:]))
+
+
+def block_loop(net, node: int, avoid: int) -> list[int]:
+    """Four links of the grid around a block from ``node`` back to it, none of them ``avoid``."""
+    for a in np.flatnonzero(net.edge_from == node):
+        for b in np.flatnonzero(net.edge_from == net.edge_to[a]):
+            for c in np.flatnonzero(net.edge_from == net.edge_to[b]):
+                for d in np.flatnonzero((net.edge_from == net.edge_to[c]) & (net.edge_to == node)):
+                    loop = [int(a), int(b), int(c), int(d)]
+                    if avoid not in loop and len({int(net.edge_to[e]) for e in loop}) == 4:
+                        return loop
+    raise AssertionError(f"no block around node {node}")
+
+
+@pytest.mark.parametrize("vtypes", [BACKGROUND_VTYPES, REROUTING_VTYPES], ids=["routed-once", "rerouting"])
+def test_rerouting_background_drives_around_a_jam_and_taxis_keep_their_route(grid, vtypes):
+    """Link e2 jams behind a car standing at its end. A background car and a taxi set off at
+    t=150 on one route: three times around a block, then e1 -> e2 -> e3. Routed once (the shipped
+    background), the car keeps that route into the jam; with the rerouting device it leaves it
+    for a way around e2 by SUMO's current link times. The taxi has no device (SUMO routes taxis by
+    the planner's times only) and keeps its route into the jam either way."""
+    net, ids = grid.network, grid.sumo_edge_ids
+    e1, e2, e3 = straight_pair(grid)
+    k1 = ids.index(e1)
+    route = [ids[e] for e in block_loop(net, int(net.edge_from[k1]), ids.index(e2)) * 3] + [e1, e2, e3]
+    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{vtypes}", "--time-to-teleport", "-1",
+                   "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop", "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+    try:
+        libsumo.route.add("through", [e2, e3])
+        libsumo.vehicle.add("blocker", "through", typeID="background")
+        libsumo.vehicle.setStop("blocker", e2, pos=libsumo.lane.getLength(f"{e2}_0") - 1.0, duration=100000)
+        for k in range(12):
+            libsumo.vehicle.add(f"queue{k}", "through", typeID="background", depart=str(2 + 3 * k))
+        libsumo.route.add("long", route)
+        libsumo.vehicle.add("car", "long", typeID="background", depart="150")
+        libsumo.vehicle.add("v0", "long", typeID="taxi", depart="150")
+        libsumo.vehicle.setStop("v0", e3, pos=50.0, duration=10)  # its plan's next stop (an idle taxi would stand)
+        roads: dict[str, set[str]] = {"car": set(), "v0": set()}
+        for t in range(151, 700):
+            libsumo.simulationStep(t)
+            for vid, seen in roads.items():
+                if vid in libsumo.vehicle.getIDList():
+                    seen.add(libsumo.vehicle.getRoadID(vid))
+        assert libsumo.vehicle.getParameter("v0", "has.rerouting.device") == "false"
+    finally:
+        libsumo.close()
+    assert e2 in roads["v0"], "the taxi keeps its route"
+    if vtypes == REROUTING_VTYPES:
+        assert e2 not in roads["car"] and e3 in roads["car"], "around the jam to its destination"
+    else:
+        assert e2 in roads["car"], "into the jam"
 
 
 def test_stopping_taxis_pull_over(closed_background_run):

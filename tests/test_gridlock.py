@@ -11,22 +11,10 @@ import pytest
 
 from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, let_in, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
+from helpers import straight_pair
 from test_background import BACKGROUND_VTYPES
 
 SPACE_M = 7.5
-
-
-def straight_pair(grid) -> tuple[str, str, str]:
-    """Three consecutive links of the grid going straight: e1 -> e2 -> e3."""
-    net = grid.network
-    ids = grid.sumo_edge_ids
-    for a in range(net.n_edges):
-        for b in np.flatnonzero(net.edge_from == net.edge_to[a]):
-            for c in np.flatnonzero(net.edge_from == net.edge_to[b]):
-                straight = lambda p, q: np.isclose(net.x_m[net.edge_from[p]] - net.x_m[net.edge_to[p]], net.x_m[net.edge_from[q]] - net.x_m[net.edge_to[q]])  # noqa: E731
-                if straight(a, b) and straight(b, c) and net.edge_to[c] != net.edge_from[a] and net.edge_to[b] != net.edge_from[a]:
-                    return ids[a], ids[int(b)], ids[int(c)]
-    raise AssertionError("the grid has no three straight links")
 
 
 def test_stall_marks_by_hand():
