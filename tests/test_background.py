@@ -4,6 +4,7 @@ a run with background traffic, with the real libsumo on the generated 6x6 grid."
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import xml.etree.ElementTree as ET
 
 import libsumo
@@ -36,13 +37,13 @@ BACKGROUND_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background" / "
 REROUTING_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background-rerouting" / "background.add.xml"
 
 
-def background_grid(grid, slow_hour: int | None = None, slowdown: float = 1.0, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES):
-    """The grid with background traffic (vType file ``vtypes``); the data's hour ``slow_hour``
-    takes ``slowdown`` x the free-flow link times (the target the volumes are calibrated to)."""
+def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES):
+    """The grid with background traffic (vType file ``vtypes``); the data's hour h takes
+    ``slowdowns[h]`` x the free-flow link times (the target the volumes are calibrated to)."""
     net = grid.network
     hourly = np.repeat(net.time_s[:, None], 24, axis=1)
-    if slow_hour is not None:
-        hourly[:, (slow_hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
+    for hour, slowdown in (slowdowns or {}).items():
+        hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
     network = dataclasses.replace(net, hourly_by_column_s=hourly)
     closed_idx = closed_edges(ClosureSpec(edge_ids=closed), network, None, "test") if closed else np.zeros(0, np.int64)
     return dataclasses.replace(grid, network=network, traffic="background", background=BackgroundSpec(vtype_file=vtypes, fleet_proxy=0), closed_edges=closed_idx)
@@ -126,6 +127,7 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
         (["manhattan", "--with-fleet"], "--with-fleet: sumo_scenarios/manhattan/scenario.toml"),
         (["manhattan-background", "--with-fleet"], "no [traffic] mode = \"background\" with a [background] calibration_fleet"),
         (["manhattan-background", "--rounds", "0"], "--rounds must be at least 1"),
+        (["manhattan-background", "--workers", "0"], "--workers must be at least 1"),
         (["manhattan-background", "--hours", "20-17"], "--hours"),
     ],
 )
@@ -192,7 +194,7 @@ def test_elasticity_by_hand():
 def test_calibration_reaches_its_target_and_is_stored(grid):
     """The data's 08:00 is 1.2 x free flow on the grid: the calibrated volume makes SUMO realise it
     (route median within ±10 %); more cars than the first guess are needed."""
-    sc = background_grid(grid, slow_hour=8, slowdown=1.2)
+    sc = background_grid(grid, {8: 1.2})
     settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0)
     result = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
     assert abs(result.match.routes[1] - 1.0) <= 0.10, result.history
@@ -204,13 +206,32 @@ def test_calibration_reaches_its_target_and_is_stored(grid):
         calibrated_volumes(sc, [8, 9], settings)
 
 
+def test_hours_calibrate_on_their_own_in_parallel(grid):
+    """Hours 8-10 (the data's 8:00 at 1.2 x free flow, 10:00 at 1.05 x) calibrated together by two
+    workers: each is what it is calibrated alone in one process (an hour is simulated on its own),
+    an hour stops once within tolerance while the others go on, and all are stored."""
+    sc = background_grid(grid, {8: 1.2, 10: 1.05})
+    settings = VolumeSettings(rounds=4, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0)
+    together = calibrate_volumes(sc, range(8, 11), settings, progress=False, workers=2)
+    stored = stored_hours(sc, settings)
+    assert sorted(stored) == [8, 9, 10] and all(len(v["round_wall_s"]) == len(v["history"]) for v in stored.values())
+    for h, r in together.items():
+        within = [abs(m - 1.0) <= settings.tolerance for _, m in r.history]
+        assert not any(within[:-1]) and (within[-1] or len(r.history) == settings.rounds), (h, r.history)
+    assert len({len(r.history) for r in together.values()}) > 1, "the hours stopped after different rounds"
+    for h in (8, 10):
+        shutil.rmtree(background_dir(sc, settings))  # start afresh, as the first calibration did
+        alone = calibrate_volumes(sc, range(h, h + 1), settings, progress=False)[h]
+        assert alone.history == together[h].history and alone.volume == together[h].volume
+
+
 def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
     """The proxy of 0 vehicles leaves out the fleet: 30 busy taxis on the road slow the grid, so
     the fleet's rounds find a smaller volume that still realises the data's 1.2 x free flow, store
     it with the fleet and the proxy result; the scenario without the fleet keeps the proxy's
     volume, and one with another fleet refuses it."""
     fleet = CalibrationFleet(30, "myopic", "2024-02-22")
-    base = background_grid(grid, slow_hour=8, slowdown=1.2)
+    base = background_grid(grid, {8: 1.2})
     sc = dataclasses.replace(base, background=dataclasses.replace(base.background, calibration_fleet=fleet))
     settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0, seed=1)
     proxy = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
@@ -219,11 +240,11 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
     requests = requests.assign(t_submit_s=requests["t_submit_s"] + 8 * 3600.0)
     initial = np.random.default_rng(2).integers(0, grid.network.n_nodes, fleet.size)
 
-    def fleet_run(volumes, folder):
+    def fleet_run(volumes, hours, folder):
         tt = TravelTimes(sc.planning_network, use_cache=False)
         backend = SumoBackend(sc, tt, params, folder, refresh_s=300.0, seed=settings.seed, background_volumes=volumes)
         ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
-        tables = ctl.run(requests, initial, 8 * 3600.0, 9 * 3600.0, progress=False, drain=False).tables  # as calibrate's runs: no drain
+        tables = ctl.run(requests, initial, hours.start * 3600.0, hours.stop * 3600.0, progress=False, drain=False).tables  # as calibrate's runs: no drain
         assert (tables["requests"]["status"] == "served").sum() > 300
         return folder / "edgedata.xml"
 

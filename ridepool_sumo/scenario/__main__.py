@@ -20,13 +20,14 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("calibrate", help="calibrate per-edge speeds and the leg model to the data's link times; background scenarios: also the hourly background volumes")
     c.add_argument("name")
     c.add_argument("--hourly", action="store_true", help="also every clock hour's link times (for --sumo-hourly-speeds; implied by background traffic)")
-    c.add_argument("--workers", type=int, default=None, help="parallel SUMO batches of the speed calibration (default: all cores)")
+    c.add_argument("--workers", type=int, default=None,
+                   help="parallel SUMO runs: the speed calibration's batches, the background hours of a proxy round (default: all cores)")  # fmt: skip
     c.add_argument("--force", action="store_true", help="recalibrate the speeds even if up to date")
     c.add_argument("--hours", default="0-24", help="background volumes: the clock hours START-END to calibrate (default 0-24)")
-    c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs (default 4)")
+    c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs of each hour (default 4)")
     c.add_argument("--with-fleet", action="store_true",
                    help="background volumes: then refine each hour with runs of the controller and the scenario's [background] calibration_fleet "
-                        "(hours with a stored proxy calibration skip the proxy rounds; ~6-13 min per peak hour and round here, one run at a time)")  # fmt: skip
+                        "(hours with a stored proxy calibration skip the proxy rounds; one hour at a time, ~6-13 min per peak hour and round here)")  # fmt: skip
     for sp in (b, c):
         add_data_dir_option(sp)
         add_debug_option(sp)
@@ -45,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
 def calibrate(scenario, args: argparse.Namespace) -> None:
     import dataclasses
 
+    from ridepool_sumo.calibration.probes import worker_count
     from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
     from ridepool_sumo.traffic.calibrate import VolumeSettings, background_dir, calibrate_volumes, calibrate_with_fleet, controller_fleet_run, parse_hours, stored_hours
 
@@ -62,9 +64,9 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
     settings = VolumeSettings() if args.rounds is None else dataclasses.replace(VolumeSettings(), rounds=args.rounds)
     hours = parse_hours(args.hours)
     if not args.with_fleet or any(h not in stored_hours(scenario, settings) for h in hours):
-        calibrate_volumes(scenario, hours, settings, args.data_dir)
+        calibrate_volumes(scenario, hours, settings, args.data_dir, workers=worker_count(args.workers))
     if args.with_fleet:
-        calibrate_with_fleet(scenario, hours, controller_fleet_run(scenario, hours, settings.seed, args.data_dir), settings)
+        calibrate_with_fleet(scenario, hours, controller_fleet_run(scenario, settings.seed, args.data_dir), settings)
     folder = background_dir(scenario, settings)
     print((folder / "report.md").read_text())
     print(f"background volumes stored in {folder}")
@@ -80,6 +82,8 @@ def check_calibrate_options(scenario, args: argparse.Namespace) -> None:
         raise UsageError(f"scenario {scenario.name}: its volume factors or closures are a what-if on calibrated volumes; calibrate the scenario it extends")
     if args.rounds is not None and args.rounds < 1:
         raise UsageError(f"--rounds must be at least 1, got {args.rounds}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
     parse_hours(args.hours)
     if args.with_fleet and (bg is None or bg.calibration_fleet is None):
         raise UsageError(f"--with-fleet: {where} has no [traffic] mode = \"background\" with a [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }}")

@@ -1,13 +1,15 @@
 """Background volumes per clock hour, calibrated so that SUMO realises the data's hourly link times.
 
-One round simulates the hours asked for back to back (after ``warmup_s`` at the first hour's
+Each hour is calibrated on its own: a round simulates it alone (after ``warmup_s`` at its
 volume), the background trips plus the fleet proxy (``[background] fleet_proxy`` vehicles' worth
-of OD-model trips, standing in for a typical fleet), and measures each hour with SUMO's edgeData:
-the median of realised / data over the data's shortest routes between 1,000 random node pairs (the
-quantity a dispatcher plans with). Between rounds each hour's volume moves by a secant step in
-log volume vs log median (the first step: volume x median^-3), at most x2 or /2 a round, until
-every median is within ``tolerance`` of 1 or the rounds are used up. The result of the last round
-(its volumes and the match they gave) is what is stored, with every round's history.
+of OD-model trips, standing in for a typical fleet), and measures it with SUMO's edgeData: the
+median of realised / data over the data's shortest routes between 1,000 random node pairs (the
+quantity a dispatcher plans with). So an hour's result does not depend on which hours were
+calibrated with it, the hours of a round run in parallel (``workers``), and an hour within
+``tolerance`` of 1 is done while the others go on. Between rounds an hour's volume moves by a
+secant step in log volume vs log median (the first step: volume x median^-3), at most x2 or /2 a
+round, until its median is within tolerance or the rounds are used up. The result of its last
+round (the volume and the match it gave) is what is stored, with every round's history.
 
 Stored in the scenario's build: ``background-<key>/volumes.json`` (per calibrated hour: volume,
 match, rounds), ``report.md`` and ``hourly_match.png``. The key covers the build, the speed
@@ -29,9 +31,11 @@ proxy's, so both can share the store.
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import json
 import logging
+import multiprocessing
 import tempfile
 import time
 from collections.abc import Callable
@@ -68,8 +72,12 @@ class VolumeSettings:
     seed: int = 0
 
 
-FleetRun = Callable[[np.ndarray, Path], Path]
-"""Runs the fleet with these 24 base volumes in a folder; returns the run's SUMO edgeData file."""
+FleetRun = Callable[[np.ndarray, range, Path], Path]
+"""Runs the fleet over these clock hours with these 24 base volumes in a folder; returns the run's
+SUMO edgeData file."""
+Measure = Callable[[np.ndarray, list[int]], dict[int, tuple[np.ndarray, np.ndarray, float]]]
+"""Simulates each of these hours on its own with these volumes; per hour (realised link times,
+entries, wall time of its run)."""
 
 
 @dataclass
@@ -82,9 +90,9 @@ class HourResult:
     round_wall_s: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict:
-        doc = {"volume": self.volume, **self.match.as_dict(), "history": [list(h) for h in self.history]}
+        doc = {"volume": self.volume, **self.match.as_dict(), "history": [list(h) for h in self.history], "round_wall_s": self.round_wall_s}
         if self.fleet is not None:
-            doc.update(fleet=self.fleet, proxy=self.proxy, round_wall_s=self.round_wall_s)
+            doc.update(fleet=self.fleet, proxy=self.proxy)
         return doc
 
 
@@ -204,9 +212,45 @@ def simulate_hours(world: BackgroundWorld, volumes: np.ndarray, hours: range, sp
     return {int(begin // 3600) % 24: v for begin, v in data.items()}
 
 
-def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSettings = VolumeSettings(), data_dir: Path | str | None = None, progress: bool = True) -> dict[int, HourResult]:
-    """Calibrate ``hours`` with the fleet proxy, store them beside any stored before, write the
-    report; returns them."""
+_world: BackgroundWorld | None = None
+"""A worker process's world (inherited from the parent: the pool forks, so it is not pickled per hour)."""
+
+
+def _set_world(world: BackgroundWorld) -> None:
+    global _world
+    _world = world
+
+
+def _proxy_hour(job: tuple[np.ndarray, int, np.ndarray, VolumeSettings, float]) -> tuple[np.ndarray, np.ndarray, float]:
+    """Hour ``job[1]`` simulated on its own with the fleet proxy, in a folder of its own."""
+    volumes, hour, speeds, settings, proxy_volume = job
+    wall0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="background-") as tmp:
+        measured = simulate_hours(_world, volumes, range(hour, hour + 1), speeds, settings, proxy_volume, Path(tmp))
+    n = _world.scenario.network.n_edges
+    realised, entered = measured.get(hour, (np.full(n, np.nan), np.zeros(n)))  # no car in the hour: nothing measured
+    return realised, entered, time.perf_counter() - wall0
+
+
+def proxy_measure(world: BackgroundWorld, speeds: np.ndarray, settings: VolumeSettings, proxy_volume: float, workers: int = 1) -> Measure:
+    """A :data:`Measure` that simulates the hours with the fleet proxy, ``workers`` at a time."""
+
+    def measure(volumes: np.ndarray, hours: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
+        jobs = [(volumes, h, speeds, settings, proxy_volume) for h in hours]
+        if workers <= 1 or len(jobs) <= 1:
+            _set_world(world)
+            return {h: _proxy_hour(job) for h, job in zip(hours, jobs)}
+        with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context("fork"),
+                                                    initializer=_set_world, initargs=(world,)) as pool:  # fmt: skip
+            return dict(zip(hours, pool.map(_proxy_hour, jobs)))
+
+    return measure
+
+
+def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSettings = VolumeSettings(), data_dir: Path | str | None = None,
+                      progress: bool = True, workers: int = 1) -> dict[int, HourResult]:  # fmt: skip
+    """Calibrate ``hours`` with the fleet proxy (``workers`` hours at a time), store them beside
+    any stored before, write the report; returns them."""
     world = BackgroundWorld.of(scenario, data_dir)
     hour = free_flow_hour(scenario)
     speeds = ensure_calibration(scenario, hourly=hour is not None).speeds_for(hour)
@@ -216,19 +260,17 @@ def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSett
     for h in hours:
         if h in stored:
             volumes[h] = proxy_result(stored[h])["volume"]  # start from what an earlier calibration found
-
-    def measure(volumes: np.ndarray, folder: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        return simulate_hours(world, volumes, hours, speeds, settings, proxy, folder)
-
-    history, matches, _ = _rounds(scenario, hours, volumes, measure, {h: 1.0 / 3.0 for h in hours}, settings, "with the fleet proxy", progress)
-    results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h]) for h in hours}
+    measure = proxy_measure(world, speeds, settings, proxy, workers)
+    history, matches, walls = _rounds(scenario, hours, volumes, measure, {h: 1.0 / 3.0 for h in hours}, settings, "with the fleet proxy", progress)
+    results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h], round_wall_s=walls[h]) for h in hours}
     store(scenario, settings, results, proxy)
     return results
 
 
 def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetRun, settings: VolumeSettings = VolumeSettings(), progress: bool = True) -> dict[int, HourResult]:
     """Refine ``hours``' stored proxy calibration with the real fleet on the road (``fleet_run``:
-    one run over ``hours`` with given volumes), store and report them; returns them."""
+    one run over an hour with given volumes, the hours one after the other), store and report
+    them; returns them."""
     fleet = scenario.background.calibration_fleet
     if fleet is None:
         raise UsageError(f"scenario {scenario.name}: --with-fleet needs [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }} in its file")
@@ -241,65 +283,71 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
     for h in hours:
         volumes[h] = proxies[h]["volume"]
 
-    def measure(volumes: np.ndarray, folder: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        data = read_edgedata(fleet_run(volumes, folder), scenario.sumo_edge_ids)
+    def fleet_hour(volumes: np.ndarray, hour: int) -> tuple[np.ndarray, np.ndarray, float]:
+        wall0 = time.perf_counter()
+        with tempfile.TemporaryDirectory(prefix="background-") as tmp:
+            data = read_edgedata(fleet_run(volumes, range(hour, hour + 1), Path(tmp)), scenario.sumo_edge_ids)
         measured = {int(begin // 3600) % 24: v for begin, v in data.items()}
-        if any(h not in measured for h in hours):
-            raise RuntimeError(f"the fleet run measured clock hours {sorted(measured)}, not all of {list(hours)}")
-        return measured
+        if hour not in measured:
+            raise RuntimeError(f"the fleet run measured clock hours {sorted(measured)}, not {hour}")
+        return (*measured[hour], time.perf_counter() - wall0)
+
+    def measure(volumes: np.ndarray, hours: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
+        return {h: fleet_hour(volumes, h) for h in hours}
 
     elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
     history, matches, walls = _rounds(scenario, hours, volumes, measure, elasticity, settings, f"with {fleet.size} {fleet.policy} taxis", progress)
-    results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h], fleet.as_dict(), proxies[h], walls) for h in hours}
+    results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h], fleet.as_dict(), proxies[h], walls[h]) for h in hours}
     store(scenario, settings, results)
     return results
 
 
-def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: Callable[[np.ndarray, Path], dict], elasticity: dict[int, float],
-            settings: VolumeSettings, what: str, progress: bool) -> tuple[dict[int, list[tuple[float, float]]], dict[int, Match], list[float]]:  # fmt: skip
-    """Measure, match and step the volumes until every hour's route median is within tolerance
-    of 1 or the rounds are used up; (history per hour, last match per hour, wall time per round)."""
+def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: Measure, elasticity: dict[int, float],
+            settings: VolumeSettings, what: str, progress: bool) -> tuple[dict[int, list[tuple[float, float]]], dict[int, Match], dict[int, list[float]]]:  # fmt: skip
+    """Measure, match and step each hour's volume until its route median is within tolerance of 1
+    or the rounds are used up; per hour: (volume, median) of every round, the last match, the wall
+    time of every round's run."""
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
     history: dict[int, list[tuple[float, float]]] = {h: [] for h in hours}
+    walls: dict[int, list[float]] = {h: [] for h in hours}
     matches: dict[int, Match] = {}
-    walls: list[float] = []
+    pending = list(hours)
     bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
     for round_no in bar:
         wall0 = time.perf_counter()
-        with tempfile.TemporaryDirectory(prefix="background-") as tmp:
-            measured = measure(volumes, Path(tmp))
-        walls.append(time.perf_counter() - wall0)
-        for h in hours:
-            realised, entered = measured.get(h, (np.full(net.n_edges, np.nan), np.zeros(net.n_edges)))
+        measured = measure(volumes, pending)
+        for h in pending:
+            realised, entered, wall = measured[h]
             matches[h] = match_of(realised, entered, net.hourly_time_s(h), free, routes[h])
             history[h].append((float(volumes[h]), matches[h].routes[1]))
-        worst = max(abs(matches[h].routes[1] - 1.0) for h in hours)
-        log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, walls[-1], " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in hours))
-        bar.set_postfix(worst=f"{worst:.2f}")
-        if worst <= settings.tolerance or round_no == settings.rounds - 1:
+            walls[h].append(wall)
+        log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in pending))
+        pending = [h for h in pending if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
+        bar.set_postfix(hours_left=len(pending))
+        if not pending:
             break
-        for h in hours:
+        for h in pending:
             volumes[h] = next_volume(history[h], elasticity[h])
     return history, matches, walls
 
 
-def controller_fleet_run(scenario: SumoScenario, hours: range, seed: int = 0, data_dir: Path | str | None = None) -> FleetRun:
+def controller_fleet_run(scenario: SumoScenario, seed: int = 0, data_dir: Path | str | None = None) -> FleetRun:
     """A :data:`FleetRun` of the scenario's calibration fleet: the controller as ``run --backend
-    sumo`` runs it over ``hours`` of the fleet's day, up to the window's end (the hours' traffic
+    sumo`` runs it over the hours of the fleet's day, up to the window's end (the hours' traffic
     does not depend on the drain after it, which at gridlock volumes can last for hours)."""
     from ridepool_sumo.sim.simulation import RunConfig, fleet_traffic
 
     fleet = scenario.background.calibration_fleet
-    config = RunConfig(date=fleet.date, start=f"{hours.start:02d}:00", end=f"{hours.stop:02d}:00", fleet=fleet.size, policy=fleet.policy,
-                       backend="sumo", seed=seed, scenario=scenario.name, data_dir=None if data_dir is None else str(data_dir))  # fmt: skip
 
-    def run(volumes: np.ndarray, folder: Path) -> Path:
+    def run(volumes: np.ndarray, hours: range, folder: Path) -> Path:
+        config = RunConfig(date=fleet.date, start=f"{hours.start:02d}:00", end=f"{hours.stop:02d}:00", fleet=fleet.size, policy=fleet.policy,
+                           backend="sumo", seed=seed, scenario=scenario.name, data_dir=None if data_dir is None else str(data_dir))  # fmt: skip
         edgedata, info = fleet_traffic(config, folder, volumes)
         bg = info["traffic"].get("background", {})
-        log.info("fleet run: %.0f s wall, SUMO stepping %.0f s; %s background trips, %s teleports", info["wall_s"], info["sumo"]["stepping_s"],
-                 bg.get("trips_departed", "?"), info["traffic"].get("teleports", "?"))  # fmt: skip
+        log.info("fleet run %02d-%02d h: %.0f s wall, SUMO stepping %.0f s; %s background trips, %s teleports", hours.start, hours.stop, info["wall_s"],
+                 info["sumo"]["stepping_s"], bg.get("trips_departed", "?"), info["traffic"].get("teleports", "?"))  # fmt: skip
         return edgedata
 
     return run
