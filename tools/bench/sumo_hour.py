@@ -2,9 +2,11 @@
 
 Prints the wall-time split (SUMO stepping, controller planning, dispatch calls, travel-time
 refresh, state sync, output writing), the target ratio (controller + dispatch + refresh + sync
-over SUMO stepping, <= 35 %) and the KPIs of the SUMO run beside the static-link-time baseline.
+over SUMO stepping, <= 35 %), the wall time per simulated hour (the window, the drain after it and,
+with background traffic, the warm-up before it; goal with background traffic: <= 5 min) and the
+KPIs of the SUMO run beside the static-link-time baseline.
 
-    python tools/bench/sumo_hour.py [--fleet 2000] [--start 17:00 --end 18:00] [--tt sumo|static]
+    python tools/bench/sumo_hour.py [--fleet 2000] [--start 17:00 --end 18:00] [--tt sumo|static] [--scenario manhattan-background]
 """
 
 from __future__ import annotations
@@ -23,12 +25,15 @@ def main() -> None:
     parser.add_argument("--end", default="18:00")
     parser.add_argument("--policy", default="myopic")
     parser.add_argument("--tt", default="sumo", choices=("sumo", "static"))
+    parser.add_argument("--scenario", default="manhattan", help="the SUMO scenario (e.g. manhattan-background: calibrated hours only)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the two run folders under this directory")
     args = parser.parse_args()
 
+    from ridepool_sumo.core.params import ServiceParams
     from ridepool_sumo.inputs import load_inputs
     from ridepool_sumo.metrics import kpi_table
     from ridepool_sumo.sim.simulation import RunConfig, execute_run
+    from ridepool_sumo.sim.sumo_backend import BACKGROUND_WARMUP_S
 
     inputs = load_inputs()
     common = dict(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy)
@@ -36,13 +41,16 @@ def main() -> None:
         root = args.keep or Path(tmp)
         _, static = execute_run(RunConfig(**common, backend="static"), root / "static", overwrite=True, progress=False, inputs=inputs)
         t0 = time.perf_counter()
-        _, sumo = execute_run(RunConfig(**common, backend="sumo", plan_times=args.tt), root / "sumo", overwrite=True, progress=True, inputs=inputs)
+        _, sumo = execute_run(RunConfig(**common, backend="sumo", plan_times=args.tt, scenario=args.scenario), root / "sumo", overwrite=True, progress=True, inputs=inputs)
         wall = time.perf_counter() - t0
     tm, sm = sumo["timings"], sumo["timings"]["sumo"]
     controller = tm["matching_s"]
     overhead = controller + sm["dispatch_s"] + sm["refresh_s"] + sm["sync_s"]
-    print(f"\nSUMO {args.date} {args.start}-{args.end}, {args.fleet} taxis, {args.policy}, planning with {args.tt} times")
+    simulated_h = tm["steps"] * ServiceParams().step_s / 3600.0  # the window and the drain
+    warmup_h = BACKGROUND_WARMUP_S / 3600.0 if "sumo_traffic" in sumo and "background" in sumo["sumo_traffic"] else 0.0
+    print(f"\nSUMO {args.scenario} {args.date} {args.start}-{args.end}, {args.fleet} taxis, {args.policy}, planning with {args.tt} times")
     print(f"wall time {wall:.1f} s (incl. drain after the window and writing)")
+    print(f"simulated {simulated_h:.2f} h (window and drain) + {warmup_h:.1f} h warm-up: {wall / 60.0 / (simulated_h + warmup_h):.1f} min wall per simulated hour")
     print(f"  SUMO stepping        {sm['stepping_s']:8.1f} s")
     print(f"  state sync           {sm['sync_s']:8.1f} s")
     print(f"  controller planning  {controller:8.1f} s")
