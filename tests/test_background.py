@@ -358,6 +358,22 @@ def test_rerouting_background_drives_around_a_jam_and_taxis_keep_their_route(gri
         assert e2 in roads["car"], "into the jam"
 
 
+def test_a_drive_observed_on_a_route_that_changed_starts_over(closed_background_run):
+    """A taxi's route can change between two steps without the controller (a gridlock relief sends
+    it around the block): its route index may then lie beyond the route the drive was booked on
+    (a run at 20,000 background trips an hour failed so in its drain). Nothing is booked, and the
+    drive starts over."""
+    sc, *_, backend = closed_background_run
+    route = np.array([0, 1, 2])
+    backend._drive[0] = (route, 1, 10.0, 100.0)
+    seen = backend._seen_real.copy()
+    backend._observe_drive(0, "v0", 5, 20.0, len(route), 130.0)  # index past the booked route's end
+    assert 0 not in backend._drive and np.array_equal(backend._seen_real, seen)
+    backend._drive[0] = (route, 1, 10.0, 100.0)
+    backend._observe_drive(0, "v0", 5, 20.0, 2, 130.0)  # on another edge than the booked route's
+    assert 0 not in backend._drive and np.array_equal(backend._seen_real, seen)
+
+
 def test_stopping_taxis_pull_over(closed_background_run):
     """SUMO's taxi stops are parking stops (off the lane): background cars pass a dwelling taxi."""
     _, _, _, out, _ = closed_background_run

@@ -579,7 +579,7 @@ class SumoBackend:
             self._drive[v] = (route, index, lane_pos, t)
             return
         route, i0, pos0, t0 = prev
-        if route[index] != e:  # SUMO changed the route without us: start over
+        if index >= len(route) or route[index] != e:  # the route changed (a gridlock relief, SUMO's taxi device): start over
             self._drive.pop(v)
             return
         covered = route[i0 : index + 1]
