@@ -8,9 +8,9 @@ until taxis head every link, and from then on nothing moves (at 20,500 backgroun
 42 taxis were still stuck 4 h after the window). A taxi is in a gridlock when it has driven less
 than ``STALL_M`` in the last ``GRIDLOCK_S`` (not at a stop; :class:`StallWatch`): SUMO's own
 waiting time, which its teleports count, restarts whenever a vehicle creeps a metre, and a queue
-that creeps never reaches ``GRIDLOCK_S`` of it (at 24,207 background trips an hour 5 taxis crept
-for 4 h after the window, none ever standing more than 78 s). The rules, applied from the side of
-such a taxi:
+that creeps never reaches ``GRIDLOCK_S`` of it (at 24,207 background trips an hour 5 taxis were
+still in one queue 4 h after the window, each standing only 74-78 s when the drain gave up). The
+rules, applied from the side of such a taxi:
 
 - if its next stop lies ahead of it on the link it stands on, it serves the stop where it stands
   (a driver stuck a few metres short lets the passenger walk: the stop's range is widened back to
