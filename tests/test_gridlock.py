@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, let_in, release, relieve_gridlock
+from ridepool_sumo.sim.sumo_backend import NO_JUMPS, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from helpers import straight_pair
 from test_background import BACKGROUND_VTYPES
@@ -216,3 +217,33 @@ def test_a_taxi_that_finds_no_gap_to_leave_its_stop_is_let_in(grid):
         assert libsumo.vehicle.getRoadID(nearest) != e2 or libsumo.vehicle.getLanePosition(nearest) > before, "released, it drives on"
     finally:
         libsumo.close()
+
+
+@pytest.mark.parametrize("jumps", [False, True], ids=["run-options", "sumo-default"])
+def test_a_taxi_that_collides_is_not_teleported(grid, tmp_path, jumps):
+    """A car ahead of taxi v0 stops dead and the taxi, made to ignore safe speeds, runs into it.
+    With the runs' options (NO_JUMPS) the collision is counted and the taxi stays where it hit;
+    SUMO's default teleports it ahead, past the link (which would skip a stop there, or take a
+    taxi off the network past its route's end)."""
+    e1, e2, e3 = straight_pair(grid)
+    options = ["--time-to-teleport", "-1"] if jumps else list(NO_JUMPS)
+    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}", *options,
+                   "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop",
+                   "--statistic-output", str(tmp_path / "statistics.xml"), "--tripinfo-output", str(tmp_path / "tripinfo.xml"),
+                   "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+    try:
+        libsumo.route.add("line", [e1, e2, e3])
+        libsumo.vehicle.add("lead", "line", typeID="background", departSpeed="max")
+        libsumo.vehicle.add("v0", "line", typeID="taxi", depart="1", departSpeed="max")
+        libsumo.vehicle.setStop("v0", e3, pos=100.0, duration=10)
+        libsumo.simulationStep(8)
+        assert libsumo.vehicle.getRoadID("v0") == libsumo.vehicle.getRoadID("lead") == e1
+        for vid in ("lead", "v0"):
+            libsumo.vehicle.setSpeedMode(vid, 0)
+        libsumo.vehicle.setSpeed("lead", 0.0)
+        libsumo.simulationStep(20)
+        where = libsumo.vehicle.getRoadID("v0")
+    finally:
+        libsumo.close()
+    assert traffic_statistics(tmp_path, (0.0, 100.0))["collisions"] == 1
+    assert (where != e1) if jumps else (where == e1)

@@ -84,6 +84,11 @@ from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 log = logging.getLogger(__name__)
 SUBSCRIBED = (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX, tc.VAR_WAITING_TIME, tc.VAR_DISTANCE)
 """What the state sync reads of every taxi every step, in one call."""
+NO_JUMPS = ("--time-to-teleport", "-1", "--time-to-teleport.ride", "-1", "--collision.action", "warn")
+"""SUMO options that keep taxis from jumping: no gridlock teleport (background cars: their vType's
+rule), and a collision (TraCI's holds and removals can cause one) is counted, not acted on: SUMO's
+default teleports the colliding vehicle ahead, which skips a taxi's stops or, past its route's
+end, takes it off the network (a taxi vanished so in a run's drain)."""
 TAXI_SPACE_M = 7.5
 """A standing taxi's length plus its gap (SUMO's 5 m + 2.5 m)."""
 WARMUP_S = 300.0
@@ -165,8 +170,7 @@ class SumoBackend:
             sumo_binary("sumo"), "-n", str(sc.net_file), "-a", ",".join(map(str, additional)),
             "--begin", str(begin), "--step-length", str(sc.step_length), "--seed", str(self.seed),
             "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop",
-            "--time-to-teleport", "-1", "--time-to-teleport.ride", "-1",  # taxis never jump (background cars: their vType's rule)
-            "--no-step-log", "true", "--no-warnings", "true",
+            *NO_JUMPS, "--no-step-log", "true", "--no-warnings", "true",
             "--fcd-output", str(out / "fcd.xml"), "--device.fcd.period", str(FCD_PERIOD_S), "--device.fcd.begin", str(t0),
             "--tripinfo-output", str(out / "tripinfo.xml"), "--tripinfo-output.write-unfinished", "true",
             "--stop-output", str(out / "stopinfo.xml"), "--statistic-output", str(out / "statistics.xml"),
@@ -706,13 +710,16 @@ class SumoBackend:
 
 
 def traffic_statistics(sumo_dir: Path, window: tuple[float, float]) -> dict:
-    """SUMO's teleports (gridlock jumps, all vehicles) and, with background traffic, its trips
+    """SUMO's teleports (gridlock jumps, all vehicles), collisions and, with background traffic, its trips
     that departed in the window: how many, how many finished, their mean duration and time loss."""
     stats: dict = {}
     root = ET.parse(sumo_dir / "statistics.xml").getroot() if (sumo_dir / "statistics.xml").is_file() else None
     teleports = root.find("teleports") if root is not None else None
     if teleports is not None:
         stats["teleports"] = int(teleports.get("total", 0))
+    safety = root.find("safety") if root is not None else None
+    if safety is not None:
+        stats["collisions"] = int(safety.get("collisions", 0))
     rows = [
         (float(el.get("depart")), float(el.get("arrival", -1)), float(el.get("duration", "nan")), float(el.get("timeLoss", "nan")), float(el.get("routeLength", "nan")))
         for el in ET.parse(sumo_dir / "tripinfo.xml").getroot().iter("tripinfo")
