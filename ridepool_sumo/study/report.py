@@ -373,7 +373,9 @@ class Report:
                 alone = g[g["fleet"] == 1]["background_mean_duration_s"]
                 for _, r in g[g["fleet"] > 1].iterrows():
                     if len(alone):
-                        self.add(f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes the mean background trip {change_pct(r['background_mean_duration_s'], alone.mean()):+.1f} % longer than without the fleet ({r['background_mean_duration_s']:.0f} s vs {alone.mean():.0f} s).")
+                        change = change_pct(r["background_mean_duration_s"], alone.mean())
+                        self.add(f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes the mean background trip {abs(change):.1f} % "
+                                 f"{'longer' if change >= 0 else 'shorter'} than without the fleet ({r['background_mean_duration_s']:.0f} s vs {alone.mean():.0f} s).")  # fmt: skip
             self.add("")
         sumo = rows[rows["backend"] == "sumo"]
         per_hour = pd.DataFrame({"scenario": sumo["scenario"], "policy": sumo["variant"].map(label), "fleet": sumo["fleet"],
