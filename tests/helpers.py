@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
 import numpy as np
+import pandas as pd
 
 from ridepool_sumo.data.roads import RoadNetwork
 from ridepool_sumo.network import TravelTimes
@@ -54,3 +58,23 @@ def straight_pair(grid) -> tuple[str, str, str]:
                 if straight(a, b) and straight(b, c) and net.edge_to[c] != net.edge_from[a] and net.edge_to[b] != net.edge_from[a]:
                     return ids[a], ids[int(b)], ids[int(c)]
     raise AssertionError("the grid has no three straight links")
+
+
+def parse_stopinfo(path: Path) -> pd.DataFrame:
+    """SUMO's stop output: one row per act a stop performed (listed, and it (un)loaded someone)."""
+    rows = []
+    for el in ET.parse(path).getroot().iter("stopinfo"):
+        loaded, unloaded = int(el.get("loadedPersons")), int(el.get("unloadedPersons"))
+        for act in el.get("actType", "").split(","):
+            parts = act.split()
+            if parts and ((parts[0] == "pickup" and loaded) or (parts[0] == "dropOff" and unloaded)):
+                rows.append(
+                    {
+                        "vehicle": int(el.get("id")[1:]),
+                        "kind": "pickup" if parts[0] == "pickup" else "dropoff",
+                        "request_id": int(parts[1][1:]),
+                        "started": float(el.get("started")),
+                        "aboard_after": int(el.get("initialPersons")) + loaded - unloaded,
+                    }
+                )
+    return pd.DataFrame(rows)

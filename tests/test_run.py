@@ -6,12 +6,13 @@ import json
 
 import pytest
 
+from helpers import parse_stopinfo
 from invariants import check_run_invariants
 from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run, table_digest
 from ridepool_sumo.run import main
-from ridepool_sumo.sim.simulation import RunConfig, execute_run
+from ridepool_sumo.sim.simulation import RunConfig, RunFailed, execute_run, failed_run_folder
 from ridepool_sumo.sim.recorder import EVENT_TABLES
 
 WINDOW = {"date": "2024-02-22", "start": "17:00", "end": "17:20", "fleet": 500}
@@ -84,6 +85,33 @@ def test_sumo_backend_on_a_short_manhattan_window(tmp_path, manhattan):
     assert summary["timings"]["sumo"]["stepping_s"] > 0
     # the shared travel-time tables are back to the static daily mean for the next user
     assert (manhattan.travel_times.edge_times_s == manhattan.network.time_s).all()
+
+
+def test_a_failed_run_keeps_its_events_and_sumo_outputs_until_the_next_attempt(tmp_path, manhattan, monkeypatch):
+    """A run that stops on an error (here: no time to drain) leaves ``<out>.failed/`` with the events
+    up to then (passengers still aboard), SUMO's closed outputs and the error, never ``<out>``; the
+    next attempt that finishes replaces it."""
+    import ridepool_sumo.sim.controller as controller
+
+    config = RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=200, backend="sumo")
+    out = tmp_path / "sumo"
+    with monkeypatch.context() as patch:
+        patch.setattr(controller, "MAX_DRAIN_S", 0.0)
+        with pytest.raises(RunFailed, match=r"vehicles still have stops 0 s after the window.*sumo\.failed") as failure:
+            execute_run(config, out, progress=False, inputs=manhattan)
+    failed = failure.value.folder
+    assert failed == failed_run_folder(out) and not out.exists()
+    tables, summary, manifest = read_run(failed)
+    status = tables["requests"]["status"].astype(str).value_counts()
+    assert status.get("onboard", 0) + status.get("assigned", 0) > 0 and summary["requests_by_status"] == status[status > 0].to_dict()
+    assert summary["stopped_at_s"] > 8 * 3600 + 300 and "still have stops" in summary["failed"]
+    assert manifest["config"]["fleet"] == 200 and manifest["sumo"]["dispatch_errors"] == 0
+    sumo = parse_stopinfo(failed / "sumo" / "stopinfo.xml")  # every act we booked is in SUMO's closed output
+    ours = tables["stops"].assign(kind=lambda d: d["kind"].astype(str))
+    assert set(zip(ours["vehicle"], ours["kind"], ours["request_id"])) <= set(zip(sumo["vehicle"], sumo["kind"], sumo["request_id"]))
+    assert not list(tmp_path.glob("*.tmp-*"))
+    execute_run(config, out, progress=False, inputs=manhattan)
+    assert out.is_dir() and not failed.exists()
 
 
 @pytest.mark.parametrize(

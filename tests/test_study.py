@@ -15,7 +15,8 @@ from ridepool_sumo.scenario import PROJECT_ROOT
 from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.__main__ import main as study_main
 from ridepool_sumo.study.collect import collect
-from ridepool_sumo.study.executors import LocalExecutor, RayExecutor
+from ridepool_sumo.results import read_run
+from ridepool_sumo.study.executors import LocalExecutor, RayExecutor, RunFailure, RunTask, run_packed, unpack_run
 from ridepool_sumo.study.fleet_for import bisect_fleet
 from ridepool_sumo.study.grid import StudyError, config_identity, load_study, run_name
 from ridepool_sumo.study.report import write_report
@@ -152,6 +153,19 @@ def test_local_workers_end_when_the_study_is_killed():
     while alive(worker) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive(worker)
+
+
+def test_a_remote_run_that_fails_ships_back_what_it_did(tmp_path, monkeypatch):
+    """What a Ray worker does, in this process: a run that fails packs its ``<out>.failed/`` folder
+    into the failure, which unpacks to the events and the error."""
+    import ridepool_sumo.sim.controller as controller
+
+    monkeypatch.setattr(controller, "MAX_DRAIN_S", 0.0)
+    outcome = run_packed(RunTask(RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=60), str(tmp_path / "unused")))
+    assert isinstance(outcome, RunFailure) and "still have stops" in outcome.error and outcome.outputs
+    folder = unpack_run(outcome.outputs, tmp_path / "run.failed", overwrite=False)
+    tables, summary, _ = read_run(folder)
+    assert summary["failed"] in outcome.error and len(tables["requests"]) == sum(summary["requests_by_status"].values())
 
 
 def test_ray_executor_gives_the_local_digests(tmp_path):

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 
 from conftest import with_seats
+from helpers import parse_stopinfo
 from invariants import check_plan_order
 from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.core.params import ServiceParams
@@ -36,26 +37,6 @@ def dense_demand(grid, n=45, horizon=900.0, seed=3):
     o = rng.integers(0, n_nodes, n)
     d = (o + rng.integers(1, n_nodes, n)) % n_nodes
     return requests_frame(np.sort(rng.uniform(0, horizon, n)), o, d), rng.integers(0, n_nodes, 3)
-
-
-def parse_stopinfo(path: Path) -> pd.DataFrame:
-    """SUMO's stop output: one row per act a stop performed (listed, and it (un)loaded someone)."""
-    rows = []
-    for el in ET.parse(path).getroot().iter("stopinfo"):
-        loaded, unloaded = int(el.get("loadedPersons")), int(el.get("unloadedPersons"))
-        for act in el.get("actType", "").split(","):
-            parts = act.split()
-            if parts and ((parts[0] == "pickup" and loaded) or (parts[0] == "dropOff" and unloaded)):
-                rows.append(
-                    {
-                        "vehicle": int(el.get("id")[1:]),
-                        "kind": "pickup" if parts[0] == "pickup" else "dropoff",
-                        "request_id": int(parts[1][1:]),
-                        "started": float(el.get("started")),
-                        "aboard_after": int(el.get("initialPersons")) + loaded - unloaded,
-                    }
-                )
-    return pd.DataFrame(rows)
 
 
 @pytest.fixture(scope="module")

@@ -53,6 +53,17 @@ class RunOutput:
     timings: RunTimings
 
 
+class RunAborted(RuntimeError):
+    """The simulation stopped on an error at ``clock_s``; ``output`` holds the events up to then
+    (requests still pending, assigned or aboard keep that status), so that a run that failed after
+    hours can be inspected instead of rerun."""
+
+    def __init__(self, message: str, clock_s: float, output: RunOutput):
+        super().__init__(message)
+        self.clock_s = clock_s
+        self.output = output
+
+
 class Controller:
     def __init__(
         self,
@@ -98,6 +109,8 @@ class Controller:
             self._loop(book, fleet, window, start_s, end_s, recorder, timings, progress, drain)
         except KeyboardInterrupt:
             raise Interrupted(self.clock_s) from None
+        except Exception as exc:
+            raise RunAborted(f"{type(exc).__name__}: {exc}", self.clock_s, RunOutput(recorder.tables(book, window), timings)) from exc
         finally:
             self.backend.close()
         return RunOutput(recorder.tables(book, window), timings)
@@ -208,6 +221,7 @@ class Controller:
         """Let the fleet finish its plans after the window, with no new requests."""
         deadline = t + MAX_DRAIN_S
         while fleet.n_stops.any():
+            self.clock_s = t
             if t > deadline:
                 stuck = np.flatnonzero(fleet.n_stops)
                 seen = "; ".join(self.backend.describe(int(v)) for v in stuck[:3])

@@ -2,7 +2,8 @@
 
 :func:`execute_run` loads the inputs and the day's demand, builds the policy, rebalancer and backend
 (:func:`prepare_run` does all but the backend), runs the controller, checks the books and writes
-the folder (events, summary, manifest) atomically. The ``run`` command, studies and learning all
+the folder (events, summary, manifest) atomically; a run that stops on an error leaves what it did
+until then in ``<out>.failed/`` (:func:`failed_run_folder`). The ``run`` command, studies and learning all
 call it; :func:`fleet_traffic` runs the same up to the window's end on given background volumes,
 for the traffic alone (the rounds of ``calibrate --with-fleet``).
 """
@@ -41,11 +42,26 @@ from ridepool_sumo.policies import POLICIES, make_policy
 from ridepool_sumo.policies.base import MatchingPolicy
 from ridepool_sumo.policies.rebalancing import REBALANCERS, Rebalancer, make_rebalancer
 from ridepool_sumo.results import code_digest, data_checksums, git_commit, package_versions, write_run
-from ridepool_sumo.sim.controller import Controller
+from ridepool_sumo.sim.controller import Controller, RunAborted
 from ridepool_sumo.sim.static_backend import StaticBackend
 
 log = logging.getLogger(__name__)
 BACKENDS = ("static", "sumo")
+FAILED_RUN_SUFFIX = ".failed"
+
+
+class RunFailed(RuntimeError):
+    """A run that stopped on an error; its events and SUMO outputs up to then are in ``folder``."""
+
+    def __init__(self, message: str, folder: Path):
+        super().__init__(f"{message} (its events and SUMO outputs until then: {folder})")
+        self.folder = folder
+
+
+def failed_run_folder(out: Path) -> Path:
+    """Where a failed run of ``out`` keeps its outputs: beside ``out``, so that nothing takes it for
+    a finished run, and replaced by the next attempt."""
+    return Path(f"{out}{FAILED_RUN_SUFFIX}")
 
 
 @dataclass(frozen=True)
@@ -188,7 +204,10 @@ def execute_run(
     staging = usual_mode(Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None)))
     try:
         backend = make_backend(config, inputs, params, staging, config.window_s()[0])
-        result = run.simulate(backend, progress)
+        try:
+            result = run.simulate(backend, progress)
+        except RunAborted as exc:
+            raise RunFailed(str(exc), write_failed_run(out, exc, run, backend, staging, wall0)) from exc
         summary = run_summary(result, backend, wall0)
         summary["dropped_requests"] = dict(requests.attrs.get("provenance", {}).get("dropped", {}))
         summary["checks"] = audit_books(result.tables, params.capacity, staging if config.backend == "sumo" else None)
@@ -201,7 +220,28 @@ def execute_run(
         folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite, extra=extra)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    if failed_run_folder(out).exists():
+        log.info("removing %s: this run of it finished", failed_run_folder(out))
+        shutil.rmtree(failed_run_folder(out))
     return folder, summary
+
+
+def write_failed_run(out: Path, exc: RunAborted, run: PreparedRun, backend, staging: Path, wall0: float) -> Path:
+    """Write ``<out>.failed/``: the events until the error, SUMO's outputs (closed, so complete up to
+    then) and a summary that says where it stopped. No KPIs: over an unfinished run they would
+    mislead."""
+    status = exc.output.tables["requests"]["status"].value_counts()
+    summary = {
+        "failed": str(exc),
+        "stopped_at_s": exc.clock_s,
+        "requests_by_status": {str(k): int(n) for k, n in status.items() if n},
+        "wall_time_s": time.perf_counter() - wall0,
+    }
+    manifest = run_manifest(run.config, run.inputs, run.policy, run.params, run.requests, run.demand_files, backend, summary)
+    extra = {"sumo": staging} if run.config.backend == "sumo" else None
+    folder = write_run(failed_run_folder(out), exc.output.tables, summary, manifest, overwrite=True, extra=extra)
+    log.error("the run stopped at t=%.0f s: %s; what it did until then is in %s", exc.clock_s, exc, folder)
+    return folder
 
 
 def fleet_traffic(config: RunConfig, folder: Path, background_volumes: np.ndarray, inputs: ManhattanInputs | None = None) -> tuple[Path, dict]:

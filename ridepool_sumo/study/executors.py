@@ -6,12 +6,14 @@ A run is a pure function of its config, so the executor changes where it runs, n
 
 Ray workers need the package (same code), the data directory (``$RIDEPOOL_DATA`` or
 ``../shared/data`` beside their checkout) and a writable cache; they write each run to a local
-temporary folder and ship it back whole, so the cluster needs no shared file system.
+temporary folder and ship it back whole (a failed run its ``<out>.failed/`` folder), so the
+cluster needs no shared file system.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import io
 import multiprocessing
 import os
@@ -26,7 +28,7 @@ from pathlib import Path
 
 from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.paths import CACHE_ENV, DATA_ENV, atomic_folder
-from ridepool_sumo.sim.simulation import RunConfig, execute_run
+from ridepool_sumo.sim.simulation import RunConfig, execute_run, failed_run_folder
 
 @dataclass(frozen=True)
 class RunTask:
@@ -41,6 +43,7 @@ class RunFailure:
 
     error: str  # "Type: first line of the message"
     traceback: str
+    outputs: bytes | None = None  # a remote run's ``<out>.failed/`` folder, packed (see run_packed)
 
 
 Outcome = tuple[str, dict] | RunFailure
@@ -109,12 +112,17 @@ def run_packed(task: RunTask) -> tuple[bytes, dict] | RunFailure:
     with tempfile.TemporaryDirectory(prefix="ridepool-run-") as tmp:
         outcome = execute_task(RunTask(task.config, str(Path(tmp) / "run"), overwrite=True))
         if isinstance(outcome, RunFailure):
-            return outcome
+            failed = failed_run_folder(Path(tmp) / "run")
+            return dataclasses.replace(outcome, outputs=pack(failed)) if failed.is_dir() else outcome
         folder, summary = outcome
-        buffer = io.BytesIO()
-        with tarfile.open(fileobj=buffer, mode="w") as tar:
-            tar.add(folder, arcname=".")
-        return buffer.getvalue(), summary
+        return pack(Path(folder)), summary
+
+
+def pack(folder: Path) -> bytes:
+    buffer = io.BytesIO()
+    with tarfile.open(fileobj=buffer, mode="w") as tar:
+        tar.add(folder, arcname=".")
+    return buffer.getvalue()
 
 
 def unpack_run(archive: bytes, out: Path, overwrite: bool) -> Path:
@@ -155,7 +163,9 @@ class RayExecutor:
                 yield i, lost(exc)
                 continue
             if isinstance(outcome, RunFailure):
-                yield i, outcome
+                if outcome.outputs is not None:
+                    unpack_run(outcome.outputs, failed_run_folder(Path(tasks[i].out)), overwrite=True)
+                yield i, dataclasses.replace(outcome, outputs=None)
             else:
                 archive, summary = outcome
                 yield i, (str(unpack_run(archive, Path(tasks[i].out), tasks[i].overwrite)), summary)

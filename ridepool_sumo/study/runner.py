@@ -4,8 +4,8 @@ A run folder is reused when its manifest has the same config (less the data dire
 same code digest (:func:`ridepool_sumo.results.code_digest`) and, for a run with background
 traffic, the background volumes calibrated now for its window (an input that is in neither: a
 recalibration makes the run stale). A run that fails leaves
-``runs/<name>.failed.json`` (config, error, traceback) and the others go on; the next
-``study run`` tries it again.
+``runs/<name>.failed.json`` (config, error, traceback), and its outputs until the error in
+``runs/<name>.failed/``, and the others go on; the next ``study run`` tries it again.
 """
 
 from __future__ import annotations
