@@ -25,7 +25,8 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
-    VolumeSettings, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume, stored_hours,
+    HourResult, VolumeSettings, _rounds, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume,
+    starting_points, stored_hours,
 )  # fmt: skip
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
@@ -188,6 +189,59 @@ def test_elasticity_by_hand():
     assert elasticity_of([(1000.0, 0.9)]) == elasticity_of([(1000.0, 0.9), (1000.0, 1.1)]) == pytest.approx(1 / 3)
     assert elasticity_of([(1000.0, 0.5), (1010.0, 1.5)]) == 2.0
     assert next_volume([(1000.0, 0.8)], elasticity=0.8) == pytest.approx(1000.0 * 0.8 ** (-1 / 0.8))
+
+
+def test_starting_points_by_hand():
+    """Hour 20 starts from its own stored volume; 22 from 20 (two hours away, 17 is five) scaled
+    by the first guesses 300 / 600, with 20's fitted elasticity (volumes 1000 -> 2000 moved the
+    median 0.5 -> 1.0: slope 1); 3 is nearest to 20 (seven hours round midnight, 17 is ten);
+    18, one hour from both 17 and 19 (not stored), takes 17; with nothing stored: the first guess
+    and 1/3."""
+    first = np.arange(24) * 10.0 + 100.0  # 17 h: 270, 20 h: 300, 22 h: 320, 3 h: 130, 18 h: 280
+    first[20], first[22] = 600.0, 300.0
+    stored = {17: {"volume": 5000.0, "history": [[5000.0, 0.98]]}, 20: {"volume": 2000.0, "history": [[1000.0, 0.5], [2000.0, 1.0]]}}
+    volumes, elasticity = starting_points(first, stored, range(24))
+    assert volumes[20] == 2000.0 and volumes[17] == 5000.0
+    assert volumes[22] == pytest.approx(2000.0 * 300.0 / 600.0) and elasticity[22] == pytest.approx(1.0)
+    assert volumes[3] == pytest.approx(2000.0 * 130.0 / 600.0) and elasticity[3] == pytest.approx(1.0)
+    assert volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0) and elasticity[18] == pytest.approx(1 / 3)
+    fresh, fresh_elasticity = starting_points(first, {}, range(8, 10))
+    assert np.array_equal(fresh, first) and fresh_elasticity == {8: 1 / 3, 9: 1 / 3}
+
+
+def test_rounds_keep_each_hour_as_it_finishes(grid):
+    """The rounds on a stand-in for SUMO whose links realise (volume / 1000)^0.5 x the data's
+    times: hour 8 (starting at 1000) is done in round 1 and kept before round 2 runs; hour 9
+    (starting at 250, median 0.5) steps x2 (the cap) to 500, then by the secant to 1000, and is
+    kept after round 3.
+    A measure that fails in round 2 leaves hour 8 kept."""
+    sc = background_grid(grid)
+    settings = VolumeSettings(rounds=3, od_routes=50)
+    data = {h: sc.network.hourly_time_s(h) for h in (8, 9)}
+
+    def measure(volumes, hours):
+        return {h: (data[h] * (volumes[h] / 1000.0) ** 0.5, np.ones(sc.network.n_edges), 0.0) for h in hours}
+
+    def result_of(h, history, match, walls):
+        return HourResult(float(history[-1][0]), match, list(history), round_wall_s=list(walls))
+
+    kept: list[dict] = []
+    volumes = np.zeros(24)
+    volumes[8], volumes[9] = 1000.0, 250.0
+    results = _rounds(sc, range(8, 10), volumes.copy(), measure, {8: 0.5, 9: 0.5}, settings, "test", False, result_of, kept.append)
+    assert [sorted(k) for k in kept] == [[8], [9]]
+    assert results[8].history == [(1000.0, pytest.approx(1.0))]
+    assert [v for v, _ in results[9].history] == pytest.approx([250.0, 500.0, 1000.0])
+
+    def failing(volumes, hours):
+        if hours == [9]:
+            raise RuntimeError("SUMO died")
+        return measure(volumes, hours)
+
+    kept.clear()
+    with pytest.raises(RuntimeError, match="SUMO died"):
+        _rounds(sc, range(8, 10), volumes.copy(), failing, {8: 0.5, 9: 0.5}, settings, "test", False, result_of, kept.append)
+    assert [sorted(k) for k in kept] == [[8]]
 
 
 # -- with SUMO ----------------------------------------------------------------------------------------

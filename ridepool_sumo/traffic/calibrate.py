@@ -4,12 +4,19 @@ Each hour is calibrated on its own: a round simulates it alone (after ``warmup_s
 volume), the background trips plus the fleet proxy (``[background] fleet_proxy`` vehicles' worth
 of OD-model trips, standing in for a typical fleet), and measures it with SUMO's edgeData: the
 median of realised / data over the data's shortest routes between 1,000 random node pairs (the
-quantity a dispatcher plans with). So an hour's result does not depend on which hours were
-calibrated with it, the hours of a round run in parallel (``workers``), and an hour within
-``tolerance`` of 1 is done while the others go on. Between rounds an hour's volume moves by a
-secant step in log volume vs log median (the first step: volume x median^-3), at most x2 or /2 a
-round, until its median is within tolerance or the rounds are used up. The result of its last
-round (the volume and the match it gave) is what is stored, with every round's history.
+quantity a dispatcher plans with). So an hour's result does not depend on which hours are
+calibrated with it in one call, the hours of a round run in parallel (``workers``), and an hour within
+``tolerance`` of 1 is done (and stored at once, so that a long calibration stopped half-way keeps
+the hours it finished) while the others go on. Between rounds an hour's volume moves by a secant
+step in log volume vs log median (the first step assumes median ~ volume^elasticity), at most x2
+or /2 a round, until its median is within tolerance or the rounds are used up. The result of its
+last round (the volume and the match it gave) is what is stored, with every round's history.
+
+Where an hour starts (:func:`starting_points`): its stored volume if it has one; else, when other
+hours are stored, the nearest one's volume scaled by the two hours' first guesses (so the known
+hour fixes the scale of the first guess's daily profile), with the elasticity fitted over that
+hour's rounds; else the first guess with elasticity 1/3. (Started from the bare first guess at
+17:00, Manhattan's round 2 doubled the volume past the tipping point, a round of > 25 min.)
 
 Stored in the scenario's build: ``background-<key>/volumes.json`` (per calibrated hour: volume,
 match, rounds), ``report.md`` and ``hourly_match.png``. The key covers the build, the speed
@@ -157,6 +164,23 @@ def first_guess(world: BackgroundWorld, settings: VolumeSettings) -> np.ndarray:
     return peak * slowdown / slowdown.max()
 
 
+def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range) -> tuple[np.ndarray, dict[int, float]]:
+    """The 24 volumes the rounds start from and each hour's assumed elasticity (see the module
+    doc): a stored hour's own proxy result, else the nearest stored hour's (circular distance,
+    the earlier on a tie) scaled by ``first[h] / first[nearest]``, else the first guess."""
+    volumes, elasticity = np.array(first, dtype=float), {}
+    known = sorted(stored)
+    for h in hours:
+        if not known:
+            elasticity[h] = 1.0 / 3.0
+            continue
+        nearest = min(known, key=lambda k: (min(abs(h - k), 24 - abs(h - k)), k))
+        record = proxy_result(stored[nearest])
+        volumes[h] = record["volume"] * (1.0 if nearest == h else first[h] / first[nearest])
+        elasticity[h] = elasticity_of([tuple(r) for r in record["history"]])
+    return volumes, elasticity
+
+
 def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0) -> float:
     """The volume whose route median should be 1, from the rounds so far (secant in log-log; the
     first step assumes median ~ volume^elasticity)."""
@@ -255,16 +279,13 @@ def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSett
     hour = free_flow_hour(scenario)
     speeds = ensure_calibration(scenario, hourly=hour is not None).speeds_for(hour)
     proxy = world.fleet_proxy_volume(scenario.background.fleet_proxy)
-    volumes = first_guess(world, settings)
-    stored = stored_hours(scenario, settings)
-    for h in hours:
-        if h in stored:
-            volumes[h] = proxy_result(stored[h])["volume"]  # start from what an earlier calibration found
+    volumes, elasticity = starting_points(first_guess(world, settings), stored_hours(scenario, settings), hours)
     measure = proxy_measure(world, speeds, settings, proxy, workers)
-    history, matches, walls = _rounds(scenario, hours, volumes, measure, {h: 1.0 / 3.0 for h in hours}, settings, "with the fleet proxy", progress)
-    results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h], round_wall_s=walls[h]) for h in hours}
-    store(scenario, settings, results, proxy)
-    return results
+
+    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
+        return HourResult(float(history[-1][0]), match, history, round_wall_s=walls)
+
+    return _rounds(scenario, hours, volumes, measure, elasticity, settings, "with the fleet proxy", progress, result_of, lambda done: store(scenario, settings, done, proxy))
 
 
 def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetRun, settings: VolumeSettings = VolumeSettings(), progress: bool = True) -> dict[int, HourResult]:
@@ -295,18 +316,22 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
     def measure(volumes: np.ndarray, hours: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
         return {h: fleet_hour(volumes, h) for h in hours}
 
+    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
+        return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls)
+
     elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
-    history, matches, walls = _rounds(scenario, hours, volumes, measure, elasticity, settings, f"with {fleet.size} {fleet.policy} taxis", progress)
-    results = {h: HourResult(float(history[h][-1][0]), matches[h], history[h], fleet.as_dict(), proxies[h], walls[h]) for h in hours}
-    store(scenario, settings, results)
-    return results
+    return _rounds(scenario, hours, volumes, measure, elasticity, settings, f"with {fleet.size} {fleet.policy} taxis", progress, result_of, lambda done: store(scenario, settings, done))
 
 
-def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: Measure, elasticity: dict[int, float],
-            settings: VolumeSettings, what: str, progress: bool) -> tuple[dict[int, list[tuple[float, float]]], dict[int, Match], dict[int, list[float]]]:  # fmt: skip
+ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourResult]
+"""An hour's result from its (volume, route median) per round, its last match and the rounds' wall times."""
+
+
+def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: Measure, elasticity: dict[int, float], settings: VolumeSettings,
+            what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object]) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
-    or the rounds are used up; per hour: (volume, median) of every round, the last match, the wall
-    time of every round's run."""
+    or the rounds are used up; each round's finished hours go to ``keep`` at once. Returns every
+    hour's result."""
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
@@ -314,6 +339,7 @@ def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: 
     walls: dict[int, list[float]] = {h: [] for h in hours}
     matches: dict[int, Match] = {}
     pending = list(hours)
+    results: dict[int, HourResult] = {}
     bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
     for round_no in bar:
         wall0 = time.perf_counter()
@@ -324,13 +350,18 @@ def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: 
             history[h].append((float(volumes[h]), matches[h].routes[1]))
             walls[h].append(wall)
         log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in pending))
-        pending = [h for h in pending if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
+        last = round_no == settings.rounds - 1
+        finished = {h: result_of(h, history[h], matches[h], walls[h]) for h in pending if last or abs(matches[h].routes[1] - 1.0) <= settings.tolerance}
+        if finished:
+            keep(finished)
+            results.update(finished)
+        pending = [h for h in pending if h not in finished]
         bar.set_postfix(hours_left=len(pending))
         if not pending:
             break
         for h in pending:
             volumes[h] = next_volume(history[h], elasticity[h])
-    return history, matches, walls
+    return results
 
 
 def controller_fleet_run(scenario: SumoScenario, seed: int = 0, data_dir: Path | str | None = None) -> FleetRun:
