@@ -22,7 +22,7 @@ from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
 from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
 from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec
 from ridepool_sumo.sim.controller import Controller
-from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
+from ridepool_sumo.sim.sumo_backend import DRAIN_VTYPE, SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
     HourResult, VolumeSettings, _rounds, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume,
@@ -340,6 +340,21 @@ def test_event_checks_hold_with_background_traffic(closed_background_run):
     assert result["passed"], failed_checks(result)
     assert (tables["requests"]["status"] == "served").sum() >= 20
     assert backend.background_trips > 100 and backend.traffic_stats["background"]["trips_finished"] > 50
+
+
+def test_in_the_drain_background_cars_jump_sooner(closed_background_run):
+    """SUMO's trip output: a background car still driving when the window closed (departed
+    before, arrived after) drove its drain as ``DRAIN_VTYPE`` (60 s to a jump, its trip kept),
+    one that arrived in the window as the calibrated vType; the summary counts them."""
+    sc, _, tables, out, backend = closed_background_run
+    end = 3600.0 + 1200.0
+    trips = [(float(e.get("depart")), float(e.get("arrival")), e.get("vType")) for e in ET.parse(out / "tripinfo.xml").getroot().iter("tripinfo") if e.get("id").startswith(BACKGROUND_PREFIX)]
+    across = [vtype for depart, arrival, vtype in trips if depart < end < arrival]
+    within = [vtype for depart, arrival, vtype in trips if 0 <= arrival <= end]
+    assert across and set(across) == {DRAIN_VTYPE} and set(within) == {"background"}
+    assert backend.traffic_stats["background_in_drain"] >= len(across)
+    drain_vtype = ET.parse(out / "drain.add.xml").getroot().find("vType")
+    assert drain_vtype.get("timeToTeleport") == "60" and drain_vtype.get("carFollowModel") == "Krauss"
 
 
 def test_background_trip_statistics_by_hand(tmp_path):

@@ -46,8 +46,11 @@ Background traffic (a scenario with ``[traffic] mode = "background"``): SUMO sta
 link is the data's time of the clock hour. A background car standing 300 s at a junction jumps
 ahead (its vType's ``timeToTeleport``: SUMO's gridlock rule); a taxi never does, as a jump would
 skip its stops (with a global teleport time, +20 % traffic lost a taxi so): a taxi that has made
-no headway as long gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). A scenario's closed links are disallowed on their lanes at the
-start, and the planner's network gives them the closure time.
+no headway as long gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). No
+background trip is scheduled after the window; in the drain, the background cars still in the
+network jump after ``DRAIN_TELEPORT_S`` instead (their trips go on and are counted). A
+scenario's closed links are disallowed on their lanes at the start, and the planner's network
+gives them the closure time.
 """
 
 from __future__ import annotations
@@ -78,7 +81,7 @@ from ridepool_sumo.sim.backend import StepReport
 from ridepool_sumo.sim.gridlock import MERGE_S, StallWatch, let_in, next_link, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import calibrated_volumes
-from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, window_hours, with_warmup, write_trips
+from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, BACKGROUND_VTYPE, window_hours, with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
@@ -95,6 +98,11 @@ WARMUP_S = 300.0
 """Taxis are inserted this long before the window and have parked at the end of their entry link by then."""
 BACKGROUND_WARMUP_S = 1800.0
 """With background traffic, SUMO starts this long before the window, so the streets have filled up."""
+DRAIN_VTYPE = "background-drain"
+DRAIN_TELEPORT_S = 60.0
+"""After the window a background car standing this long jumps ahead (its vType becomes
+``DRAIN_VTYPE``): the drain finishes the fleet's plans, and the jams the window left behind
+should not hold it for hours (with 300 s, passengers rode up to 3.2 h behind them)."""
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 MIN_CONGESTION_FACTOR = 0.8
@@ -152,6 +160,7 @@ class SumoBackend:
         self.stops_resumed = 0
         self.gridlock_relief = {"stopped_short": 0, "removed": 0, "rerouted": 0, "let_in": 0}  # see sim/gridlock.py
         self._held: list[str] = []  # vehicles holding still this step to let a taxi out of its stop
+        self._drain_typed: set[str] = set()  # background cars given DRAIN_VTYPE
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -165,7 +174,7 @@ class SumoBackend:
         if self.background:  # its vType, and SUMO's realised link times per hour (to check against the data)
             edgedata = out / "edgedata.add.xml"
             edgedata.write_text(f'<additional>\n    <edgeData id="traffic" file="edgedata.xml" begin="{t0}" period="3600" excludeEmpty="true"/>\n</additional>\n')
-            additional += [sc.background.vtype_file, edgedata]
+            additional += [sc.background.vtype_file, write_drain_vtype(sc.background.vtype_file, out / "drain.add.xml"), edgedata]
         cmd = [
             sumo_binary("sumo"), "-n", str(sc.net_file), "-a", ",".join(map(str, additional)),
             "--begin", str(begin), "--step-length", str(sc.step_length), "--seed", str(self.seed),
@@ -299,6 +308,14 @@ class SumoBackend:
             if action is not None:
                 self.gridlock_relief[action] += 1
 
+    def _retype_for_drain(self) -> None:
+        """Give the background cars that are not ``DRAIN_VTYPE`` yet that vType (see ``DRAIN_TELEPORT_S``)."""
+        traci = self.traci
+        for x in traci.vehicle.getIDList():
+            if x.startswith(BACKGROUND_PREFIX) and x not in self._drain_typed:
+                traci.vehicle.setType(x, DRAIN_VTYPE)
+                self._drain_typed.add(x)
+
     def _stop_pos(self, node: int) -> float:
         return float(self.stop_model.stop_pos_m[node])
 
@@ -311,6 +328,8 @@ class SumoBackend:
         self._set_speeds(t)
         report = self._sync(t)
         self._relieve_gridlocks()
+        if self.background and t >= self._window[1]:
+            self._retype_for_drain()
         t2 = time.perf_counter()
         self.timings["sync_s"] += t2 - t1
         self._refresh_travel_times(t)
@@ -423,6 +442,8 @@ class SumoBackend:
         traci.simulationStep(traci.simulation.getTime() + self.scenario.step_length)
         traci.close()
         self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), **{f"gridlock_{k}": n for k, n in self.gridlock_relief.items()}}
+        if self.background:
+            self.traffic_stats["background_in_drain"] = len(self._drain_typed)
         fcd = self.output_dir / "fcd.xml"
         if fcd.is_file():
             fcd_to_parquet(fcd, self.output_dir / "fcd.parquet")
@@ -707,6 +728,20 @@ class SumoBackend:
         for e, v in zip(self.scenario.sumo_edge_ids, speeds.tolist()):
             self.traci.edge.setMaxSpeed(e, v)
         self._speeds_of = (hour,)
+
+
+def write_drain_vtype(vtype_file: Path, out: Path) -> Path:
+    """``vtype_file``'s background vType once more as ``DRAIN_VTYPE``, with ``timeToTeleport`` =
+    ``DRAIN_TELEPORT_S`` and everything else (car following, devices) kept."""
+    vtype = ET.parse(vtype_file).getroot().find(f"vType[@id='{BACKGROUND_VTYPE}']")
+    if vtype is None:
+        raise ValueError(f"{vtype_file}: no vType with id {BACKGROUND_VTYPE!r} (the background trips' type)")
+    vtype.set("id", DRAIN_VTYPE)
+    vtype.set("timeToTeleport", f"{DRAIN_TELEPORT_S:g}")
+    root = ET.Element("additional")
+    root.append(vtype)
+    ET.ElementTree(root).write(out, encoding="unicode")
+    return out
 
 
 def traffic_statistics(sumo_dir: Path, window: tuple[float, float]) -> dict:
