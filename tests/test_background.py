@@ -25,7 +25,7 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import DRAIN_VTYPE, SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
-    HourResult, VolumeSettings, _rounds, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume,
+    HourResult, StartingPoints, VolumeSettings, _rounds, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume,
     starting_points, stored_hours,
 )  # fmt: skip
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
@@ -181,6 +181,17 @@ def test_volume_steps_by_hand():
     assert next_volume([(1000.0, 0.8), (1500.0, 0.95)]) == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b))
 
 
+def test_volume_steps_at_the_tipping_point_by_hand():
+    """Rounds on both sides of 1: interpolated in log-log between the largest volume too fast
+    (1500: 0.93) and the smallest too slow (2000: 1.45); a larger volume that was faster than a
+    smaller one (noise): their geometric mean; a falling secant (0.91 then 0.84 at more volume)
+    steps by the elasticity instead, upwards."""
+    f = np.log(0.93) / (np.log(0.93) - np.log(1.45))
+    assert next_volume([(1000.0, 0.92), (1500.0, 0.93), (2000.0, 1.45)]) == pytest.approx(np.exp(np.log(1500.0) + f * np.log(2000.0 / 1500.0)))
+    assert next_volume([(1000.0, 1.2), (1500.0, 0.9)]) == pytest.approx(np.sqrt(1500.0 * 1000.0))
+    assert next_volume([(1000.0, 0.91), (1200.0, 0.84)], elasticity=0.5) == pytest.approx(1200.0 * 0.84**-2)
+
+
 def test_elasticity_by_hand():
     """The proxy rounds' log-log slope seeds the fleet rounds' first step: median = c v^0.8 gives
     0.8; one round, or rounds at one volume, say nothing (1/3); a runaway slope is capped."""
@@ -192,21 +203,28 @@ def test_elasticity_by_hand():
 
 
 def test_starting_points_by_hand():
-    """Hour 20 starts from its own stored volume; 22 from 20 (two hours away, 17 is five) scaled
-    by the first guesses 300 / 600, with 20's fitted elasticity (volumes 1000 -> 2000 moved the
-    median 0.5 -> 1.0: slope 1); 3 is nearest to 20 (seven hours round midnight, 17 is ten);
-    18, one hour from both 17 and 19 (not stored), takes 17; with nothing stored: the first guess
-    and 1/3."""
-    first = np.arange(24) * 10.0 + 100.0  # 17 h: 270, 20 h: 300, 22 h: 320, 3 h: 130, 18 h: 280
+    """Stored hours continue their rounds: 20 (within tolerance) is measured at its volume again,
+    12 (0.8, 0.9) takes the secant's next step; 22 starts from 20 (two hours away, 17 is five)
+    scaled by the first guesses 300 / 600, with 20's fitted elasticity (volumes 1000 -> 2000 moved
+    the median 0.5 -> 1.0: slope 1); 3 is nearest to 20 (seven hours round midnight, 12 is nine,
+    17 ten); 18, one hour from 17 and 19 (not stored), takes 17; with nothing stored: the first
+    guess and 1/3."""
+    first = np.arange(24) * 10.0 + 100.0  # 17 h: 270, 3 h: 130, 18 h: 280
     first[20], first[22] = 600.0, 300.0
-    stored = {17: {"volume": 5000.0, "history": [[5000.0, 0.98]]}, 20: {"volume": 2000.0, "history": [[1000.0, 0.5], [2000.0, 1.0]]}}
-    volumes, elasticity = starting_points(first, stored, range(24))
-    assert volumes[20] == 2000.0 and volumes[17] == 5000.0
-    assert volumes[22] == pytest.approx(2000.0 * 300.0 / 600.0) and elasticity[22] == pytest.approx(1.0)
-    assert volumes[3] == pytest.approx(2000.0 * 130.0 / 600.0) and elasticity[3] == pytest.approx(1.0)
-    assert volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0) and elasticity[18] == pytest.approx(1 / 3)
-    fresh, fresh_elasticity = starting_points(first, {}, range(8, 10))
-    assert np.array_equal(fresh, first) and fresh_elasticity == {8: 1 / 3, 9: 1 / 3}
+    stored = {
+        12: {"volume": 1500.0, "history": [[1000.0, 0.8], [1500.0, 0.9]], "round_wall_s": [60.0, 70.0]},
+        17: {"volume": 5000.0, "history": [[5000.0, 0.98]], "round_wall_s": [90.0]},
+        20: {"volume": 2000.0, "history": [[1000.0, 0.5], [2000.0, 1.0]], "round_wall_s": [50.0, 80.0]},
+    }
+    start = starting_points(first, stored, range(24), tolerance=0.05)
+    assert start.volumes[20] == 2000.0 and start.history[20] == [(1000.0, 0.5), (2000.0, 1.0)] and start.walls[20] == [50.0, 80.0]
+    b = np.log(0.9 / 0.8) / np.log(1.5)
+    assert start.volumes[12] == pytest.approx(1500.0 * np.exp(-np.log(0.9) / b)) and start.history[12] == [(1000.0, 0.8), (1500.0, 0.9)]
+    assert start.volumes[22] == pytest.approx(2000.0 * 300.0 / 600.0) and start.elasticity[22] == pytest.approx(1.0) and start.history[22] == []
+    assert start.volumes[3] == pytest.approx(2000.0 * 130.0 / 600.0) and start.elasticity[3] == pytest.approx(1.0)
+    assert start.volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0) and start.elasticity[18] == pytest.approx(1 / 3)
+    fresh = starting_points(first, {}, range(8, 10), tolerance=0.05)
+    assert np.array_equal(fresh.volumes, first) and fresh.elasticity == {8: 1 / 3, 9: 1 / 3} and fresh.history == {8: [], 9: []}
 
 
 def test_rounds_keep_each_hour_as_it_finishes(grid):
@@ -228,7 +246,8 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
     kept: list[dict] = []
     volumes = np.zeros(24)
     volumes[8], volumes[9] = 1000.0, 250.0
-    results = _rounds(sc, range(8, 10), volumes.copy(), measure, {8: 0.5, 9: 0.5}, settings, "test", False, result_of, kept.append)
+    start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
+    results = _rounds(sc, range(8, 10), start, measure, settings, "test", False, result_of, kept.append)
     assert [sorted(k) for k in kept] == [[8], [9]]
     assert results[8].history == [(1000.0, pytest.approx(1.0))]
     assert [v for v, _ in results[9].history] == pytest.approx([250.0, 500.0, 1000.0])
@@ -240,7 +259,7 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
 
     kept.clear()
     with pytest.raises(RuntimeError, match="SUMO died"):
-        _rounds(sc, range(8, 10), volumes.copy(), failing, {8: 0.5, 9: 0.5}, settings, "test", False, result_of, kept.append)
+        _rounds(sc, range(8, 10), start, failing, settings, "test", False, result_of, kept.append)
     assert [sorted(k) for k in kept] == [[8]]
 
 

@@ -5,17 +5,19 @@ volume), the background trips plus the fleet proxy (``[background] fleet_proxy``
 of OD-model trips, standing in for a typical fleet), and measures it with SUMO's edgeData: the
 median of realised / data over the data's shortest routes between 1,000 random node pairs (the
 quantity a dispatcher plans with). So an hour's result does not depend on which hours are
-calibrated with it in one call, the hours of a round run in parallel (``workers``), and an hour within
-``tolerance`` of 1 is done (and stored at once, so that a long calibration stopped half-way keeps
-the hours it finished) while the others go on. Between rounds an hour's volume moves by a secant
-step in log volume vs log median (the first step assumes median ~ volume^elasticity), at most x2
-or /2 a round, until its median is within tolerance or the rounds are used up. The result of its
-last round (the volume and the match it gave) is what is stored, with every round's history.
+calibrated with it in one call, the hours of a round run in parallel (``workers``), and an hour
+within ``tolerance`` of 1 is done (and stored at once, so that a long calibration stopped
+half-way keeps the hours it finished) while the others go on. Between rounds an hour's volume
+moves in log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once
+rounds lie on both sides of 1, between the closest of them) until its median is within
+tolerance or the rounds are used up. The result of its last round (the volume and the match it
+gave) is what is stored, with every round's history.
 
-Where an hour starts (:func:`starting_points`): its stored volume if it has one; else, when other
-hours are stored, the nearest one's volume scaled by the two hours' first guesses (so the known
-hour fixes the scale of the first guess's daily profile), with the elasticity fitted over that
-hour's rounds; else the first guess with elasticity 1/3. (Started from the bare first guess at
+Where an hour starts (:func:`starting_points`): a stored hour continues its stored rounds (a
+second call adds rounds to the first's, whose measurements stay valid: same key); else, when
+other hours are stored, the nearest one's volume scaled by the two hours' first guesses (so the
+known hour fixes the scale of the first guess's daily profile), with the elasticity fitted over
+that hour's rounds; else the first guess with elasticity 1/3. (Started from the bare first guess at
 17:00, Manhattan's round 2 doubled the volume past the tipping point, a round of > 25 min.)
 
 Stored in the scenario's build: ``background-<key>/volumes.json`` (per calibrated hour: volume,
@@ -164,33 +166,62 @@ def first_guess(world: BackgroundWorld, settings: VolumeSettings) -> np.ndarray:
     return peak * slowdown / slowdown.max()
 
 
-def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range) -> tuple[np.ndarray, dict[int, float]]:
-    """The 24 volumes the rounds start from and each hour's assumed elasticity (see the module
-    doc): a stored hour's own proxy result, else the nearest stored hour's (circular distance,
-    the earlier on a tie) scaled by ``first[h] / first[nearest]``, else the first guess."""
-    volumes, elasticity = np.array(first, dtype=float), {}
+@dataclass
+class StartingPoints:
+    """Where the rounds start: the 24 volumes of the first round, each hour's assumed elasticity,
+    and a stored hour's earlier rounds (and their wall times), which its new rounds continue."""
+
+    volumes: np.ndarray
+    elasticity: dict[int, float]
+    history: dict[int, list[tuple[float, float]]]
+    walls: dict[int, list[float]]
+
+
+def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, tolerance: float) -> StartingPoints:
+    """See the module doc: a stored hour continues its own proxy rounds (from their next step, or
+    at its volume again when that was within ``tolerance``); else the nearest stored hour's volume
+    (circular distance, the earlier on a tie) scaled by ``first[h] / first[nearest]``, with the
+    elasticity fitted over its rounds; else the first guess and 1/3."""
+    start = StartingPoints(np.array(first, dtype=float), {}, {h: [] for h in hours}, {h: [] for h in hours})
     known = sorted(stored)
     for h in hours:
         if not known:
-            elasticity[h] = 1.0 / 3.0
+            start.elasticity[h] = 1.0 / 3.0
             continue
         nearest = min(known, key=lambda k: (min(abs(h - k), 24 - abs(h - k)), k))
         record = proxy_result(stored[nearest])
-        volumes[h] = record["volume"] * (1.0 if nearest == h else first[h] / first[nearest])
-        elasticity[h] = elasticity_of([tuple(r) for r in record["history"]])
-    return volumes, elasticity
+        rounds = [(float(v), float(m)) for v, m in record["history"]]
+        start.elasticity[h] = elasticity_of(rounds)
+        if nearest != h:
+            start.volumes[h] = record["volume"] * first[h] / first[nearest]
+            continue
+        start.history[h], start.walls[h] = rounds, [float(w) for w in record.get("round_wall_s", [])]
+        done = abs(rounds[-1][1] - 1.0) <= tolerance
+        start.volumes[h] = record["volume"] if done else next_volume(rounds, start.elasticity[h])
+    return start
 
 
 def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0) -> float:
-    """The volume whose route median should be 1, from the rounds so far (secant in log-log; the
-    first step assumes median ~ volume^elasticity)."""
+    """The volume whose route median should be 1, from the rounds so far, in log volume vs log
+    median. Once rounds lie on both sides of 1: interpolated between the largest volume that
+    was too fast and the smallest that was too slow (their geometric mean where the largest too
+    fast is the larger: noise at the tipping point). Before that: the secant through the last
+    two rounds when it rises, else (one round, or noise: a falling secant would step the wrong
+    way) the slope ``elasticity``; at most x2 or /2."""
+    fast = [(v, m) for v, m in history if m < 1.0]
+    slow = [(v, m) for v, m in history if m > 1.0]
+    if fast and slow:
+        (v0, m0), (v1, m1) = max(fast), min(slow)
+        if v0 >= v1:
+            return float(np.sqrt(v0 * v1))
+        return float(np.exp(np.log(v0) + np.log(m0) / (np.log(m0) - np.log(m1)) * (np.log(v1) - np.log(v0))))
     v, m = history[-1]
-    step = -np.log(m) / elasticity
+    slope = elasticity
     if len(history) >= 2:
-        (v0, m0) = history[-2]
-        if abs(np.log(m) - np.log(m0)) > 1e-3 and v != v0:
-            step = -np.log(m) * (np.log(v) - np.log(v0)) / (np.log(m) - np.log(m0))
-    return float(v * np.exp(np.clip(step, -np.log(2.0), np.log(2.0))))
+        v0, m0 = history[-2]
+        if v != v0 and (np.log(m) - np.log(m0)) / (np.log(v) - np.log(v0)) > 0:
+            slope = (np.log(m) - np.log(m0)) / (np.log(v) - np.log(v0))
+    return float(v * np.exp(np.clip(-np.log(m) / slope, -np.log(2.0), np.log(2.0))))
 
 
 def elasticity_of(history: list[tuple[float, float]]) -> float:
@@ -279,13 +310,13 @@ def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSett
     hour = free_flow_hour(scenario)
     speeds = ensure_calibration(scenario, hourly=hour is not None).speeds_for(hour)
     proxy = world.fleet_proxy_volume(scenario.background.fleet_proxy)
-    volumes, elasticity = starting_points(first_guess(world, settings), stored_hours(scenario, settings), hours)
+    start = starting_points(first_guess(world, settings), stored_hours(scenario, settings), hours, settings.tolerance)
     measure = proxy_measure(world, speeds, settings, proxy, workers)
 
     def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
         return HourResult(float(history[-1][0]), match, history, round_wall_s=walls)
 
-    return _rounds(scenario, hours, volumes, measure, elasticity, settings, "with the fleet proxy", progress, result_of, lambda done: store(scenario, settings, done, proxy))
+    return _rounds(scenario, hours, start, measure, settings, "with the fleet proxy", progress, result_of, lambda done: store(scenario, settings, done, proxy))
 
 
 def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetRun, settings: VolumeSettings = VolumeSettings(), progress: bool = True) -> dict[int, HourResult]:
@@ -320,14 +351,15 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
         return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls)
 
     elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
-    return _rounds(scenario, hours, volumes, measure, elasticity, settings, f"with {fleet.size} {fleet.policy} taxis", progress, result_of, lambda done: store(scenario, settings, done))
+    start = StartingPoints(volumes, elasticity, {h: [] for h in hours}, {h: [] for h in hours})
+    return _rounds(scenario, hours, start, measure, settings, f"with {fleet.size} {fleet.policy} taxis", progress, result_of, lambda done: store(scenario, settings, done))
 
 
 ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourResult]
 """An hour's result from its (volume, route median) per round, its last match and the rounds' wall times."""
 
 
-def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: Measure, elasticity: dict[int, float], settings: VolumeSettings,
+def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure: Measure, settings: VolumeSettings,
             what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object]) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
     or the rounds are used up; each round's finished hours go to ``keep`` at once. Returns every
@@ -335,8 +367,9 @@ def _rounds(scenario: SumoScenario, hours: range, volumes: np.ndarray, measure: 
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
-    history: dict[int, list[tuple[float, float]]] = {h: [] for h in hours}
-    walls: dict[int, list[float]] = {h: [] for h in hours}
+    volumes, elasticity = start.volumes.copy(), start.elasticity
+    history = {h: list(start.history[h]) for h in hours}
+    walls = {h: list(start.walls[h]) for h in hours}
     matches: dict[int, Match] = {}
     pending = list(hours)
     results: dict[int, HourResult] = {}
