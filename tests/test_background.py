@@ -229,10 +229,9 @@ def test_starting_points_by_hand():
 
 def test_rounds_keep_each_hour_as_it_finishes(grid):
     """The rounds on a stand-in for SUMO whose links realise (volume / 1000)^0.5 x the data's
-    times: hour 8 (starting at 1000) is done in round 1 and kept before round 2 runs; hour 9
-    (starting at 250, median 0.5) steps x2 (the cap) to 500, then by the secant to 1000, and is
-    kept after round 3.
-    A measure that fails in round 2 leaves hour 8 kept."""
+    times: hour 8 (starting at 1000) is done in round 1; hour 9 (starting at 250, median 0.5)
+    steps x2 (the cap) to 500, then by the secant to 1000. Every round keeps what it measured
+    before the next runs: a measure that fails in round 2 leaves both hours' first round kept."""
     sc = background_grid(grid)
     settings = VolumeSettings(rounds=3, od_routes=50)
     data = {h: sc.network.hourly_time_s(h) for h in (8, 9)}
@@ -248,7 +247,7 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
     volumes[8], volumes[9] = 1000.0, 250.0
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
     results = _rounds(sc, range(8, 10), start, measure, settings, "test", False, result_of, kept.append)
-    assert [sorted(k) for k in kept] == [[8], [9]]
+    assert [sorted(k) for k in kept] == [[8, 9], [9], [9]] and [len(k[9].history) for k in kept] == [1, 2, 3]
     assert results[8].history == [(1000.0, pytest.approx(1.0))]
     assert [v for v, _ in results[9].history] == pytest.approx([250.0, 500.0, 1000.0])
 
@@ -260,7 +259,7 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
     kept.clear()
     with pytest.raises(RuntimeError, match="SUMO died"):
         _rounds(sc, range(8, 10), start, failing, settings, "test", False, result_of, kept.append)
-    assert [sorted(k) for k in kept] == [[8]]
+    assert [sorted(k) for k in kept] == [[8, 9]] and kept[0][9].history == [(250.0, pytest.approx(0.5))]
 
 
 # -- with SUMO ----------------------------------------------------------------------------------------

@@ -6,8 +6,9 @@ of OD-model trips, standing in for a typical fleet), and measures it with SUMO's
 median of realised / data over the data's shortest routes between 1,000 random node pairs (the
 quantity a dispatcher plans with). So an hour's result does not depend on which hours are
 calibrated with it in one call, the hours of a round run in parallel (``workers``), and an hour
-within ``tolerance`` of 1 is done (and stored at once, so that a long calibration stopped
-half-way keeps the hours it finished) while the others go on. Between rounds an hour's volume
+within ``tolerance`` of 1 is done while the others go on. Every round stores each hour it
+measured with its rounds so far, so that a long calibration stopped half-way keeps all it
+measured (a later call continues the hours from there). Between rounds an hour's volume
 moves in log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once
 rounds lie on both sides of 1, between the closest of them) until its median is within
 tolerance or the rounds are used up. The result of its last round (the volume and the match it
@@ -362,8 +363,8 @@ ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourRe
 def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure: Measure, settings: VolumeSettings,
             what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object]) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
-    or the rounds are used up; each round's finished hours go to ``keep`` at once. Returns every
-    hour's result."""
+    or the rounds are used up; after every round each hour measured in it goes to ``keep`` with its
+    rounds so far (a later call continues them). Returns every hour's result."""
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
@@ -383,12 +384,10 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
             history[h].append((float(volumes[h]), matches[h].routes[1]))
             walls[h].append(wall)
         log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in pending))
-        last = round_no == settings.rounds - 1
-        finished = {h: result_of(h, history[h], matches[h], walls[h]) for h in pending if last or abs(matches[h].routes[1] - 1.0) <= settings.tolerance}
-        if finished:
-            keep(finished)
-            results.update(finished)
-        pending = [h for h in pending if h not in finished]
+        measured_now = {h: result_of(h, history[h], matches[h], walls[h]) for h in pending}
+        keep(measured_now)
+        results.update(measured_now)
+        pending = [h for h in pending if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
         bar.set_postfix(hours_left=len(pending))
         if not pending:
             break
