@@ -119,6 +119,7 @@ def run_packed(task: RunTask) -> tuple[bytes, dict] | RunFailure:
 
 
 def pack(folder: Path) -> bytes:
+    """``folder`` as a tar archive in memory (what a remote worker ships back)."""
     buffer = io.BytesIO()
     with tarfile.open(fileobj=buffer, mode="w") as tar:
         tar.add(folder, arcname=".")
