@@ -26,7 +26,7 @@ from ridepool_sumo.sim.sumo_backend import DRAIN_VTYPE, SumoBackend, traffic_sta
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
     HourResult, StartingPoints, VolumeSettings, _rounds, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume,
-    starting_points, stored_hours,
+    starting_points, stored_hours, write_report,
 )  # fmt: skip
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
@@ -260,6 +260,37 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
     with pytest.raises(RuntimeError, match="SUMO died"):
         _rounds(sc, range(8, 10), start, failing, settings, "test", False, result_of, kept.append)
     assert [sorted(k) for k in kept] == [[8, 9]] and kept[0][9].history == [(250.0, pytest.approx(0.5))]
+
+
+def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
+    """The data's 09:00 is 0.8 x free flow on every link but the slowest, which takes 100 x (so
+    09:00 is no faster in all than the other hours, and free flow stays the daily mean): its
+    routes avoid that link, so an empty net realises 1 / 0.8 = 1.25 of them, and the log says
+    the hour cannot be met before its rounds; 08:00 at 1.2 x has the floor 1 / 1.2. The floor is
+    kept with the hour and shown in the report."""
+    sc = background_grid(grid, {8: 1.2})
+    hourly = sc.network.hourly_by_column_s.copy()
+    col = (9 - HOURLY_COLUMN_OFFSET) % 24
+    slowest = int(np.argmax(hourly[:, col]))
+    hourly[:, col] *= 0.8
+    hourly[slowest, col] *= 125.0
+    sc = dataclasses.replace(sc, network=dataclasses.replace(sc.network, hourly_by_column_s=hourly))
+    assert sc.network.hourly_time_s(9).sum() > sc.network.time_s.sum()
+    settings = VolumeSettings(rounds=1, od_routes=50)
+    data = {h: sc.network.hourly_time_s(h) for h in (8, 9)}
+    kept: list[dict] = []
+    volumes = np.full(24, 1000.0)
+    start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
+    with caplog.at_level("WARNING", logger="ridepool_sumo.traffic.calibrate"):
+        results = _rounds(sc, range(8, 10), start, lambda v, hours: {h: (data[h], np.ones(sc.network.n_edges), 0.0) for h in hours}, settings, "test", False,
+                          lambda h, history, match, walls: HourResult(history[-1][0], match, history), kept.append)  # fmt: skip
+    assert results[9].match.free_flow_route_median == pytest.approx(1.25)
+    assert results[8].match.free_flow_route_median == pytest.approx(1 / 1.2)
+    assert [r.message[:13] for r in caplog.records] == ["clock hour 09"]
+    doc = {"scenario": "grid", "settings": dataclasses.asdict(settings), "fleet_proxy_trips_per_hour": 0.0, "hours": {h: r.as_dict() for h, r in results.items()}}
+    write_report(doc, tmp_path)
+    report = (tmp_path / "report.md").read_text()
+    assert f"| {sc.network.n_edges} | 1 | 1,000, 1.00 | 1.25 |" in report and "above 1.10 at 09 h" in report
 
 
 # -- with SUMO ----------------------------------------------------------------------------------------

@@ -12,7 +12,9 @@ measured (a later call continues the hours from there). Between rounds an hour's
 moves in log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once
 rounds lie on both sides of 1, between the closest of them) until its median is within
 tolerance or the rounds are used up. The result of its last round (the volume and the match it
-gave) is what is stored, with every round's history.
+gave) is what is stored, with every round's history, and the route median free flow alone gives
+(the floor: an hour whose floor lies above the tolerance cannot be met, which the log says
+before its rounds and the report shows).
 
 Where an hour starts (:func:`starting_points`): a stored hour continues its stored rounds (a
 second call adds rounds to the first's, whose measurements stay valid: same key); else, when
@@ -62,7 +64,7 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import atomic_folder
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sumo_binaries import sumo_binary
-from ridepool_sumo.traffic.match import Match, match_of, read_edgedata
+from ridepool_sumo.traffic.match import Match, free_flow_route_median, match_of, read_edgedata
 from ridepool_sumo.traffic.trips import with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_flow_times
 
@@ -368,6 +370,11 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
+    for h in hours:
+        floor = free_flow_route_median(free, net.hourly_time_s(h), routes[h])
+        if floor > 1.0 + settings.tolerance:
+            log.warning("clock hour %02d: free flow alone realises %.2f of the data's route times, so no background volume "
+                        "can bring it within ±%.0f %%; its rounds lower the volume", h, floor, 100 * settings.tolerance)  # fmt: skip
     volumes, elasticity = start.volumes.copy(), start.elasticity
     history = {h: list(start.history[h]) for h in hours}
     walls = {h: list(start.walls[h]) for h in hours}
@@ -431,6 +438,11 @@ def store(scenario: SumoScenario, settings: VolumeSettings, results: dict[int, H
     return folder
 
 
+def _floor_text(record: dict) -> str:
+    floor = record.get("free_flow_route_median")  # absent in an hour stored before it was recorded
+    return "–" if floor is None else f"{floor:.2f}"
+
+
 def write_report(doc: dict, folder: Path) -> None:
     """``report.md`` (the hourly match table) and ``hourly_match.png``."""
     import matplotlib
@@ -446,28 +458,34 @@ def write_report(doc: dict, folder: Path) -> None:
         f"is 1 (goal: within ±10 %; stop at ±{100 * s['tolerance']:.0f} % or after {s['rounds']} rounds), with a fleet on the road: "
         f"*proxy*: {doc['fleet_proxy_trips_per_hour']:.0f} trips per hour of the OD model on top; *fleet*: the controller's own runs "
         "with the calibration fleet (size, policy, day), starting from the proxy's volume. Realised / data (p10 / median / p90):", "",
-        "| hour | with | trips / h | routes | edges (flow-weighted) | edges seen | rounds | proxy: trips / h, route median |",
-        "|---|---|---|---|---|---|---|---|",
+        "| hour | with | trips / h | routes | edges (flow-weighted) | edges seen | rounds | proxy: trips / h, route median | free flow alone: route median |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     for h, v in sorted(hours.items()):
         r, e = v["routes_p10_median_p90"], v["edges_p10_median_p90"]
         f, p = v.get("fleet"), proxy_result(v)
         with_ = f"fleet {f['size']:,} {f['policy']} {f['date']}" if f else "proxy"
         lines.append(f"| {h:02d} | {with_} | {v['volume']:,.0f} | {r[0]:.2f} / **{r[1]:.2f}** / {r[2]:.2f} | {e[0]:.2f} / **{e[1]:.2f}** / {e[2]:.2f} "
-                     f"| {v['edges_seen']} | {len(v['history'])} | {p['volume']:,.0f}, {p['routes_p10_median_p90'][1]:.2f} |")  # fmt: skip
+                     f"| {v['edges_seen']} | {len(v['history'])} | {p['volume']:,.0f}, {p['routes_p10_median_p90'][1]:.2f} | {_floor_text(v)} |")  # fmt: skip
     within = [h for h, v in hours.items() if abs(v["routes_p10_median_p90"][1] - 1.0) <= 0.10]
-    lines += ["", f"Route median within ±10 %: {len(within)} of {len(hours)} calibrated hours. Hours not listed are not calibrated.", "",
+    floors = [h for h, v in hours.items() if v.get("free_flow_route_median", 0.0) > 1.10]
+    lines += ["", f"Route median within ±10 %: {len(within)} of {len(hours)} calibrated hours. Hours not listed are not calibrated.",
+              "*Free flow alone*: the route median of an empty network, the floor no background volume goes below"
+              + (f"; above 1.10 at {', '.join(f'{h:02d}' for h in sorted(floors))} h, whose shortest routes in the data are faster than free flow." if floors else "."), "",
               "![hourly match](hourly_match.png)", ""]  # fmt: skip
     (folder / "report.md").write_text("\n".join(lines))
     fig, ax = plt.subplots(figsize=(8, 4))
     hs = sorted(hours)
     for key, label, color, dx in (("routes_p10_median_p90", "routes", "tab:blue", -0.1), ("edges_p10_median_p90", "edges (flow-weighted)", "tab:orange", 0.1)):
-        q = np.array([hours[h][key] for h in hs])
-        x = np.array(hs) + dx
+        q = np.full((24, 3), np.nan)  # NaN at the hours not calibrated, so the line breaks there
+        q[hs] = [hours[h][key] for h in hs]
+        x = np.arange(24) + dx
         ax.errorbar(x, q[:, 1], yerr=[q[:, 1] - q[:, 0], q[:, 2] - q[:, 1]], fmt="o-", color=color, capsize=3, label=f"{label}: median, p10-p90")
     refined = [h for h in hs if hours[h].get("fleet")]
     if refined:  # what the proxy alone gave at the hours the fleet refined
         ax.plot(refined, [proxy_result(hours[h])["routes_p10_median_p90"][1] for h in refined], "x", color="tab:blue", label="routes: median with the proxy")
+    floored = [h for h in hs if "free_flow_route_median" in hours[h]]
+    ax.plot(floored, [hours[h]["free_flow_route_median"] for h in floored], "v", color="grey", label="routes: free flow alone (the floor)")
     ax.axhspan(0.9, 1.1, color="grey", alpha=0.15, label="goal ±10 %")
     ax.set_xlim(-0.5, 23.5)  # the whole day, so that the hours not calibrated show
     ax.set_xticks(range(0, 24, 2))
