@@ -230,14 +230,15 @@ def test_starting_points_by_hand():
 def test_rounds_keep_each_hour_as_it_finishes(grid):
     """The rounds on a stand-in for SUMO whose links realise (volume / 1000)^0.5 x the data's
     times: hour 8 (starting at 1000) is done in round 1; hour 9 (starting at 250, median 0.5)
-    steps x2 (the cap) to 500, then by the secant to 1000. Every round keeps what it measured
-    before the next runs: a measure that fails in round 2 leaves both hours' first round kept."""
+    steps x2 (the cap) to 500, then by the secant to 1000. Each hour is kept as soon as it is
+    measured: a measure that fails after hour 8 in round 1 leaves hour 8 kept."""
     sc = background_grid(grid)
     settings = VolumeSettings(rounds=3, od_routes=50)
     data = {h: sc.network.hourly_time_s(h) for h in (8, 9)}
 
     def measure(volumes, hours):
-        return {h: (data[h] * (volumes[h] / 1000.0) ** 0.5, np.ones(sc.network.n_edges), 0.0) for h in hours}
+        for h in hours:
+            yield h, (data[h] * (volumes[h] / 1000.0) ** 0.5, np.ones(sc.network.n_edges), 0.0)
 
     def result_of(h, history, match, walls):
         return HourResult(float(history[-1][0]), match, list(history), round_wall_s=list(walls))
@@ -247,19 +248,20 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
     volumes[8], volumes[9] = 1000.0, 250.0
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
     results = _rounds(sc, range(8, 10), start, measure, settings, "test", False, result_of, kept.append)
-    assert [sorted(k) for k in kept] == [[8, 9], [9], [9]] and [len(k[9].history) for k in kept] == [1, 2, 3]
+    assert [sorted(k) for k in kept] == [[8], [9], [9], [9]] and [len(k[9].history) for k in kept[1:]] == [1, 2, 3]
     assert results[8].history == [(1000.0, pytest.approx(1.0))]
     assert [v for v, _ in results[9].history] == pytest.approx([250.0, 500.0, 1000.0])
 
     def failing(volumes, hours):
-        if hours == [9]:
-            raise RuntimeError("SUMO died")
-        return measure(volumes, hours)
+        for h, measured in measure(volumes, hours):
+            if h == 9:
+                raise RuntimeError("SUMO died")
+            yield h, measured
 
     kept.clear()
     with pytest.raises(RuntimeError, match="SUMO died"):
         _rounds(sc, range(8, 10), start, failing, settings, "test", False, result_of, kept.append)
-    assert [sorted(k) for k in kept] == [[8, 9]] and kept[0][9].history == [(250.0, pytest.approx(0.5))]
+    assert [sorted(k) for k in kept] == [[8]] and kept[0][8].history == [(1000.0, pytest.approx(1.0))]
 
 
 def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
@@ -282,7 +284,7 @@ def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
     volumes = np.full(24, 1000.0)
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
     with caplog.at_level("WARNING", logger="ridepool_sumo.traffic.calibrate"):
-        results = _rounds(sc, range(8, 10), start, lambda v, hours: {h: (data[h], np.ones(sc.network.n_edges), 0.0) for h in hours}, settings, "test", False,
+        results = _rounds(sc, range(8, 10), start, lambda v, hours: ((h, (data[h], np.ones(sc.network.n_edges), 0.0)) for h in hours), settings, "test", False,
                           lambda h, history, match, walls: HourResult(history[-1][0], match, history), kept.append)  # fmt: skip
     assert results[9].match.free_flow_route_median == pytest.approx(1.25)
     assert results[8].match.free_flow_route_median == pytest.approx(1 / 1.2)

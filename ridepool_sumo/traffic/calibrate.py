@@ -6,9 +6,9 @@ of OD-model trips, standing in for a typical fleet), and measures it with SUMO's
 median of realised / data over the data's shortest routes between 1,000 random node pairs (the
 quantity a dispatcher plans with). So an hour's result does not depend on which hours are
 calibrated with it in one call, the hours of a round run in parallel (``workers``), and an hour
-within ``tolerance`` of 1 is done while the others go on. Every round stores each hour it
-measured with its rounds so far, so that a long calibration stopped half-way keeps all it
-measured (a later call continues the hours from there). Between rounds an hour's volume
+within ``tolerance`` of 1 is done while the others go on. Each hour is stored with its rounds
+so far as soon as a round has measured it, so that a long calibration stopped half-way, even
+within a round, keeps all it measured (a later call continues the hours from there). Between rounds an hour's volume
 moves in log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once
 rounds lie on both sides of 1, between the closest of them) until its median is within
 tolerance or the rounds are used up. The result of its last round (the volume and the match it
@@ -50,7 +50,7 @@ import logging
 import multiprocessing
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -87,9 +87,10 @@ class VolumeSettings:
 FleetRun = Callable[[np.ndarray, range, Path], Path]
 """Runs the fleet over these clock hours with these 24 base volumes in a folder; returns the run's
 SUMO edgeData file."""
-Measure = Callable[[np.ndarray, list[int]], dict[int, tuple[np.ndarray, np.ndarray, float]]]
-"""Simulates each of these hours on its own with these volumes; per hour (realised link times,
-entries, wall time of its run)."""
+HourMeasured = tuple[int, tuple[np.ndarray, np.ndarray, float]]
+Measure = Callable[[np.ndarray, list[int]], Iterator[HourMeasured]]
+"""Simulates each of these hours on its own with these volumes; yields each hour as it finishes:
+(hour, (realised link times, entries, wall time of its run))."""
 
 
 @dataclass
@@ -293,14 +294,16 @@ def _proxy_hour(job: tuple[np.ndarray, int, np.ndarray, VolumeSettings, float]) 
 def proxy_measure(world: BackgroundWorld, speeds: np.ndarray, settings: VolumeSettings, proxy_volume: float, workers: int = 1) -> Measure:
     """A :data:`Measure` that simulates the hours with the fleet proxy, ``workers`` at a time."""
 
-    def measure(volumes: np.ndarray, hours: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
-        jobs = [(volumes, h, speeds, settings, proxy_volume) for h in hours]
+    def measure(volumes: np.ndarray, hours: list[int]) -> Iterator[HourMeasured]:
+        jobs = {h: (volumes, h, speeds, settings, proxy_volume) for h in hours}
         if workers <= 1 or len(jobs) <= 1:
             _set_world(world)
-            return {h: _proxy_hour(job) for h, job in zip(hours, jobs)}
+            yield from ((h, _proxy_hour(job)) for h, job in jobs.items())
+            return
         with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context("fork"),
                                                     initializer=_set_world, initargs=(world,)) as pool:  # fmt: skip
-            return dict(zip(hours, pool.map(_proxy_hour, jobs)))
+            futures = {pool.submit(_proxy_hour, job): h for h, job in jobs.items()}
+            yield from ((futures[f], f.result()) for f in concurrent.futures.as_completed(futures))
 
     return measure
 
@@ -347,8 +350,8 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
             raise RuntimeError(f"the fleet run measured clock hours {sorted(measured)}, not {hour}")
         return (*measured[hour], time.perf_counter() - wall0)
 
-    def measure(volumes: np.ndarray, hours: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
-        return {h: fleet_hour(volumes, h) for h in hours}
+    def measure(volumes: np.ndarray, hours: list[int]) -> Iterator[HourMeasured]:
+        return ((h, fleet_hour(volumes, h)) for h in hours)
 
     def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
         return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls)
@@ -365,8 +368,8 @@ ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourRe
 def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure: Measure, settings: VolumeSettings,
             what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object]) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
-    or the rounds are used up; after every round each hour measured in it goes to ``keep`` with its
-    rounds so far (a later call continues them). Returns every hour's result."""
+    or the rounds are used up; each hour goes to ``keep`` with its rounds so far as soon as it is
+    measured (a later call continues them). Returns every hour's result."""
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
@@ -384,16 +387,13 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
     bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
     for round_no in bar:
         wall0 = time.perf_counter()
-        measured = measure(volumes, pending)
-        for h in pending:
-            realised, entered, wall = measured[h]
+        for h, (realised, entered, wall) in measure(volumes, pending):
             matches[h] = match_of(realised, entered, net.hourly_time_s(h), free, routes[h])
             history[h].append((float(volumes[h]), matches[h].routes[1]))
             walls[h].append(wall)
+            results[h] = result_of(h, history[h], matches[h], walls[h])
+            keep({h: results[h]})
         log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in pending))
-        measured_now = {h: result_of(h, history[h], matches[h], walls[h]) for h in pending}
-        keep(measured_now)
-        results.update(measured_now)
         pending = [h for h in pending if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
         bar.set_postfix(hours_left=len(pending))
         if not pending:
