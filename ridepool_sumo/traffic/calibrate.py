@@ -8,8 +8,8 @@ quantity a dispatcher plans with). So an hour's result does not depend on which 
 calibrated with it in one call, the hours of a round run in parallel (``workers``), and an hour
 within ``tolerance`` of 1 is done while the others go on. Each hour is stored with its rounds
 so far as soon as a round has measured it, so that a long calibration stopped half-way, even
-within a round, keeps all it measured (a later call continues the hours from there). Between rounds an hour's volume
-moves in log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once
+within a round, keeps all it measured (a later call continues the hours from there). Between
+rounds an hour's volume moves in log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once
 rounds lie on both sides of 1, between the closest of them) until its median is within
 tolerance or the rounds are used up. The result of its last round (the volume and the match it
 gave) is what is stored, with every round's history, and the route median free flow alone gives
