@@ -1,20 +1,20 @@
 """Background volumes per clock hour, calibrated so that SUMO realises the data's hourly link times.
 
-Each hour is calibrated on its own: a round simulates it alone (after ``warmup_s`` at its
-volume), the background trips plus the fleet proxy (``[background] fleet_proxy`` vehicles' worth
-of OD-model trips, standing in for a typical fleet), and measures it with SUMO's edgeData: the
-median of realised / data over the data's shortest routes between 1,000 random node pairs (the
-quantity a dispatcher plans with). So an hour's result does not depend on which hours are
-calibrated with it in one call, the hours of a round run in parallel (``workers``), and an hour
-within ``tolerance`` of 1 is done while the others go on. Each hour is stored with its rounds
-so far as soon as a round has measured it, so that a long calibration stopped half-way, even
-within a round, keeps all it measured (a later call continues the hours from there). Between
-rounds an hour's volume moves in log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once
-rounds lie on both sides of 1, between the closest of them) until its median is within
-tolerance or the rounds are used up. The result of its last round (the volume and the match it
-gave) is what is stored, with every round's history, and the route median free flow alone gives
-(the floor: an hour whose floor lies above the tolerance cannot be met, which the log says
-before its rounds and the report shows).
+Each hour is calibrated on its own: a round simulates it alone (after ``warmup_s`` at its volume),
+the background trips plus the fleet proxy (``[background] fleet_proxy`` vehicles' worth of OD-model
+trips, standing in for a typical fleet), and measures it with SUMO's edgeData: the median of
+realised / data over the data's shortest routes between 1,000 random node pairs (the quantity a
+dispatcher plans with). So an hour's result does not depend on which hours are calibrated with it
+in one call, the hours of a round run in parallel (``workers``), and an hour within ``tolerance``
+of 1 is done while the others go on. Each hour is stored with its rounds so far as soon as a round
+has measured it, so that a long calibration stopped half-way, even within a round, keeps all it
+measured (a later call continues the hours from there). Between rounds an hour's volume moves in
+log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once rounds lie on
+both sides of 1, between the closest of them) until its median is within tolerance or the rounds
+are used up. The result of its last round (the volume and the match it gave) is what is stored,
+with every round's history, and the route median free flow alone gives (the floor: an hour whose
+floor lies above the tolerance cannot be met, which the log says before its rounds and the report
+shows).
 
 Where an hour starts (:func:`starting_points`): a stored hour continues its stored rounds (a
 second call adds rounds to the first's, whose measurements stay valid: same key); else, when
