@@ -280,12 +280,11 @@ def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
     assert sc.network.hourly_time_s(9).sum() > sc.network.time_s.sum()
     settings = VolumeSettings(rounds=1, od_routes=50)
     data = {h: sc.network.hourly_time_s(h) for h in (8, 9)}
-    kept: list[dict] = []
     volumes = np.full(24, 1000.0)
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
     with caplog.at_level("WARNING", logger="ridepool_sumo.traffic.calibrate"):
         results = _rounds(sc, range(8, 10), start, lambda v, hours: ((h, (data[h], np.ones(sc.network.n_edges), 0.0)) for h in hours), settings, "test", False,
-                          lambda h, history, match, walls: HourResult(history[-1][0], match, history), kept.append)  # fmt: skip
+                          lambda h, history, match, walls: HourResult(history[-1][0], match, history), lambda done: None)  # fmt: skip
     assert results[9].match.free_flow_route_median == pytest.approx(1.25)
     assert results[8].match.free_flow_route_median == pytest.approx(1 / 1.2)
     assert [r.message[:13] for r in caplog.records] == ["clock hour 09"]
