@@ -43,15 +43,27 @@ def git_commit() -> str | None:
     return res.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-# package parts a run never executes: editing them must not invalidate a study's runs
-NOT_ON_RUN_PATH = ("study", "plot.py", "compare.py", "check.py", "learn.py", "estimate_lambda.py")
+NOT_ON_RUN_PATH = ("study", "plot.py", "compare.py", "check.py", "learn.py", "estimate_lambda.py", "traffic/calibrate.py", "scenario/__main__.py")
+"""Package parts (folders or files) a run never executes: editing them must not invalidate a
+study's runs (a test checks that no module on the run path imports one)."""
+
+
+def on_run_path(relative: Path) -> bool:
+    """Whether a file of the package (its path inside it) is one a run may execute."""
+    path = relative.as_posix()
+    return not any(path == part or path.startswith(part + "/") for part in NOT_ON_RUN_PATH)
+
+
+def run_path_files() -> list[Path]:
+    """The package's Python files a run may execute."""
+    package = PROJECT_ROOT / "ridepool_sumo"
+    return sorted(p for p in package.rglob("*.py") if on_run_path(p.relative_to(package)))
 
 
 def code_digest() -> str:
     """Content hash of the code and scenario files a run executes (the study reuses a run only
     while this is unchanged; unlike the git commit, it ignores edits elsewhere in the checkout)."""
-    package = PROJECT_ROOT / "ridepool_sumo"
-    files = [p for p in package.rglob("*.py") if p.relative_to(package).parts[0] not in NOT_ON_RUN_PATH]
+    files = run_path_files()
     scenarios = PROJECT_ROOT / "sumo_scenarios"
     files += [p for p in scenarios.rglob("*") if p.is_file() and "build" not in p.relative_to(scenarios).parts]
     h = hashlib.sha256()

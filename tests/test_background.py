@@ -22,15 +22,15 @@ from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
 from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
 from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec
 from ridepool_sumo.sim.controller import Controller
-from ridepool_sumo.sim.sumo_backend import DRAIN_VTYPE, SumoBackend, traffic_statistics
+from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
-    HourResult, StartingPoints, VolumeSettings, _rounds, background_dir, calibrate_volumes, calibrate_with_fleet, calibrated_volumes, elasticity_of, next_volume,
-    starting_points, stored_hours, write_report,
+    HourResult, StartingPoints, _rounds, calibrate_volumes, calibrate_with_fleet, elasticity_of, next_volume, starting_points, write_report,
 )  # fmt: skip
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, sample_trips
+from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, calibrated_volumes, stored_hours
 from helpers import straight_pair  # noqa: I001
 from test_sumo_backend import dense_demand
 
@@ -390,37 +390,25 @@ def test_event_checks_hold_with_background_traffic(closed_background_run):
     assert result["passed"], failed_checks(result)
     assert (tables["requests"]["status"] == "served").sum() >= 20
     assert backend.background_trips > 100 and backend.traffic_stats["background"]["trips_finished"] > 50
-
-
-def test_in_the_drain_background_cars_jump_sooner(closed_background_run):
-    """SUMO's trip output: a background car still driving when the window closed (departed
-    before, arrived after) drove its drain as ``DRAIN_VTYPE`` (60 s to a jump, its trip kept),
-    one that arrived in the window as the calibrated vType; the summary counts them."""
-    sc, _, tables, out, backend = closed_background_run
-    end = 3600.0 + 1200.0
-    trips = [(float(e.get("depart")), float(e.get("arrival")), e.get("vType")) for e in ET.parse(out / "tripinfo.xml").getroot().iter("tripinfo") if e.get("id").startswith(BACKGROUND_PREFIX)]
-    across = [vtype for depart, arrival, vtype in trips if depart < end < arrival]
-    within = [vtype for depart, arrival, vtype in trips if 0 <= arrival <= end]
-    assert across and set(across) == {DRAIN_VTYPE} and set(within) == {"background"}
-    assert backend.traffic_stats["background_in_drain"] >= len(across)
-    drain_vtype = ET.parse(out / "drain.add.xml").getroot().find("vType")
-    assert drain_vtype.get("timeToTeleport") == "60" and drain_vtype.get("carFollowModel") == "Krauss"
+    removed = sum(e.get("vaporized") == "traci" for e in ET.parse(out / "tripinfo.xml").getroot().iter("tripinfo") if e.get("id").startswith(BACKGROUND_PREFIX))
+    assert removed == backend.traffic_stats["background_dropped"]["standing"] + backend.gridlock_relief["removed"], "SUMO's removals are all ours"
 
 
 def test_background_trip_statistics_by_hand(tmp_path):
-    """Trips departing in the window only, taxis left out, unfinished ones counted but not timed,
-    and the same by departure hour."""
+    """Trips departing in the window only, taxis left out, unfinished ones (SUMO: arrival -1,
+    vaporized at the end) and removed ones (vaporized by TraCI, arrival = removal) counted but not
+    timed, and the same by departure hour."""
     b = BACKGROUND_PREFIX
-    trips = [(f"{b}0", 3500, 3600, 100, 10), (f"{b}1", 3700, 3800, 100, 10), (f"{b}2", 7100, -1, -1, 50),
-             (f"{b}3", 7300, 7600, 300, 30), ("v0", 3700, 4000, 300, 0)]  # fmt: skip
-    rows = "".join(f'<tripinfo id="{i}" depart="{d}" arrival="{a}" duration="{u}" timeLoss="{t}" routeLength="1000"/>' for i, d, a, u, t in trips)
+    trips = [(f"{b}0", 3500, 3600, 100, 10, ""), (f"{b}1", 3700, 3800, 100, 10, ""), (f"{b}2", 7100, -1, 5, 50, "end"),
+             (f"{b}3", 7300, 7600, 300, 30, ""), (f"{b}4", 3800, 9000, 5200, 5000, "traci"), ("v0", 3700, 4000, 300, 0, "")]  # fmt: skip
+    rows = "".join(f'<tripinfo id="{i}" depart="{d}" arrival="{a}" duration="{u}" timeLoss="{t}" routeLength="1000" vaporized="{x}"/>' for i, d, a, u, t, x in trips)
     (tmp_path / "tripinfo.xml").write_text(f"<tripinfos>{rows}</tripinfos>")
     bg = traffic_statistics(tmp_path, (3600.0, 7400.0))["background"]
-    assert (bg["trips_departed"], bg["trips_finished"], bg["mean_duration_s"], bg["mean_time_loss_s"]) == (3, 2, 200.0, 20.0)
+    assert (bg["trips_departed"], bg["trips_finished"], bg["trips_removed"], bg["mean_duration_s"], bg["mean_time_loss_s"]) == (4, 2, 1, 200.0, 20.0)
     hours = bg["by_depart_hour"]
     assert sorted(hours) == ["01", "02"]
-    assert (hours["01"]["trips_departed"], hours["01"]["trips_finished"], hours["01"]["mean_duration_s"]) == (2, 1, 100.0)
-    assert (hours["02"]["trips_departed"], hours["02"]["trips_finished"], hours["02"]["mean_time_loss_s"]) == (1, 1, 30.0)
+    assert (hours["01"]["trips_departed"], hours["01"]["trips_finished"], hours["01"]["trips_removed"], hours["01"]["mean_duration_s"]) == (3, 1, 1, 100.0)
+    assert (hours["02"]["trips_departed"], hours["02"]["trips_finished"], hours["02"]["trips_removed"], hours["02"]["mean_time_loss_s"]) == (1, 1, 0, 30.0)
 
 
 def test_a_closure_is_respected_by_every_route(closed_background_run):

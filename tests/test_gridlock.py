@@ -9,7 +9,7 @@ import libsumo
 import numpy as np
 import pytest
 
-from ridepool_sumo.sim.gridlock import GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, let_in, release, relieve_gridlock
+from ridepool_sumo.sim.gridlock import DRAIN_STANDING_S, GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, clear_for_drain, let_in, release, relieve_gridlock
 from ridepool_sumo.sim.sumo_backend import NO_JUMPS, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from helpers import straight_pair
@@ -63,14 +63,16 @@ def test_a_taxi_creeping_in_a_queue_is_stalled_though_sumo_never_sees_it_wait(gr
 
 
 @pytest.fixture()
-def jam(grid):
+def jam(grid, tmp_path):
     """``jam(prefix, n)``: link e2 fills with a queue of n cars named ``prefix<k>`` behind a car
-    standing at its end; a taxi ``v0`` drives e1 -> e2 and waits at the end of e1 (1 min)."""
+    parked at its end (the rest wait to enter); a taxi ``v0`` drives e1 -> e2 and waits at the end
+    of e1 (1 min). SUMO's trip output goes to ``tmp_path``."""
     e1, e2, e3 = straight_pair(grid)
 
     def start(queue_prefix: str, n_queue: int):
         libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}",
-                       "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+                       "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
+                       "--tripinfo-output", str(tmp_path / "tripinfo.xml"), "--tripinfo-output.write-unfinished", "true"])  # fmt: skip
         libsumo.route.add("through", [e2, e3])
         libsumo.route.add("taxi", [e1, e2, e3])
         libsumo.vehicle.add("blocker", "through", typeID="background")
@@ -83,7 +85,8 @@ def jam(grid):
         return e1, e2
 
     yield start
-    libsumo.close()
+    if libsumo.isLoaded():
+        libsumo.close()
 
 
 def test_a_taxi_in_a_gridlock_gets_room_from_the_background_car_nearest_the_entry(jam):
@@ -125,6 +128,26 @@ def test_a_taxi_whose_stop_is_on_a_link_full_of_taxis_drives_around_the_block_ba
     assert [s.lane for s in libsumo.vehicle.getStops("v0")] == [f"{e2}_0"]
     libsumo.simulationStep(300)
     assert libsumo.vehicle.getRoadID("v0") not in (e1, e2), "it drove off"
+
+
+def test_in_the_drain_a_standing_queue_leaves_at_once(jam, tmp_path):
+    """Every background car of the queue has stood over a minute: all leave in one call (SUMO's
+    teleport would take them one at a time), and so do the cars still waiting to enter; the parked
+    car and the taxi stay, and the taxi drives on. SUMO's trip output marks the removed trips, and
+    the trip statistics count them as removed, not finished."""
+    e1, e2 = jam("bg", 40)
+    queue = [x for x in libsumo.edge.getLastStepVehicleIDs(e2) if x.startswith("bg")]
+    waiting = [x for x in libsumo.simulation.getPendingVehicles() if x.startswith("bg")]
+    assert len(queue) >= 18 and waiting and min(libsumo.vehicle.getWaitingTime(x) for x in queue) >= DRAIN_STANDING_S
+    assert clear_for_drain(libsumo) == (len(waiting), len(queue))
+    assert libsumo.edge.getLastStepVehicleIDs(e2) == ("blocker",) and set(libsumo.vehicle.getIDList()) == {"blocker", "v0"}
+    assert libsumo.simulation.getPendingVehicles() == ()
+    libsumo.simulationStep(300)
+    assert libsumo.vehicle.getRoadID("v0") == e2, "the taxi drove on into the emptied link"
+    assert clear_for_drain(libsumo) == (0, 0)
+    libsumo.close()
+    background = traffic_statistics(tmp_path, (0.0, 300.0))["background"]
+    assert (background["trips_departed"], background["trips_finished"], background["trips_removed"]) == (len(queue), 0, len(queue))
 
 
 def test_nothing_happens_while_the_next_link_has_room(jam):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
@@ -15,7 +16,7 @@ from ridepool_sumo.scenario import PROJECT_ROOT
 from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.__main__ import main as study_main
 from ridepool_sumo.study.collect import collect
-from ridepool_sumo.results import read_run
+from ridepool_sumo.results import NOT_ON_RUN_PATH, read_run, run_path_files
 from ridepool_sumo.study.executors import LocalExecutor, RayExecutor, RunFailure, RunTask, run_packed, unpack_run
 from ridepool_sumo.study.fleet_for import bisect_fleet
 from ridepool_sumo.study.grid import StudyError, config_identity, load_study, run_name
@@ -254,24 +255,57 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
     folder = write_study(tmp_path / "s", TINY)
     rows = []
     for fleet, variant, block, by_hour, mean in ((1, "myopic", "traffic-no-fleet", (600.0, 1000.0), 800.0), (2000, "nm-rl", "traffic", (660.0, 900.0), 840.0)):
-        hours = {f"{h}": {"trips_departed": 100, "trips_finished": 90, "mean_duration_s": d, "mean_time_loss_s": 0.0} for h, d in zip((16, 17), by_hour)}
+        hours = {f"{h}": {"trips_departed": 100, "trips_finished": 90, "trips_removed": 4, "mean_duration_s": d, "mean_time_loss_s": 0.0} for h, d in zip((16, 17), by_hour)}
         rows.append({
             "run": f"bg-{fleet}", "blocks": block, "status": "ok", "date": "2024-02-22", "start": "16:00", "end": "18:00",
             "backend": "sumo", "scenario": "manhattan-background", "variant": variant, "fleet": fleet, "seed": 0, "rebalance_every_s": 30.0,
             "values": "shipped", "service_rate": 0.9, "mean_wait_s": 300.0, "mean_in_vehicle_s": 1200.0, "vmt_per_passenger_min": 8.0,
             "relocation_vehicle_minutes": 0.0, "served": 100, "late_pickups": 0, "late_dropoffs": 0, "plan_end_error_p50_s": 0.0,
             "rejections_by_hour": json.dumps([0] * 24), "checks_failed": "", "wall_time_s": 60.0, "code_digest": "x",
-            "background_trips": 200, "background_finished": 180, "background_mean_duration_s": mean, "background_mean_time_loss_s": 0.0,
+            "background_trips": 200, "background_finished": 180, "background_removed": 8, "background_never_entered": 3 * fleet, "background_mean_duration_s": mean, "background_mean_time_loss_s": 0.0,
             "background_by_hour": json.dumps(hours), "teleports": 0, "gridlock_stopped_short": 0, "gridlock_removed": 0,
             "gridlock_rerouted": 0, "gridlock_let_in": 0, "sumo_stepping_s": 30.0,
         })  # fmt: skip
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
     assert "makes the mean background trip 5.0 % longer than without the fleet (840 s vs 800 s)" in report
+    runs = {c[1]: c for c in map(cells, report.split("Background traffic (")[1].split("Background trips by departure hour")[0].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
+    assert runs["NM-RL, 2,000"][2:5] == ["200", "180", "8"] and runs["NM-RL, 2,000"][5] == "6000"
     by_hour = {(c[1], c[2]): c for c in map(cells, report.split("Background trips by departure hour")[1].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
     assert by_hour[("NM-RL, 2,000", "16")][-1] == "10.0" and by_hour[("NM-RL, 2,000", "17")][-1] == "-10.0"
-    assert by_hour[("Myopic, 1", "17")][-2:] == ["1000.0", ""]
+    assert by_hour[("Myopic, 1", "17")][-3:] == ["4", "1000.0", ""]
     assert (folder / "figures" / "background_by_hour.png").is_file()
 
 
 def cells(line: str) -> list[str]:
     return [c.strip() for c in line.strip().strip("|").split("|")]
+
+
+def imported_files(source: Path) -> set[Path]:
+    """The package's files that ``source`` imports, at its top or inside a function."""
+    root = PROJECT_ROOT
+    out = set()
+    for node in ast.walk(ast.parse(source.read_text())):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+        else:
+            continue
+        for name in (n for n in names if n.startswith("ridepool_sumo")):
+            stem = root / name.replace(".", "/")
+            out |= {f for f in (stem.with_suffix(".py"), stem / "__init__.py") if f.is_file()}
+    return out
+
+
+def test_no_module_a_run_executes_imports_one_the_code_digest_leaves_out():
+    """The code digest leaves out what a run never executes (``NOT_ON_RUN_PATH``), so that a study
+    reuses its runs across edits there; that holds only while no module on the run path imports
+    one of those. The background calibration's rounds are left out; what a run reads of its store
+    is not."""
+    on_path = set(run_path_files())
+    package = PROJECT_ROOT / "ridepool_sumo"
+    assert package / "traffic" / "volumes.py" in on_path and package / "traffic" / "calibrate.py" not in on_path
+    assert package / "sim" / "sumo_backend.py" in on_path and not set((package / "study").glob("*.py")) & on_path
+    for source in sorted(on_path):
+        outside = sorted(str(f.relative_to(package)) for f in imported_files(source) - on_path)
+        assert not outside, f"{source.relative_to(package)} imports {outside}, which the code digest leaves out ({NOT_ON_RUN_PATH})"

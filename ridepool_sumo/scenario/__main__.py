@@ -48,7 +48,8 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
 
     from ridepool_sumo.calibration.probes import worker_count
     from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
-    from ridepool_sumo.traffic.calibrate import VolumeSettings, background_dir, calibrate_volumes, calibrate_with_fleet, controller_fleet_run, parse_hours, stored_hours
+    from ridepool_sumo.traffic.calibrate import calibrate_volumes, calibrate_with_fleet, controller_fleet_run, parse_hours
+    from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, stored_hours
 
     check_calibrate_options(scenario, args)
     hourly = args.hourly or scenario.traffic == "background"

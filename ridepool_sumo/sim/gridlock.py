@@ -25,11 +25,15 @@ rules, applied from the side of such a taxi:
     to it (this ends the ring of taxis on the two directions of a short street, each front taxi
     waiting to U-turn onto the other direction, where its stop is: at +20 % traffic such a ring
     held 64 taxis for good).
+
+After the window the background's jams are ended outright (:func:`clear_for_drain`): the drain
+is there to finish the fleet's plans.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from traci.constants import REMOVE_VAPORIZED
 
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX
 
@@ -39,6 +43,13 @@ STALL_M = 10.0
 """No headway: less than this in ``GRIDLOCK_S`` (a car length and its gap; a queue that flows at all moves far more)."""
 MERGE_S = 60.0
 """A taxi that has waited this long to pull out of its ended stop is let in (a driver waves it in)."""
+DRAIN_STANDING_S = 60.0
+"""After the window a background car that has stood this long leaves the network. SUMO's teleport
+does not end a jam: it moves only a lane's front car, and the car behind, which moves up, starts
+its wait anew, so a queue dissolves one car per teleport time (at +20 % traffic and 60 s, a taxi
+stood 63 min behind one; at 300 s passengers rode up to 3.2 h). Here the whole queue goes at once.
+The Manhattan network has no signals, so a minute's standing is a jam or a priority stream, not a
+red phase."""
 BLOCKED_LINK_S = 1.0e6
 """The travel time a rerouted taxi's router gives the link it is stuck before."""
 
@@ -143,3 +154,15 @@ def release(traci, held: list[str]) -> None:
     for x in held:
         if x in present:
             traci.vehicle.setSpeed(x, -1.0)
+
+
+def clear_for_drain(traci) -> tuple[int, int]:
+    """After the window: drop the background trips still waiting to enter (none is due after the
+    window, and in a jam they would only join it) and take every background car that has stood
+    ``DRAIN_STANDING_S`` off the network (a car at a stop does not count as standing); returns how
+    many of each. SUMO's trip output marks the removed ones ``vaporized="traci"``."""
+    unstarted = [x for x in traci.simulation.getPendingVehicles() if x.startswith(BACKGROUND_PREFIX)]
+    standing = [x for x in traci.vehicle.getIDList() if x.startswith(BACKGROUND_PREFIX) and traci.vehicle.getWaitingTime(x) >= DRAIN_STANDING_S]
+    for x in unstarted + standing:
+        traci.vehicle.remove(x, REMOVE_VAPORIZED)
+    return len(unstarted), len(standing)

@@ -47,8 +47,9 @@ link is the data's time of the clock hour. A background car standing 300 s at a 
 ahead (its vType's ``timeToTeleport``: SUMO's gridlock rule); a taxi never does, as a jump would
 skip its stops (with a global teleport time, +20 % traffic lost a taxi so): a taxi that has made
 no headway as long gets out of the jam otherwise (:mod:`~ridepool_sumo.sim.gridlock`). No
-background trip is scheduled after the window; in the drain, the background cars still in the
-network jump after ``DRAIN_TELEPORT_S`` instead (their trips go on and are counted). A
+background trip is scheduled after the window: at its end the trips still waiting to enter are
+dropped, and in the drain a background car that has stood a minute leaves the network (its trip
+is counted as removed, not finished; :func:`~ridepool_sumo.sim.gridlock.clear_for_drain`). A
 scenario's closed links are disallowed on their lanes at the start, and the planner's network
 gives them the closure time.
 """
@@ -78,10 +79,10 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
-from ridepool_sumo.sim.gridlock import MERGE_S, StallWatch, let_in, next_link, release, relieve_gridlock
+from ridepool_sumo.sim.gridlock import MERGE_S, StallWatch, clear_for_drain, let_in, next_link, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
-from ridepool_sumo.traffic.calibrate import calibrated_volumes
-from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, BACKGROUND_VTYPE, window_hours, with_warmup, write_trips
+from ridepool_sumo.traffic.volumes import calibrated_volumes
+from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, window_hours, with_warmup, write_trips
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour
 
 log = logging.getLogger(__name__)
@@ -98,11 +99,6 @@ WARMUP_S = 300.0
 """Taxis are inserted this long before the window and have parked at the end of their entry link by then."""
 BACKGROUND_WARMUP_S = 1800.0
 """With background traffic, SUMO starts this long before the window, so the streets have filled up."""
-DRAIN_VTYPE = "background-drain"
-DRAIN_TELEPORT_S = 60.0
-"""After the window a background car standing this long jumps ahead (its vType becomes
-``DRAIN_VTYPE``): the drain finishes the fleet's plans, and the jams the window left behind
-should not hold it for hours (with 300 s, passengers rode up to 3.2 h behind them)."""
 FCD_PERIOD_S = 30.0
 MAX_CONGESTION_FACTOR = 10.0
 MIN_CONGESTION_FACTOR = 0.8
@@ -160,7 +156,7 @@ class SumoBackend:
         self.stops_resumed = 0
         self.gridlock_relief = {"stopped_short": 0, "removed": 0, "rerouted": 0, "let_in": 0}  # see sim/gridlock.py
         self._held: list[str] = []  # vehicles holding still this step to let a taxi out of its stop
-        self._drain_typed: set[str] = set()  # background cars given DRAIN_VTYPE
+        self.background_dropped = {"unstarted": 0, "standing": 0}  # background trips ended at / after the window's end
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -174,7 +170,7 @@ class SumoBackend:
         if self.background:  # its vType, and SUMO's realised link times per hour (to check against the data)
             edgedata = out / "edgedata.add.xml"
             edgedata.write_text(f'<additional>\n    <edgeData id="traffic" file="edgedata.xml" begin="{t0}" period="3600" excludeEmpty="true"/>\n</additional>\n')
-            additional += [sc.background.vtype_file, write_drain_vtype(sc.background.vtype_file, out / "drain.add.xml"), edgedata]
+            additional += [sc.background.vtype_file, edgedata]
         cmd = [
             sumo_binary("sumo"), "-n", str(sc.net_file), "-a", ",".join(map(str, additional)),
             "--begin", str(begin), "--step-length", str(sc.step_length), "--seed", str(self.seed),
@@ -308,14 +304,6 @@ class SumoBackend:
             if action is not None:
                 self.gridlock_relief[action] += 1
 
-    def _retype_for_drain(self) -> None:
-        """Give the background cars that are not ``DRAIN_VTYPE`` yet that vType (see ``DRAIN_TELEPORT_S``)."""
-        traci = self.traci
-        for x in traci.vehicle.getIDList():
-            if x.startswith(BACKGROUND_PREFIX) and x not in self._drain_typed:
-                traci.vehicle.setType(x, DRAIN_VTYPE)
-                self._drain_typed.add(x)
-
     def _stop_pos(self, node: int) -> float:
         return float(self.stop_model.stop_pos_m[node])
 
@@ -329,7 +317,9 @@ class SumoBackend:
         report = self._sync(t)
         self._relieve_gridlocks()
         if self.background and t >= self._window[1]:
-            self._retype_for_drain()
+            unstarted, standing = clear_for_drain(self.traci)
+            self.background_dropped["unstarted"] += unstarted
+            self.background_dropped["standing"] += standing
         t2 = time.perf_counter()
         self.timings["sync_s"] += t2 - t1
         self._refresh_travel_times(t)
@@ -443,7 +433,7 @@ class SumoBackend:
         traci.close()
         self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), **{f"gridlock_{k}": n for k, n in self.gridlock_relief.items()}}
         if self.background:
-            self.traffic_stats["background_in_drain"] = len(self._drain_typed)
+            self.traffic_stats["background_dropped"] = dict(self.background_dropped)
         fcd = self.output_dir / "fcd.xml"
         if fcd.is_file():
             fcd_to_parquet(fcd, self.output_dir / "fcd.parquet")
@@ -730,23 +720,11 @@ class SumoBackend:
         self._speeds_of = (hour,)
 
 
-def write_drain_vtype(vtype_file: Path, out: Path) -> Path:
-    """``vtype_file``'s background vType once more as ``DRAIN_VTYPE``, with ``timeToTeleport`` =
-    ``DRAIN_TELEPORT_S`` and everything else (car following, devices) kept."""
-    vtype = ET.parse(vtype_file).getroot().find(f"vType[@id='{BACKGROUND_VTYPE}']")
-    if vtype is None:
-        raise ValueError(f"{vtype_file}: no vType with id {BACKGROUND_VTYPE!r} (the background trips' type)")
-    vtype.set("id", DRAIN_VTYPE)
-    vtype.set("timeToTeleport", f"{DRAIN_TELEPORT_S:g}")
-    root = ET.Element("additional")
-    root.append(vtype)
-    ET.ElementTree(root).write(out, encoding="unicode")
-    return out
-
-
 def traffic_statistics(sumo_dir: Path, window: tuple[float, float]) -> dict:
     """SUMO's teleports (gridlock jumps, all vehicles), collisions and, with background traffic, its trips
-    that departed in the window: how many, how many finished, their mean duration and time loss."""
+    that departed in the window: how many, how many finished, how many were taken off the network
+    before their end (TraCI's removals: gridlock relief, the drain), and the finished ones' mean
+    duration and time loss."""
     stats: dict = {}
     root = ET.parse(sumo_dir / "statistics.xml").getroot() if (sumo_dir / "statistics.xml").is_file() else None
     teleports = root.find("teleports") if root is not None else None
@@ -756,25 +734,32 @@ def traffic_statistics(sumo_dir: Path, window: tuple[float, float]) -> dict:
     if safety is not None:
         stats["collisions"] = int(safety.get("collisions", 0))
     rows = [
-        (float(el.get("depart")), float(el.get("arrival", -1)), float(el.get("duration", "nan")), float(el.get("timeLoss", "nan")), float(el.get("routeLength", "nan")))
+        (float(el.get("depart")), float(el.get("arrival", -1)), float(el.get("duration", "nan")), float(el.get("timeLoss", "nan")),
+         float(el.get("routeLength", "nan")), el.get("vaporized", "") not in ("", "end"))
         for el in ET.parse(sumo_dir / "tripinfo.xml").getroot().iter("tripinfo")
         if el.get("id", "").startswith(BACKGROUND_PREFIX)
     ]
     if rows:
-        df = pd.DataFrame(rows, columns=["depart", "arrival", "duration", "time_loss", "length_m"])
+        df = pd.DataFrame(rows, columns=["depart", "arrival", "duration", "time_loss", "length_m", "removed"])
         df = df[(df["depart"] >= window[0]) & (df["depart"] < window[1])]
         by_hour = {f"{int(h):02d}": _trip_stats(g) for h, g in df.groupby(df["depart"] // 3600 % 24)}
-        stats["background"] = {**_trip_stats(df), "mean_length_m": float(df.loc[df["arrival"] >= 0, "length_m"].mean()), "by_depart_hour": by_hour}
+        stats["background"] = {**_trip_stats(df), "mean_length_m": float(_finished(df)["length_m"].mean()), "by_depart_hour": by_hour}
     return stats
 
 
 def _trip_stats(trips: pd.DataFrame) -> dict:
-    """How many of ``trips`` departed and finished, and the finished ones' mean duration and time loss."""
-    done = trips[trips["arrival"] >= 0]
+    """How many of ``trips`` departed, finished and were removed, and the finished ones' mean
+    duration and time loss."""
+    done = _finished(trips)
     return {
-        "trips_departed": len(trips), "trips_finished": len(done),
+        "trips_departed": len(trips), "trips_finished": len(done), "trips_removed": int(trips["removed"].sum()),
         "mean_duration_s": float(done["duration"].mean()), "mean_time_loss_s": float(done["time_loss"].mean()),
     }  # fmt: skip
+
+
+def _finished(trips: pd.DataFrame) -> pd.DataFrame:
+    """The trips that arrived (a removed car's arrival is its removal)."""
+    return trips[(trips["arrival"] >= 0) & ~trips["removed"]]
 
 
 def realised_edge_times(real_s: np.ndarray, planned_s: np.ndarray, planning_s: np.ndarray, target_s: np.ndarray) -> np.ndarray:

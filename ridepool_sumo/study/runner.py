@@ -69,7 +69,7 @@ def is_reusable(folder: Path, config: RunConfig, digest: str, volumes_of: Volume
 
 def calibrated_volumes_of(config: RunConfig) -> np.ndarray | None:
     from ridepool_sumo.scenario import build_scenario
-    from ridepool_sumo.traffic.calibrate import calibrated_volumes
+    from ridepool_sumo.traffic.volumes import calibrated_volumes
 
     try:
         return calibrated_volumes(build_scenario(config.scenario, config.data_dir), window_hours(*config.window_s()))

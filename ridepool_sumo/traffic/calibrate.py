@@ -23,7 +23,7 @@ known hour fixes the scale of the first guess's daily profile), with the elastic
 that hour's rounds; else the first guess with elasticity 1/3. (Started from the bare first guess at
 17:00, Manhattan's round 2 doubled the volume past the tipping point, a round of > 25 min.)
 
-Stored in the scenario's build: ``background-<key>/volumes.json`` (per calibrated hour: volume,
+Stored in the scenario's build (:mod:`~ridepool_sumo.traffic.volumes`: its key and what a run reads): ``background-<key>/volumes.json`` (per calibrated hour: volume,
 match, rounds), ``report.md`` and ``hourly_match.png``. The key covers the build, the speed
 calibration, the OD model's settings, the fleet proxy, SUMO's model and step, and these settings;
 the scenario's volume factors and closures are not in it: they are the what-ifs applied to it.
@@ -44,7 +44,6 @@ proxy's, so both can share the store.
 from __future__ import annotations
 
 import concurrent.futures
-import hashlib
 import json
 import logging
 import multiprocessing
@@ -58,7 +57,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ridepool_sumo.calibration.routes import random_od_routes
-from ridepool_sumo.calibration.store import calibration_dir, ensure_calibration
+from ridepool_sumo.calibration.store import ensure_calibration
 from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import atomic_folder
@@ -66,24 +65,10 @@ from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.match import Match, free_flow_route_median, match_of, read_edgedata
 from ridepool_sumo.traffic.trips import with_warmup, write_trips
+from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, background_key, proxy_result, stored_hours
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_flow_times
 
 log = logging.getLogger(__name__)
-_FORMAT = "background-v1"
-_KEYED = ("warmup_s", "od_routes", "seed")
-"""The settings that change what a stored hour means (rounds, tolerance and the first guess only change how it is found)."""
-
-
-@dataclass(frozen=True)
-class VolumeSettings:
-    rounds: int = 4
-    warmup_s: float = 1800.0
-    tolerance: float = 0.05
-    od_routes: int = 1000
-    peak_trips_per_km: float = 18.0  # first guess: trips per hour per km of link at the slowest hour (Manhattan: ~20,000 in all)
-    seed: int = 0
-
-
 FleetRun = Callable[[np.ndarray, range, Path], Path]
 """Runs the fleet over these clock hours with these 24 base volumes in a folder; returns the run's
 SUMO edgeData file."""
@@ -119,46 +104,6 @@ def parse_hours(text: str) -> range:
     if not 0 <= first < end <= 24:
         raise UsageError(f"--hours: {text!r} must lie within 0-24 with START < END")
     return range(first, end)
-
-
-def background_key(scenario: SumoScenario, settings: VolumeSettings) -> str:
-    if scenario.background is None:
-        raise UsageError(f"scenario {scenario.name}: [traffic] mode is not \"background\"; nothing to calibrate")
-    parts = [_FORMAT, scenario.build_key, calibration_dir(scenario).name, json.dumps(scenario.background.calibration_identity(), sort_keys=True),
-             str(scenario.mesosim), str(scenario.step_length), json.dumps({k: v for k, v in asdict(settings).items() if k in _KEYED}, sort_keys=True)]  # fmt: skip
-    h = hashlib.sha256(":".join(parts).encode())
-    h.update(np.ascontiguousarray(scenario.network.hourly_by_column_s).tobytes())
-    return h.hexdigest()[:16]
-
-
-def background_dir(scenario: SumoScenario, settings: VolumeSettings = VolumeSettings()) -> Path:
-    return scenario.build_dir / f"background-{background_key(scenario, settings)}"
-
-
-def stored_hours(scenario: SumoScenario, settings: VolumeSettings = VolumeSettings()) -> dict[int, dict]:
-    path = background_dir(scenario, settings) / "volumes.json"
-    return {int(h): v for h, v in json.loads(path.read_text())["hours"].items()} if path.is_file() else {}
-
-
-def calibrated_volumes(scenario: SumoScenario, hours: list[int], settings: VolumeSettings = VolumeSettings()) -> np.ndarray:
-    """The 24 base volumes (trips per hour) for a run over ``hours``; every one must be calibrated:
-    the proxy's volume, or for a scenario with a ``calibration_fleet`` the volume found with it."""
-    stored = stored_hours(scenario, settings)
-    fleet = scenario.background.calibration_fleet
-    wanted = fleet.as_dict() if fleet else None
-    missing = [h for h in hours if h not in stored or (wanted is not None and stored[h].get("fleet") != wanted)]
-    if missing:
-        span, how = f"{min(missing)}-{max(missing) + 1}", f" with its calibration_fleet {wanted}" if wanted else ""
-        raise UsageError(
-            f"scenario {scenario.name}: no background volume calibrated{how} for clock hour(s) {', '.join(map(str, missing))}; "
-            f"run: python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {span}" + (" --with-fleet" if wanted else "")
-        )
-    return np.array([0.0 if h not in stored else stored[h]["volume"] if wanted else proxy_result(stored[h])["volume"] for h in range(24)])
-
-
-def proxy_result(record: dict) -> dict:
-    """The proxy calibration of a stored hour (the hour itself unless a fleet refined it)."""
-    return record.get("proxy") or record
 
 
 def first_guess(world: BackgroundWorld, settings: VolumeSettings) -> np.ndarray:

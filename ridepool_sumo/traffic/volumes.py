@@ -1,0 +1,70 @@
+"""What a run reads of the background calibration: the store's place and key, and the calibrated
+volumes. Apart from :mod:`~ridepool_sumo.traffic.calibrate`, which finds them, so that editing how
+they are found does not touch a run's code (:func:`ridepool_sumo.results.code_digest`)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ridepool_sumo.calibration.store import calibration_dir
+from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.scenario import SumoScenario
+
+_FORMAT = "background-v1"
+_KEYED = ("warmup_s", "od_routes", "seed")
+"""The settings that change what a stored hour means (rounds, tolerance and the first guess only change how it is found)."""
+
+
+@dataclass(frozen=True)
+class VolumeSettings:
+    rounds: int = 4
+    warmup_s: float = 1800.0
+    tolerance: float = 0.05
+    od_routes: int = 1000
+    peak_trips_per_km: float = 18.0  # first guess: trips per hour per km of link at the slowest hour (Manhattan: ~20,000 in all)
+    seed: int = 0
+
+
+def background_key(scenario: SumoScenario, settings: VolumeSettings) -> str:
+    if scenario.background is None:
+        raise UsageError(f"scenario {scenario.name}: [traffic] mode is not \"background\"; nothing to calibrate")
+    parts = [_FORMAT, scenario.build_key, calibration_dir(scenario).name, json.dumps(scenario.background.calibration_identity(), sort_keys=True),
+             str(scenario.mesosim), str(scenario.step_length), json.dumps({k: v for k, v in asdict(settings).items() if k in _KEYED}, sort_keys=True)]  # fmt: skip
+    h = hashlib.sha256(":".join(parts).encode())
+    h.update(np.ascontiguousarray(scenario.network.hourly_by_column_s).tobytes())
+    return h.hexdigest()[:16]
+
+
+def background_dir(scenario: SumoScenario, settings: VolumeSettings = VolumeSettings()) -> Path:
+    return scenario.build_dir / f"background-{background_key(scenario, settings)}"
+
+
+def stored_hours(scenario: SumoScenario, settings: VolumeSettings = VolumeSettings()) -> dict[int, dict]:
+    path = background_dir(scenario, settings) / "volumes.json"
+    return {int(h): v for h, v in json.loads(path.read_text())["hours"].items()} if path.is_file() else {}
+
+
+def calibrated_volumes(scenario: SumoScenario, hours: list[int], settings: VolumeSettings = VolumeSettings()) -> np.ndarray:
+    """The 24 base volumes (trips per hour) for a run over ``hours``; every one must be calibrated:
+    the proxy's volume, or for a scenario with a ``calibration_fleet`` the volume found with it."""
+    stored = stored_hours(scenario, settings)
+    fleet = scenario.background.calibration_fleet
+    wanted = fleet.as_dict() if fleet else None
+    missing = [h for h in hours if h not in stored or (wanted is not None and stored[h].get("fleet") != wanted)]
+    if missing:
+        span, how = f"{min(missing)}-{max(missing) + 1}", f" with its calibration_fleet {wanted}" if wanted else ""
+        raise UsageError(
+            f"scenario {scenario.name}: no background volume calibrated{how} for clock hour(s) {', '.join(map(str, missing))}; "
+            f"run: python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {span}" + (" --with-fleet" if wanted else "")
+        )
+    return np.array([0.0 if h not in stored else stored[h]["volume"] if wanted else proxy_result(stored[h])["volume"] for h in range(24)])
+
+
+def proxy_result(record: dict) -> dict:
+    """The proxy calibration of a stored hour (the hour itself unless a fleet refined it)."""
+    return record.get("proxy") or record
