@@ -130,6 +130,8 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
         (["manhattan-background", "--rounds", "0"], "--rounds must be at least 1"),
         (["manhattan-background", "--workers", "0"], "--workers must be at least 1"),
         (["manhattan-background", "--hours", "20-17"], "--hours"),
+        (["manhattan-background", "--start-volume", "0"], "--start-volume must be a positive number of trips an hour, got 0"),
+        (["manhattan-background", "--start-volume", "15000", "--with-fleet"], "--start-volume sets where the proxy rounds start"),
     ],
 )
 def test_calibrate_refuses_bad_requests_before_any_sumo_run(manhattan, capsys, argv, message):
@@ -208,7 +210,7 @@ def test_starting_points_by_hand():
     scaled by the first guesses 300 / 600, with 20's fitted elasticity (volumes 1000 -> 2000 moved
     the median 0.5 -> 1.0: slope 1); 3 is nearest to 20 (seven hours round midnight, 12 is nine,
     17 ten); 18, one hour from 17 and 19 (not stored), takes 17; with nothing stored: the first
-    guess and 1/3."""
+    guess and 1/3. A given start volume replaces the rule's volume of the hours not stored."""
     first = np.arange(24) * 10.0 + 100.0  # 17 h: 270, 3 h: 130, 18 h: 280
     first[20], first[22] = 600.0, 300.0
     stored = {
@@ -225,6 +227,11 @@ def test_starting_points_by_hand():
     assert start.volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0) and start.elasticity[18] == pytest.approx(1 / 3)
     fresh = starting_points(first, {}, range(8, 10), tolerance=0.05)
     assert np.array_equal(fresh.volumes, first) and fresh.elasticity == {8: 1 / 3, 9: 1 / 3} and fresh.history == {8: [], 9: []}
+    given = starting_points(first, stored, range(10, 23), tolerance=0.05, start_volume=1234.0)
+    assert given.volumes[22] == given.volumes[18] == 1234.0 and given.elasticity[22] == pytest.approx(1.0), "a given start, the nearest hour's elasticity"
+    assert given.volumes[20] == 2000.0 and given.history[12] == [(1000.0, 0.8), (1500.0, 0.9)], "stored hours go on from their rounds"
+    assert given.volumes[23] == first[23], "hours not asked for keep the first guess"
+    assert starting_points(first, {}, range(8, 9), tolerance=0.05, start_volume=99.0).volumes[8] == 99.0
 
 
 def test_rounds_keep_each_hour_as_it_finishes(grid):

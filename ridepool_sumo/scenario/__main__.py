@@ -25,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--force", action="store_true", help="recalibrate the speeds even if up to date")
     c.add_argument("--hours", default="0-24", help="background volumes: the clock hours START-END to calibrate (default 0-24)")
     c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs of each hour (default 4)")
+    c.add_argument("--start-volume", type=float, default=None, metavar="TRIPS",
+                   help="background volumes: the hours not calibrated yet start at TRIPS background trips an hour (default: the nearest "
+                        "calibrated hour's volume scaled by the first guesses; start below the tipping point where that is far)")  # fmt: skip
     c.add_argument("--with-fleet", action="store_true",
                    help="background volumes: then refine each hour with runs of the controller and the scenario's [background] calibration_fleet "
                         "(hours with a stored proxy calibration skip the proxy rounds; one hour at a time, ~6-13 min per peak hour and round here)")  # fmt: skip
@@ -65,7 +68,7 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
     settings = VolumeSettings() if args.rounds is None else dataclasses.replace(VolumeSettings(), rounds=args.rounds)
     hours = parse_hours(args.hours)
     if not args.with_fleet or any(h not in stored_hours(scenario, settings) for h in hours):
-        calibrate_volumes(scenario, hours, settings, args.data_dir, workers=worker_count(args.workers))
+        calibrate_volumes(scenario, hours, settings, args.data_dir, workers=worker_count(args.workers), start_volume=args.start_volume)
     if args.with_fleet:
         calibrate_with_fleet(scenario, hours, controller_fleet_run(scenario, settings.seed, args.data_dir), settings)
     folder = background_dir(scenario, settings)
@@ -83,6 +86,10 @@ def check_calibrate_options(scenario, args: argparse.Namespace) -> None:
         raise UsageError(f"scenario {scenario.name}: its volume factors or closures are a what-if on calibrated volumes; calibrate the scenario it extends")
     if args.rounds is not None and args.rounds < 1:
         raise UsageError(f"--rounds must be at least 1, got {args.rounds}")
+    if args.start_volume is not None and not args.start_volume > 0:
+        raise UsageError(f"--start-volume must be a positive number of trips an hour, got {args.start_volume:g}")
+    if args.start_volume is not None and args.with_fleet:
+        raise UsageError("--start-volume sets where the proxy rounds start; --with-fleet starts from the stored proxy volumes: give one of them")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     parse_hours(args.hours)

@@ -21,7 +21,11 @@ second call adds rounds to the first's, whose measurements stay valid: same key)
 other hours are stored, the nearest one's volume scaled by the two hours' first guesses (so the
 known hour fixes the scale of the first guess's daily profile), with the elasticity fitted over
 that hour's rounds; else the first guess with elasticity 1/3. (Started from the bare first guess at
-17:00, Manhattan's round 2 doubled the volume past the tipping point, a round of > 25 min.)
+17:00, Manhattan's round 2 doubled the volume past the tipping point, a round of > 25 min.) A
+given start volume (``calibrate --start-volume``) replaces the volume of that rule for the hours
+not stored yet: the rule extrapolates from the nearest stored hour, and where that is far (on
+Manhattan 08-10 h from 07:00 gave 24-32k trips an hour, past the tipping point near 21k) a start
+below the tipping point is both faster and surer.
 
 Stored in the scenario's build (:mod:`~ridepool_sumo.traffic.volumes`: its key and what a run reads): ``background-<key>/volumes.json`` (per calibrated hour: volume,
 match, rounds), ``report.md`` and ``hourly_match.png``. The key covers the build, the speed
@@ -126,14 +130,17 @@ class StartingPoints:
     walls: dict[int, list[float]]
 
 
-def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, tolerance: float) -> StartingPoints:
+def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, tolerance: float, start_volume: float | None = None) -> StartingPoints:
     """See the module doc: a stored hour continues its own proxy rounds (from their next step, or
     at its volume again when that was within ``tolerance``); else the nearest stored hour's volume
-    (circular distance, the earlier on a tie) scaled by ``first[h] / first[nearest]``, with the
-    elasticity fitted over its rounds; else the first guess and 1/3."""
+    (circular distance, the earlier on a tie) scaled by ``first[h] / first[nearest]``, or
+    ``start_volume`` when given, with the elasticity fitted over its rounds; else the first guess
+    (or ``start_volume``) and 1/3."""
     start = StartingPoints(np.array(first, dtype=float), {}, {h: [] for h in hours}, {h: [] for h in hours})
     known = sorted(stored)
     for h in hours:
+        if h not in stored and start_volume is not None:
+            start.volumes[h] = start_volume
         if not known:
             start.elasticity[h] = 1.0 / 3.0
             continue
@@ -142,7 +149,8 @@ def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, to
         rounds = [(float(v), float(m)) for v, m in record["history"]]
         start.elasticity[h] = elasticity_of(rounds)
         if nearest != h:
-            start.volumes[h] = record["volume"] * first[h] / first[nearest]
+            if start_volume is None:
+                start.volumes[h] = record["volume"] * first[h] / first[nearest]
             continue
         start.history[h], start.walls[h] = rounds, [float(w) for w in record.get("round_wall_s", [])]
         done = abs(rounds[-1][1] - 1.0) <= tolerance
@@ -254,14 +262,15 @@ def proxy_measure(world: BackgroundWorld, speeds: np.ndarray, settings: VolumeSe
 
 
 def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSettings = VolumeSettings(), data_dir: Path | str | None = None,
-                      progress: bool = True, workers: int = 1) -> dict[int, HourResult]:  # fmt: skip
+                      progress: bool = True, workers: int = 1, start_volume: float | None = None) -> dict[int, HourResult]:  # fmt: skip
     """Calibrate ``hours`` with the fleet proxy (``workers`` hours at a time), store them beside
-    any stored before, write the report; returns them."""
+    any stored before, write the report; returns them. ``start_volume``: where the hours not
+    stored yet start (trips per hour), instead of the rule of :func:`starting_points`."""
     world = BackgroundWorld.of(scenario, data_dir)
     hour = free_flow_hour(scenario)
     speeds = ensure_calibration(scenario, hourly=hour is not None).speeds_for(hour)
     proxy = world.fleet_proxy_volume(scenario.background.fleet_proxy)
-    start = starting_points(first_guess(world, settings), stored_hours(scenario, settings), hours, settings.tolerance)
+    start = starting_points(first_guess(world, settings), stored_hours(scenario, settings), hours, settings.tolerance, start_volume)
     measure = proxy_measure(world, speeds, settings, proxy, workers)
 
     def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
