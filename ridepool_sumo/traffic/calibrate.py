@@ -27,8 +27,9 @@ not stored yet: the rule extrapolates from the nearest stored hour, and where th
 Manhattan 08-10 h from 07:00 gave 24-32k trips an hour, past the tipping point near 21k) a start
 below the tipping point is both faster and surer.
 
-Stored in the scenario's build (:mod:`~ridepool_sumo.traffic.volumes`: its key and what a run reads): ``background-<key>/volumes.json`` (per calibrated hour: volume,
-match, rounds), ``report.md`` and ``hourly_match.png``. The key covers the build, the speed
+Stored in the scenario's build (:mod:`~ridepool_sumo.traffic.volumes`: its key and what a run
+reads): ``background-<key>/volumes.json`` (per calibrated hour: volume, match, rounds),
+``report.md`` and ``hourly_match.png``. The key covers the build, the speed
 calibration, the OD model's settings, the fleet proxy, SUMO's model and step, and these settings;
 the scenario's volume factors and closures are not in it: they are the what-ifs applied to it.
 Calibrating more hours later adds them to the same store.
