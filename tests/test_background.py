@@ -175,9 +175,11 @@ def test_weighted_quantiles_by_hand():
 
 
 def test_volume_steps_by_hand():
-    """First step: v · m^-3, capped at x2; then the secant through two rounds in log-log."""
-    assert next_volume([(1000.0, 0.9)]) == pytest.approx(1000.0 * 0.9**-3)
-    assert next_volume([(1000.0, 0.5)]) == pytest.approx(2000.0)
+    """First step: v · m^-3, capped at x1.25 up and /2 down; then the secant through two rounds in log-log."""
+    assert next_volume([(1000.0, 0.95)]) == pytest.approx(1000.0 * 0.95**-3)
+    assert next_volume([(1000.0, 0.9)]) == pytest.approx(1250.0)
+    assert next_volume([(1000.0, 1.1)]) == pytest.approx(1000.0 * 1.1**-3)
+    assert next_volume([(1000.0, 1.5)]) == pytest.approx(500.0)
     # log m = a + b log v through (1000, 0.8) and (1500, 0.95): the v with m = 1
     b = (np.log(0.95) - np.log(0.8)) / (np.log(1500) - np.log(1000))
     assert next_volume([(1000.0, 0.8), (1500.0, 0.95)]) == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b))
@@ -191,7 +193,7 @@ def test_volume_steps_at_the_tipping_point_by_hand():
     f = np.log(0.93) / (np.log(0.93) - np.log(1.45))
     assert next_volume([(1000.0, 0.92), (1500.0, 0.93), (2000.0, 1.45)]) == pytest.approx(np.exp(np.log(1500.0) + f * np.log(2000.0 / 1500.0)))
     assert next_volume([(1000.0, 1.2), (1500.0, 0.9)]) == pytest.approx(np.sqrt(1500.0 * 1000.0))
-    assert next_volume([(1000.0, 0.91), (1200.0, 0.84)], elasticity=0.5) == pytest.approx(1200.0 * 0.84**-2)
+    assert next_volume([(1000.0, 0.91), (1200.0, 0.84)], elasticity=1.0) == pytest.approx(1200.0 / 0.84)
 
 
 def test_elasticity_by_hand():
@@ -201,12 +203,12 @@ def test_elasticity_by_hand():
     assert elasticity_of(list(zip(v, 0.5 * (v / 1000.0) ** 0.8))) == pytest.approx(0.8)
     assert elasticity_of([(1000.0, 0.9)]) == elasticity_of([(1000.0, 0.9), (1000.0, 1.1)]) == pytest.approx(1 / 3)
     assert elasticity_of([(1000.0, 0.5), (1010.0, 1.5)]) == 2.0
-    assert next_volume([(1000.0, 0.8)], elasticity=0.8) == pytest.approx(1000.0 * 0.8 ** (-1 / 0.8))
+    assert next_volume([(1000.0, 0.85)], elasticity=0.8) == pytest.approx(1000.0 * 0.85 ** (-1 / 0.8))
 
 
 def test_starting_points_by_hand():
     """Stored hours continue their rounds: 20 (within tolerance) is measured at its volume again,
-    12 (0.8, 0.9) takes the secant's next step; 22 starts from 20 (two hours away, 17 is five)
+    12 (0.8, 0.95) takes the secant's next step; 22 starts from 20 (two hours away, 17 is five)
     scaled by the first guesses 300 / 600, with 20's fitted elasticity (volumes 1000 -> 2000 moved
     the median 0.5 -> 1.0: slope 1); 3 is nearest to 20 (seven hours round midnight, 12 is nine,
     17 ten); 18, one hour from 17 and 19 (not stored), takes 17; with nothing stored: the first
@@ -214,14 +216,14 @@ def test_starting_points_by_hand():
     first = np.arange(24) * 10.0 + 100.0  # 17 h: 270, 3 h: 130, 18 h: 280
     first[20], first[22] = 600.0, 300.0
     stored = {
-        12: {"volume": 1500.0, "history": [[1000.0, 0.8], [1500.0, 0.9]], "round_wall_s": [60.0, 70.0]},
+        12: {"volume": 1500.0, "history": [[1000.0, 0.8], [1500.0, 0.95]], "round_wall_s": [60.0, 70.0]},
         17: {"volume": 5000.0, "history": [[5000.0, 0.98]], "round_wall_s": [90.0]},
         20: {"volume": 2000.0, "history": [[1000.0, 0.5], [2000.0, 1.0]], "round_wall_s": [50.0, 80.0]},
     }
     start = starting_points(first, stored, range(24), tolerance=0.05)
     assert start.volumes[20] == 2000.0 and start.history[20] == [(1000.0, 0.5), (2000.0, 1.0)] and start.walls[20] == [50.0, 80.0]
-    b = np.log(0.9 / 0.8) / np.log(1.5)
-    assert start.volumes[12] == pytest.approx(1500.0 * np.exp(-np.log(0.9) / b)) and start.history[12] == [(1000.0, 0.8), (1500.0, 0.9)]
+    b = np.log(0.95 / 0.8) / np.log(1.5)
+    assert start.volumes[12] == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b)) and start.history[12] == [(1000.0, 0.8), (1500.0, 0.95)]
     assert start.volumes[22] == pytest.approx(2000.0 * 300.0 / 600.0) and start.elasticity[22] == pytest.approx(1.0) and start.history[22] == []
     assert start.volumes[3] == pytest.approx(2000.0 * 130.0 / 600.0) and start.elasticity[3] == pytest.approx(1.0)
     assert start.volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0) and start.elasticity[18] == pytest.approx(1 / 3)
@@ -229,15 +231,15 @@ def test_starting_points_by_hand():
     assert np.array_equal(fresh.volumes, first) and fresh.elasticity == {8: 1 / 3, 9: 1 / 3} and fresh.history == {8: [], 9: []}
     given = starting_points(first, stored, range(10, 23), tolerance=0.05, start_volume=1234.0)
     assert given.volumes[22] == given.volumes[18] == 1234.0 and given.elasticity[22] == pytest.approx(1.0), "a given start, the nearest hour's elasticity"
-    assert given.volumes[20] == 2000.0 and given.history[12] == [(1000.0, 0.8), (1500.0, 0.9)], "stored hours go on from their rounds"
+    assert given.volumes[20] == 2000.0 and given.history[12] == [(1000.0, 0.8), (1500.0, 0.95)], "stored hours go on from their rounds"
     assert given.volumes[23] == first[23], "hours not asked for keep the first guess"
     assert starting_points(first, {}, range(8, 9), tolerance=0.05, start_volume=99.0).volumes[8] == 99.0
 
 
 def test_rounds_keep_each_hour_as_it_finishes(grid):
     """The rounds on a stand-in for SUMO whose links realise (volume / 1000)^0.5 x the data's
-    times: hour 8 (starting at 1000) is done in round 1; hour 9 (starting at 250, median 0.5)
-    steps x2 (the cap) to 500, then by the secant to 1000. Each hour is kept as soon as it is
+    times: hour 8 (starting at 1000) is done in round 1; hour 9 (starting at 640, median 0.8)
+    steps x1.25 (the cap up) to 800, then by the secant to 1000. Each hour is kept as soon as it is
     measured: a measure that fails after hour 8 in round 1 leaves hour 8 kept."""
     sc = background_grid(grid)
     settings = VolumeSettings(rounds=3, od_routes=50)
@@ -252,12 +254,12 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
 
     kept: list[dict] = []
     volumes = np.zeros(24)
-    volumes[8], volumes[9] = 1000.0, 250.0
+    volumes[8], volumes[9] = 1000.0, 640.0
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
     results = _rounds(sc, range(8, 10), start, measure, settings, "test", False, result_of, kept.append)
     assert [sorted(k) for k in kept] == [[8], [9], [9], [9]] and [len(k[9].history) for k in kept[1:]] == [1, 2, 3]
     assert results[8].history == [(1000.0, pytest.approx(1.0))]
-    assert [v for v, _ in results[9].history] == pytest.approx([250.0, 500.0, 1000.0])
+    assert [v for v, _ in results[9].history] == pytest.approx([640.0, 800.0, 1000.0])
 
     def failing(volumes, hours):
         for h, measured in measure(volumes, hours):
@@ -306,7 +308,7 @@ def test_calibration_reaches_its_target_and_is_stored(grid):
     """The data's 08:00 is 1.2 x free flow on the grid: the calibrated volume makes SUMO realise it
     (route median within ±10 %); more cars than the first guess are needed."""
     sc = background_grid(grid, {8: 1.2})
-    settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0)
+    settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0)
     result = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
     assert abs(result.match.routes[1] - 1.0) <= 0.10, result.history
     assert result.history[0][1] < 0.95  # the first guess was not already there
@@ -344,7 +346,7 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
     fleet = CalibrationFleet(30, "myopic", "2024-02-22")
     base = background_grid(grid, {8: 1.2})
     sc = dataclasses.replace(base, background=dataclasses.replace(base.background, calibration_fleet=fleet))
-    settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0, seed=1)
+    settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
     proxy = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
     params = ServiceParams()
     requests, _ = dense_demand(grid, n=900, horizon=3600.0, seed=5)

@@ -9,7 +9,7 @@ in one call, the hours of a round run in parallel (``workers``), and an hour wit
 of 1 is done while the others go on. Each hour is stored with its rounds so far as soon as a round
 has measured it, so that a long calibration stopped half-way, even within a round, keeps all it
 measured (a later call continues the hours from there). Between rounds an hour's volume moves in
-log volume vs log median (:func:`next_volume`: a secant step, at most x2 or /2; once rounds lie on
+log volume vs log median (:func:`next_volume`: a secant step, at most x1.25 up or /2 down; once rounds lie on
 both sides of 1, between the closest of them) until its median is within tolerance or the rounds
 are used up. The result of its last round (the volume and the match it gave) is what is stored,
 with every round's history, and the route median free flow alone gives (the floor: an hour whose
@@ -74,6 +74,8 @@ from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, backgr
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_flow_times
 
 log = logging.getLogger(__name__)
+MAX_STEP_UP, MAX_STEP_DOWN = 1.25, 2.0
+"""How far one round may move an hour's volume before rounds bracket its target (see :func:`next_volume`)."""
 FleetRun = Callable[[np.ndarray, range, Path], Path]
 """Runs the fleet over these clock hours with these 24 base volumes in a folder; returns the run's
 SUMO edgeData file."""
@@ -165,7 +167,10 @@ def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.
     was too fast and the smallest that was too slow (their geometric mean where the largest too
     fast is the larger: noise at the tipping point). Before that: the secant through the last
     two rounds when it rises, else (one round, or noise: a falling secant would step the wrong
-    way) the slope ``elasticity``; at most x2 or /2."""
+    way) the slope ``elasticity``; at most x1.25 up and /2 down. The cap is lopsided because the
+    median rises slowly below the tipping point and then jumps: a step past it costs a gridlocked
+    round (13 min on Manhattan, against 3-4 below it), and so do slopes fitted below it (08:00
+    went from 16k trips an hour at 0.86 to 29k at 2.01 with x2 allowed)."""
     fast = [(v, m) for v, m in history if m < 1.0]
     slow = [(v, m) for v, m in history if m > 1.0]
     if fast and slow:
@@ -179,7 +184,7 @@ def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.
         v0, m0 = history[-2]
         if v != v0 and (np.log(m) - np.log(m0)) / (np.log(v) - np.log(v0)) > 0:
             slope = (np.log(m) - np.log(m0)) / (np.log(v) - np.log(v0))
-    return float(v * np.exp(np.clip(-np.log(m) / slope, -np.log(2.0), np.log(2.0))))
+    return float(v * np.exp(np.clip(-np.log(m) / slope, -np.log(MAX_STEP_DOWN), np.log(MAX_STEP_UP))))
 
 
 def elasticity_of(history: list[tuple[float, float]]) -> float:
