@@ -25,8 +25,10 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
-    HourResult, StartingPoints, _rounds, calibrate_volumes, calibrate_with_fleet, elasticity_of, next_volume, starting_points, write_report,
+    HourResult, StartingPoints, _rounds, calibrate_volumes, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, write_report,
 )  # fmt: skip
+from ridepool_sumo.traffic.world import BackgroundWorld
+from ridepool_sumo.calibration.store import ensure_calibration
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, sample_trips
@@ -81,6 +83,7 @@ def test_a_derived_scenario_inherits_field_by_field_and_shares_the_build(tmp_pat
         (BASE + '[traffic]\nmode = "heavy"\n', "[traffic] mode"),
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor = -1\n' % BACKGROUND_VTYPES, "[background] factor"),
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor_by_hour = {"25" = 1.1}\n' % BACKGROUND_VTYPES, "not a clock hour"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\njam_relief = "vanish"\n' % BACKGROUND_VTYPES, "[background] jam_relief must be one of teleport, stall"),
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\n' % (SCENARIOS_DIR / "manhattan" / "vtypes.add.xml"), 'no vType id="background"'),
         (BASE + "[closures]\npolygon = [[1.0, 2.0]]\n", "polygon"),
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 2000, policy = "myopic" }\n' % BACKGROUND_VTYPES, "calibration_fleet must be a table"),
@@ -98,13 +101,16 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 def test_the_shipped_scenarios_resolve():
     names = ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-background-fleet", "manhattan-background-rerouting",
-             "manhattan-fifth-avenue-holiday")  # fmt: skip
+             "manhattan-background-stall", "manhattan-fifth-avenue-holiday")  # fmt: skip
     specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
     assert specs["manhattan-background"].background.calibration_fleet is None
     assert specs["manhattan-background-fleet"].background.calibration_fleet == CalibrationFleet(2000, "myopic", "2024-02-22")
     assert specs["manhattan-background-120"].background.hour_factors() == [1.2] * 24
     assert specs["manhattan-background-rerouting"].background.vtype_file == REROUTING_VTYPES
+    assert [specs[n].background.jam_relief for n in ("manhattan-background", "manhattan-background-stall")] == ["teleport", "stall"]
+    stall, teleport = (specs[n].background.calibration_identity() for n in ("manhattan-background-stall", "manhattan-background"))
+    assert "jam_relief" not in teleport and stall == {**teleport, "jam_relief": "stall"}, "its own calibration; SUMO's rule keeps the stored one"
     assert all(s.build_owner == "manhattan" for s in specs.values())
     assert specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
 
@@ -373,19 +379,23 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
         calibrated_volumes(other, [8], settings)
 
 
-@pytest.fixture(scope="module", params=[BACKGROUND_VTYPES, REROUTING_VTYPES], ids=["routed-once", "rerouting"])
+@pytest.fixture(scope="module", params=[(BACKGROUND_VTYPES, "teleport", 400.0), (REROUTING_VTYPES, "teleport", 400.0), (BACKGROUND_VTYPES, "stall", 10000.0)],
+                ids=["routed-once", "rerouting", "stall-rule-in-jams"])  # fmt: skip
 def closed_background_run(grid, tmp_path_factory, request):
     """20 minutes on the grid with 400 background trips an hour, one street link pair closed; the
-    background routed once at departure, or with SUMO's rerouting device."""
+    background routed once at departure, or with SUMO's rerouting device; or 10,000 trips an hour
+    (jams) ended by the stall rule."""
     net = grid.network
     interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
     a = int(np.flatnonzero(np.isin(net.edge_from, interior) & np.isin(net.edge_to, interior))[0])
     pair = np.flatnonzero(((net.edge_from == net.edge_from[a]) & (net.edge_to == net.edge_to[a])) | ((net.edge_from == net.edge_to[a]) & (net.edge_to == net.edge_from[a])))
-    sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair), vtypes=request.param)
+    vtypes, jam_relief, volume = request.param
+    sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair), vtypes=vtypes)
+    sc = dataclasses.replace(sc, background=dataclasses.replace(sc.background, jam_relief=jam_relief))
     out = tmp_path_factory.mktemp("background_run")
     params = ServiceParams()
     tt = TravelTimes(sc.planning_network, use_cache=False)
-    backend = SumoBackend(sc, tt, params, out, refresh_s=300.0, background_volumes=np.full(24, 400.0))
+    backend = SumoBackend(sc, tt, params, out, refresh_s=300.0, background_volumes=np.full(24, volume))
     requests, initial = dense_demand(grid, n=30, horizon=900.0)
     ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(net.n_nodes, np.int32))
     requests = requests.assign(t_submit_s=requests["t_submit_s"] + 3600.0)
@@ -397,16 +407,18 @@ def test_event_checks_hold_with_background_traffic(closed_background_run):
     sc, _, tables, out, backend = closed_background_run
     result = audit_books(tables, ServiceParams().capacity, out)
     assert result["passed"], failed_checks(result)
-    assert (tables["requests"]["status"] == "served").sum() >= 20
+    assert (tables["requests"]["status"] == "served").sum() >= (20 if sc.background.jam_relief == "teleport" else 10), "of 30 (fewer in the jams)"
     assert backend.background_trips > 100 and backend.traffic_stats["background"]["trips_finished"] > 50
     removed = sum(e.get("vaporized") == "traci" for e in ET.parse(out / "tripinfo.xml").getroot().iter("tripinfo") if e.get("id").startswith(BACKGROUND_PREFIX))
-    assert removed == backend.traffic_stats["background_dropped"]["standing"] + backend.gridlock_relief["removed"], "SUMO's removals are all ours"
+    relief = backend.gridlock_relief
+    assert removed == backend.traffic_stats["background_dropped"]["standing"] + relief["removed"] + relief["removed_for_background"], "SUMO's removals are all ours"
+    assert (relief["removed_for_background"] > 0) == (sc.background.jam_relief == "stall"), relief
 
 
 def test_background_trip_statistics_by_hand(tmp_path):
     """Trips departing in the window only, taxis left out, unfinished ones (SUMO: arrival -1,
     vaporized at the end) and removed ones (vaporized by TraCI, arrival = removal) counted but not
-    timed, and the same by departure hour."""
+    timed (mean, median, p90), and the same by departure hour."""
     b = BACKGROUND_PREFIX
     trips = [(f"{b}0", 3500, 3600, 100, 10, ""), (f"{b}1", 3700, 3800, 100, 10, ""), (f"{b}2", 7100, -1, 5, 50, "end"),
              (f"{b}3", 7300, 7600, 300, 30, ""), (f"{b}4", 3800, 9000, 5200, 5000, "traci"), ("v0", 3700, 4000, 300, 0, "")]  # fmt: skip
@@ -414,6 +426,7 @@ def test_background_trip_statistics_by_hand(tmp_path):
     (tmp_path / "tripinfo.xml").write_text(f"<tripinfos>{rows}</tripinfos>")
     bg = traffic_statistics(tmp_path, (3600.0, 7400.0))["background"]
     assert (bg["trips_departed"], bg["trips_finished"], bg["trips_removed"], bg["mean_duration_s"], bg["mean_time_loss_s"]) == (4, 2, 1, 200.0, 20.0)
+    assert (bg["median_duration_s"], bg["p90_duration_s"]) == pytest.approx((200.0, 100.0 + 0.9 * 200.0)), "of the finished 100 and 300 s"
     hours = bg["by_depart_hour"]
     assert sorted(hours) == ["01", "02"]
     assert (hours["01"]["trips_departed"], hours["01"]["trips_finished"], hours["01"]["trips_removed"], hours["01"]["mean_duration_s"]) == (3, 1, 1, 100.0)
@@ -522,3 +535,27 @@ def test_the_warm_up_drives_at_the_windows_first_hour():
     warm = with_warmup(v, 16.5 * 3600, 17 * 3600)
     assert warm[16] == 1700.0 and warm[17] == 1700.0 and warm[15] == 1500.0 and v[16] == 1600.0
     assert np.array_equal(with_warmup(v, 17 * 3600 + 200, 17 * 3600 + 1200), v)
+
+
+@pytest.mark.parametrize("volume, same", [(1000.0, True), (7000.0, False)], ids=["below-the-tipping-point", "gridlocked"])
+def test_the_stall_rule_in_a_calibration_round(grid, tmp_path, volume, same):
+    """A round with ``jam_relief = "stall"`` applies the rule every controller step, as a run does:
+    where no car stalls, both rules realise the same link times to the digit; in gridlock the
+    stall rule ends jams that SUMO's teleport leaves, so links are left faster."""
+    teleport = background_grid(grid, {8: 1.2})
+    stall = dataclasses.replace(teleport, background=dataclasses.replace(teleport.background, jam_relief="stall"))
+    settings = VolumeSettings(warmup_s=900.0, od_routes=50)
+    volumes = np.full(24, volume)
+    realised = {}
+    for sc in (teleport, stall):
+        world = BackgroundWorld.of(sc)
+        speeds = ensure_calibration(sc, hourly=False).speeds_for(None)
+        folder = tmp_path / sc.background.jam_relief
+        folder.mkdir()
+        realised[sc.background.jam_relief] = simulate_hours(world, volumes, range(8, 9), speeds, settings, 0.0, folder)[8][0]
+    t, s = realised["teleport"], realised["stall"]
+    seen = np.isfinite(t) & np.isfinite(s)
+    if same:
+        assert np.array_equal(t[seen], s[seen]) and seen.sum() > 50
+    else:
+        assert np.nanmean(s) < 0.95 * np.nanmean(t), (np.nanmean(s), np.nanmean(t))  # 28.5 vs 31.9 s a link here

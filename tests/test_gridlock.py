@@ -9,7 +9,7 @@ import libsumo
 import numpy as np
 import pytest
 
-from ridepool_sumo.sim.gridlock import DRAIN_STANDING_S, GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, clear_for_drain, let_in, release, relieve_gridlock
+from ridepool_sumo.sim.gridlock import DRAIN_STANDING_S, BackgroundStalls, GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, clear_for_drain, let_in, release, relieve_gridlock
 from ridepool_sumo.sim.sumo_backend import NO_JUMPS, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from helpers import straight_pair
@@ -270,3 +270,25 @@ def test_a_taxi_that_collides_is_not_teleported(grid, tmp_path, jumps):
         libsumo.close()
     assert traffic_statistics(tmp_path, (0.0, 100.0))["collisions"] == 1
     assert (where != e1) if jumps else (where == e1)
+
+
+def test_a_background_car_in_a_gridlock_gets_room_as_a_taxi_would(jam):
+    """Car bgx waits at the front of e1 for room on e2 (full): while it has stood less than
+    GRIDLOCK_S nothing happens; then the background car nearest e2's entry leaves, bgx's clock
+    starts anew, and it drives onto e2. The queued cars on e2, stalled too but not at their
+    link's front (the parked car is), take nothing."""
+    e1, e2 = jam("bg", 40)
+    libsumo.vehicle.add("bgx", "taxi", typeID="background", depart="260")
+    stalls = BackgroundStalls()
+    for t in range(290, 290 + int(GRIDLOCK_S), 30):
+        libsumo.simulationStep(t)
+        assert stalls.relieve(libsumo, SPACE_M) == 0
+    assert libsumo.vehicle.getRoadID("bgx") == e1
+    queue = libsumo.edge.getLastStepVehicleIDs(e2)
+    nearest = min((x for x in queue if x.startswith("bg")), key=libsumo.vehicle.getLanePosition)
+    t = 290 + int(GRIDLOCK_S)
+    libsumo.simulationStep(t)
+    assert stalls.relieve(libsumo, SPACE_M) == 1
+    assert nearest not in libsumo.vehicle.getIDList() and stalls.marks["bgx"][1] == t
+    libsumo.simulationStep(t + 30)
+    assert libsumo.vehicle.getRoadID("bgx") == e2

@@ -251,28 +251,28 @@ def test_report_twin_and_value_sections_from_the_table(tmp_path):
 
 def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
     """Without the fleet 600 s at 16:00 and 1,000 s at 17:00; with it 660 s (+10.0 %) and 900 s
-    (-10.0 %); over the window 840 s vs 800 s: 5.0 % longer."""
+    (-10.0 %); over the window 840 s vs 800 s: 5.0 % longer, and the median 714 s vs 700 s: 2.0 %."""
     folder = write_study(tmp_path / "s", TINY)
     rows = []
-    for fleet, variant, block, by_hour, mean in ((1, "myopic", "traffic-no-fleet", (600.0, 1000.0), 800.0), (2000, "nm-rl", "traffic", (660.0, 900.0), 840.0)):
-        hours = {f"{h}": {"trips_departed": 100, "trips_finished": 90, "trips_removed": 4, "mean_duration_s": d, "mean_time_loss_s": 0.0} for h, d in zip((16, 17), by_hour)}
+    for fleet, variant, block, by_hour, mean, median in ((1, "myopic", "traffic-no-fleet", (600.0, 1000.0), 800.0, 700.0), (2000, "nm-rl", "traffic", (660.0, 900.0), 840.0, 714.0)):
+        hours = {f"{h}": {"trips_departed": 100, "trips_finished": 90, "trips_removed": 4, "mean_duration_s": d, "median_duration_s": d - 50.0, "mean_time_loss_s": 0.0} for h, d in zip((16, 17), by_hour)}
         rows.append({
             "run": f"bg-{fleet}", "blocks": block, "status": "ok", "date": "2024-02-22", "start": "16:00", "end": "18:00",
             "backend": "sumo", "scenario": "manhattan-background", "variant": variant, "fleet": fleet, "seed": 0, "rebalance_every_s": 30.0,
             "values": "shipped", "service_rate": 0.9, "mean_wait_s": 300.0, "mean_in_vehicle_s": 1200.0, "vmt_per_passenger_min": 8.0,
             "relocation_vehicle_minutes": 0.0, "served": 100, "late_pickups": 0, "late_dropoffs": 0, "plan_end_error_p50_s": 0.0,
             "rejections_by_hour": json.dumps([0] * 24), "checks_failed": "", "wall_time_s": 60.0, "code_digest": "x",
-            "background_trips": 200, "background_finished": 180, "background_removed": 8, "background_never_entered": 3 * fleet, "background_mean_duration_s": mean, "background_mean_time_loss_s": 0.0,
+            "background_trips": 200, "background_finished": 180, "background_removed": 8, "background_never_entered": 3 * fleet, "background_mean_duration_s": mean, "background_median_duration_s": median, "background_mean_time_loss_s": 0.0,
             "background_by_hour": json.dumps(hours), "teleports": 0, "gridlock_stopped_short": 0, "gridlock_removed": 0,
-            "gridlock_rerouted": 0, "gridlock_let_in": 0, "sumo_stepping_s": 30.0,
+            "gridlock_removed_for_background": 0, "gridlock_rerouted": 0, "gridlock_let_in": 0, "sumo_stepping_s": 30.0,
         })  # fmt: skip
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
-    assert "makes the mean background trip 5.0 % longer than without the fleet (840 s vs 800 s)" in report
+    assert "makes the median background trip 2.0 % longer (714 s vs 700 s) and the mean background trip 5.0 % longer (840 s vs 800 s) than without the fleet" in report
     runs = {c[1]: c for c in map(cells, report.split("Background traffic (")[1].split("Background trips by departure hour")[0].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
     assert runs["NM-RL, 2,000"][2:5] == ["200", "180", "8"] and runs["NM-RL, 2,000"][5] == "6000"
     by_hour = {(c[1], c[2]): c for c in map(cells, report.split("Background trips by departure hour")[1].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
     assert by_hour[("NM-RL, 2,000", "16")][-1] == "10.0" and by_hour[("NM-RL, 2,000", "17")][-1] == "-10.0"
-    assert by_hour[("Myopic, 1", "17")][-3:] == ["4", "1000.0", ""]
+    assert by_hour[("Myopic, 1", "17")][-4:] == ["4", "950.0", "1000.0", ""]
     assert (folder / "figures" / "background_by_hour.png").is_file()
 
 

@@ -18,7 +18,8 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
-from ridepool_sumo.sim.sumo_backend import SumoBackend, realised_edge_times
+from ridepool_sumo.core.state import DROPOFF, PICKUP
+from ridepool_sumo.sim.sumo_backend import SumoBackend, booking_order, realised_edge_times
 from test_controller import requests_frame
 
 def run(grid, backend_name, requests, initial, end, out_dir, params=ServiceParams()):
@@ -185,3 +186,15 @@ def test_a_fleet_that_does_not_finish_says_where_it_stands(grid, tmp_path, monke
     requests, initial = dense_demand(grid, n=12, horizon=280.0)
     with pytest.raises(RuntimeError, match=r"\d+ vehicles still have stops 0 s after the window: " + where):
         run(grid, backend_name, requests, initial, 300.0, tmp_path)
+
+
+def test_booking_order_by_hand():
+    """A full taxi (6 aboard) stops at t=100 where request 9 leaves and request 5, waiting there,
+    boards early (planned before 9's drop-off): booked drop-off first, so the books never hold 7
+    (seen on `manhattan-background`, where SUMO's person output has 9 off before 5 on). Acts of
+    different stops go by time; request 3 picked up and dropped at one stop keeps its order; ties
+    of one kind keep plan order."""
+    assert booking_order([100.0, 100.0], [PICKUP, DROPOFF], [5, 9]) == [1, 0]
+    assert booking_order([160.0, 100.0, 100.0], [DROPOFF, PICKUP, DROPOFF], [4, 5, 9]) == [2, 1, 0]
+    assert booking_order([100.0, 100.0, 100.0], [PICKUP, DROPOFF, DROPOFF], [3, 3, 9]) == [2, 0, 1]
+    assert booking_order([100.0, 100.0, 130.0], [DROPOFF, DROPOFF, PICKUP], [1, 2, 6]) == [0, 1, 2]

@@ -17,7 +17,8 @@ Tables and fields (every field is checked; a bad one is one line naming the file
   ``calibration_fleet`` (``{ size, policy, date }``: the real fleet that ``calibrate --with-fleet``
   puts on the road instead of the proxy),
   ``factor`` (x every hour's calibrated volume) and ``factor_by_hour`` (``{"17" = 1.3}``, x that
-  clock hour on top).
+  clock hour on top), ``jam_relief`` (how a background jam ends: ``teleport``, SUMO's own rule, or
+  ``stall``, the taxis' rule for background cars too: :class:`~ridepool_sumo.sim.gridlock.BackgroundStalls`).
 - ``[closures]`` closed links: ``edges`` (network edge ids), ``zones`` (TLC LocationIDs: every link
   with both ends in one of them), ``polygon`` (``[[lon, lat], ...]``: every link with both ends
   inside), ``rationale``.
@@ -45,10 +46,11 @@ _FIELDS = {
     "netconvert": {"options"},
     "sumo": {"vtypes", "step_length", "mesosim"},
     "traffic": {"mode"},
-    "background": {"vtypes", "tau_s", "portal_share", "fleet_proxy", "calibration_fleet", "factor", "factor_by_hour"},
+    "background": {"vtypes", "tau_s", "portal_share", "fleet_proxy", "calibration_fleet", "factor", "factor_by_hour", "jam_relief"},
     "closures": {"edges", "zones", "polygon", "rationale"},
 }
 _FILE_FIELDS = {("sumo", "vtypes"), ("background", "vtypes")}
+JAM_RELIEFS = ("teleport", "stall")
 
 
 @dataclass(frozen=True)
@@ -73,14 +75,17 @@ class BackgroundSpec:
     factor: float = 1.0
     factor_by_hour: dict[int, float] = field(default_factory=dict)
     calibration_fleet: CalibrationFleet | None = None
+    jam_relief: str = "teleport"
 
     def hour_factors(self) -> list[float]:
         """The volume factor of each clock hour 0..23."""
         return [self.factor * self.factor_by_hour.get(h, 1.0) for h in range(24)]
 
     def calibration_identity(self) -> dict:
-        """What the calibrated volumes depend on (the factors do not: they scale the result)."""
-        return {"vtypes": self.vtype_file.read_text(), "tau_s": self.tau_s, "portal_share": self.portal_share, "fleet_proxy": self.fleet_proxy}
+        """What the calibrated volumes depend on (the factors do not: they scale the result); the
+        jam rule only when it is not SUMO's own, so that volumes calibrated before it existed stay valid."""
+        stall = {"jam_relief": self.jam_relief} if self.jam_relief != "teleport" else {}
+        return {"vtypes": self.vtype_file.read_text(), "tau_s": self.tau_s, "portal_share": self.portal_share, "fleet_proxy": self.fleet_proxy, **stall}
 
 
 @dataclass(frozen=True)
@@ -240,6 +245,9 @@ def _background(where: str, bg: dict) -> BackgroundSpec:
     fleet_proxy = bg.get("fleet_proxy", 2000)
     if not isinstance(fleet_proxy, int) or isinstance(fleet_proxy, bool) or fleet_proxy < 0:
         raise UsageError(f"{where}: [background] fleet_proxy must be a whole number >= 0, got {fleet_proxy!r}")
+    jam_relief = bg.get("jam_relief", "teleport")
+    if jam_relief not in JAM_RELIEFS:
+        raise UsageError(f"{where}: [background] jam_relief must be one of {', '.join(JAM_RELIEFS)}, got {jam_relief!r}")
     vtype_file = _file(where, "background", "vtypes", bg["vtypes"])
     if 'id="background"' not in vtype_file.read_text():
         raise UsageError(f"{where}: [background] vtypes: {vtype_file} defines no vType id=\"background\"")
@@ -251,6 +259,7 @@ def _background(where: str, bg: dict) -> BackgroundSpec:
         factor=_number(where, "background", "factor", bg.get("factor", 1.0)),
         factor_by_hour=factors,
         calibration_fleet=_calibration_fleet(where, bg["calibration_fleet"]) if "calibration_fleet" in bg else None,
+        jam_relief=jam_relief,
     )
 
 

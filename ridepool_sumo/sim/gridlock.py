@@ -26,6 +26,9 @@ rules, applied from the side of such a taxi:
     waiting to U-turn onto the other direction, where its stop is: at +20 % traffic such a ring
     held 64 taxis for good).
 
+With ``[background] jam_relief = "stall"`` a background car gets the same room as a taxi
+(:class:`BackgroundStalls`), so that runs with and without the fleet end their jams by one rule.
+
 After the window the background's jams are ended outright (:func:`clear_for_drain`): the drain
 is there to finish the fleet's plans.
 """
@@ -86,16 +89,10 @@ def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
     if stop and stop[0].lane == lane and stop[0].startPos > pos:
         traci.vehicle.setStopParameter(vid, 0, "startPos", str(pos))
         return "stopped_short"
-    if traci.lane.getLength(lane) - pos >= space_m:
-        return None  # queued behind others on its link: the front decides
-    blocked = next_link(traci, vid)
+    blocked = blocked_ahead(traci, vid, space_m)
     if blocked is None:
-        return None  # its stop is on this link: nothing ahead to wait for
-    if entry_free(traci, blocked, space_m):
-        return None  # room at the entry: it waits for right of way, which comes
-    background = [x for x in traci.edge.getLastStepVehicleIDs(blocked) if x.startswith(BACKGROUND_PREFIX)]
-    if background:
-        traci.vehicle.remove(min(background, key=lambda x: traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x)))
+        return None
+    if remove_entry_car(traci, blocked):
         return "removed"
     if stop and stop[0].lane.rpartition("_")[0] == blocked:  # its stop is on that link: around the block and back to it
         return "rerouted" if drive_around(traci, vid, blocked, space_m) else None
@@ -103,6 +100,61 @@ def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
     traci.vehicle.setAdaptedTraveltime(vid, blocked, BLOCKED_LINK_S, now, now + GRIDLOCK_S)
     traci.vehicle.rerouteTraveltime(vid, False)  # False: keep the routing weights the planner set
     return "rerouted" if next_link(traci, vid) not in (None, blocked) else None
+
+
+def blocked_ahead(traci, vid: str, space_m: float) -> str | None:
+    """The next link of vehicle ``vid`` when it stands at the front of its link and that link's
+    entry has less than ``space_m`` free; else None (queued behind others: the front decides; on
+    its route's last link: nothing ahead to wait for; room at the entry: it waits for right of
+    way, which comes)."""
+    lane = traci.vehicle.getLaneID(vid)
+    if not lane or lane.startswith(":") or traci.lane.getLength(lane) - traci.vehicle.getLanePosition(vid) >= space_m:
+        return None
+    blocked = next_link(traci, vid)
+    return None if blocked is None or entry_free(traci, blocked, space_m) else blocked
+
+
+def remove_entry_car(traci, edge: str, gone: set[str] | None = None) -> str | None:
+    """Take the background car nearest the entry of ``edge`` off the network and return its id;
+    None if none is on it. ``gone``: cars removed this step (the edge's list is the last step's)."""
+    background = [x for x in traci.edge.getLastStepVehicleIDs(edge) if x.startswith(BACKGROUND_PREFIX) and not (gone and x in gone)]
+    if not background:
+        return None
+    x = min(background, key=lambda x: traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x))
+    traci.vehicle.remove(x, REMOVE_VAPORIZED)
+    return x
+
+
+class BackgroundStalls:
+    """The taxis' relief for background cars too, so that a run without the fleet breaks its jams
+    by the same rule as one with it: a background car that has driven less than ``STALL_M`` in
+    ``GRIDLOCK_S``, at the front of its link with no room at the next link's entry, has the
+    background car nearest that entry leave the network."""
+
+    def __init__(self) -> None:
+        self.marks: dict[str, tuple[float, float]] = {}
+
+    def relieve(self, traci, space_m: float) -> int:
+        """Move the marks on to time now; apply the rule to the stalled; returns how many cars left."""
+        t = traci.simulation.getTime()
+        marks: dict[str, tuple[float, float]] = {}
+        gone: set[str] = set()
+        for x in traci.vehicle.getIDList():
+            if not x.startswith(BACKGROUND_PREFIX) or x in gone:
+                continue
+            odometer = traci.vehicle.getDistance(x)
+            mark = self.marks.get(x)
+            marks[x] = mark = (odometer, t) if mark is None or odometer - mark[0] >= STALL_M else mark
+            if t - mark[1] < GRIDLOCK_S:
+                continue
+            blocked = blocked_ahead(traci, x, space_m)
+            removed = remove_entry_car(traci, blocked, gone) if blocked is not None else None
+            if removed is not None:
+                gone.add(removed)
+                marks.pop(removed, None)
+                marks[x] = (odometer, t)  # room made: its clock starts anew
+        self.marks = marks
+        return len(gone)
 
 
 def entry_free(traci, edge: str, space_m: float) -> bool:

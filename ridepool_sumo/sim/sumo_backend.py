@@ -79,7 +79,7 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import StepReport
-from ridepool_sumo.sim.gridlock import MERGE_S, StallWatch, clear_for_drain, let_in, next_link, release, relieve_gridlock
+from ridepool_sumo.sim.gridlock import MERGE_S, BackgroundStalls, StallWatch, clear_for_drain, let_in, next_link, release, relieve_gridlock
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.volumes import calibrated_volumes
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, window_hours, with_warmup, write_trips
@@ -154,7 +154,8 @@ class SumoBackend:
         self.stale_stops_released = 0
         self.idle_drives = 0
         self.stops_resumed = 0
-        self.gridlock_relief = {"stopped_short": 0, "removed": 0, "rerouted": 0, "let_in": 0}  # see sim/gridlock.py
+        self.gridlock_relief = {"stopped_short": 0, "removed": 0, "rerouted": 0, "let_in": 0, "removed_for_background": 0}  # see sim/gridlock.py
+        self._background_stalls = BackgroundStalls()
         self._held: list[str] = []  # vehicles holding still this step to let a taxi out of its stop
         self.background_dropped = {"unstarted": 0, "standing": 0}  # background trips ended at / after the window's end
 
@@ -316,6 +317,8 @@ class SumoBackend:
         self._set_speeds(t)
         report = self._sync(t)
         self._relieve_gridlocks()
+        if self.background and t < self._window[1] and self.scenario.background.jam_relief == "stall":
+            self.gridlock_relief["removed_for_background"] += self._background_stalls.relieve(self.traci, TAXI_SPACE_M)
         if self.background and t >= self._window[1]:
             unstarted, standing = clear_for_drain(self.traci)
             self.background_dropped["unstarted"] += unstarted
@@ -502,8 +505,9 @@ class SumoBackend:
         waiting passenger board early when their taxi stops on the link where they wait (for
         another passenger); such stops are served out of plan order: they are booked with the
         arrival of that earlier stop, flagged, and the taxi is re-dispatched without the stale stop.
-        A leg ends at every stop the taxi drove to (consecutive acts of one SUMO stop share it) and
-        began when the previous stop ended.
+        The acts are booked in time order (:func:`booking_order`). A leg ends at every stop the
+        taxi drove to (consecutive acts of one SUMO stop share it) and began when the previous stop
+        ended.
         """
         traci, f, book = self.traci, self.fleet, self.book
         vid = f"v{v}"
@@ -511,11 +515,14 @@ class SumoBackend:
         self._served_now.add(v)
         odo = traci.vehicle.getDistance(vid)
         out_of_order = done != list(range(len(done)))
+        acts = []
         for rank, k in enumerate(done):
             r, kind, node = int(f.stop_req[v, k]), int(f.stop_kind[v, k]), int(f.stop_node[v, k])
             key = ("pickup" if kind == PICKUP else "dropOff", f"p{book.request_id[r]}")
             edge = self.scenario.sumo_edge_ids[self._stop_edge[node]]
-            arrival, _ = _act_stop(history, key, edge, t)
+            acts.append((rank, k, r, kind, node, key, edge, _act_stop(history, key, edge, t)[0]))
+        order = booking_order([a[7] for a in acts], [a[3] for a in acts], [a[2] for a in acts])
+        for rank, k, r, kind, node, key, edge, arrival in (acts[i] for i in order):
             prev = self._last_stop.get(v)
             drove = odo - self._leg_odo[v]
             prev_end = _act_stop(history, prev[0], prev[1], math.nan)[1] if prev else math.nan
@@ -723,8 +730,9 @@ class SumoBackend:
 def traffic_statistics(sumo_dir: Path, window: tuple[float, float]) -> dict:
     """SUMO's teleports (gridlock jumps, all vehicles), collisions and, with background traffic, its trips
     that departed in the window: how many, how many finished, how many were taken off the network
-    before their end (TraCI's removals: gridlock relief, the drain), and the finished ones' mean
-    duration and time loss."""
+    before their end (TraCI's removals: gridlock relief, the drain; and SUMO's teleports that found
+    no place to land), and the finished ones' mean, median and p90 duration and mean time loss
+    (near the tipping point the mean is the gridlock tail's, the median the typical trip's)."""
     stats: dict = {}
     root = ET.parse(sumo_dir / "statistics.xml").getroot() if (sumo_dir / "statistics.xml").is_file() else None
     teleports = root.find("teleports") if root is not None else None
@@ -748,12 +756,13 @@ def traffic_statistics(sumo_dir: Path, window: tuple[float, float]) -> dict:
 
 
 def _trip_stats(trips: pd.DataFrame) -> dict:
-    """How many of ``trips`` departed, finished and were removed, and the finished ones' mean
-    duration and time loss."""
+    """How many of ``trips`` departed, finished and were removed, and the finished ones' mean,
+    median and p90 duration and mean time loss."""
     done = _finished(trips)
     return {
         "trips_departed": len(trips), "trips_finished": len(done), "trips_removed": int(trips["removed"].sum()),
-        "mean_duration_s": float(done["duration"].mean()), "mean_time_loss_s": float(done["time_loss"].mean()),
+        "mean_duration_s": float(done["duration"].mean()), "median_duration_s": float(done["duration"].median()),
+        "p90_duration_s": float(done["duration"].quantile(0.9)), "mean_time_loss_s": float(done["time_loss"].mean()),
     }  # fmt: skip
 
 
@@ -772,6 +781,16 @@ def realised_edge_times(real_s: np.ndarray, planned_s: np.ndarray, planning_s: n
     traversals = planned_s / planning_s
     estimate = (real_s + target_s) / (traversals + 1.0)
     return np.clip(estimate, MIN_CONGESTION_FACTOR * target_s, MAX_CONGESTION_FACTOR * target_s)
+
+
+def booking_order(arrival: list[float], kind: list[int], request: list[int]) -> list[int]:
+    """The order (indices) in which to book a taxi's acts served this step, given in plan order:
+    by the arrival of the SUMO stop that performed each, and at one stop drop-offs before pickups
+    (SUMO lets passengers off before others board, so a full taxi takes a passenger who boards
+    early at the stop where another leaves; booked in plan order it would carry 7 in the books),
+    except a drop-off whose pickup is among them; else plan order."""
+    picked = {r for r, k in zip(request, kind) if k == PICKUP}
+    return sorted(range(len(arrival)), key=lambda i: (arrival[i], kind[i] == PICKUP or request[i] in picked, i))
 
 
 def _act_stop(history, key: tuple[str, str], edge: str, default: float) -> tuple[float, float]:

@@ -80,9 +80,10 @@ def traffic_columns(summary: dict) -> dict:
     return {
         "background_trips": background.get("trips_departed"), "background_finished": background.get("trips_finished"),
         "background_removed": background.get("trips_removed"), "background_never_entered": traffic.get("background_dropped", {}).get("unstarted"),
-        "background_mean_duration_s": background.get("mean_duration_s"), "background_mean_time_loss_s": background.get("mean_time_loss_s"),
+        "background_mean_duration_s": background.get("mean_duration_s"), "background_median_duration_s": background.get("median_duration_s"),
+        "background_mean_time_loss_s": background.get("mean_time_loss_s"),
         "background_by_hour": json.dumps(background["by_depart_hour"]) if "by_depart_hour" in background else None,
-        "teleports": traffic.get("teleports"), "gridlock_stopped_short": traffic.get("gridlock_stopped_short"), "gridlock_removed": traffic.get("gridlock_removed"), "gridlock_rerouted": traffic.get("gridlock_rerouted"), "gridlock_let_in": traffic.get("gridlock_let_in"), "sumo_stepping_s": sumo.get("stepping_s"),
+        "teleports": traffic.get("teleports"), "gridlock_stopped_short": traffic.get("gridlock_stopped_short"), "gridlock_removed": traffic.get("gridlock_removed"), "gridlock_removed_for_background": traffic.get("gridlock_removed_for_background"), "gridlock_rerouted": traffic.get("gridlock_rerouted"), "gridlock_let_in": traffic.get("gridlock_let_in"), "sumo_stepping_s": sumo.get("stepping_s"),
     }  # fmt: skip
 
 

@@ -60,6 +60,12 @@ def change_pct(new: float, base: float) -> float:
     return (new - base) / base * 100.0 if base else float("nan")
 
 
+def trip_change(new: float, base: float) -> str:
+    """``new`` against ``base`` in words: "4.3 % longer (786 s vs 754 s)"."""
+    change = change_pct(new, base)
+    return f"{abs(change):.1f} % {'longer' if change >= 0 else 'shorter'} ({new:.0f} s vs {base:.0f} s)"
+
+
 def fmt(value, spec: str = "{:.2f}") -> str:
     return "–" if value is None or (isinstance(value, float) and not np.isfinite(value)) else spec.format(value)
 
@@ -363,20 +369,20 @@ class Report:
         bg = rows[rows["background_trips"].notna()].copy()
         if len(bg):
             cols = {"background_trips": "background trips", "background_finished": "finished", "background_removed": "removed", "background_never_entered": "never entered",
-                    "background_mean_duration_s": "mean trip [s]",
-                    "background_mean_time_loss_s": "mean time loss [s]", "teleports": "teleports", "gridlock_stopped_short": "stops served short", "gridlock_removed": "removed for taxis", "gridlock_rerouted": "taxis rerouted", "gridlock_let_in": "let in"}  # fmt: skip
+                    "background_mean_duration_s": "mean trip [s]", "background_median_duration_s": "median trip [s]",
+                    "background_mean_time_loss_s": "mean time loss [s]", "teleports": "teleports", "gridlock_stopped_short": "stops served short", "gridlock_removed": "removed for taxis", "gridlock_removed_for_background": "removed for cars", "gridlock_rerouted": "taxis rerouted", "gridlock_let_in": "let in"}  # fmt: skip
             table = bg.assign(fleet=[f"{label(v)}, {f:,}" for v, f in zip(bg["variant"], bg["fleet"])])[["scenario", "fleet", *cols]]
-            for c in ("background_trips", "background_finished", "background_removed", "background_never_entered", "teleports", "gridlock_stopped_short", "gridlock_removed", "gridlock_rerouted", "gridlock_let_in"):
+            for c in ("background_trips", "background_finished", "background_removed", "background_never_entered", "teleports", "gridlock_stopped_short", "gridlock_removed", "gridlock_removed_for_background", "gridlock_rerouted", "gridlock_let_in"):
                 table[c] = table[c].astype("Int64")
-            self.add("Background traffic (trips departing in the window, the finished ones timed; a fleet of 1 taxi is the run without the fleet; removed: taken off the network before their end, for a taxi in a gridlock, after the window for standing 60 s in the drain, or by a SUMO teleport that found no place to land; never entered: trips due in the window still waiting to enter at its end, dropped; teleports: background cars that stood 300 s at a junction and jumped ahead; stops served short: taxis stuck (less than 10 m in 300 s) queued short of a stop on their link that served it where they stood; removed for taxis: background cars taken out of a gridlock that held a taxi so, as their teleport would have; taxis rerouted: taxis stuck so before a link full of taxis that took another way; let in: controller steps in which a car held still so that a taxi that had waited 60 s to pull out of its ended stop could):", "")
+            self.add("Background traffic (trips departing in the window, the finished ones timed; a fleet of 1 taxi is the run without the fleet; removed: taken off the network before their end, for a taxi in a gridlock, after the window for standing 60 s in the drain, or by a SUMO teleport that found no place to land; never entered: trips due in the window still waiting to enter at its end, dropped; teleports: background cars that stood 300 s at a junction and jumped ahead; stops served short: taxis stuck (less than 10 m in 300 s) queued short of a stop on their link that served it where they stood; removed for taxis: background cars taken out of a gridlock that held a taxi so, as their teleport would have; removed for cars: the same for background cars held so, with `jam_relief = \"stall\"`; taxis rerouted: taxis stuck so before a link full of taxis that took another way; let in: controller steps in which a car held still so that a taxi that had waited 60 s to pull out of its ended stop could):", "")
             self.add(table.rename(columns=cols).sort_values(["scenario", "fleet"]).to_markdown(index=False, floatfmt=".1f"), "")
             for scenario, g in bg.groupby("scenario"):
-                alone = g[g["fleet"] == 1]["background_mean_duration_s"]
+                alone = g[g["fleet"] == 1]
                 for _, r in g[g["fleet"] > 1].iterrows():
                     if len(alone):
-                        change = change_pct(r["background_mean_duration_s"], alone.mean())
-                        self.add(f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes the mean background trip {abs(change):.1f} % "
-                                 f"{'longer' if change >= 0 else 'shorter'} than without the fleet ({r['background_mean_duration_s']:.0f} s vs {alone.mean():.0f} s).")  # fmt: skip
+                        said = [f"the {what} background trip {trip_change(r[column], alone[column].mean())}"
+                                for what, column in (("median", "background_median_duration_s"), ("mean", "background_mean_duration_s")) if pd.notna(r.get(column)) and alone[column].notna().all()]  # fmt: skip
+                        self.add(f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes {' and '.join(said)} than without the fleet.")
             self.add("")
             self.background_by_hour(bg)
         sumo = rows[rows["backend"] == "sumo"]
@@ -395,7 +401,7 @@ class Report:
         for _, r in bg.iterrows():
             for hour, h in json.loads(r["background_by_hour"]).items():
                 out.append({"scenario": r["scenario"], "fleet": r["fleet"], "run": f"{label(r['variant'])}, {r['fleet']:,}", "hour": hour,
-                            "departed": h["trips_departed"], "finished": h["trips_finished"], "removed": h.get("trips_removed"), "mean trip [s]": h["mean_duration_s"]})  # fmt: skip
+                            "departed": h["trips_departed"], "finished": h["trips_finished"], "removed": h.get("trips_removed"), "median trip [s]": h.get("median_duration_s"), "mean trip [s]": h["mean_duration_s"]})  # fmt: skip
         hours = pd.DataFrame(out)
         alone = hours[hours["fleet"] == 1].set_index(["scenario", "hour"])["mean trip [s]"]
         base = [alone.get((sc, h), np.nan) for sc, h in zip(hours["scenario"], hours["hour"])]

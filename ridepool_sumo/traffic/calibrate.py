@@ -1,6 +1,7 @@
 """Background volumes per clock hour, calibrated so that SUMO realises the data's hourly link times.
 
-Each hour is calibrated on its own: a round simulates it alone (after ``warmup_s`` at its volume),
+Each hour is calibrated on its own: a round simulates it alone (after ``warmup_s`` at its volume;
+with ``[background] jam_relief = "stall"``, applying that rule every controller step as a run does),
 the background trips plus the fleet proxy (``[background] fleet_proxy`` vehicles' worth of OD-model
 trips, standing in for a typical fleet), and measures it with SUMO's edgeData: the median of
 realised / data over the data's shortest routes between 1,000 random node pairs (the quantity a
@@ -66,7 +67,10 @@ from ridepool_sumo.calibration.store import ensure_calibration
 from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import atomic_folder
+from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.scenario import SumoScenario
+from ridepool_sumo.sim.gridlock import BackgroundStalls
+from ridepool_sumo.sim.sumo_backend import TAXI_SPACE_M
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.match import Match, free_flow_route_median, match_of, read_edgedata
 from ridepool_sumo.traffic.trips import with_warmup, write_trips
@@ -75,6 +79,8 @@ from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_fl
 
 log = logging.getLogger(__name__)
 MAX_STEP_UP, MAX_STEP_DOWN = 1.25, 2.0
+STEP_S = ServiceParams().step_s
+"""With ``jam_relief = "stall"`` the rounds apply the rule at the controller's step, as a run does."""
 """How far one round may move an hour's volume before rounds bracket its target (see :func:`next_volume`)."""
 FleetRun = Callable[[np.ndarray, range, Path], Path]
 """Runs the fleet over these clock hours with these 24 base volumes in a folder; returns the run's
@@ -223,7 +229,14 @@ def simulate_hours(world: BackgroundWorld, volumes: np.ndarray, hours: range, sp
     try:
         for e, v in zip(sc.sumo_edge_ids, speeds.tolist()):
             libsumo.edge.setMaxSpeed(e, v)
-        libsumo.simulationStep(t_end)
+        if sc.background.jam_relief == "stall":
+            stalls, t = BackgroundStalls(), t_begin
+            while t < t_end:
+                t = min(t + STEP_S, t_end)
+                libsumo.simulationStep(t)
+                stalls.relieve(libsumo, TAXI_SPACE_M)
+        else:
+            libsumo.simulationStep(t_end)
     finally:
         libsumo.close()
     data = read_edgedata(folder / "edgedata.xml", sc.sumo_edge_ids)
