@@ -64,10 +64,10 @@ from tqdm import tqdm
 
 from ridepool_sumo.calibration.routes import random_od_routes
 from ridepool_sumo.calibration.store import ensure_calibration
+from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import atomic_folder
-from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.gridlock import BackgroundStalls
 from ridepool_sumo.sim.sumo_backend import TAXI_SPACE_M
@@ -79,9 +79,9 @@ from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_fl
 
 log = logging.getLogger(__name__)
 MAX_STEP_UP, MAX_STEP_DOWN = 1.25, 2.0
+"""How far one round may move an hour's volume before rounds bracket its target (see :func:`next_volume`)."""
 STEP_S = ServiceParams().step_s
 """With ``jam_relief = "stall"`` the rounds apply the rule at the controller's step, as a run does."""
-"""How far one round may move an hour's volume before rounds bracket its target (see :func:`next_volume`)."""
 FleetRun = Callable[[np.ndarray, range, Path], Path]
 """Runs the fleet over these clock hours with these 24 base volumes in a folder; returns the run's
 SUMO edgeData file."""
