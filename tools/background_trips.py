@@ -50,14 +50,18 @@ def paired_by_hour(run: pd.DataFrame, base: pd.DataFrame, start_s: float, end_s:
     base = base[(base["depart"] >= start_s) & (base["depart"] < end_s)]
     run = run[(run["depart"] >= start_s) & (run["depart"] < end_s)]
     both = base.join(run["duration"].rename("run"), how="inner")
-    change = (both["run"] - both["duration"]).groupby((both["depart"] // 3600 % 24).astype(int).rename("hour"))
+    both["change"] = both["run"] - both["duration"]
     short = both[(both["run"] <= 3600) & (both["duration"] <= 3600)]
-    hour_of = lambda trips: (trips["depart"] // 3600 % 24).astype(int)  # noqa: E731
+
+    def per_hour(trips: pd.DataFrame):
+        return trips.groupby((trips["depart"] // 3600 % 24).astype(int).rename("hour"))
+
+    change = per_hour(both)["change"]
     return pd.DataFrame({
         "both": change.size(), "mean change [s]": change.mean(), "median change [s]": change.median(),
-        "mean change, both within 1 h [s]": (short["run"] - short["duration"]).groupby(hour_of(short)).mean(),
-        "base only": base[~base.index.isin(run.index)].groupby(hour_of(base[~base.index.isin(run.index)])).size(),
-        "run only": run[~run.index.isin(base.index)].groupby(hour_of(run[~run.index.isin(base.index)])).size(),
+        "mean change, both within 1 h [s]": per_hour(short)["change"].mean(),
+        "base only": per_hour(base[~base.index.isin(run.index)]).size(),
+        "run only": per_hour(run[~run.index.isin(base.index)]).size(),
     }).fillna(0)  # fmt: skip
 
 
