@@ -101,16 +101,17 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 def test_the_shipped_scenarios_resolve():
     names = ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-background-fleet", "manhattan-background-rerouting",
-             "manhattan-background-stall", "manhattan-fifth-avenue-holiday")  # fmt: skip
+             "manhattan-background-stall", "manhattan-background-stall-120", "manhattan-fifth-avenue-holiday")  # fmt: skip
     specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
     assert specs["manhattan-background"].background.calibration_fleet is None
     assert specs["manhattan-background-fleet"].background.calibration_fleet == CalibrationFleet(2000, "myopic", "2024-02-22")
-    assert specs["manhattan-background-120"].background.hour_factors() == [1.2] * 24
+    assert all(specs[n].background.hour_factors() == [1.2] * 24 for n in ("manhattan-background-120", "manhattan-background-stall-120"))
     assert specs["manhattan-background-rerouting"].background.vtype_file == REROUTING_VTYPES
     assert [specs[n].background.jam_relief for n in ("manhattan-background", "manhattan-background-stall")] == ["teleport", "stall"]
     stall, teleport = (specs[n].background.calibration_identity() for n in ("manhattan-background-stall", "manhattan-background"))
     assert "jam_relief" not in teleport and stall == {**teleport, "jam_relief": "stall"}, "its own calibration; SUMO's rule keeps the stored one"
+    assert specs["manhattan-background-stall-120"].background.calibration_identity() == stall, "the what-if drives the stall rule's calibrated volumes"
     assert all(s.build_owner == "manhattan" for s in specs.values())
     assert specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
 
