@@ -428,7 +428,7 @@ def write_report(doc: dict, folder: Path) -> None:
     lines = [
         f"# Background traffic calibration: {doc['scenario']}", "",
         f"Volumes of background trips per clock hour, calibrated so that the median realised / data time over {s['od_routes']} random routes "
-        f"is 1 (goal: within ±10 %; stop at ±{100 * s['tolerance']:.0f} % or after {s['rounds']} rounds), with a fleet on the road: "
+        f"is 1 (goal: within ±10 %; stop at ±{100 * s['tolerance']:.0f} % or when a call's rounds are used up, {s['rounds']} in the last call), with a fleet on the road: "
         f"*proxy*: {doc['fleet_proxy_trips_per_hour']:.0f} trips per hour of the OD model on top; *fleet*: the controller's own runs "
         "with the calibration fleet (size, policy, day), starting from the proxy's volume. Realised / data (p10 / median / p90):", "",
         "| hour | with | trips / h | routes | edges (flow-weighted) | edges seen | rounds | proxy: trips / h, route median | free flow alone: route median |",
