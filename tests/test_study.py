@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import ast
 import json
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -136,6 +138,13 @@ time.sleep(120)
 """
 
 
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"  # a zombie has ended
+    except FileNotFoundError:
+        return False
+
+
 def test_local_workers_end_when_the_study_is_killed():
     """SIGKILL the process that owns the pool (SIGTERM without Ctrl-C's process group): its worker,
     busy with a two-minute task, is gone within seconds instead of finishing it."""
@@ -143,17 +152,44 @@ def test_local_workers_end_when_the_study_is_killed():
     worker = int(child.stdout.readline())
     child.kill()
     child.wait()
-
-    def alive(pid: int) -> bool:
-        try:
-            return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"  # a zombie has ended
-        except FileNotFoundError:
-            return False
-
     deadline = time.monotonic() + 10.0
     while alive(worker) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive(worker)
+
+
+CHILD_WITH_STUDY = """
+import sys
+from ridepool_sumo.sim.simulation import RunConfig
+from ridepool_sumo.study.executors import LocalExecutor, RunTask
+tasks = [RunTask(RunConfig(date="2024-02-22", fleet=2000, seed=s), f"{sys.argv[1]}/run{s}") for s in (0, 1)]
+print("started", flush=True)
+for _ in LocalExecutor(2).run(tasks):
+    pass
+"""
+
+
+def test_local_workers_end_when_the_study_alone_is_interrupted(tmp_path):
+    """SIGINT to the study's process only (``kill -INT``, not Ctrl-C's process group), while its
+    two workers run full days (a minute each here): the study ends within seconds and takes its
+    workers with it, instead of waiting for their runs."""
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_STUDY, str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=PROJECT_ROOT, env=env,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    try:
+        assert child.stdout.readline().strip() == "started"
+        time.sleep(8.0)  # the workers are spawned and into their runs
+        workers = [int(p) for p in Path(f"/proc/{child.pid}/task/{child.pid}/children").read_text().split()]
+        assert len(workers) >= 2, workers
+        child.send_signal(signal.SIGINT)
+        child.wait(timeout=20.0)
+    finally:
+        child.kill()  # a study that did not end takes its workers along (its pool's initializer)
+    assert not list(tmp_path.glob("run*/summary.json")), "the runs were cut short, not finished"
+    deadline = time.monotonic() + 10.0
+    while any(alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(w) for w in workers)
 
 
 def test_a_remote_run_that_fails_ships_back_what_it_did(tmp_path, monkeypatch):

@@ -98,10 +98,18 @@ class LocalExecutor:
                 yield i, execute_task(task)
             return
         with local_pool(min(self.workers, len(tasks)) or 1) as pool:
-            futures = {pool.submit(execute_task, task): i for i, task in enumerate(tasks)}
-            for future in concurrent.futures.as_completed(futures):
-                exc = future.exception()
-                yield futures[future], lost(exc) if exc is not None else future.result()
+            try:
+                futures = {pool.submit(execute_task, task): i for i, task in enumerate(tasks)}
+                for future in concurrent.futures.as_completed(futures):
+                    exc = future.exception()
+                    yield futures[future], lost(exc) if exc is not None else future.result()
+            except BaseException:
+                # SIGINT to this process alone (not Ctrl-C's process group) leaves the workers
+                # running, and leaving the pool would wait for their runs, 45 min at the evening peak
+                for child in multiprocessing.active_children():
+                    child.kill()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
 
     def close(self) -> None:
         """Nothing outlives :meth:`run` here."""
