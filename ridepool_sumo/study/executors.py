@@ -63,6 +63,12 @@ def lost(exc: BaseException) -> RunFailure:
     return RunFailure(f"worker lost: {type(exc).__name__}: {exc}".splitlines()[0], "".join(traceback.format_exception(exc)))
 
 
+def kill_children() -> None:
+    """End at once the processes this one started (a pool's workers, a worker's own)."""
+    for child in multiprocessing.active_children():
+        child.kill()
+
+
 def _die_with_parent(parent: int, poll_s: float) -> None:
     """Pool initializer: end this worker, and the processes it started, once ``parent`` is gone.
 
@@ -73,8 +79,7 @@ def _die_with_parent(parent: int, poll_s: float) -> None:
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(poll_s)
-        for child in multiprocessing.active_children():
-            child.kill()
+        kill_children()
         os._exit(1)
 
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
@@ -106,8 +111,7 @@ class LocalExecutor:
             except BaseException:
                 # SIGINT to this process alone (not Ctrl-C's process group) leaves the workers
                 # running, and leaving the pool would wait for their runs, 45 min at the evening peak
-                for child in multiprocessing.active_children():
-                    child.kill()
+                kill_children()
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
 
