@@ -174,7 +174,7 @@ def test_local_workers_end_when_the_study_alone_is_interrupted(tmp_path):
     two workers run full days (a minute each here): the study ends within seconds and takes its
     workers with it, instead of waiting for their runs."""
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
-    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_STUDY, str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=PROJECT_ROOT, env=env,
+    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_STUDY, str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=PROJECT_ROOT, env=env,
                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
         assert child.stdout.readline().strip() == "started"
