@@ -90,6 +90,7 @@ def test_a_derived_scenario_inherits_field_by_field_and_shares_the_build(tmp_pat
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 0, policy = "myopic", date = "2024-02-22" }\n' % BACKGROUND_VTYPES, "calibration_fleet.size"),
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "greedy", date = "2024-02-22" }\n' % BACKGROUND_VTYPES, "calibration_fleet.policy"),
         (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "nm-rl", date = "2024-02-30" }\n' % BACKGROUND_VTYPES, "calibration_fleet.date"),
+        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "nm-rl", date = "2024-02-22", window = [20, 16] }\n' % BACKGROUND_VTYPES, "calibration_fleet.window"),
     ],
 )
 def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, message):
@@ -101,7 +102,7 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 def test_the_shipped_scenarios_resolve():
     names = ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-background-fleet", "manhattan-background-rerouting",
-             "manhattan-background-stall", "manhattan-background-stall-120", "manhattan-fifth-avenue-holiday")  # fmt: skip
+             "manhattan-background-stall", "manhattan-background-stall-120", "manhattan-background-stall-peak", "manhattan-fifth-avenue-holiday")  # fmt: skip
     specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
     assert specs["manhattan-background"].background.calibration_fleet is None
@@ -112,6 +113,8 @@ def test_the_shipped_scenarios_resolve():
     stall, teleport = (specs[n].background.calibration_identity() for n in ("manhattan-background-stall", "manhattan-background"))
     assert "jam_relief" not in teleport and stall == {**teleport, "jam_relief": "stall"}, "its own calibration; SUMO's rule keeps the stored one"
     assert specs["manhattan-background-stall-120"].background.calibration_identity() == stall, "the what-if drives the stall rule's calibrated volumes"
+    peak = specs["manhattan-background-stall-peak"].background
+    assert peak.calibration_identity() == stall and peak.calibration_fleet == CalibrationFleet(2000, "myopic", "2024-02-22", window=(16, 20)), "starts from the stall proxy"
     assert all(s.build_owner == "manhattan" for s in specs.values())
     assert specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
 
@@ -139,6 +142,7 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
         (["manhattan-background", "--hours", "20-17"], "--hours"),
         (["manhattan-background", "--start-volume", "0"], "--start-volume must be a positive number of trips an hour, got 0"),
         (["manhattan-background", "--start-volume", "15000", "--with-fleet"], "--start-volume sets where the proxy rounds start"),
+        (["manhattan-background-stall-peak", "--with-fleet", "--hours", "17-20"], "--hours 17-20: sumo_scenarios/manhattan-background-stall-peak/scenario.toml (or what it extends) calibrates with its fleet over clock hours 16-20"),
     ],
 )
 def test_calibrate_refuses_bad_requests_before_any_sumo_run(manhattan, capsys, argv, message):
@@ -345,6 +349,33 @@ def test_hours_calibrate_on_their_own_in_parallel(grid):
         assert alone.history == together[h].history and alone.volume == together[h].volume
 
 
+def grid_fleet_run(grid, sc, fleet: CalibrationFleet, settings: VolumeSettings, hours: range, calls: list | None = None):
+    """A :data:`~ridepool_sumo.traffic.calibrate.FleetRun` of ``fleet`` myopic taxis on the grid
+    serving 900 requests an hour over ``hours`` (no drain, as calibrate's runs); ``calls`` collects
+    each run's (volumes, hours)."""
+    params = ServiceParams()
+    requests, _ = dense_demand(grid, n=900 * len(hours), horizon=3600.0 * len(hours), seed=5)
+    requests = requests.assign(t_submit_s=requests["t_submit_s"] + hours.start * 3600.0)
+    initial = np.random.default_rng(2).integers(0, grid.network.n_nodes, fleet.size)
+
+    def fleet_run(volumes, run_hours, folder):
+        if calls is not None:
+            calls.append((volumes.copy(), run_hours))
+        tt = TravelTimes(sc.planning_network, use_cache=False)
+        backend = SumoBackend(sc, tt, params, folder, refresh_s=300.0, seed=settings.seed, background_volumes=volumes)
+        ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
+        in_run = requests[(requests["t_submit_s"] >= run_hours.start * 3600.0) & (requests["t_submit_s"] < run_hours.stop * 3600.0)]
+        tables = ctl.run(in_run, initial, run_hours.start * 3600.0, run_hours.stop * 3600.0, progress=False, drain=False).tables
+        assert (tables["requests"]["status"] == "served").sum() > 300 * len(run_hours)
+        return folder / "edgedata.xml"
+
+    return fleet_run
+
+
+def with_fleet(sc, fleet: CalibrationFleet):
+    return dataclasses.replace(sc, background=dataclasses.replace(sc.background, calibration_fleet=fleet))
+
+
 def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
     """The proxy of 0 vehicles leaves out the fleet: 30 busy taxis on the road slow the grid, so
     the fleet's rounds find a smaller volume that still realises the data's 1.2 x free flow, store
@@ -352,32 +383,52 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
     volume, and one with another fleet refuses it."""
     fleet = CalibrationFleet(30, "myopic", "2024-02-22")
     base = background_grid(grid, {8: 1.2})
-    sc = dataclasses.replace(base, background=dataclasses.replace(base.background, calibration_fleet=fleet))
+    sc = with_fleet(base, fleet)
     settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
     proxy = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
-    params = ServiceParams()
-    requests, _ = dense_demand(grid, n=900, horizon=3600.0, seed=5)
-    requests = requests.assign(t_submit_s=requests["t_submit_s"] + 8 * 3600.0)
-    initial = np.random.default_rng(2).integers(0, grid.network.n_nodes, fleet.size)
-
-    def fleet_run(volumes, hours, folder):
-        tt = TravelTimes(sc.planning_network, use_cache=False)
-        backend = SumoBackend(sc, tt, params, folder, refresh_s=300.0, seed=settings.seed, background_volumes=volumes)
-        ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
-        tables = ctl.run(requests, initial, hours.start * 3600.0, hours.stop * 3600.0, progress=False, drain=False).tables  # as calibrate's runs: no drain
-        assert (tables["requests"]["status"] == "served").sum() > 300
-        return folder / "edgedata.xml"
-
-    result = calibrate_with_fleet(sc, range(8, 9), fleet_run, settings, progress=False)[8]
+    result = calibrate_with_fleet(sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False)[8]
     assert result.history[0][0] == proxy.volume and result.history[0][1] > proxy.match.routes[1] + 0.02, (proxy.history, result.history)
     assert abs(result.match.routes[1] - 1.0) <= 0.10 and result.volume < proxy.volume, result.history
     record = stored_hours(sc, settings)[8]
     assert record["fleet"] == fleet.as_dict() and record["proxy"]["volume"] == proxy.volume and len(record["round_wall_s"]) == len(result.history)
     assert calibrated_volumes(sc, [8], settings)[8] == result.volume and calibrated_volumes(base, [8], settings)[8] == proxy.volume
     assert "| 08 | fleet 30 myopic 2024-02-22 |" in (background_dir(sc, settings) / "report.md").read_text()
-    other = dataclasses.replace(sc, background=dataclasses.replace(sc.background, calibration_fleet=CalibrationFleet(40, "myopic", "2024-02-22")))
+    other = with_fleet(sc, CalibrationFleet(40, "myopic", "2024-02-22"))
     with pytest.raises(UsageError, match="calibrated with its calibration_fleet .* --with-fleet"):
         calibrated_volumes(other, [8], settings)
+
+
+def test_calibration_over_a_window_measures_every_hour_in_one_run_per_round(grid):
+    """With the fleet's window 8-10 every round is one run of both hours, each measured every
+    round; what is stored is the last run's volumes (one consistent run of the window), tagged
+    with the window; a second call continues the stored rounds; the window is the only span it
+    calibrates, and a run reads its volumes only within it and only for the same window."""
+    fleet = CalibrationFleet(30, "myopic", "2024-02-22", window=(8, 10))
+    sc = with_fleet(background_grid(grid, {8: 1.2, 9: 1.25}), fleet)
+    settings = VolumeSettings(rounds=2, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
+    calibrate_volumes(sc, range(8, 10), settings, progress=False, workers=2)
+    with pytest.raises(UsageError, match="runs clock hours 8-10 as one window"):
+        calibrate_with_fleet(sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False)
+    calls: list = []
+    first = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), calls), settings, progress=False)
+    assert calls and all(hours == range(8, 10) for _, hours in calls)
+    assert all(len(r.history) == len(calls) for r in first.values()), "every hour measured in every round"
+    last = calls[-1][0]
+    stored = stored_hours(sc, settings)
+    for h in (8, 9):
+        assert stored[h]["volume"] == first[h].volume == last[h] and stored[h]["fleet"] == {**fleet.as_dict(), "window": [8, 10]}
+        assert [v for v, _ in first[h].history] == [c[0][h] for c in calls]
+    assert "| 09 | fleet 30 myopic 2024-02-22 over 08-10 h |" in (background_dir(sc, settings) / "report.md").read_text()
+    more: list = []
+    again = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), more), settings, progress=False)
+    for h in (8, 9):
+        assert again[h].history[: len(calls)] == first[h].history and len(again[h].history) == len(calls) + len(more)
+    assert abs(again[8].match.routes[1] - 1.0) <= 0.10, again[8].history
+    assert calibrated_volumes(sc, [8, 9], settings)[9] == again[9].volume
+    with pytest.raises(UsageError, match="calibrated over clock hours 8-10 .* hour.s. 10 too"):
+        calibrated_volumes(sc, [8, 9, 10], settings)
+    with pytest.raises(UsageError, match="with its calibration_fleet"):
+        calibrated_volumes(with_fleet(sc, CalibrationFleet(30, "myopic", "2024-02-22")), [8], settings)
 
 
 @pytest.fixture(scope="module", params=[(BACKGROUND_VTYPES, "teleport", 400.0), (REROUTING_VTYPES, "teleport", 400.0), (BACKGROUND_VTYPES, "stall", 10000.0)],

@@ -23,14 +23,15 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--workers", type=int, default=None,
                    help="parallel SUMO runs: the speed calibration's batches, the background hours of a proxy round (default: all cores)")  # fmt: skip
     c.add_argument("--force", action="store_true", help="recalibrate the speeds even if up to date")
-    c.add_argument("--hours", default="0-24", help="background volumes: the clock hours START-END to calibrate (default 0-24)")
+    c.add_argument("--hours", default=None, help="background volumes: the clock hours START-END to calibrate (default 0-24, or with --with-fleet the calibration_fleet's window)")
     c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs of each hour (default 4)")
     c.add_argument("--start-volume", type=float, default=None, metavar="TRIPS",
                    help="background volumes: the hours not calibrated yet start at TRIPS background trips an hour (default: the nearest "
                         "calibrated hour's volume scaled by the first guesses; start below the tipping point where that is far)")  # fmt: skip
     c.add_argument("--with-fleet", action="store_true",
                    help="background volumes: then refine each hour with runs of the controller and the scenario's [background] calibration_fleet "
-                        "(hours with a stored proxy calibration skip the proxy rounds; one hour at a time, ~6-13 min per peak hour and round here)")  # fmt: skip
+                        "(hours with a stored proxy calibration skip the proxy rounds; one hour at a time, ~6-13 min per peak hour and round here; "
+                        "with the fleet's window = [START, END], the window's hours in one run per round; hours stored with the fleet continue their rounds)")  # fmt: skip
     for sp in (b, c):
         add_data_dir_option(sp)
         add_debug_option(sp)
@@ -51,7 +52,7 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
 
     from ridepool_sumo.calibration.probes import worker_count
     from ridepool_sumo.calibration.store import calibrate_scenario, calibration_dir, ensure_calibration
-    from ridepool_sumo.traffic.calibrate import calibrate_volumes, calibrate_with_fleet, controller_fleet_run, parse_hours
+    from ridepool_sumo.traffic.calibrate import calibrate_volumes, calibrate_with_fleet, controller_fleet_run
     from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, stored_hours
 
     check_calibrate_options(scenario, args)
@@ -66,7 +67,7 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
     if scenario.traffic != "background":
         return
     settings = VolumeSettings() if args.rounds is None else dataclasses.replace(VolumeSettings(), rounds=args.rounds)
-    hours = parse_hours(args.hours)
+    hours = calibrate_hours(scenario, args)
     if not args.with_fleet or any(h not in stored_hours(scenario, settings) for h in hours):
         calibrate_volumes(scenario, hours, settings, args.data_dir, workers=worker_count(args.workers), start_volume=args.start_volume)
     if args.with_fleet:
@@ -79,7 +80,6 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
 def check_calibrate_options(scenario, args: argparse.Namespace) -> None:
     """Every calibrate option checked before the first (long) SUMO run."""
     from ridepool_sumo.data.errors import UsageError
-    from ridepool_sumo.traffic.calibrate import parse_hours
 
     bg, where = scenario.background, f"sumo_scenarios/{scenario.name}/scenario.toml (or what it extends)"
     if bg and (any(f != 1.0 for f in bg.hour_factors()) or len(scenario.closed_edges)):
@@ -92,9 +92,20 @@ def check_calibrate_options(scenario, args: argparse.Namespace) -> None:
         raise UsageError("--start-volume sets where the proxy rounds start; --with-fleet starts from the stored proxy volumes: give one of them")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
-    parse_hours(args.hours)
     if args.with_fleet and (bg is None or bg.calibration_fleet is None):
         raise UsageError(f"--with-fleet: {where} has no [traffic] mode = \"background\" with a [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }}")
+    hours, window = calibrate_hours(scenario, args), bg.calibration_fleet.window_hours() if args.with_fleet else None
+    if window is not None and hours != window:
+        raise UsageError(f"--hours {args.hours}: {where} calibrates with its fleet over clock hours {window.start}-{window.stop} in one run (calibration_fleet window); give those or leave --hours out")
+
+
+def calibrate_hours(scenario, args: argparse.Namespace) -> range:
+    """``--hours``, by default the whole day, or with ``--with-fleet`` the calibration fleet's window."""
+    from ridepool_sumo.traffic.calibrate import parse_hours
+
+    fleet = scenario.background.calibration_fleet if scenario.background else None
+    window = fleet.window_hours() if fleet and args.with_fleet else None
+    return parse_hours(args.hours) if args.hours is not None else window or range(24)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ Tables and fields (every field is checked; a bad one is one line naming the file
   ``tau_s`` and ``portal_share`` of the OD model (:mod:`ridepool_sumo.traffic.od`),
   ``fleet_proxy`` (vehicles standing in for a typical fleet while the volume is calibrated),
   ``calibration_fleet`` (``{ size, policy, date }``: the real fleet that ``calibrate --with-fleet``
-  puts on the road instead of the proxy),
+  puts on the road instead of the proxy; with ``window = [16, 20]`` its rounds run those clock
+  hours in one run, so that each hour starts from the queues the hour before left),
   ``factor`` (x every hour's calibrated volume) and ``factor_by_hour`` (``{"17" = 1.3}``, x that
   clock hour on top), ``jam_relief`` (how a background jam ends: ``teleport``, SUMO's own rule, or
   ``stall``, the taxis' rule for background cars too: :class:`~ridepool_sumo.sim.gridlock.BackgroundStalls`).
@@ -61,9 +62,15 @@ class CalibrationFleet:
     size: int
     policy: str
     date: str
+    window: tuple[int, int] | None = None  # clock hours [start, end) run as one: each hour carries the last one's queues
 
     def as_dict(self) -> dict:
-        return {"size": self.size, "policy": self.policy, "date": self.date}
+        """What a stored hour records of its fleet (no ``window`` key without one, as hours stored before it existed)."""
+        doc = {"size": self.size, "policy": self.policy, "date": self.date}
+        return doc if self.window is None else {**doc, "window": list(self.window)}
+
+    def window_hours(self) -> range | None:
+        return None if self.window is None else range(*self.window)
 
 
 @dataclass(frozen=True)
@@ -267,9 +274,9 @@ def _calibration_fleet(where: str, fleet) -> CalibrationFleet:
     from ridepool_sumo.policies import POLICIES
 
     field_ = f"{where}: [background] calibration_fleet"
-    if not isinstance(fleet, dict) or set(fleet) != {"size", "policy", "date"}:
-        raise UsageError(f"{field_} must be a table {{ size = 2000, policy = \"myopic\", date = \"2024-02-22\" }}, got {fleet!r}")
-    size, policy, date = fleet["size"], fleet["policy"], fleet["date"]
+    if not isinstance(fleet, dict) or not {"size", "policy", "date"} <= set(fleet) <= {"size", "policy", "date", "window"}:
+        raise UsageError(f"{field_} must be a table {{ size = 2000, policy = \"myopic\", date = \"2024-02-22\" }} (optionally window = [16, 20]), got {fleet!r}")
+    size, policy, date, window = fleet["size"], fleet["policy"], fleet["date"], fleet.get("window")
     if not isinstance(size, int) or isinstance(size, bool) or size < 1:
         raise UsageError(f"{field_}.size must be a whole number >= 1, got {size!r}")
     if policy not in POLICIES:
@@ -278,7 +285,10 @@ def _calibration_fleet(where: str, fleet) -> CalibrationFleet:
         dt.date.fromisoformat(str(date))
     except ValueError:
         raise UsageError(f"{field_}.date must be a date YYYY-MM-DD, got {date!r}") from None
-    return CalibrationFleet(size, policy, str(date))
+    hours_ok = isinstance(window, list) and len(window) == 2 and all(isinstance(h, int) and not isinstance(h, bool) for h in window)
+    if window is not None and not (hours_ok and 0 <= window[0] < window[1] <= 24):
+        raise UsageError(f"{field_}.window must be [START, END] clock hours with 0 <= START < END <= 24, got {window!r}")
+    return CalibrationFleet(size, policy, str(date), None if window is None else (window[0], window[1]))
 
 
 def _closures(where: str, closures: dict) -> ClosureSpec:

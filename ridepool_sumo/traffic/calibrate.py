@@ -44,7 +44,21 @@ step taking its slope from the proxy rounds. The hour then stores the fleet's vo
 the fleet it was found with and the proxy result it started from (one fleet per hour: a
 scenario with another ``calibration_fleet`` refuses the stored volume rather than use it
 silently). A scenario with a ``calibration_fleet`` drives the fleet's volumes, one without it the
-proxy's, so both can share the store.
+proxy's, so both can share the store. A second call continues the hours stored with the same fleet.
+
+*Carried over a window* (``calibration_fleet`` with ``window = [16, 20]``): hours calibrated one by
+one each start from a 30 min warm-up at their own volume and an idle fleet, so they miss the queues
+and the backlog an earlier hour leaves. On Manhattan's evening peak under the stall rule, 19:00
+calibrated alone realised 0.98 and, run alone with the fleet, 0.89; run after 16-18 h it tipped
+into gridlock at 1.92. With a window every round is one fleet run over the window's hours, each
+hour measured where the run leaves it, and every hour is measured again each round (a change at
+an earlier hour moves the later ones; SUMO does not run backwards, but the background trips are
+drawn from one stream, so every hour's trips change a little). The pending hours step their
+volumes at once, each by its own history (a Jacobi iteration: cheaper in rounds than fixing the
+hours in turn, which would cost a window run per hour and round), so the history of a later hour
+mixes rounds whose earlier hours differed. The stored result is the last round's, one consistent
+run of the whole window, and is tagged with the window: a run reads these volumes only for a
+scenario whose ``calibration_fleet`` has the same window.
 """
 
 from __future__ import annotations
@@ -87,8 +101,9 @@ FleetRun = Callable[[np.ndarray, range, Path], Path]
 SUMO edgeData file."""
 HourMeasured = tuple[int, tuple[np.ndarray, np.ndarray, float]]
 Measure = Callable[[np.ndarray, list[int]], Iterator[HourMeasured]]
-"""Simulates each of these hours on its own with these volumes; yields each hour as it finishes:
-(hour, (realised link times, entries, wall time of its run))."""
+"""Simulates these (pending) hours with these volumes, each on its own or (a window) all in one
+run; yields each hour measured as it finishes: (hour, (realised link times, entries, wall time of
+its run, per hour of a window run))."""
 
 
 @dataclass
@@ -155,16 +170,21 @@ def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, to
             continue
         nearest = min(known, key=lambda k: (min(abs(h - k), 24 - abs(h - k)), k))
         record = proxy_result(stored[nearest])
-        rounds = [(float(v), float(m)) for v, m in record["history"]]
-        start.elasticity[h] = elasticity_of(rounds)
+        start.elasticity[h] = elasticity_of([tuple(r) for r in record["history"]])
         if nearest != h:
             if start_volume is None:
                 start.volumes[h] = record["volume"] * first[h] / first[nearest]
             continue
-        start.history[h], start.walls[h] = rounds, [float(w) for w in record.get("round_wall_s", [])]
-        done = abs(rounds[-1][1] - 1.0) <= tolerance
-        start.volumes[h] = record["volume"] if done else next_volume(rounds, start.elasticity[h])
+        start.volumes[h], start.history[h], start.walls[h] = resume(record, start.elasticity[h], tolerance)
     return start
+
+
+def resume(record: dict, elasticity: float, tolerance: float) -> tuple[float, list[tuple[float, float]], list[float]]:
+    """Where a stored hour's rounds go on: its volume again when its last round was within
+    ``tolerance``, else the next step; with its rounds and their wall times so far."""
+    rounds = [(float(v), float(m)) for v, m in record["history"]]
+    done = abs(rounds[-1][1] - 1.0) <= tolerance
+    return (float(record["volume"]) if done else next_volume(rounds, elasticity)), rounds, [float(w) for w in record.get("round_wall_s", [])]
 
 
 def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0) -> float:
@@ -300,38 +320,52 @@ def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSett
 
 def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetRun, settings: VolumeSettings = VolumeSettings(), progress: bool = True) -> dict[int, HourResult]:
     """Refine ``hours``' stored proxy calibration with the real fleet on the road (``fleet_run``:
-    one run over an hour with given volumes, the hours one after the other), store and report
-    them; returns them."""
+    the hours one after the other, each in a run of its own; with the fleet's ``window``, one run
+    of the window per round), store and report them; returns them. Hours stored with this fleet
+    continue their rounds."""
     fleet = scenario.background.calibration_fleet
     if fleet is None:
         raise UsageError(f"scenario {scenario.name}: --with-fleet needs [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }} in its file")
+    window = fleet.window_hours()
+    if window is not None and hours != window:
+        raise UsageError(f"scenario {scenario.name}: its calibration_fleet runs clock hours {window.start}-{window.stop} as one window; "
+                         f"calibrate those (--hours {window.start}-{window.stop}), not {hours.start}-{hours.stop}")  # fmt: skip
     stored = stored_hours(scenario, settings)
     missing = [h for h in hours if h not in stored]
     if missing:
         raise UsageError(f"scenario {scenario.name}: clock hour(s) {', '.join(map(str, missing))} have no proxy calibration to start from; run calibrate without --with-fleet first")
-    volumes = np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)])
     proxies = {h: proxy_result(stored[h]) for h in hours}
+    elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
+    start = StartingPoints(np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)]), elasticity, {h: [] for h in hours}, {h: [] for h in hours})
     for h in hours:
-        volumes[h] = proxies[h]["volume"]
+        if stored[h].get("fleet") == fleet.as_dict():
+            start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance)
+        else:
+            start.volumes[h] = proxies[h]["volume"]
 
-    def fleet_hour(volumes: np.ndarray, hour: int) -> tuple[np.ndarray, np.ndarray, float]:
+    def fleet_hours(volumes: np.ndarray, run_hours: range) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
+        """One fleet run over ``run_hours``: per hour (realised link times, entries, the run's wall time per hour)."""
         wall0 = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="background-") as tmp:
-            data = read_edgedata(fleet_run(volumes, range(hour, hour + 1), Path(tmp)), scenario.sumo_edge_ids)
+            data = read_edgedata(fleet_run(volumes, run_hours, Path(tmp)), scenario.sumo_edge_ids)
         measured = {int(begin // 3600) % 24: v for begin, v in data.items()}
-        if hour not in measured:
-            raise RuntimeError(f"the fleet run measured clock hours {sorted(measured)}, not {hour}")
-        return (*measured[hour], time.perf_counter() - wall0)
+        if not set(run_hours) <= set(measured):
+            raise RuntimeError(f"the fleet run measured clock hours {sorted(measured)}, not {list(run_hours)}")
+        wall = (time.perf_counter() - wall0) / len(run_hours)
+        return {h: (*measured[h], wall) for h in run_hours}
 
-    def measure(volumes: np.ndarray, hours: list[int]) -> Iterator[HourMeasured]:
-        return ((h, fleet_hour(volumes, h)) for h in hours)
+    def measure(volumes: np.ndarray, pending: list[int]) -> Iterator[HourMeasured]:
+        if window is not None:  # every hour of the window, pending or not: the earlier hours' changes move it
+            yield from fleet_hours(volumes, window).items()
+            return
+        for h in pending:
+            yield h, fleet_hours(volumes, range(h, h + 1))[h]
 
     def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
         return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls)
 
-    elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
-    start = StartingPoints(volumes, elasticity, {h: [] for h in hours}, {h: [] for h in hours})
-    return _rounds(scenario, hours, start, measure, settings, f"with {fleet.size} {fleet.policy} taxis", progress, result_of, lambda done: store(scenario, settings, done))
+    over = "" if window is None else f" over {window.start:02d}-{window.stop:02d} h in one run"
+    return _rounds(scenario, hours, start, measure, settings, f"with {fleet.size} {fleet.policy} taxis{over}", progress, result_of, lambda done: store(scenario, settings, done))
 
 
 ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourResult]
@@ -342,7 +376,9 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
             what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object]) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
     or the rounds are used up; each hour goes to ``keep`` with its rounds so far as soon as it is
-    measured (a later call continues them). Returns every hour's result."""
+    measured (a later call continues them). ``measure`` is given the pending hours and may measure
+    more (a window run measures all of them): every hour it yields is recorded, and an hour done
+    once is pending again when a later measurement leaves the tolerance. Returns every hour's result."""
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
@@ -359,15 +395,16 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
     results: dict[int, HourResult] = {}
     bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
     for round_no in bar:
-        wall0 = time.perf_counter()
+        wall0, measured = time.perf_counter(), []
         for h, (realised, entered, wall) in measure(volumes, pending):
+            measured.append(h)
             matches[h] = match_of(realised, entered, net.hourly_time_s(h), free, routes[h])
             history[h].append((float(volumes[h]), matches[h].routes[1]))
             walls[h].append(wall)
             results[h] = result_of(h, history[h], matches[h], walls[h])
             keep({h: results[h]})
-        log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in pending))
-        pending = [h for h in pending if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
+        log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in sorted(measured)))
+        pending = [h for h in hours if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
         bar.set_postfix(hours_left=len(pending))
         if not pending:
             break
@@ -437,7 +474,7 @@ def write_report(doc: dict, folder: Path) -> None:
     for h, v in sorted(hours.items()):
         r, e = v["routes_p10_median_p90"], v["edges_p10_median_p90"]
         f, p = v.get("fleet"), proxy_result(v)
-        with_ = f"fleet {f['size']:,} {f['policy']} {f['date']}" if f else "proxy"
+        with_ = (f"fleet {f['size']:,} {f['policy']} {f['date']}" + (f" over {f['window'][0]:02d}-{f['window'][1]:02d} h" if "window" in f else "")) if f else "proxy"
         lines.append(f"| {h:02d} | {with_} | {v['volume']:,.0f} | {r[0]:.2f} / **{r[1]:.2f}** / {r[2]:.2f} | {e[0]:.2f} / **{e[1]:.2f}** / {e[2]:.2f} "
                      f"| {v['edges_seen']} | {len(v['history'])} | {p['volume']:,.0f}, {p['routes_p10_median_p90'][1]:.2f} | {_floor_text(v)} |")  # fmt: skip
     within = [h for h, v in hours.items() if abs(v["routes_p10_median_p90"][1] - 1.0) <= 0.10]

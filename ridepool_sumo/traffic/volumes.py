@@ -57,7 +57,13 @@ def calibrated_volumes(scenario: SumoScenario, hours: list[int], settings: Volum
     wanted = fleet.as_dict() if fleet else None
     missing = [h for h in hours if h not in stored or (wanted is not None and stored[h].get("fleet") != wanted)]
     if missing:
-        span, how = f"{min(missing)}-{max(missing) + 1}", f" with its calibration_fleet {wanted}" if wanted else ""
+        window = fleet.window_hours() if fleet else None
+        outside = [h for h in missing if window is not None and h not in window]
+        if outside:
+            raise UsageError(f"scenario {scenario.name}: its volumes are calibrated over clock hours {window.start}-{window.stop} (calibration_fleet window); "
+                             f"the run needs hour(s) {', '.join(map(str, outside))} too: run within the window, or on the scenario it extends")  # fmt: skip
+        span = f"{min(missing)}-{max(missing) + 1}" if window is None else f"{window.start}-{window.stop}"
+        how = f" with its calibration_fleet {wanted}" if wanted else ""
         raise UsageError(
             f"scenario {scenario.name}: no background volume calibrated{how} for clock hour(s) {', '.join(map(str, missing))}; "
             f"run: python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {span}" + (" --with-fleet" if wanted else "")
