@@ -25,7 +25,7 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
-    HourResult, StartingPoints, _rounds, calibrate_volumes, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, write_report,
+    WINDOW_MAX_STEP, HourResult, StartingPoints, _rounds, calibrate_volumes, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, write_report,
 )  # fmt: skip
 from ridepool_sumo.traffic.world import BackgroundWorld
 from ridepool_sumo.calibration.store import ensure_calibration
@@ -191,6 +191,8 @@ def test_volume_steps_by_hand():
     assert next_volume([(1000.0, 0.9)]) == pytest.approx(1250.0)
     assert next_volume([(1000.0, 1.1)]) == pytest.approx(1000.0 * 1.1**-3)
     assert next_volume([(1000.0, 1.5)]) == pytest.approx(500.0)
+    assert next_volume([(1000.0, 0.9)], max_step=WINDOW_MAX_STEP) == pytest.approx(1100.0)
+    assert next_volume([(1000.0, 1.5)], max_step=WINDOW_MAX_STEP) == pytest.approx(1000.0 / 1.1)
     # log m = a + b log v through (1000, 0.8) and (1500, 0.95): the v with m = 1
     b = (np.log(0.95) - np.log(0.8)) / (np.log(1500) - np.log(1000))
     assert next_volume([(1000.0, 0.8), (1500.0, 0.95)]) == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b))
@@ -418,6 +420,8 @@ def test_calibration_over_a_window_measures_every_hour_in_one_run_per_round(grid
     for h in (8, 9):
         assert stored[h]["volume"] == first[h].volume == last[h] and stored[h]["fleet"] == {**fleet.as_dict(), "window": [8, 10]}
         assert [v for v, _ in first[h].history] == [c[0][h] for c in calls]
+        steps = np.diff(np.log([v for v, _ in first[h].history]))
+        assert (np.abs(steps) <= np.log(WINDOW_MAX_STEP[0]) + 1e-9).all(), first[h].history
     assert "| 09 | fleet 30 myopic 2024-02-22 over 08-10 h |" in (background_dir(sc, settings) / "report.md").read_text()
     more: list = []
     again = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), more), settings, progress=False)

@@ -56,9 +56,10 @@ an earlier hour moves the later ones; SUMO does not run backwards, but the backg
 drawn from one stream, so every hour's trips change a little). The pending hours step their
 volumes at once, each by its own history (a Jacobi iteration: cheaper in rounds than fixing the
 hours in turn, which would cost a window run per hour and round), so the history of a later hour
-mixes rounds whose earlier hours differed. The stored result is the last round's, one consistent
-run of the whole window, and is tagged with the window: a run reads these volumes only for a
-scenario whose ``calibration_fleet`` has the same window.
+mixes rounds whose earlier hours differed; their steps are capped at ±10 %
+(:data:`WINDOW_MAX_STEP`). The stored result is the last round's, one consistent run of the
+whole window, and is tagged with the window: a run reads these volumes only for a scenario whose
+``calibration_fleet`` has the same window.
 """
 
 from __future__ import annotations
@@ -92,8 +93,11 @@ from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, backgr
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_flow_times
 
 log = logging.getLogger(__name__)
-MAX_STEP_UP, MAX_STEP_DOWN = 1.25, 2.0
-"""How far one round may move an hour's volume before rounds bracket its target (see :func:`next_volume`)."""
+MAX_STEP = (1.25, 2.0)
+"""How far one round may move an hour's volume (up, down) before rounds bracket its target (see :func:`next_volume`)."""
+WINDOW_MAX_STEP = (1.10, 1.10)
+"""The same in a window's rounds (up, down): an early hour stepped past the tipping point costs
+every later hour its round, and a later hour slowed by an earlier one's queues should not halve."""
 STEP_S = ServiceParams().step_s
 """With ``jam_relief = "stall"`` the rounds apply the rule at the controller's step, as a run does."""
 FleetRun = Callable[[np.ndarray, range, Path], Path]
@@ -179,21 +183,21 @@ def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, to
     return start
 
 
-def resume(record: dict, elasticity: float, tolerance: float) -> tuple[float, list[tuple[float, float]], list[float]]:
+def resume(record: dict, elasticity: float, tolerance: float, max_step: tuple[float, float] = MAX_STEP) -> tuple[float, list[tuple[float, float]], list[float]]:
     """Where a stored hour's rounds go on: its volume again when its last round was within
     ``tolerance``, else the next step; with its rounds and their wall times so far."""
     rounds = [(float(v), float(m)) for v, m in record["history"]]
     done = abs(rounds[-1][1] - 1.0) <= tolerance
-    return (float(record["volume"]) if done else next_volume(rounds, elasticity)), rounds, [float(w) for w in record.get("round_wall_s", [])]
+    return (float(record["volume"]) if done else next_volume(rounds, elasticity, max_step)), rounds, [float(w) for w in record.get("round_wall_s", [])]
 
 
-def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0) -> float:
+def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0, max_step: tuple[float, float] = MAX_STEP) -> float:
     """The volume whose route median should be 1, from the rounds so far, in log volume vs log
     median. Once rounds lie on both sides of 1: interpolated between the largest volume that
     was too fast and the smallest that was too slow (their geometric mean where the largest too
     fast is the larger: noise at the tipping point). Before that: the secant through the last
     two rounds when it rises, else (one round, or noise: a falling secant would step the wrong
-    way) the slope ``elasticity``; at most x1.25 up and /2 down. The cap is lopsided because the
+    way) the slope ``elasticity``; at most x1.25 up and /2 down (``max_step``). The cap is lopsided because the
     median rises slowly below the tipping point and then jumps: a step past it costs a gridlocked
     round (13 min on Manhattan, against 3-4 below it), and so do slopes fitted below it (08:00
     went from 16k trips an hour at 0.86 to 29k at 2.01 with x2 allowed)."""
@@ -210,7 +214,8 @@ def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.
         v0, m0 = history[-2]
         if v != v0 and (np.log(m) - np.log(m0)) / (np.log(v) - np.log(v0)) > 0:
             slope = (np.log(m) - np.log(m0)) / (np.log(v) - np.log(v0))
-    return float(v * np.exp(np.clip(-np.log(m) / slope, -np.log(MAX_STEP_DOWN), np.log(MAX_STEP_UP))))
+    up, down = max_step
+    return float(v * np.exp(np.clip(-np.log(m) / slope, -np.log(down), np.log(up))))
 
 
 def elasticity_of(history: list[tuple[float, float]]) -> float:
@@ -327,6 +332,7 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
     if fleet is None:
         raise UsageError(f"scenario {scenario.name}: --with-fleet needs [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }} in its file")
     window = fleet.window_hours()
+    max_step = MAX_STEP if window is None else WINDOW_MAX_STEP
     if window is not None and hours != window:
         raise UsageError(f"scenario {scenario.name}: its calibration_fleet runs clock hours {window.start}-{window.stop} as one window; "
                          f"calibrate those (--hours {window.start}-{window.stop}), not {hours.start}-{hours.stop}")  # fmt: skip
@@ -339,7 +345,7 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
     start = StartingPoints(np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)]), elasticity, {h: [] for h in hours}, {h: [] for h in hours})
     for h in hours:
         if stored[h].get("fleet") == fleet.as_dict():
-            start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance)
+            start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance, max_step)
         else:
             start.volumes[h] = proxies[h]["volume"]
 
@@ -365,7 +371,8 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
         return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls)
 
     over = "" if window is None else f" over {window.start:02d}-{window.stop:02d} h in one run"
-    return _rounds(scenario, hours, start, measure, settings, f"with {fleet.size} {fleet.policy} taxis{over}", progress, result_of, lambda done: store(scenario, settings, done))
+    what = f"with {fleet.size} {fleet.policy} taxis{over}"
+    return _rounds(scenario, hours, start, measure, settings, what, progress, result_of, lambda done: store(scenario, settings, done), max_step)
 
 
 ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourResult]
@@ -373,7 +380,8 @@ ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourRe
 
 
 def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure: Measure, settings: VolumeSettings,
-            what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object]) -> dict[int, HourResult]:  # fmt: skip
+            what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object],
+            max_step: tuple[float, float] = MAX_STEP) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
     or the rounds are used up; each hour goes to ``keep`` with its rounds so far as soon as it is
     measured (a later call continues them). ``measure`` is given the pending hours and may measure
@@ -409,7 +417,7 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
         if not pending:
             break
         for h in pending:
-            volumes[h] = next_volume(history[h], elasticity[h])
+            volumes[h] = next_volume(history[h], elasticity[h], max_step)
     return results
 
 
