@@ -345,3 +345,17 @@ def test_no_module_a_run_executes_imports_one_the_code_digest_leaves_out():
     for source in sorted(on_path):
         outside = sorted(str(f.relative_to(package)) for f in imported_files(source) - on_path)
         assert not outside, f"{source.relative_to(package)} imports {outside}, which the code digest leaves out ({NOT_ON_RUN_PATH})"
+
+
+def test_every_shipped_study_loads_and_its_runs_are_valid():
+    """A study file committed under results/ with a bad field or an unknown scenario would fail
+    only hours into its first run; each loads, and each run's options pass ``run``'s checks."""
+    from ridepool_sumo.sim.simulation import validate
+
+    folders = sorted(p.parent for p in (PROJECT_ROOT / "results").glob("*/study.toml"))
+    assert len(folders) >= 7
+    for folder in folders:
+        study = load_study(folder)
+        assert study.runs, folder
+        for config in study.runs.values():
+            validate(config)
