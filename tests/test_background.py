@@ -402,9 +402,10 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
 
 def test_calibration_over_a_window_measures_every_hour_in_one_run_per_round(grid):
     """With the fleet's window 8-10 every round is one run of both hours, each measured every
-    round; what is stored is the last run's volumes (one consistent run of the window), tagged
-    with the window; a second call continues the stored rounds; the window is the only span it
-    calibrates, and a run reads its volumes only within it and only for the same window."""
+    round, and only the earliest hour outside the tolerance steps, by at most 10 %; what is
+    stored is the last run's volumes (one consistent run of the window), tagged with the window;
+    a second call continues the stored rounds; the window is the only span it calibrates, and a
+    run reads its volumes only within it and only for the same window."""
     fleet = CalibrationFleet(30, "myopic", "2024-02-22", window=(8, 10))
     sc = with_fleet(background_grid(grid, {8: 1.2, 9: 1.25}), fleet)
     settings = VolumeSettings(rounds=2, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
@@ -420,8 +421,6 @@ def test_calibration_over_a_window_measures_every_hour_in_one_run_per_round(grid
     for h in (8, 9):
         assert stored[h]["volume"] == first[h].volume == last[h] and stored[h]["fleet"] == {**fleet.as_dict(), "window": [8, 10]}
         assert [v for v, _ in first[h].history] == [c[0][h] for c in calls]
-        steps = np.diff(np.log([v for v, _ in first[h].history]))
-        assert (np.abs(steps) <= np.log(WINDOW_MAX_STEP[0]) + 1e-9).all(), first[h].history
     assert "| 09 | fleet 30 myopic 2024-02-22 over 08-10 h |" in (background_dir(sc, settings) / "report.md").read_text()
     more: list = []
     again = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), more), settings, progress=False)
@@ -429,6 +428,12 @@ def test_calibration_over_a_window_measures_every_hour_in_one_run_per_round(grid
         assert again[h].history[: len(calls)] == first[h].history and len(again[h].history) == len(calls) + len(more)
     assert abs(again[8].match.routes[1] - 1.0) <= 0.10, again[8].history
     assert calibrated_volumes(sc, [8, 9], settings)[9] == again[9].volume
+    rounds = [[again[h].history[i] for h in (8, 9)] for i in range(len(again[8].history))]
+    for before, after in zip(rounds, rounds[1:]):
+        out = [k for k, (_, m) in enumerate(before) if abs(m - 1.0) > settings.tolerance]
+        moved = [k for k in range(2) if after[k][0] != before[k][0]]
+        assert moved == out[:1], rounds
+        assert all(abs(np.log(after[k][0] / before[k][0])) <= np.log(WINDOW_MAX_STEP[0]) + 1e-9 for k in moved), rounds
     with pytest.raises(UsageError, match="calibrated over clock hours 8-10 .* hour.s. 10 too"):
         calibrated_volumes(sc, [8, 9, 10], settings)
     with pytest.raises(UsageError, match="with its calibration_fleet"):

@@ -51,15 +51,17 @@ one each start from a 30 min warm-up at their own volume and an idle fleet, so t
 and the backlog an earlier hour leaves. On Manhattan's evening peak under the stall rule, 19:00
 calibrated alone realised 0.98 and, run alone with the fleet, 0.89; run after 16-18 h it tipped
 into gridlock at 1.92. With a window every round is one fleet run over the window's hours, each
-hour measured where the run leaves it, and every hour is measured again each round (a change at
-an earlier hour moves the later ones; SUMO does not run backwards, but the background trips are
-drawn from one stream, so every hour's trips change a little). The pending hours step their
-volumes at once, each by its own history (a Jacobi iteration: cheaper in rounds than fixing the
-hours in turn, which would cost a window run per hour and round), so the history of a later hour
-mixes rounds whose earlier hours differed; their steps are capped at ±10 %
-(:data:`WINDOW_MAX_STEP`). The stored result is the last round's, one consistent run of the
-whole window, and is tagged with the window: a run reads these volumes only for a scenario whose
-``calibration_fleet`` has the same window.
+hour measured where the run leaves it, and every hour is measured again each round. Only the
+earliest hour outside the tolerance steps its volume (a Gauss-Seidel order: an hour's median
+depends on the hours before it, not after), at most ±10 % a round (:data:`WINDOW_MAX_STEP`).
+Stepping them all at once was tried first and fails at the peak: 16:00 raised 10 % (0.87 to
+0.93) moved 17:00 from 0.95 to 1.12 at an unchanged volume, and 18:00 from 1.12 to 1.52 though
+it was lowered 10 %. So a window takes about as many rounds as its hours take together, each a
+window run. (An earlier hour's measurement is not exactly repeated when a later hour's volume
+changes: the background trips are drawn from one stream, so every trip's link draws move.) The
+stored result is the last round's, one consistent run of the whole window, tagged with the
+window: a run reads these volumes only for a scenario whose ``calibration_fleet`` has the same
+window.
 """
 
 from __future__ import annotations
@@ -96,8 +98,8 @@ log = logging.getLogger(__name__)
 MAX_STEP = (1.25, 2.0)
 """How far one round may move an hour's volume (up, down) before rounds bracket its target (see :func:`next_volume`)."""
 WINDOW_MAX_STEP = (1.10, 1.10)
-"""The same in a window's rounds (up, down): an early hour stepped past the tipping point costs
-every later hour its round, and a later hour slowed by an earlier one's queues should not halve."""
+"""The same in a window's rounds (up, down): an hour stepped past the tipping point gridlocks
+every hour after it for that round."""
 STEP_S = ServiceParams().step_s
 """With ``jam_relief = "stall"`` the rounds apply the rule at the controller's step, as a run does."""
 FleetRun = Callable[[np.ndarray, range, Path], Path]
@@ -343,11 +345,15 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
     proxies = {h: proxy_result(stored[h]) for h in hours}
     elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
     start = StartingPoints(np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)]), elasticity, {h: [] for h in hours}, {h: [] for h in hours})
+    continued = [h for h in hours if stored[h].get("fleet") == fleet.as_dict()]
     for h in hours:
-        if stored[h].get("fleet") == fleet.as_dict():
+        if h in continued:
             start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance, max_step)
         else:
             start.volumes[h] = proxies[h]["volume"]
+    if window is not None:  # only the earliest hour outside the tolerance steps (module doc)
+        for h in [h for h in continued if start.volumes[h] != stored[h]["volume"]][1:]:
+            start.volumes[h] = stored[h]["volume"]
 
     def fleet_hours(volumes: np.ndarray, run_hours: range) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
         """One fleet run over ``run_hours``: per hour (realised link times, entries, the run's wall time per hour)."""
@@ -372,7 +378,7 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
 
     over = "" if window is None else f" over {window.start:02d}-{window.stop:02d} h in one run"
     what = f"with {fleet.size} {fleet.policy} taxis{over}"
-    return _rounds(scenario, hours, start, measure, settings, what, progress, result_of, lambda done: store(scenario, settings, done), max_step)
+    return _rounds(scenario, hours, start, measure, settings, what, progress, result_of, lambda done: store(scenario, settings, done), max_step, window is not None)
 
 
 ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourResult]
@@ -381,12 +387,13 @@ ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourRe
 
 def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure: Measure, settings: VolumeSettings,
             what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object],
-            max_step: tuple[float, float] = MAX_STEP) -> dict[int, HourResult]:  # fmt: skip
+            max_step: tuple[float, float] = MAX_STEP, earliest_first: bool = False) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
     or the rounds are used up; each hour goes to ``keep`` with its rounds so far as soon as it is
     measured (a later call continues them). ``measure`` is given the pending hours and may measure
     more (a window run measures all of them): every hour it yields is recorded, and an hour done
-    once is pending again when a later measurement leaves the tolerance. Returns every hour's result."""
+    once is pending again when a later measurement leaves the tolerance. ``earliest_first``: only
+    the earliest pending hour steps (a window). Returns every hour's result."""
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
@@ -416,7 +423,7 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
         bar.set_postfix(hours_left=len(pending))
         if not pending:
             break
-        for h in pending:
+        for h in pending[:1] if earliest_first else pending:
             volumes[h] = next_volume(history[h], elasticity[h], max_step)
     return results
 
