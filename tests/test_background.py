@@ -25,7 +25,7 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
-    WINDOW_MAX_STEP, HourResult, StartingPoints, _rounds, calibrate_volumes, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, write_report,
+    WINDOW_MAX_STEP, HourResult, StartingPoints, _rounds, calibrate_volumes, same_context, step_volumes, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, write_report,
 )  # fmt: skip
 from ridepool_sumo.traffic.world import BackgroundWorld
 from ridepool_sumo.calibration.store import ensure_calibration
@@ -138,6 +138,7 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
         (["manhattan", "--with-fleet"], "--with-fleet: sumo_scenarios/manhattan/scenario.toml"),
         (["manhattan-background", "--with-fleet"], "no [traffic] mode = \"background\" with a [background] calibration_fleet"),
         (["manhattan-background", "--rounds", "0"], "--rounds must be at least 1"),
+        (["manhattan-background", "--tolerance", "1.5"], "--tolerance must be a fraction between 0 and 1"),
         (["manhattan-background", "--workers", "0"], "--workers must be at least 1"),
         (["manhattan-background", "--hours", "20-17"], "--hours"),
         (["manhattan-background", "--start-volume", "0"], "--start-volume must be a positive number of trips an hour, got 0"),
@@ -398,6 +399,27 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
     other = with_fleet(sc, CalibrationFleet(40, "myopic", "2024-02-22"))
     with pytest.raises(UsageError, match="calibrated with its calibration_fleet .* --with-fleet"):
         calibrated_volumes(other, [8], settings)
+
+
+def test_a_window_steps_its_earliest_hour_out_by_the_rounds_of_its_context():
+    """Manhattan's evening peak after two rounds stepped all at once: 16:00 raised 10 % took 17:00
+    from 0.953 to 1.124 at one volume. Its rounds at 16:00's present volume are the second
+    alone, so 17:00 (the earliest outside ±10 %) steps from that one by the fallback slope, capped
+    at -10 %; the hours after it hold; all at once, every pending hour steps by its whole history
+    (17:00's two rounds bracket 1 at one volume: no step)."""
+    history = {16: [(22333.0, 0.870), (24566.0, 0.931)], 17: [(21548.0, 0.953), (21548.0, 1.124)],
+               18: [(24035.0, 1.116), (21850.0, 1.516)], 19: [(20500.0, 1.922), (18636.0, 2.031)]}  # fmt: skip
+    assert same_context(history, 16) == history[16] and same_context(history, 17) == [(21548.0, 1.124)]
+    assert same_context({**history, 15: [(9000.0, 1.0)]}, 17) == [(21548.0, 1.124)], "rounds align from the last"
+    elasticity = dict.fromkeys(history, 1.0 / 3.0)
+    volumes = np.zeros(24)
+    volumes[16:20] = [v[-1][0] for v in history.values()]
+    window = volumes.copy()
+    step_volumes(window, history, [17, 18, 19], elasticity, WINDOW_MAX_STEP, earliest_first=True)
+    assert window[17] == pytest.approx(21548.0 / 1.1) and (window[[16, 18, 19]] == volumes[[16, 18, 19]]).all()
+    together = volumes.copy()
+    step_volumes(together, history, [17, 18, 19], elasticity, WINDOW_MAX_STEP)
+    assert together[17] == pytest.approx(21548.0) and together[18] == pytest.approx(21850.0 / 1.1) and together[19] == pytest.approx(18636.0 / 1.1)
 
 
 def test_calibration_over_a_window_measures_every_hour_in_one_run_per_round(grid):

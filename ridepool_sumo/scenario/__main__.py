@@ -25,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--force", action="store_true", help="recalibrate the speeds even if up to date")
     c.add_argument("--hours", default=None, help="background volumes: the clock hours START-END to calibrate (default 0-24, or with --with-fleet the calibration_fleet's window)")
     c.add_argument("--rounds", type=int, default=None, help="background volumes: at most this many SUMO runs of each hour (default 4)")
+    c.add_argument("--tolerance", type=float, default=None, metavar="FRACTION",
+                   help="background volumes: an hour is done when its route median is within 1 ± FRACTION (default 0.05; the goal is 0.10, "
+                        "a cheaper stop where a round is a long fleet run)")  # fmt: skip
     c.add_argument("--start-volume", type=float, default=None, metavar="TRIPS",
                    help="background volumes: the hours not calibrated yet start at TRIPS background trips an hour (default: the nearest "
                         "calibrated hour's volume scaled by the first guesses; start below the tipping point where that is far)")  # fmt: skip
@@ -66,7 +69,8 @@ def calibrate(scenario, args: argparse.Namespace) -> None:
     print(f"speeds stored in {report.parent}")
     if scenario.traffic != "background":
         return
-    settings = VolumeSettings() if args.rounds is None else dataclasses.replace(VolumeSettings(), rounds=args.rounds)
+    given = {k: v for k, v in (("rounds", args.rounds), ("tolerance", args.tolerance)) if v is not None}
+    settings = dataclasses.replace(VolumeSettings(), **given)
     hours = calibrate_hours(scenario, args)
     if not args.with_fleet or any(h not in stored_hours(scenario, settings) for h in hours):
         calibrate_volumes(scenario, hours, settings, args.data_dir, workers=worker_count(args.workers), start_volume=args.start_volume)
@@ -86,6 +90,8 @@ def check_calibrate_options(scenario, args: argparse.Namespace) -> None:
         raise UsageError(f"scenario {scenario.name}: its volume factors or closures are a what-if on calibrated volumes; calibrate the scenario it extends")
     if args.rounds is not None and args.rounds < 1:
         raise UsageError(f"--rounds must be at least 1, got {args.rounds}")
+    if args.tolerance is not None and not 0 < args.tolerance < 1:
+        raise UsageError(f"--tolerance must be a fraction between 0 and 1 (e.g. 0.05), got {args.tolerance:g}")
     if args.start_volume is not None and not args.start_volume > 0:
         raise UsageError(f"--start-volume must be a positive number of trips an hour, got {args.start_volume:g}")
     if args.start_volume is not None and args.with_fleet:

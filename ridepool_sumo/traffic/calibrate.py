@@ -53,7 +53,9 @@ calibrated alone realised 0.98 and, run alone with the fleet, 0.89; run after 16
 into gridlock at 1.92. With a window every round is one fleet run over the window's hours, each
 hour measured where the run leaves it, and every hour is measured again each round. Only the
 earliest hour outside the tolerance steps its volume (a Gauss-Seidel order: an hour's median
-depends on the hours before it, not after), at most ±10 % a round (:data:`WINDOW_MAX_STEP`).
+depends on the hours before it, not after), at most ±10 % a round (:data:`WINDOW_MAX_STEP`),
+by its rounds in which the hours before it drove the volumes they drive now
+(:func:`same_context`).
 Stepping them all at once was tried first and fails at the peak: 16:00 raised 10 % (0.87 to
 0.93) moved 17:00 from 0.95 to 1.12 at an unchanged volume, and 18:00 from 1.12 to 1.52 though
 it was lowered 10 %. So a window takes about as many rounds as its hours take together, each a
@@ -351,9 +353,10 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
             start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance, max_step)
         else:
             start.volumes[h] = proxies[h]["volume"]
-    if window is not None:  # only the earliest hour outside the tolerance steps (module doc)
-        for h in [h for h in continued if start.volumes[h] != stored[h]["volume"]][1:]:
-            start.volumes[h] = stored[h]["volume"]
+    if window is not None and continued == list(hours):  # only the earliest hour outside the tolerance steps (module doc)
+        pending = [h for h in hours if abs(start.history[h][-1][1] - 1.0) > settings.tolerance]
+        start.volumes[list(hours)] = [stored[h]["volume"] for h in hours]
+        step_volumes(start.volumes, start.history, pending, elasticity, max_step, earliest_first=True)
 
     def fleet_hours(volumes: np.ndarray, run_hours: range) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
         """One fleet run over ``run_hours``: per hour (realised link times, entries, the run's wall time per hour)."""
@@ -423,9 +426,28 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
         bar.set_postfix(hours_left=len(pending))
         if not pending:
             break
-        for h in pending[:1] if earliest_first else pending:
-            volumes[h] = next_volume(history[h], elasticity[h], max_step)
+        step_volumes(volumes, history, pending, elasticity, max_step, earliest_first)
     return results
+
+
+def step_volumes(volumes: np.ndarray, history: dict[int, list[tuple[float, float]]], pending: list[int], elasticity: dict[int, float],
+                 max_step: tuple[float, float], earliest_first: bool = False) -> None:  # fmt: skip
+    """Step the pending hours' volumes (in place) by :func:`next_volume`. ``earliest_first`` (a
+    window): only the earliest, by its rounds in which the hours before it drove the volumes they
+    drive now (:func:`same_context`)."""
+    for h in pending[:1] if earliest_first else pending:
+        volumes[h] = next_volume(same_context(history, h) if earliest_first else history[h], elasticity[h], max_step)
+
+
+def same_context(history: dict[int, list[tuple[float, float]]], hour: int) -> list[tuple[float, float]]:
+    """``hour``'s rounds of a window in which every earlier hour drove its last round's volume: a
+    round run after other volumes at the hours before it measured another hour (at 17:00 on
+    Manhattan, 0.95 and 1.12 at one volume, 16:00 raised 10 % in between). The window's hours
+    are measured together each round, so their rounds align from the last."""
+    earlier = [k for k in history if k < hour]
+    n = min(len(history[k]) for k in [hour, *earlier])
+    rounds = history[hour][-n:]
+    return [r for i, r in enumerate(rounds) if all(history[k][len(history[k]) - n + i][0] == history[k][-1][0] for k in earlier)]
 
 
 def controller_fleet_run(scenario: SumoScenario, seed: int = 0, data_dir: Path | str | None = None) -> FleetRun:
