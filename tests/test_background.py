@@ -25,13 +25,13 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
 from ridepool_sumo.sumo_binaries import sumo_binary
 from ridepool_sumo.traffic.calibrate import (
-    WINDOW_MAX_STEP, HourResult, StartingPoints, _rounds, calibrate_volumes, same_context, step_volumes, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, write_report,
+    WINDOW_MAX_STEP, HourResult, StartingPoints, _rounds, calibrate_volumes, in_context, step_window, unsettled, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, write_report,
 )  # fmt: skip
 from ridepool_sumo.traffic.world import BackgroundWorld
 from ridepool_sumo.calibration.store import ensure_calibration
 from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
-from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, sample_trips
+from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, Trips, sample_trips
 from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, calibrated_volumes, stored_hours
 from helpers import straight_pair  # noqa: I001
 from test_sumo_backend import dense_demand
@@ -181,6 +181,28 @@ def test_trips_follow_the_volume_and_avoid_closed_links(grid):
     assert np.array_equal(again.depart_s, trips.depart_s) and np.array_equal(again.to_edge, trips.to_edge)
 
 
+def test_an_hours_trips_depend_on_its_own_volume_only(grid):
+    """Raising 9 h's volume leaves 8 h's and 10 h's trips as they were, and 9 h run alone after a
+    warm-up gets the trips 9 h gets in a run over 8-11 h."""
+    net = grid.network
+    time_s = TravelTimes(net, use_cache=False).time_s
+    model = ODModel(even_weights(net.n_nodes), 900.0)
+    volume = np.zeros(24)
+    volume[8:11] = 400.0
+    raised = volume.copy()
+    raised[9] *= 1.1
+
+    def hour(trips: Trips, h: int) -> tuple:
+        pick = (trips.depart_s >= h * 3600) & (trips.depart_s < (h + 1) * 3600)
+        return tuple(np.asarray(column)[pick].tolist() for column in (trips.depart_s, trips.from_edge, trips.to_edge))
+
+    base = sample_trips(model, volume, 8 * 3600, 11 * 3600, net, time_s, seed=4)
+    more = sample_trips(model, raised, 8 * 3600, 11 * 3600, net, time_s, seed=4)
+    assert hour(base, 8) == hour(more, 8) and hour(base, 10) == hour(more, 10) and hour(base, 9) != hour(more, 9)
+    alone = sample_trips(model, volume, 8.5 * 3600, 10 * 3600, net, time_s, seed=4)
+    assert hour(alone, 9) == hour(base, 9) and len(hour(alone, 8)[0]) > 0
+
+
 def test_weighted_quantiles_by_hand():
     """Values 1, 2, 3 with weights 1, 1, 2: cumulative 0.25, 0.5, 1 -> p10 = 1, median = 2, p90 = 3."""
     assert weighted_quantiles(np.array([3.0, 1.0, 2.0]), np.array([2.0, 1.0, 1.0])) == (1.0, 2.0, 3.0)
@@ -263,7 +285,7 @@ def test_rounds_keep_each_hour_as_it_finishes(grid):
         for h in hours:
             yield h, (data[h] * (volumes[h] / 1000.0) ** 0.5, np.ones(sc.network.n_edges), 0.0)
 
-    def result_of(h, history, match, walls):
+    def result_of(h, history, match, walls, contexts):
         return HourResult(float(history[-1][0]), match, list(history), round_wall_s=list(walls))
 
     kept: list[dict] = []
@@ -307,7 +329,7 @@ def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
     with caplog.at_level("WARNING", logger="ridepool_sumo.traffic.calibrate"):
         results = _rounds(sc, range(8, 10), start, lambda v, hours: ((h, (data[h], np.ones(sc.network.n_edges), 0.0)) for h in hours), settings, "test", False,
-                          lambda h, history, match, walls: HourResult(history[-1][0], match, history), lambda done: None)  # fmt: skip
+                          lambda h, history, match, walls, contexts: HourResult(history[-1][0], match, history), lambda done: None)  # fmt: skip
     assert results[9].match.free_flow_route_median == pytest.approx(1.25)
     assert results[8].match.free_flow_route_median == pytest.approx(1 / 1.2)
     assert [r.message[:13] for r in caplog.records] == ["clock hour 09"]
@@ -401,61 +423,78 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
         calibrated_volumes(other, [8], settings)
 
 
-def test_a_window_steps_its_earliest_hour_out_by_the_rounds_of_its_context():
+def test_a_window_steps_its_earliest_hour_not_settled_by_the_rounds_of_its_context():
     """Manhattan's evening peak after two rounds stepped all at once: 16:00 raised 10 % took 17:00
-    from 0.953 to 1.124 at one volume. Its rounds at 16:00's present volume are the second
-    alone, so 17:00 (the earliest outside ±10 %) steps from that one by the fallback slope, capped
-    at -10 %; the hours after it hold; all at once, every pending hour steps by its whole history
-    (17:00's two rounds bracket 1 at one volume: no step)."""
+    from 0.953 to 1.124 at one volume. At ±10 % 16:00 is settled; 17:00's round in its present
+    context (16:00 at 24,566) is the second alone, so it steps from that one by the fallback slope,
+    capped at -10 %, the hours after it hold, and it is then pending without a round at its new
+    volume: nothing steps until a round measures it. At ±5 % 16:00 steps first, by the secant
+    through both its rounds (capped at +10 %)."""
     history = {16: [(22333.0, 0.870), (24566.0, 0.931)], 17: [(21548.0, 0.953), (21548.0, 1.124)],
                18: [(24035.0, 1.116), (21850.0, 1.516)], 19: [(20500.0, 1.922), (18636.0, 2.031)]}  # fmt: skip
-    assert same_context(history, 16) == history[16] and same_context(history, 17) == [(21548.0, 1.124)]
-    assert same_context({**history, 15: [(9000.0, 1.0)]}, 17) == [(21548.0, 1.124)], "rounds align from the last"
-    elasticity = dict.fromkeys(history, 1.0 / 3.0)
+    contexts = {16: [[], []], 17: [[22333.0], [24566.0]], 18: [[22333.0, 21548.0], [24566.0, 21548.0]],
+                19: [[22333.0, 21548.0, 24035.0], [24566.0, 21548.0, 21850.0]]}  # fmt: skip
+    hours, elasticity = range(16, 20), dict.fromkeys(history, 1.0 / 3.0)
     volumes = np.zeros(24)
     volumes[16:20] = [v[-1][0] for v in history.values()]
+    assert in_context(volumes, history[17], contexts[17], hours, 17) == [(21548.0, 1.124)]
+    assert in_context(volumes, history[16], contexts[16], hours, 16) == history[16]
+    pending = unsettled(volumes, history, contexts, hours, 0.10)
+    assert pending == [17, 18, 19]
     window = volumes.copy()
-    step_volumes(window, history, [17, 18, 19], elasticity, WINDOW_MAX_STEP, earliest_first=True)
+    step_window(window, history, contexts, hours, pending, elasticity, WINDOW_MAX_STEP)
     assert window[17] == pytest.approx(21548.0 / 1.1) and (window[[16, 18, 19]] == volumes[[16, 18, 19]]).all()
-    together = volumes.copy()
-    step_volumes(together, history, [17, 18, 19], elasticity, WINDOW_MAX_STEP)
-    assert together[17] == pytest.approx(21548.0) and together[18] == pytest.approx(21850.0 / 1.1) and together[19] == pytest.approx(18636.0 / 1.1)
+    again = window.copy()
+    step_window(again, history, contexts, hours, unsettled(again, history, contexts, hours, 0.10), elasticity, WINDOW_MAX_STEP)
+    assert (again == window).all(), "17:00 has no round at its new volume yet"
+    strict = volumes.copy()
+    step_window(strict, history, contexts, hours, unsettled(strict, history, contexts, hours, 0.05), elasticity, WINDOW_MAX_STEP)
+    assert strict[16] == pytest.approx(24566.0 * 1.1) and (strict[17:20] == volumes[17:20]).all()
 
 
-def test_calibration_over_a_window_measures_every_hour_in_one_run_per_round(grid):
-    """With the fleet's window 8-10 every round is one run of both hours, each measured every
-    round, and only the earliest hour outside the tolerance steps, by at most 10 %; what is
-    stored is the last run's volumes (one consistent run of the window), tagged with the window;
+def test_calibration_over_a_window_settles_its_hours_in_order(grid):
+    """With the fleet's window 8-10 a round is one run from 08:00 to the end of the earliest hour
+    not settled: the first measures 08 only, and only the hour a round ends with steps, by at most
+    10 %, once measured outside the tolerance; an hour measured again at the volumes it drove
+    repeats its median (its trips are its own); each hour is stored with every round's context;
     a second call continues the stored rounds; the window is the only span it calibrates, and a
     run reads its volumes only within it and only for the same window."""
     fleet = CalibrationFleet(30, "myopic", "2024-02-22", window=(8, 10))
     sc = with_fleet(background_grid(grid, {8: 1.2, 9: 1.25}), fleet)
-    settings = VolumeSettings(rounds=2, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
+    settings = VolumeSettings(rounds=3, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
     calibrate_volumes(sc, range(8, 10), settings, progress=False, workers=2)
+    settings = dataclasses.replace(settings, rounds=2, tolerance=0.02)  # 08 with the fleet at the proxy's volume: 0.973
     with pytest.raises(UsageError, match="runs clock hours 8-10 as one window"):
         calibrate_with_fleet(sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False)
     calls: list = []
     first = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), calls), settings, progress=False)
-    assert calls and all(hours == range(8, 10) for _, hours in calls)
-    assert all(len(r.history) == len(calls) for r in first.values()), "every hour measured in every round"
-    last = calls[-1][0]
-    stored = stored_hours(sc, settings)
-    for h in (8, 9):
-        assert stored[h]["volume"] == first[h].volume == last[h] and stored[h]["fleet"] == {**fleet.as_dict(), "window": [8, 10]}
-        assert [v for v, _ in first[h].history] == [c[0][h] for c in calls]
-    assert "| 09 | fleet 30 myopic 2024-02-22 over 08-10 h |" in (background_dir(sc, settings) / "report.md").read_text()
+    assert calls[0][1] == range(8, 9) and all(hours.start == 8 for _, hours in calls)
+    assert len(first[8].history) == len(calls) and len(first.get(9, HourResult(0, None, [])).history) == sum(h.stop == 10 for _, h in calls)
+    settings = dataclasses.replace(settings, rounds=4)
     more: list = []
     again = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), more), settings, progress=False)
-    for h in (8, 9):
-        assert again[h].history[: len(calls)] == first[h].history and len(again[h].history) == len(calls) + len(more)
-    assert abs(again[8].match.routes[1] - 1.0) <= 0.10, again[8].history
-    assert calibrated_volumes(sc, [8, 9], settings)[9] == again[9].volume
-    rounds = [[again[h].history[i] for h in (8, 9)] for i in range(len(again[8].history))]
-    for before, after in zip(rounds, rounds[1:]):
-        out = [k for k, (_, m) in enumerate(before) if abs(m - 1.0) > settings.tolerance]
-        moved = [k for k in range(2) if after[k][0] != before[k][0]]
-        assert moved == out[:1], rounds
-        assert all(abs(np.log(after[k][0] / before[k][0])) <= np.log(WINDOW_MAX_STEP[0]) + 1e-9 for k in moved), rounds
+    assert again[8].history[: len(calls)] == first[8].history and len(again[8].history) == len(calls) + len(more)
+    runs = calls + more
+    assert any(h.stop == 10 for _, h in runs), "08 settled and the rounds went on to 09"
+    stored = stored_hours(sc, settings)
+    medians = {h: iter(stored[h]["history"]) for h in (8, 9)}
+    seen: dict = {}
+    for i, (volumes, run_hours) in enumerate(runs):
+        for h in run_hours:
+            v, m = next(medians[h])
+            assert v == volumes[h]
+            if (h, tuple(volumes[8 : h + 1])) in seen:
+                assert m == seen[h, tuple(volumes[8 : h + 1])], "measured again at the same volumes"
+            seen[h, tuple(volumes[8 : h + 1])] = m
+        if i + 1 < len(runs):
+            moved = [h for h in (8, 9) if runs[i + 1][0][h] != volumes[h]]
+            assert moved in ([], [run_hours.stop - 1]), (i, moved, run_hours)
+            assert all(abs(np.log(runs[i + 1][0][h] / volumes[h])) <= np.log(WINDOW_MAX_STEP[0]) + 1e-9 for h in moved)
+            assert all(abs(seen[h, tuple(volumes[8 : h + 1])] - 1.0) > settings.tolerance for h in moved)
+    assert stored[9]["contexts"] == [[v[8]] for v, h in runs if h.stop == 10] and stored[8]["contexts"] == [[]] * len(runs)
+    assert stored[9]["fleet"] == {**fleet.as_dict(), "window": [8, 10]}
+    assert "| 09 | fleet 30 myopic 2024-02-22 over 08-10 h |" in (background_dir(sc, settings) / "report.md").read_text()
+    assert calibrated_volumes(sc, [8, 9], settings)[9] == stored[9]["volume"] == runs[-1][0][9]
     with pytest.raises(UsageError, match="calibrated over clock hours 8-10 .* hour.s. 10 too"):
         calibrated_volumes(sc, [8, 9, 10], settings)
     with pytest.raises(UsageError, match="with its calibration_fleet"):

@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--with-fleet", action="store_true",
                    help="background volumes: then refine each hour with runs of the controller and the scenario's [background] calibration_fleet "
                         "(hours with a stored proxy calibration skip the proxy rounds; one hour at a time, ~6-13 min per peak hour and round here; "
-                        "with the fleet's window = [START, END], the window's hours in one run per round; hours stored with the fleet continue their rounds)")  # fmt: skip
+                        "with the fleet's window = [START, END], one run per round from START to the end of the earliest hour not settled; hours stored with the fleet continue their rounds)")  # fmt: skip
     for sp in (b, c):
         add_data_dir_option(sp)
         add_debug_option(sp)

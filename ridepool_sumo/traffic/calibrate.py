@@ -50,18 +50,20 @@ proxy's, so both can share the store. A second call continues the hours stored w
 one each start from a 30 min warm-up at their own volume and an idle fleet, so they miss the queues
 and the backlog an earlier hour leaves. On Manhattan's evening peak under the stall rule, 19:00
 calibrated alone realised 0.98 and, run alone with the fleet, 0.89; run after 16-18 h it tipped
-into gridlock at 1.92. With a window every round is one fleet run over the window's hours, each
-hour measured where the run leaves it, and every hour is measured again each round. Only the
-earliest hour outside the tolerance steps its volume (a Gauss-Seidel order: an hour's median
-depends on the hours before it, not after), at most ±10 % a round (:data:`WINDOW_MAX_STEP`),
-by its rounds in which the hours before it drove the volumes they drive now
-(:func:`same_context`).
-Stepping them all at once was tried first and fails at the peak: 16:00 raised 10 % (0.87 to
-0.93) moved 17:00 from 0.95 to 1.12 at an unchanged volume, and 18:00 from 1.12 to 1.52 though
-it was lowered 10 %. So a window takes about as many rounds as its hours take together, each a
-window run. (An earlier hour's measurement is not exactly repeated when a later hour's volume
-changes: the background trips are drawn from one stream, so every trip's link draws move.) The
-stored result is the last round's, one consistent run of the whole window, tagged with the
+into gridlock at 1.92. With a window every round is one fleet run from the window's start, each
+hour measured where the run leaves it. An hour's median depends on the hours before it, not
+after, so the hours settle in order (a Gauss-Seidel order): an hour is settled when its last
+round ran at its present volume after the present volumes of the hours before it (its context,
+stored with each round) and was within the tolerance; a round runs up to the end of the earliest
+hour not settled, and only that hour steps, at most ±10 % a round (:data:`WINDOW_MAX_STEP`), by
+its rounds in its present context (:func:`in_context`). Stepping every hour at once was tried
+first and fails at the peak: 16:00 raised 10 % (0.87 to 0.93) moved 17:00 from 0.95 to 1.12 at an
+unchanged volume, and 18:00 from 1.12 to 1.52 though it was lowered 10 %. Each hour's background
+trips are drawn on their own (:mod:`~ridepool_sumo.traffic.trips`), so the settled hours a round
+runs again drive the trips they drove (the log says where SUMO nevertheless measures them
+differently); a round stops at the end of the hour that steps, because the hours after it would
+be measured in a context its step is about to change. The round that finds every hour settled ran
+the whole window, so the stored result is then one consistent run of it; it is tagged with the
 window: a run reads these volumes only for a scenario whose ``calibration_fleet`` has the same
 window.
 """
@@ -122,11 +124,14 @@ class HourResult:
     fleet: dict | None = None  # the calibration fleet, when the rounds ran it (else the proxy's)
     proxy: dict | None = None  # with the fleet: the proxy result the rounds started from
     round_wall_s: list[float] = field(default_factory=list)
+    contexts: list[list[float]] | None = None  # a window's rounds: the volumes the hours before it drove in each
 
     def as_dict(self) -> dict:
         doc = {"volume": self.volume, **self.match.as_dict(), "history": [list(h) for h in self.history], "round_wall_s": self.round_wall_s}
         if self.fleet is not None:
             doc.update(fleet=self.fleet, proxy=self.proxy)
+        if self.contexts is not None:
+            doc["contexts"] = self.contexts
         return doc
 
 
@@ -154,12 +159,14 @@ def first_guess(world: BackgroundWorld, settings: VolumeSettings) -> np.ndarray:
 @dataclass
 class StartingPoints:
     """Where the rounds start: the 24 volumes of the first round, each hour's assumed elasticity,
-    and a stored hour's earlier rounds (and their wall times), which its new rounds continue."""
+    and a stored hour's earlier rounds (their wall times and, in a window, their contexts), which
+    its new rounds continue."""
 
     volumes: np.ndarray
     elasticity: dict[int, float]
     history: dict[int, list[tuple[float, float]]]
     walls: dict[int, list[float]]
+    contexts: dict[int, list[list[float]]] = field(default_factory=dict)
 
 
 def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, tolerance: float, start_volume: float | None = None) -> StartingPoints:
@@ -190,9 +197,14 @@ def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, to
 def resume(record: dict, elasticity: float, tolerance: float, max_step: tuple[float, float] = MAX_STEP) -> tuple[float, list[tuple[float, float]], list[float]]:
     """Where a stored hour's rounds go on: its volume again when its last round was within
     ``tolerance``, else the next step; with its rounds and their wall times so far."""
-    rounds = [(float(v), float(m)) for v, m in record["history"]]
+    rounds, walls = stored_rounds(record)
     done = abs(rounds[-1][1] - 1.0) <= tolerance
-    return (float(record["volume"]) if done else next_volume(rounds, elasticity, max_step)), rounds, [float(w) for w in record.get("round_wall_s", [])]
+    return (float(record["volume"]) if done else next_volume(rounds, elasticity, max_step)), rounds, walls
+
+
+def stored_rounds(record: dict) -> tuple[list[tuple[float, float]], list[float]]:
+    """A stored hour's (volume, route median) per round and the rounds' wall times."""
+    return [(float(v), float(m)) for v, m in record["history"]], [float(w) for w in record.get("round_wall_s", [])]
 
 
 def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0, max_step: tuple[float, float] = MAX_STEP) -> float:
@@ -321,7 +333,7 @@ def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSett
     start = starting_points(first_guess(world, settings), stored_hours(scenario, settings), hours, settings.tolerance, start_volume)
     measure = proxy_measure(world, speeds, settings, proxy, workers)
 
-    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
+    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float], contexts: list[list[float]] | None) -> HourResult:
         return HourResult(float(history[-1][0]), match, history, round_wall_s=walls)
 
     return _rounds(scenario, hours, start, measure, settings, "with the fleet proxy", progress, result_of, lambda done: store(scenario, settings, done, proxy))
@@ -349,14 +361,16 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
     start = StartingPoints(np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)]), elasticity, {h: [] for h in hours}, {h: [] for h in hours})
     continued = [h for h in hours if stored[h].get("fleet") == fleet.as_dict()]
     for h in hours:
-        if h in continued:
-            start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance, max_step)
-        else:
+        if h not in continued:
             start.volumes[h] = proxies[h]["volume"]
-    if window is not None and continued == list(hours):  # only the earliest hour outside the tolerance steps (module doc)
-        pending = [h for h in hours if abs(start.history[h][-1][1] - 1.0) > settings.tolerance]
-        start.volumes[list(hours)] = [stored[h]["volume"] for h in hours]
-        step_volumes(start.volumes, start.history, pending, elasticity, max_step, earliest_first=True)
+        elif window is None:
+            start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance, max_step)
+        else:  # where the last round left the window; the earliest hour not settled steps (module doc)
+            start.volumes[h], (start.history[h], start.walls[h]) = float(stored[h]["volume"]), stored_rounds(stored[h])
+            start.contexts[h] = [list(map(float, c)) for c in stored[h].get("contexts", [])]
+    if window is not None:
+        contexts = {h: start.contexts.get(h, []) for h in hours}
+        step_window(start.volumes, start.history, contexts, hours, unsettled(start.volumes, start.history, contexts, hours, settings.tolerance), elasticity, max_step)
 
     def fleet_hours(volumes: np.ndarray, run_hours: range) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
         """One fleet run over ``run_hours``: per hour (realised link times, entries, the run's wall time per hour)."""
@@ -370,33 +384,35 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
         return {h: (*measured[h], wall) for h in run_hours}
 
     def measure(volumes: np.ndarray, pending: list[int]) -> Iterator[HourMeasured]:
-        if window is not None:  # every hour of the window, pending or not: the earlier hours' changes move it
-            yield from fleet_hours(volumes, window).items()
+        if window is not None:  # the window up to its earliest hour not settled: the hours after it wait for it
+            yield from fleet_hours(volumes, range(window.start, pending[0] + 1)).items()
             return
         for h in pending:
             yield h, fleet_hours(volumes, range(h, h + 1))[h]
 
-    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float]) -> HourResult:
-        return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls)
+    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float], contexts: list[list[float]] | None) -> HourResult:
+        return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls, contexts)
 
     over = "" if window is None else f" over {window.start:02d}-{window.stop:02d} h in one run"
     what = f"with {fleet.size} {fleet.policy} taxis{over}"
-    return _rounds(scenario, hours, start, measure, settings, what, progress, result_of, lambda done: store(scenario, settings, done), max_step, window is not None)
+    return _rounds(scenario, hours, start, measure, settings, what, progress, result_of, lambda done: store(scenario, settings, done), max_step, window=window is not None)
 
 
-ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float]], HourResult]
-"""An hour's result from its (volume, route median) per round, its last match and the rounds' wall times."""
+ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float], list[list[float]] | None], HourResult]
+"""An hour's result from its (volume, route median) per round, its last match, the rounds' wall
+times and (a window) their contexts."""
 
 
 def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure: Measure, settings: VolumeSettings,
             what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object],
-            max_step: tuple[float, float] = MAX_STEP, earliest_first: bool = False) -> dict[int, HourResult]:  # fmt: skip
+            max_step: tuple[float, float] = MAX_STEP, window: bool = False) -> dict[int, HourResult]:  # fmt: skip
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
     or the rounds are used up; each hour goes to ``keep`` with its rounds so far as soon as it is
     measured (a later call continues them). ``measure`` is given the pending hours and may measure
-    more (a window run measures all of them): every hour it yields is recorded, and an hour done
-    once is pending again when a later measurement leaves the tolerance. ``earliest_first``: only
-    the earliest pending hour steps (a window). Returns every hour's result."""
+    more (a window run measures the hours before its earliest pending one too): every hour it
+    yields is recorded. ``window``: the hours are one window, pending while not settled
+    (:func:`unsettled`), and only the earliest pending one steps (:func:`step_window`). Returns
+    every hour measured."""
     net = scenario.network
     free = free_flow_times(scenario)
     routes = route_sets(scenario, hours, settings)
@@ -408,46 +424,81 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
     volumes, elasticity = start.volumes.copy(), start.elasticity
     history = {h: list(start.history[h]) for h in hours}
     walls = {h: list(start.walls[h]) for h in hours}
+    contexts = {h: list(start.contexts.get(h, [])) for h in hours}
     matches: dict[int, Match] = {}
-    pending = list(hours)
+    pending = unsettled(volumes, history, contexts, hours, settings.tolerance) if window else list(hours)
     results: dict[int, HourResult] = {}
     bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
     for round_no in bar:
+        if not pending:
+            log.info("every hour of %02d-%02d h is settled %s: nothing to run", hours.start, hours.stop, what)
+            break
         wall0, measured = time.perf_counter(), []
         for h, (realised, entered, wall) in measure(volumes, pending):
             measured.append(h)
             matches[h] = match_of(realised, entered, net.hourly_time_s(h), free, routes[h])
+            if window:
+                repeat_check(h, volumes, history[h], contexts[h], matches[h].routes[1], hours)
+                contexts[h].append(context_of(volumes, hours, h))
             history[h].append((float(volumes[h]), matches[h].routes[1]))
             walls[h].append(wall)
-            results[h] = result_of(h, history[h], matches[h], walls[h])
+            results[h] = result_of(h, history[h], matches[h], walls[h], contexts[h] if window else None)
             keep({h: results[h]})
         log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in sorted(measured)))
-        pending = [h for h in hours if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
+        if window:
+            pending = unsettled(volumes, history, contexts, hours, settings.tolerance)
+            step_window(volumes, history, contexts, hours, pending, elasticity, max_step)
+        else:
+            pending = [h for h in hours if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
+            for h in pending:
+                volumes[h] = next_volume(history[h], elasticity[h], max_step)
         bar.set_postfix(hours_left=len(pending))
-        if not pending:
-            break
-        step_volumes(volumes, history, pending, elasticity, max_step, earliest_first)
     return results
 
 
-def step_volumes(volumes: np.ndarray, history: dict[int, list[tuple[float, float]]], pending: list[int], elasticity: dict[int, float],
-                 max_step: tuple[float, float], earliest_first: bool = False) -> None:  # fmt: skip
-    """Step the pending hours' volumes (in place) by :func:`next_volume`. ``earliest_first`` (a
-    window): only the earliest, by its rounds in which the hours before it drove the volumes they
-    drive now (:func:`same_context`)."""
-    for h in pending[:1] if earliest_first else pending:
-        volumes[h] = next_volume(same_context(history, h) if earliest_first else history[h], elasticity[h], max_step)
+def context_of(volumes: np.ndarray, hours: range, hour: int) -> list[float]:
+    """The volumes the window's hours before ``hour`` drive (what ``hour``'s median depends on besides its own)."""
+    return [float(volumes[k]) for k in hours if k < hour]
 
 
-def same_context(history: dict[int, list[tuple[float, float]]], hour: int) -> list[tuple[float, float]]:
-    """``hour``'s rounds of a window in which every earlier hour drove its last round's volume: a
-    round run after other volumes at the hours before it measured another hour (at 17:00 on
-    Manhattan, 0.95 and 1.12 at one volume, 16:00 raised 10 % in between). The window's hours
-    are measured together each round, so their rounds align from the last."""
-    earlier = [k for k in history if k < hour]
-    n = min(len(history[k]) for k in [hour, *earlier])
-    rounds = history[hour][-n:]
-    return [r for i, r in enumerate(rounds) if all(history[k][len(history[k]) - n + i][0] == history[k][-1][0] for k in earlier)]
+def in_context(volumes: np.ndarray, history: list[tuple[float, float]], contexts: list[list[float]], hours: range, hour: int) -> list[tuple[float, float]]:
+    """``hour``'s rounds of a window run after the volumes the hours before it drive now: a round
+    run after other volumes there measured another hour (at 17:00 on Manhattan, 0.95 and 1.12
+    at one volume, 16:00 raised 10 % in between)."""
+    present = context_of(volumes, hours, hour)
+    return [r for r, c in zip(history, contexts) if c == present]
+
+
+def unsettled(volumes: np.ndarray, history: dict[int, list[tuple[float, float]]], contexts: dict[int, list[list[float]]], hours: range, tolerance: float) -> list[int]:
+    """A window's hours not settled, in order: an hour is settled when its last round ran at its
+    present volume after the present volumes of the hours before it, within ``tolerance`` of 1."""
+
+    def settled(h: int) -> bool:
+        last = in_context(volumes, history[h][-1:], contexts[h][-1:], hours, h)
+        return bool(last) and last[0][0] == volumes[h] and abs(last[0][1] - 1.0) <= tolerance
+
+    return [h for h in hours if not settled(h)]
+
+
+def step_window(volumes: np.ndarray, history: dict[int, list[tuple[float, float]]], contexts: dict[int, list[list[float]]], hours: range,
+                pending: list[int], elasticity: dict[int, float], max_step: tuple[float, float]) -> None:  # fmt: skip
+    """Step (in place) the earliest pending hour of a window by :func:`next_volume` over its rounds
+    in the present context, once it has one at its present volume (else the next round measures it first)."""
+    if not pending:
+        return
+    h = pending[0]
+    rounds = in_context(volumes, history[h], contexts[h], hours, h)
+    if rounds and rounds[-1][0] == volumes[h]:
+        volumes[h] = next_volume(rounds, elasticity[h], max_step)
+
+
+def repeat_check(hour: int, volumes: np.ndarray, history: list[tuple[float, float]], contexts: list[list[float]], median: float, hours: range) -> None:
+    """Log a window hour measured again at the same volumes (its earlier medians beside the new
+    one): its trips and the controller's decisions repeat, so a difference is SUMO's own (e.g.
+    random numbers shared with the later vehicles that a longer run loads)."""
+    again = [m for v, m in in_context(volumes, history, contexts, hours, hour) if v == volumes[hour]]
+    if again:
+        log.info("clock hour %02d measured again at the same volumes: route median %.3f (before: %s)", hour, median, ", ".join(f"{m:.3f}" for m in again))
 
 
 def controller_fleet_run(scenario: SumoScenario, seed: int = 0, data_dir: Path | str | None = None) -> FleetRun:

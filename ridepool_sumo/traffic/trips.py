@@ -4,6 +4,12 @@ Per clock hour h the number of trips starting in it is Poisson(volume[h] x the h
 window), departures uniform within it; an origin node's trip starts on one of its open outgoing
 links, a destination's ends on one of its open incoming links (both drawn). SUMO computes each
 route when the vehicle departs, on the network as it is then (closed links excluded).
+
+Each clock-hour piece draws from its own random stream, keyed on the seed and the piece's start:
+an hour's trips depend on its own volume only, so a calibration that changes one hour's volume
+leaves every other hour's trips as they were (with one stream for the window, 47 % of the trips
+before 17:00 changed links when 19 h's volume changed 10 %), and an hour run alone after its
+warm-up gets the same trips as that hour in a run over the whole window.
 """
 
 from __future__ import annotations
@@ -49,48 +55,62 @@ def with_warmup(volume_per_hour: np.ndarray, begin: float, t0: float) -> np.ndar
     return out
 
 
-def trip_counts(volume_per_hour: np.ndarray, t0: float, t1: float, rng: np.random.Generator) -> list[tuple[float, float, int]]:
-    """(start, end, number of trips) of each clock-hour piece of [t0, t1)."""
+def hour_pieces(t0: float, t1: float) -> list[tuple[float, float, int]]:
+    """(start, end, clock hour) of each clock-hour piece of [t0, t1)."""
     pieces = []
     t = t0
     while t < t1:
         end = min((np.floor(t / 3600.0) + 1) * 3600.0, t1)
-        hour = int(t // 3600) % 24
-        pieces.append((t, end, int(rng.poisson(volume_per_hour[hour] * (end - t) / 3600.0))))
+        pieces.append((t, end, int(t // 3600) % 24))
         t = end
     return pieces
 
 
 def sample_trips(model: ODModel, volume_per_hour: np.ndarray, t0: float, t1: float, network: RoadNetwork, time_s: np.ndarray, seed: int, open_edge: np.ndarray | None = None) -> Trips:
-    """The background trips departing in [t0, t1), sorted by departure (reproducible per seed)."""
+    """The background trips departing in [t0, t1), sorted by departure (reproducible per seed; a
+    piece's trips depend only on the seed, the piece and its hour's volume)."""
     volume_per_hour = np.asarray(volume_per_hour, dtype=float)
     if volume_per_hour.shape != (24,) or (volume_per_hour < 0).any():
         raise ValueError("volume_per_hour must be 24 non-negative numbers")
     open_edge = np.ones(network.n_edges, bool) if open_edge is None else np.asarray(open_edge, bool)
     out_links = _links_by_node(network.edge_from, open_edge, network.n_nodes)
     in_links = _links_by_node(network.edge_to, open_edge, network.n_nodes)
-    can_end = np.array([len(a) > 0 for a in out_links]) & np.array([len(a) > 0 for a in in_links])
-    rng = np.random.default_rng([seed, 77])
+    can_end = (out_links.count > 0) & (in_links.count > 0)
     sampler = model.sampler(time_s, allowed=can_end)  # the N x N matrix once, not once per hour
     parts = []
-    for start, end, n in trip_counts(volume_per_hour, t0, t1, rng):
-        o, d = sampler.draw(n, rng)
-        parts.append((rng.uniform(start, end, len(o)), o, d))
-    depart = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
-    origin = np.concatenate([p[1] for p in parts]).astype(np.int64) if parts else np.zeros(0, np.int64)
-    dest = np.concatenate([p[2] for p in parts]).astype(np.int64) if parts else np.zeros(0, np.int64)
+    for start, end, hour in hour_pieces(t0, t1):
+        rng = np.random.default_rng([seed, 77, int(round(start))])
+        o, d = sampler.draw(int(rng.poisson(volume_per_hour[hour] * (end - start) / 3600.0)), rng)
+        o, d = o.astype(np.int64), d.astype(np.int64)
+        parts.append((rng.uniform(start, end, len(o)), o, d, out_links.draw(o, rng), in_links.draw(d, rng)))
+    if not parts:
+        return Trips(*(np.zeros(0, dtype) for dtype in (float, np.int64, np.int64, np.int64, np.int64)))
+    depart, origin, dest, from_edge, to_edge = (np.concatenate(column) for column in zip(*parts))
     order = np.argsort(depart, kind="stable")
-    depart, origin, dest = depart[order], origin[order], dest[order]
-    from_edge = np.array([out_links[o][rng.integers(len(out_links[o]))] for o in origin.tolist()], dtype=np.int64)
-    to_edge = np.array([in_links[d][rng.integers(len(in_links[d]))] for d in dest.tolist()], dtype=np.int64)
-    return Trips(depart, origin, dest, from_edge, to_edge)
+    return Trips(depart[order], origin[order], dest[order], from_edge[order], to_edge[order])
 
 
-def _links_by_node(end_node: np.ndarray, open_edge: np.ndarray, n_nodes: int) -> list[np.ndarray]:
+@dataclass(frozen=True)
+class _LinksByNode:
+    """The open links at each node, in CSR form: node i's are ``edges[cut[i]:cut[i + 1]]``."""
+
+    edges: np.ndarray
+    cut: np.ndarray
+
+    @property
+    def count(self) -> np.ndarray:
+        return np.diff(self.cut)
+
+    def draw(self, nodes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """One of each node's links, uniformly (every node given has at least one)."""
+        pick = np.floor(rng.random(len(nodes)) * self.count[nodes]).astype(np.int64)
+        return self.edges[self.cut[nodes] + pick].astype(np.int64)
+
+
+def _links_by_node(end_node: np.ndarray, open_edge: np.ndarray, n_nodes: int) -> _LinksByNode:
     edges = np.flatnonzero(open_edge)
     order = edges[np.argsort(end_node[edges], kind="stable")]
-    cut = np.searchsorted(end_node[order], np.arange(n_nodes + 1))
-    return [order[cut[i] : cut[i + 1]] for i in range(n_nodes)]
+    return _LinksByNode(order, np.searchsorted(end_node[order], np.arange(n_nodes + 1)))
 
 
 def write_trips(trips: Trips, sumo_edge_ids: list[str], path: Path) -> Path:

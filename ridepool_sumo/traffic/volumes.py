@@ -15,7 +15,8 @@ from ridepool_sumo.calibration.store import calibration_dir
 from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.scenario import SumoScenario
 
-_FORMAT = "background-v1"
+_FORMAT = "background-v2"
+"""v2: each clock hour's trips drawn from their own random stream (:func:`~ridepool_sumo.traffic.trips.sample_trips`)."""
 _KEYED = ("warmup_s", "od_routes", "seed")
 """The settings that change what a stored hour means (rounds, tolerance and the first guess only change how it is found)."""
 
