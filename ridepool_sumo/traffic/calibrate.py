@@ -393,7 +393,7 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
     def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float], contexts: list[list[float]] | None) -> HourResult:
         return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls, contexts)
 
-    over = "" if window is None else f" over {window.start:02d}-{window.stop:02d} h in one run"
+    over = "" if window is None else f" over {window.start:02d}-{window.stop:02d} h as one window"
     what = f"with {fleet.size} {fleet.policy} taxis{over}"
     return _rounds(scenario, hours, start, measure, settings, what, progress, result_of, lambda done: store(scenario, settings, done), max_step, window=window is not None)
 
@@ -431,7 +431,7 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
     bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
     for round_no in bar:
         if not pending:
-            log.info("every hour of %02d-%02d h is settled %s: nothing to run", hours.start, hours.stop, what)
+            log.info("clock hours %02d-%02d %s: every one within ±%.0f %%", hours.start, hours.stop, what, 100 * settings.tolerance)
             break
         wall0, measured = time.perf_counter(), []
         for h, (realised, entered, wall) in measure(volumes, pending):
