@@ -48,3 +48,11 @@ def test_background_trips_paired_by_hand(tmp_path):
     assert paired.loc[17].to_dict() == pytest.approx({"both": 1, "mean change [s]": 100.0, "median change [s]": 100.0, "mean change, both within 1 h [s]": 100.0, "base only": 0, "run only": 1})
     hours = tool.by_hour(b, t16, t17 + 3600.0)
     assert hours.loc[16, "finished"] == 4 and hours.loc[16, "p50 [s]"] == 650.0 and hours.loc[16, "over 1 h"] == 1
+
+
+def test_the_micro_model_carries_every_taxi_command_the_backend_sends():
+    """The meso probe's cases in the real SUMO, micro only (meso's outcome depends on the SUMO
+    version: the probe reports it). A case fails if its passengers are not delivered, the idle
+    taxi does not reach its relocation link, or libsumo crashes (the child's signal)."""
+    tool = load_tool("sumo_meso_probe")
+    assert tool.probe(("micro",)) == {"micro": dict.fromkeys(tool.CASES, "ok")}
