@@ -78,3 +78,13 @@ def parse_stopinfo(path: Path) -> pd.DataFrame:
                     }
                 )
     return pd.DataFrame(rows)
+
+
+def write_tripinfo(run: Path, trips: list[tuple[str, float, float, str]]) -> None:
+    """``trips``: (id, depart, duration, vaporized); duration < 0: not arrived."""
+    lines = [
+        f'    <tripinfo id="{i}" depart="{d:.2f}" arrival="{d + t if t >= 0 else -1:.2f}" duration="{t:.2f}"' + (f' vaporized="{v}"' if v else "") + "/>"
+        for i, d, t, v in trips
+    ]  # fmt: skip
+    (run / "sumo").mkdir(parents=True)
+    (run / "sumo" / "tripinfo.xml").write_text("<tripinfos>\n" + "\n".join(lines) + "\n</tripinfos>\n")

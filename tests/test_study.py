@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import write_tripinfo
 
 from ridepool_sumo.scenario import PROJECT_ROOT
 from ridepool_sumo.sim.simulation import RunConfig
@@ -158,6 +159,57 @@ def test_a_background_run_is_stale_once_its_volumes_are_recalibrated(tmp_path):
     assert not is_reusable(background, config, "abc", lambda c: None)
     assert not is_reusable(folder_with({"traffic": "background"}), config, "abc", lambda c: drove)
     assert is_reusable(folder_with({"traffic": "imposed"}), config, "abc", lambda c: None)
+
+
+PAIRS = """
+[study]
+description = "pairs"
+
+[defaults]
+date = "2024-02-22"
+start = "16:00"
+end = "17:00"
+backend = "sumo"
+scenario = "manhattan-background"
+policy = "myopic"
+
+[[runs]]
+name = "traffic"
+fleet = [1, 2000]
+
+[[runs]]
+name = "other-seed"
+fleet = 2000
+seed = 1
+"""
+
+
+def test_the_study_table_pairs_each_background_run_with_its_run_without_the_fleet(tmp_path):
+    """Runs of one scenario, day, window and seed drove the same trips. With 2,000 taxis bg0 takes
+    660 s (600 s without the fleet), bg1 680 s (700 s), bg2 is taken off the network, bg4 (800 s
+    without) 5,000 s: at 16 h three trips in both, changes +60, -20, +4,200 (median +60, mean
+    1,413.3; within 1 h in both: +20), one without the fleet only; bg3 departs after the window. The
+    no-fleet run has no pair, nor the run of another seed (no run without the fleet of its trips)."""
+    study = load_study(write_study(tmp_path / "s", PAIRS))
+    t16 = 16 * 3600.0
+    trips = {
+        (1, 0): [("bg0", t16, 600, ""), ("bg1", t16 + 10, 700, ""), ("bg2", t16 + 20, 500, ""), ("bg4", t16 + 30, 800, ""), ("bg3", t16 + 3600, 400, "")],
+        (2000, 0): [("bg0", t16, 660, ""), ("bg1", t16 + 10, 680, ""), ("bg2", t16 + 20, 900, "traci"), ("bg4", t16 + 30, 5000, ""), ("bg3", t16 + 3600, 900, "")],
+        (2000, 1): [("bg0", t16, 100, "")],
+    }  # fmt: skip
+    names = {}
+    for name, config in study.runs.items():
+        folder = study.runs_dir / name
+        folder.mkdir(parents=True)
+        (folder / "manifest.json").write_text(json.dumps({"config": config_identity(config), "code_digest": "x", "sumo": {"traffic": "background"}}))
+        (folder / "summary.json").write_text("{}")
+        write_tripinfo(folder, trips[config.fleet, config.seed])
+        names[config.fleet, config.seed] = name
+    table = collect(study).set_index("run")
+    paired = json.loads(table.loc[names[2000, 0], "background_paired"])
+    assert list(paired) == ["16"]
+    assert paired["16"] == pytest.approx({"both": 3, "mean change [s]": 4240 / 3, "median change [s]": 60.0, "mean change, both within 1 h [s]": 20.0, "base only": 1, "run only": 0})
+    assert table.loc[[names[1, 0], names[2000, 1]], "background_paired"].isna().all()
 
 
 CHILD_WITH_POOL = """
@@ -320,6 +372,7 @@ def test_report_twin_and_value_sections_from_the_table(tmp_path):
 def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
     """Without the fleet 600 s at 16:00 and 1,000 s at 17:00; with it 660 s (+10.0 %) and 900 s
     (-10.0 %); over the window 840 s vs 800 s: 5.0 % longer, and the median 714 s vs 700 s: 2.0 %.
+    The table's pairing of the fleet run with it is the paired table's one row (no-fleet: none).
     The volumes the runs drove (base x factor, the table's copy of their manifests), and no copy of
     a calibration that is not stored here."""
     folder = write_study(tmp_path / "s", TINY)
@@ -337,12 +390,15 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
             "background_by_hour": json.dumps(hours), "teleports": 0, "gridlock_stopped_short": 0, "gridlock_removed": 0,
             "gridlock_removed_for_background": 0, "gridlock_rerouted": 0, "gridlock_let_in": 0, "sumo_stepping_s": 30.0,
             "traffic": "background", "background_volumes": json.dumps(base.tolist()), "background_factors": json.dumps(factors),
+            "background_paired": None if fleet == 1 else json.dumps({"16": {"both": 85, "mean change [s]": 30.4, "median change [s]": 12.0, "mean change, both within 1 h [s]": 8.0, "base only": 5, "run only": 2}}),
         })  # fmt: skip
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
+    paired = [cells(line) for line in report.split("paired trip by trip")[1].split("Background trips an hour")[0].splitlines() if line.startswith("| manhattan-background")]
+    assert paired == [["manhattan-background", "NM-RL, 2,000", "16", "85", "12", "30", "8", "5", "2"]]
     assert "makes the median background trip 2.0 % longer (714 s vs 700 s) and the mean background trip 5.0 % longer (840 s vs 800 s) than without the fleet" in report
     runs = {c[1]: c for c in map(cells, report.split("Background traffic (")[1].split("Background trips by departure hour")[0].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
     assert runs["NM-RL, 2,000"][2:5] == ["200", "180", "8"] and runs["NM-RL, 2,000"][5] == "6000"
-    by_hour = {(c[1], c[2]): c for c in map(cells, report.split("Background trips by departure hour")[1].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
+    by_hour = {(c[1], c[2]): c for c in map(cells, report.split("Background trips by departure hour")[1].split("paired trip by trip")[0].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
     assert by_hour[("NM-RL, 2,000", "16")][-1] == "10.0" and by_hour[("NM-RL, 2,000", "17")][-1] == "-10.0"
     assert by_hour[("Myopic, 1", "17")][-4:] == ["4", "950.0", "1000.0", ""]
     assert (folder / "figures" / "background_by_hour.png").is_file()

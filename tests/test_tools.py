@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
-from pathlib import Path
 
 import pytest
 
+from helpers import write_tripinfo
+
 from ridepool_sumo.scenario import PROJECT_ROOT
+from ridepool_sumo.study.paired_trips import finished_trips, paired_by_hour
 
 
 def load_tool(name: str):
@@ -15,16 +17,6 @@ def load_tool(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def write_tripinfo(run: Path, trips: list[tuple[str, float, float, str]]) -> None:
-    """``trips``: (id, depart, duration, vaporized); duration < 0: not arrived."""
-    lines = [
-        f'    <tripinfo id="{i}" depart="{d:.2f}" arrival="{d + t if t >= 0 else -1:.2f}" duration="{t:.2f}"' + (f' vaporized="{v}"' if v else "") + "/>"
-        for i, d, t, v in trips
-    ]  # fmt: skip
-    (run / "sumo").mkdir(parents=True)
-    (run / "sumo" / "tripinfo.xml").write_text("<tripinfos>\n" + "\n".join(lines) + "\n</tripinfos>\n")
 
 
 def test_background_trips_paired_by_hand(tmp_path):
@@ -40,13 +32,12 @@ def test_background_trips_paired_by_hand(tmp_path):
            ("bg4", t17, 900, ""), ("bg5", t17 + 5, 900, "")]  # fmt: skip
     write_tripinfo(tmp_path / "base", base)
     write_tripinfo(tmp_path / "run", run)
-    tool = load_tool("background_trips")
-    b, r = tool.finished_trips(tmp_path / "base"), tool.finished_trips(tmp_path / "run")
+    b, r = finished_trips(tmp_path / "base"), finished_trips(tmp_path / "run")
     assert sorted(b.index) == ["bg0", "bg1", "bg2", "bg3", "bg4"] and sorted(r.index) == ["bg0", "bg1", "bg2", "bg4", "bg5"]
-    paired = tool.paired_by_hour(r, b, t16, t17 + 3600.0)
+    paired = paired_by_hour(r, b, t16, t17 + 3600.0)
     assert paired.loc[16].to_dict() == pytest.approx({"both": 3, "mean change [s]": -320.0, "median change [s]": -20.0, "mean change, both within 1 h [s]": 20.0, "base only": 1, "run only": 0})
     assert paired.loc[17].to_dict() == pytest.approx({"both": 1, "mean change [s]": 100.0, "median change [s]": 100.0, "mean change, both within 1 h [s]": 100.0, "base only": 0, "run only": 1})
-    hours = tool.by_hour(b, t16, t17 + 3600.0)
+    hours = load_tool("background_trips").by_hour(b, t16, t17 + 3600.0)
     assert hours.loc[16, "finished"] == 4 and hours.loc[16, "p50 [s]"] == 650.0 and hours.loc[16, "over 1 h"] == 1
 
 

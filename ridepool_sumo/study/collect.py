@@ -25,9 +25,10 @@ from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import code_digest, read_run
-from ridepool_sumo.sim.simulation import RunConfig
+from ridepool_sumo.sim.simulation import RunConfig, clock_to_seconds
 from ridepool_sumo.study.fleet_for import fleet_configs
 from ridepool_sumo.study.grid import Study, variant_of
+from ridepool_sumo.study.paired_trips import TRIPINFO, paired_record
 from ridepool_sumo.study.runner import RunRecord, failure_file
 from ridepool_sumo.traffic.match import EDGEDATA_FILE, match_of, read_edgedata
 
@@ -43,6 +44,8 @@ KPIS = (
 FLEET_FOR_BLOCK = "fleet-for"
 TABLE_FILE = "comparison.csv"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
+NO_FLEET = 1
+"""The fleet of a study's run without the fleet (one taxi: a run needs one), its traffic's baseline."""
 
 
 def study_runs(study: Study) -> tuple[dict[str, RunConfig], dict[str, list[str]]]:
@@ -76,6 +79,7 @@ def _fleets_in(runs_dir: Path) -> set[int]:
 def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
     configs, blocks = study_runs(study)
     carried = current_committed_rows(study)
+    no_fleet = {_trips_key(c): name for name, c in configs.items() if c.backend == "sumo" and c.fleet == NO_FLEET}
     rows = []
     for name, config in configs.items():
         row = {
@@ -84,11 +88,26 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "seed": config.seed, "rebalance_every_s": config.rebalance_every_s, "values": Path(config.values).name if config.values else "shipped",
         }  # fmt: skip
         columns = _run_columns(study.runs_dir, name, config, recompute)
+        if columns.get("traffic") == "background":
+            columns["background_paired"] = _paired_with_no_fleet(study.runs_dir, name, config, no_fleet.get(_trips_key(config)))
         if columns["status"] == "missing" and name in carried:
             columns = {k: v for k, v in carried[name].items() if k not in row} | {"source": COMMITTED_TABLE}
         rows.append({**row, **columns})
     table = pd.DataFrame(rows)
     return table.sort_values(["blocks", "backend", "variant", "fleet", "date", "seed", "run"], kind="stable").reset_index(drop=True)
+
+
+def _trips_key(config: RunConfig) -> tuple:
+    """What a run's background trips file depends on: runs alike in it drove the same trips."""
+    return config.scenario, config.date, config.start, config.end, config.seed
+
+
+def _paired_with_no_fleet(runs_dir: Path, name: str, config: RunConfig, base: str | None) -> str | None:
+    """The run's background trips paired with the study's run of the same trips without the fleet
+    (:func:`~ridepool_sumo.study.paired_trips.paired_record`), when both folders are here."""
+    if base is None or config.fleet == NO_FLEET or not (runs_dir / name / TRIPINFO).is_file() or not (runs_dir / base / TRIPINFO).is_file():
+        return None
+    return json.dumps(paired_record(runs_dir / name, runs_dir / base, clock_to_seconds(config.start), clock_to_seconds(config.end)))
 
 
 def current_committed_rows(study: Study) -> dict[str, dict]:

@@ -21,7 +21,7 @@ import pandas as pd  # noqa: E402
 
 from ridepool_sumo.data.errors import UsageError  # noqa: E402
 from ridepool_sumo.study import paper_values as paper  # noqa: E402
-from ridepool_sumo.study.collect import COMMITTED_TABLE, FLEET_FOR_BLOCK, TABLE_FILE  # noqa: E402
+from ridepool_sumo.study.collect import COMMITTED_TABLE, FLEET_FOR_BLOCK, NO_FLEET, TABLE_FILE  # noqa: E402
 from ridepool_sumo.study.fleet_for import FleetAnswer  # noqa: E402
 from ridepool_sumo.sim.simulation import clock_to_seconds  # noqa: E402
 from ridepool_sumo.study.grid import Study  # noqa: E402
@@ -385,14 +385,15 @@ class Report:
             self.add("Background traffic (trips departing in the window, the finished ones timed; a fleet of 1 taxi is the run without the fleet; removed: taken off the network before their end, for a taxi in a gridlock, after the window for standing 60 s in the drain, or by a SUMO teleport that found no place to land; never entered: trips due in the window still waiting to enter at its end, dropped; teleports: background cars that stood 300 s at a junction and jumped ahead; stops served short: taxis stuck (less than 10 m in 300 s) queued short of a stop on their link that served it where they stood; removed for taxis: background cars taken out of a gridlock that held a taxi so, as their teleport would have; removed for cars: the same for background cars held so, with `jam_relief = \"stall\"`; taxis rerouted: taxis stuck so before a link full of taxis that took another way; let in: controller steps in which a car held still so that a taxi that had waited 60 s to pull out of its ended stop could):", "")
             self.add(table.rename(columns=cols).sort_values(["scenario", "fleet"]).to_markdown(index=False, floatfmt=".1f"), "")
             for scenario, g in bg.groupby("scenario"):
-                alone = g[g["fleet"] == 1]
-                for _, r in g[g["fleet"] > 1].iterrows():
+                alone = g[g["fleet"] == NO_FLEET]
+                for _, r in g[g["fleet"] > NO_FLEET].iterrows():
                     if len(alone):
                         said = [f"the {what} background trip {trip_change(r[column], alone[column].mean())}"
                                 for what, column in (("median", "background_median_duration_s"), ("mean", "background_mean_duration_s")) if pd.notna(r.get(column)) and alone[column].notna().all()]  # fmt: skip
                         self.add(f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes {' and '.join(said)} than without the fleet.")
             self.add("")
             self.background_by_hour(bg)
+            self.background_paired(bg)
             self.background_volumes(bg)
         sumo = rows[rows["backend"] == "sumo"]
         per_hour = pd.DataFrame({"scenario": sumo["scenario"], "policy": sumo["variant"].map(label), "fleet": sumo["fleet"],
@@ -412,15 +413,15 @@ class Report:
                 out.append({"scenario": r["scenario"], "fleet": r["fleet"], "run": f"{label(r['variant'])}, {r['fleet']:,}", "hour": hour,
                             "departed": h["trips_departed"], "finished": h["trips_finished"], "removed": h.get("trips_removed"), "median trip [s]": h.get("median_duration_s"), "mean trip [s]": h["mean_duration_s"]})  # fmt: skip
         hours = pd.DataFrame(out)
-        alone = hours[hours["fleet"] == 1].set_index(["scenario", "hour"])["mean trip [s]"]
+        alone = hours[hours["fleet"] == NO_FLEET].set_index(["scenario", "hour"])["mean trip [s]"]
         base = [alone.get((sc, h), np.nan) for sc, h in zip(hours["scenario"], hours["hour"])]
-        hours["vs no fleet [%]"] = ["" if f == 1 or b != b else f"{change_pct(v, b):.1f}" for f, v, b in zip(hours["fleet"], hours["mean trip [s]"], base)]
+        hours["vs no fleet [%]"] = ["" if f == NO_FLEET or b != b else f"{change_pct(v, b):.1f}" for f, v, b in zip(hours["fleet"], hours["mean trip [s]"], base)]
         self.add("Background trips by departure hour (finished ones timed; vs no fleet: the mean trip against the same scenario's run with a fleet of 1):", "")
         self.add(hours.drop(columns="fleet").sort_values(["scenario", "run", "hour"]).to_markdown(index=False, floatfmt=".1f"), "")
         fig, ax = plt.subplots(figsize=(7, 4))
         for (scenario, run, fleet), g in hours.groupby(["scenario", "run", "fleet"]):
             g = g.sort_values("hour")
-            no_fleet = fleet == 1
+            no_fleet = fleet == NO_FLEET
             ax.plot(g["hour"].astype(int), g["mean trip [s]"] / 60, marker="o", ls="--" if no_fleet else "-", label=f"{scenario}: {'no fleet (1 taxi)' if no_fleet else run}")
         ax.set_xticks(sorted(hours["hour"].astype(int).unique()))
         ax.set_xlabel("departure hour")
@@ -432,6 +433,24 @@ class Report:
         fig.savefig(path, dpi=110)
         plt.close(fig)
         self.figure(path, "mean background trip by departure hour")
+
+    def background_paired(self, bg: pd.DataFrame) -> None:
+        """Each run's background trips against the same trips without the fleet (``paired_trips``):
+        the fleet's own effect, apart from the gridlock tail and the trips taken off the network."""
+        if "background_paired" not in bg:
+            return
+        out = []
+        for _, r in bg[bg["background_paired"].apply(lambda x: isinstance(x, str))].iterrows():
+            for hour, p in json.loads(r["background_paired"]).items():
+                out.append({"scenario": r["scenario"], "run": f"{label(r['variant'])}, {r['fleet']:,}", "hour": hour, "finished in both": int(p["both"]),
+                            "median change [s]": p["median change [s]"], "mean change [s]": p["mean change [s]"], "mean change, both within 1 h [s]": p["mean change, both within 1 h [s]"],
+                            "finished without the fleet only": int(p["base only"]), "finished with it only": int(p["run only"])})  # fmt: skip
+        if not out:
+            return
+        self.add("The same background trips with and without the fleet, paired trip by trip (the runs share their trips file; by departure hour; change: "
+                 "the trip's duration with the fleet minus without it, over the trips that finished in both runs; the trips that finished in one run only, "
+                 "taken off the network or unfinished in the other, are counted, not timed):", "")  # fmt: skip
+        self.add(pd.DataFrame(out).sort_values(["scenario", "run", "hour"]).to_markdown(index=False, floatfmt=".0f"), "")
 
     def background_volumes(self, bg: pd.DataFrame) -> None:
         """The background volumes each scenario's runs drove (from their manifests), and beside the
