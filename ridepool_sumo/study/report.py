@@ -418,7 +418,7 @@ class Report:
         hours["vs no fleet [%]"] = ["" if f == NO_FLEET or b != b else f"{change_pct(v, b):.1f}" for f, v, b in zip(hours["fleet"], hours["mean trip [s]"], base)]
         self.add("Background trips by departure hour (finished ones timed; vs no fleet: the mean trip against the same scenario's run with a fleet of 1):", "")
         self.add(hours.drop(columns="fleet").sort_values(["scenario", "run", "hour"]).to_markdown(index=False, floatfmt=".1f"), "")
-        fig, ax = plt.subplots(figsize=(7, 4))
+        fig, ax = plt.subplots(figsize=(7, 5))
         for (scenario, run, fleet), g in hours.groupby(["scenario", "run", "fleet"]):
             g = g.sort_values("hour")
             no_fleet = fleet == NO_FLEET
@@ -427,7 +427,7 @@ class Report:
         ax.set_xlabel("departure hour")
         ax.set_ylabel("mean background trip [min]")
         ax.set_title("Background trips by departure hour (dashed: without the fleet)")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)  # below the axes: no line hidden
         fig.tight_layout()
         path = self.figures / "background_by_hour.png"
         fig.savefig(path, dpi=110)
