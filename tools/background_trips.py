@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ridepool_sumo.sim.simulation import clock_to_seconds
 from ridepool_sumo.study.paired_trips import finished_trips, paired_by_hour
 
 
@@ -36,18 +37,13 @@ def by_hour(trips: pd.DataFrame, start_s: float, end_s: float) -> pd.DataFrame:
     })  # fmt: skip
 
 
-def clock_s(text: str) -> float:
-    hours, minutes = text.split(":")
-    return int(hours) * 3600.0 + int(minutes) * 60.0
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (each with sumo/tripinfo.xml)")
     parser.add_argument("--window", default="16:00-20:00", help="departures START-END (HH:MM-HH:MM)")
     parser.add_argument("--base", type=Path, help="a run folder to pair each run's trips with (the run without the fleet)")
     args = parser.parse_args()
-    start, end = (clock_s(x) for x in args.window.split("-"))
+    start, end = (clock_to_seconds(x) for x in args.window.split("-"))
     base = finished_trips(args.base) if args.base else None
     for run in args.runs:
         trips = finished_trips(run)
