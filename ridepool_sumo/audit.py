@@ -1,6 +1,6 @@
 """The event books' properties, checked from a run's tables (and SUMO's own outputs) alone.
 
-DESIGN.md: the event books are the truth, so they must be exact on every backend. Checked here:
+docs/design.md ("The event books"): the event books are the truth, so they must be exact on every backend. Checked here:
 
 - ``stop_times_ordered``: per vehicle, stops booked in non-decreasing time;
 - ``leg_chain``: per vehicle, each leg starts where the last one ended and no earlier than it
@@ -19,11 +19,19 @@ DESIGN.md: the event books are the truth, so they must be exact on every backend
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from ridepool_sumo.sumo_io.outputs import (
+    STOPINFO_FILE,
+    TRIPINFO_FILE,
+    read_rides,
+    read_stopinfo,
+    read_tripinfo,
+    stop_acts,
+)
 
 TIME_TOL_S = 1e-6
 SUMO_TIME_TOL_S = 1.0
@@ -59,32 +67,52 @@ def leg_chain(legs: pd.DataFrame) -> dict:
 def loads(stops: pd.DataFrame, legs: pd.DataFrame, capacity: int) -> dict:
     step = np.select([stops["kind"] == "pickup", stops["kind"] == "dropoff"], [1, -1], 0)
     counted = pd.Series(step, index=stops.index).groupby(stops["vehicle"], sort=False).cumsum()
-    bad_stops = stops.loc[(counted != stops["load_after"]) | ~stops["load_after"].between(0, capacity), ["vehicle", "t_s", "kind", "request_id", "load_after"]]
+    bad_stops = stops.loc[
+        (counted != stops["load_after"]) | ~stops["load_after"].between(0, capacity),
+        ["vehicle", "t_s", "kind", "request_id", "load_after"],
+    ]
     # a leg carries the load after the last stop booked at or before its departure (0 before any)
-    booked = stops.assign(order=np.arange(len(stops)))[["vehicle", "t_s", "order", "load_after"]].sort_values(["t_s", "order"], kind="stable")
+    booked = stops.assign(order=np.arange(len(stops)))[["vehicle", "t_s", "order", "load_after"]].sort_values(
+        ["t_s", "order"], kind="stable"
+    )
     departing = legs.assign(leg=np.arange(len(legs))).sort_values("t_depart_s", kind="stable")
     joined = pd.merge_asof(departing, booked, left_on="t_depart_s", right_on="t_s", by="vehicle", direction="backward")
     expected = joined["load_after"].fillna(0).to_numpy()
-    bad_legs = joined.loc[(expected != joined["load"].to_numpy()) | (joined["load"] > capacity).to_numpy(), ["vehicle", "t_depart_s", "t_arrive_s", "load", "load_after"]]
-    return _finding(pd.concat([bad_stops, bad_legs.rename(columns={"load_after": "load_before_leg"})], ignore_index=True))
+    bad_legs = joined.loc[
+        (expected != joined["load"].to_numpy()) | (joined["load"] > capacity).to_numpy(),
+        ["vehicle", "t_depart_s", "t_arrive_s", "load", "load_after"],
+    ]
+    return _finding(
+        pd.concat([bad_stops, bad_legs.rename(columns={"load_after": "load_before_leg"})], ignore_index=True)
+    )
 
 
 def sumo_stop_times(requests: pd.DataFrame, sumo_dir: Path) -> dict:
     """Booked pickup / drop-off vs the SUMO stop that performed it (see :func:`_performing_stop`)."""
-    stops = _stopinfo(sumo_dir / "stopinfo.xml")
-    rides = _rides(sumo_dir / "tripinfo.xml")
+    stops = _taxi_stops(read_stopinfo(sumo_dir / STOPINFO_FILE))
+    rides = read_rides(sumo_dir / TRIPINFO_FILE)
     served = requests[requests["status"] == "served"]
     rows = []
-    for rid, vehicle, t_pickup, t_dropoff in zip(served["request_id"], served["vehicle"], served["t_pickup_s"], served["t_dropoff_s"]):
+    for rid, vehicle, t_pickup, t_dropoff in zip(
+        served["request_id"], served["vehicle"], served["t_pickup_s"], served["t_dropoff_s"]
+    ):
         ride = rides.get(int(rid))
         if ride is None:
             rows.append({"request_id": int(rid), "problem": "no SUMO ride"})
             continue
-        taxi, departed, arrived = ride
-        for act, when, booked in (("pickup", departed, t_pickup), ("dropOff", arrived, t_dropoff)):
+        taxi = ride.taxi
+        for act, when, booked in (("pickup", ride.boarded_s, t_pickup), ("dropOff", ride.left_s, t_dropoff)):
             sumo_t = _performing_stop(stops.get(taxi), act, f"p{rid}", when)
             if taxi != int(vehicle) or sumo_t is None or abs(sumo_t - booked) > SUMO_TIME_TOL_S:
-                rows.append({"request_id": int(rid), "act": act, "booked_s": float(booked), "sumo_stop_started_s": sumo_t, "sumo_vehicle": taxi})
+                rows.append(
+                    {
+                        "request_id": int(rid),
+                        "act": act,
+                        "booked_s": float(booked),
+                        "sumo_stop_started_s": sumo_t,
+                        "sumo_vehicle": taxi,
+                    }
+                )
     return _finding(pd.DataFrame(rows))
 
 
@@ -95,11 +123,20 @@ def driving_in_legs(legs: pd.DataFrame, sumo_dir: Path) -> dict:
     n_legs = legs.groupby("vehicle").size().reindex(driven.index, fill_value=0)
     gap = driven - booked
     bad = gap.abs() > DIST_TOL_M * (n_legs + 1)
-    return _finding(pd.DataFrame({"vehicle": driven.index[bad], "odometer_m": driven[bad].to_numpy(), "legs_m": booked[bad].to_numpy(), "missing_m": gap[bad].to_numpy()}))
+    return _finding(
+        pd.DataFrame(
+            {
+                "vehicle": driven.index[bad],
+                "odometer_m": driven[bad].to_numpy(),
+                "legs_m": booked[bad].to_numpy(),
+                "missing_m": gap[bad].to_numpy(),
+            }
+        )
+    )
 
 
 def taxi_tripinfo(sumo_dir: Path, n_vehicles: int) -> dict:
-    ids = {el.get("id") for el in ET.parse(sumo_dir / "tripinfo.xml").getroot().iter("tripinfo")}
+    ids = set(read_tripinfo(sumo_dir / TRIPINFO_FILE)["id"])
     missing = [v for v in range(n_vehicles) if f"v{v}" not in ids]
     return _finding(pd.DataFrame({"vehicle": missing}))
 
@@ -123,26 +160,17 @@ def failed_checks(audit: dict) -> list[str]:
     return [f"{name}: {c['violations']}" for name, c in audit["checks"].items() if c["violations"]]
 
 
-def _stopinfo(path: Path) -> dict[int, list[tuple]]:
+def _taxi_stops(stops: pd.DataFrame) -> dict[int, list[tuple]]:
     """Per taxi: its SUMO stops (started, ended, acts, loaded, unloaded), by start."""
     per: dict[int, list] = {}
-    for el in ET.parse(path).getroot().iter("stopinfo"):
-        vid = el.get("id", "")
-        if vid.startswith("v"):
-            acts = {a.split(" (")[0] for a in el.get("actType", "").split(",")}
-            row = (float(el.get("started")), float(el.get("ended", "inf")), acts, int(el.get("loadedPersons", 0)), int(el.get("unloadedPersons", 0)))
-            per.setdefault(int(vid[1:]), []).append(row)
+    taxis = stops[stops["id"].str.startswith("v")]
+    for vid, started, ended, act_type, loaded, unloaded in zip(
+        taxis["id"], taxis["started"], taxis["ended"], taxis["act_type"], taxis["loaded"], taxis["unloaded"]
+    ):
+        per.setdefault(int(vid[1:]), []).append(
+            (float(started), float(ended), stop_acts(act_type), int(loaded), int(unloaded))
+        )
     return {v: sorted(rows, key=lambda r: r[0]) for v, rows in per.items()}
-
-
-def _rides(path: Path) -> dict[int, tuple[int, float, float]]:
-    """Per request id: (taxi, boarded, left) from SUMO's person output."""
-    out = {}
-    for p in ET.parse(path).getroot().iter("personinfo"):
-        ride = p.find("ride")
-        if ride is not None and ride.get("vehicle", "").startswith("v") and float(ride.get("arrival", "-1")) >= 0:
-            out[int(p.get("id")[1:])] = (int(ride.get("vehicle")[1:]), float(ride.get("depart")), float(ride.get("arrival")))
-    return out
 
 
 def _performing_stop(stops: list[tuple] | None, act: str, person: str, when: float) -> float | None:

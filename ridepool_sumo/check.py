@@ -11,14 +11,16 @@ import json
 import sys
 from pathlib import Path
 
-from ridepool_sumo.cli import add_debug_option, guarded
 from ridepool_sumo.audit import audit_books
+from ridepool_sumo.cli import add_debug_option, guarded
 from ridepool_sumo.results import read_run
 
 
 @guarded("python -m ridepool_sumo.check")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.check", description="Check the event books of run folders.")
+    parser = argparse.ArgumentParser(
+        prog="python -m ridepool_sumo.check", description="Check the event books of run folders."
+    )
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--json", action="store_true", help="print the full result (with examples) as JSON")
     add_debug_option(parser)

@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Callable
 
-from ridepool_sumo.data.errors import InputError, Interrupted
+from ridepool_sumo.errors import InputError, Interrupted
 from ridepool_sumo.paths import DATA_ENV
 
 DEBUG_ENV = "RIDEPOOL_DEBUG"
@@ -53,7 +53,9 @@ def _clock(t_s: float) -> str:
 
 
 def add_debug_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--debug", action="store_true", help=f"show the traceback of an input error (also ${DEBUG_ENV}=1)")
+    parser.add_argument(
+        "--debug", action="store_true", help=f"show the traceback of an input error (also ${DEBUG_ENV}=1)"
+    )
 
 
 def add_data_dir_option(parser: argparse.ArgumentParser) -> None:

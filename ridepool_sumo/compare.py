@@ -15,7 +15,7 @@ from pathlib import Path
 import pandas as pd
 
 from ridepool_sumo.cli import add_debug_option, guarded
-from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.metrics import KPI_ROWS, kpi_table, kpis_by_hour
 from ridepool_sumo.results import read_tables
 
@@ -61,7 +61,11 @@ def main(argv: list[str] | None = None) -> int:
         print("runs:")
         for label, name in zip(labels, summaries):
             print(f"  {label} = {name}")
-    differing = {k: [configs[n].get(k) for n in configs] for k in SAME_KEYS if len({json.dumps(configs[n].get(k)) for n in configs}) > 1}
+    differing = {
+        k: [configs[n].get(k) for n in configs]
+        for k in SAME_KEYS
+        if len({json.dumps(configs[n].get(k)) for n in configs}) > 1
+    }
     if differing:
         print(f"settings that differ ({' | '.join(labels)}):")
         for key, values in differing.items():

@@ -37,7 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.demand", description=__doc__.splitlines()[0])
     parser.add_argument("--date", type=parse_date, required=True, help="local date, YYYY-MM-DD")
     parser.add_argument("--out", type=Path, required=True, help="output parquet file")
-    parser.add_argument("--tlc", type=Path, default=None, help="TLC trip-record file (parquet/CSV); default: calibrated generator")
+    parser.add_argument(
+        "--tlc", type=Path, default=None, help="TLC trip-record file (parquet/CSV); default: calibrated generator"
+    )
     parser.add_argument("--seed", type=int, default=0)
     add_data_dir_option(parser)
     add_debug_option(parser)

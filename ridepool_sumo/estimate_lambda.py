@@ -37,15 +37,25 @@ def lambda_from_assignments(assignments: pd.DataFrame) -> tuple[float, float, fl
 
 @guarded("python -m ridepool_sumo.estimate_lambda")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.estimate_lambda", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m ridepool_sumo.estimate_lambda", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--from-run", type=Path, default=None, help="an existing nm-rl run folder")
     parser.add_argument("--date", default="2024-02-22")
     parser.add_argument("--fleet", type=int, default=1000)
     parser.add_argument("--start", default="00:00")
     parser.add_argument("--end", default="24:00")
     parser.add_argument("--values", default=None, help="value table folder (default: the shipped one)")
-    parser.add_argument("--lambda", dest="lam", type=float, default=None, help="λ of the (first) nm-rl run (default: the current default)")
-    parser.add_argument("--iterate", type=int, default=1, help="runs, each with the previous estimate (fixed-point search)")
+    parser.add_argument(
+        "--lambda",
+        dest="lam",
+        type=float,
+        default=None,
+        help="λ of the (first) nm-rl run (default: the current default)",
+    )
+    parser.add_argument(
+        "--iterate", type=int, default=1, help="runs, each with the previous estimate (fixed-point search)"
+    )
     parser.add_argument("--out", type=Path, default=None, help="keep the (last) nm-rl run here")
     add_data_dir_option(parser)
     add_debug_option(parser)
@@ -57,10 +67,21 @@ def main(argv: list[str] | None = None) -> int:
     lam = args.lam
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(max(1, args.iterate)):
-            config = RunConfig(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy="nm-rl", values=args.values, lam=lam, data_dir=args.data_dir)
+            config = RunConfig(
+                date=args.date,
+                start=args.start,
+                end=args.end,
+                fleet=args.fleet,
+                policy="nm-rl",
+                values=args.values,
+                lam=lam,
+                data_dir=args.data_dir,
+            )
             run, _ = execute_run(config, args.out or Path(tmp) / f"nm-rl-{i}", overwrite=True)
             used = lam
-            lam, future, cost, n = lambda_from_assignments(pd.read_parquet(Path(run) / "events" / "assignments.parquet"))
+            lam, future, cost, n = lambda_from_assignments(
+                pd.read_parquet(Path(run) / "events" / "assignments.parquet")
+            )
             print(f"run {i + 1} with λ = {used if used is not None else 'default'}:")
             report(lam, future, cost, n)
     return 0

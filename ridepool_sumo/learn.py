@@ -43,14 +43,25 @@ def episodes_of_run(run_dir: Path, manifest: dict, zones: ZoneMap, config: TDCon
     date = manifest["config"]["date"]
     if manifest["backend"] == "sumo":
         from ridepool_sumo.scenario import build_scenario
-        from ridepool_sumo.sim.sumo_backend import fcd_nodes
+        from ridepool_sumo.sim.sumo.statistics import fcd_nodes
 
         scenario = build_scenario(manifest["config"].get("scenario", "manhattan"), manifest.get("data_dir"))
         tables = read_tables(run_dir, ("assignments",))
         fcd = pd.read_parquet(Path(run_dir) / "sumo" / "fcd.parquet")
-        ep = episodes_from_fcd(fcd, fcd_nodes(scenario, fcd), tables["assignments"], zones.node_zone, manifest["config"]["fleet"], date, config.interval_s, config.n_intervals)
+        ep = episodes_from_fcd(
+            fcd,
+            fcd_nodes(scenario, fcd),
+            tables["assignments"],
+            zones.node_zone,
+            manifest["config"]["fleet"],
+            date,
+            config.interval_s,
+            config.n_intervals,
+        )
     else:
-        ep = episodes_from_events(read_tables(run_dir, ("positions", "assignments")), date, config.interval_s, config.n_intervals)
+        ep = episodes_from_events(
+            read_tables(run_dir, ("positions", "assignments")), date, config.interval_s, config.n_intervals
+        )
     return ep
 
 
@@ -82,23 +93,51 @@ def learn_from_runs(run_dirs: list[Path], zones: ZoneMap, config: TDConfig) -> t
                 "max_value_after": float(table.value.max()),
             }
         )
-        log.info("%s: %d rejected of %d; episodes read %.1f s, learned %.2f s; max V %.3f", date, summary["rejected"], summary["requests"], t1 - t0, t2 - t1, table.value.max())
+        log.info(
+            "%s: %d rejected of %d; episodes read %.1f s, learned %.2f s; max V %.3f",
+            date,
+            summary["rejected"],
+            summary["requests"],
+            t1 - t0,
+            t2 - t1,
+            table.value.max(),
+        )
     return table, records
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m ridepool_sumo.learn", description=__doc__.splitlines()[0])
     p.add_argument("--backend", choices=("static", "sumo"), default=DEFAULT_BACKEND)
-    p.add_argument("--fleet", type=int, default=DEFAULT_FLEET, help=f"fleet of the learning runs (default {DEFAULT_FLEET}: no rejections)")
+    p.add_argument(
+        "--fleet",
+        type=int,
+        default=DEFAULT_FLEET,
+        help=f"fleet of the learning runs (default {DEFAULT_FLEET}: no rejections)",
+    )
     p.add_argument("--policy", default=DEFAULT_POLICY, help="fixed policy of the learning runs")
-    p.add_argument("--dates", default=",".join(LEARNING_DATES), help="comma-separated dates (default: the paper's 14 learning days)")
+    p.add_argument(
+        "--dates",
+        default=",".join(LEARNING_DATES),
+        help="comma-separated dates (default: the paper's 14 learning days)",
+    )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--start", default="00:00", help="window of the learning runs (default the whole day; a window learns only its intervals)")
+    p.add_argument(
+        "--start",
+        default="00:00",
+        help="window of the learning runs (default the whole day; a window learns only its intervals)",
+    )
     p.add_argument("--end", default="24:00")
     p.add_argument("--n", type=int, default=TDConfig.n, help="steps of the TD return")
     p.add_argument("--gamma", type=float, default=TDConfig.gamma, help="discount per 5-minute interval")
-    p.add_argument("--from-runs", nargs="+", type=Path, default=None, help="learn from these run folders instead of simulating")
-    p.add_argument("--runs-dir", type=Path, default=None, help="keep (and reuse) the learning runs here (default: a temporary folder)")
+    p.add_argument(
+        "--from-runs", nargs="+", type=Path, default=None, help="learn from these run folders instead of simulating"
+    )
+    p.add_argument(
+        "--runs-dir",
+        type=Path,
+        default=None,
+        help="keep (and reuse) the learning runs here (default: a temporary folder)",
+    )
     p.add_argument("--workers", type=int, default=None, help="parallel simulations (default: all cores)")
     p.add_argument("--out", type=Path, required=True, help="value table folder to write")
     add_data_dir_option(p)
@@ -106,7 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-@guarded("python -m ridepool_sumo.learn", on_interrupt="no value table written (finished learning runs are kept with --runs-dir)")
+@guarded(
+    "python -m ridepool_sumo.learn",
+    on_interrupt="no value table written (finished learning runs are kept with --runs-dir)",
+)
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging()
@@ -122,7 +164,17 @@ def main(argv: list[str] | None = None) -> int:
             configs = {
                 run_name(c): c
                 for c in (
-                    RunConfig(date=d, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy, backend=args.backend, seed=args.seed, positions_period_s=config.interval_s, data_dir=args.data_dir)
+                    RunConfig(
+                        date=d,
+                        start=args.start,
+                        end=args.end,
+                        fleet=args.fleet,
+                        policy=args.policy,
+                        backend=args.backend,
+                        seed=args.seed,
+                        positions_period_s=config.interval_s,
+                        data_dir=args.data_dir,
+                    )
                     for d in dates
                 )
             }
@@ -148,8 +200,12 @@ def main(argv: list[str] | None = None) -> int:
         }
         save_values(table, args.out, manifest, inputs.zones.location_id)
     learn_times = [r["learn_s"] + r["read_s"] for r in records]
-    print(f"value table: {args.out} ({len(records)} days; max V {table.value.max():.3f}; visited states {int((table.count > 0).sum())} of {table.count.size})")
-    print(f"learning per day: mean {np.mean(learn_times):.2f} s (read episodes + TD); rejections per day: {[r['rejected'] for r in records]}")
+    print(
+        f"value table: {args.out} ({len(records)} days; max V {table.value.max():.3f}; visited states {int((table.count > 0).sum())} of {table.count.size})"
+    )
+    print(
+        f"learning per day: mean {np.mean(learn_times):.2f} s (read episodes + TD); rejections per day: {[r['rejected'] for r in records]}"
+    )
     return 0
 
 

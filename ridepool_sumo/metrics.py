@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-
 LATE_TOLERANCE_S = 1e-3
 
 
@@ -48,14 +47,27 @@ def plan_end_errors(tables: dict[str, pd.DataFrame]) -> np.ndarray:
     assign, stops, pos = tables["assignments"], tables["stops"], tables["positions"]
     if assign.empty:
         return np.zeros(0)
-    a = assign[["t_s", "vehicle", "end_node_after", "end_time_after_s"]].sort_values(["vehicle", "t_s"], kind="stable").reset_index(drop=True)
+    a = (
+        assign[["t_s", "vehicle", "end_node_after", "end_time_after_s"]]
+        .sort_values(["vehicle", "t_s"], kind="stable")
+        .reset_index(drop=True)
+    )
     a["t_next"] = a.groupby("vehicle")["t_s"].shift(-1).fillna(np.inf)
     pax = stops[stops["kind"] != "relocate"].sort_values(["t_s"], kind="stable")
-    last = pd.merge_asof(a.sort_values("t_next"), pax[["t_s", "vehicle", "node"]].rename(columns={"t_s": "t_last"}), left_on="t_next", right_on="t_last", by="vehicle", allow_exact_matches=False)
+    last = pd.merge_asof(
+        a.sort_values("t_next"),
+        pax[["t_s", "vehicle", "node"]].rename(columns={"t_s": "t_last"}),
+        left_on="t_next",
+        right_on="t_last",
+        by="vehicle",
+        allow_exact_matches=False,
+    )
     last = last[(last["t_last"] >= last["t_s"]) & (last["node"] == last["end_node_after"])]
     # idle (no stops left) at some recorded step between the last stop and the next assignment
     idle = pos.loc[pos["n_stops"] == 0, ["t_s", "vehicle"]].rename(columns={"t_s": "t_idle"}).sort_values("t_idle")
-    last = pd.merge_asof(last.sort_values("t_last"), idle, left_on="t_last", right_on="t_idle", by="vehicle", direction="forward")
+    last = pd.merge_asof(
+        last.sort_values("t_last"), idle, left_on="t_last", right_on="t_idle", by="vehicle", direction="forward"
+    )
     done = last[last["t_idle"] < last["t_next"]]
     return (done["t_last"] - done["end_time_after_s"]).to_numpy()
 
@@ -96,7 +108,9 @@ def summarize(tables: dict[str, pd.DataFrame]) -> dict:
         "relocation_vehicle_km": float(legs.loc[legs["relocation"], "dist_m"].sum() / 1000.0),
         "empty_vehicle_minutes": float(dur[~loaded].sum() / 60.0),
         "occupancy_time_weighted": float((legs["load"] * dur).sum() / dur.sum()) if dur.sum() > 0 else None,
-        "occupancy_distance_weighted": float((legs["load"] * legs["dist_m"]).sum() / legs["dist_m"].sum()) if legs["dist_m"].sum() > 0 else None,
+        "occupancy_distance_weighted": float((legs["load"] * legs["dist_m"]).sum() / legs["dist_m"].sum())
+        if legs["dist_m"].sum() > 0
+        else None,
         "pooled_share": pooled_share(req, tables["stops"]),
         # promises broken (SUMO: traffic the planner did not foresee): kept and served, counted here
         "late_pickups": int((served["t_pickup_s"] > served["latest_pickup_s"] + LATE_TOLERANCE_S).sum()),
@@ -118,15 +132,20 @@ def kpis_by_hour(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
     ivt = (req["t_dropoff_s"] - req["t_pickup_s"]).where(served)
     late_p = served & (req["t_pickup_s"] > req["latest_pickup_s"] + LATE_TOLERANCE_S)
     late_d = served & (req["t_dropoff_s"] > req["latest_dropoff_s"] + LATE_TOLERANCE_S)
-    g = pd.DataFrame({"hour": hour, "served": served, "wait": wait, "ivt": ivt, "late_p": late_p, "late_d": late_d}).groupby("hour")
-    minutes = ((legs["t_arrive_s"] - legs["t_depart_s"]) / 60.0).groupby((legs["t_depart_s"] // 3600).astype(int) % 24).sum()
+    g = pd.DataFrame(
+        {"hour": hour, "served": served, "wait": wait, "ivt": ivt, "late_p": late_p, "late_d": late_d}
+    ).groupby("hour")
+    minutes = (
+        ((legs["t_arrive_s"] - legs["t_depart_s"]) / 60.0).groupby((legs["t_depart_s"] // 3600).astype(int) % 24).sum()
+    )
     out = pd.DataFrame(
         {
             "requests": g.size(),
             "service_rate": g["served"].mean(),
             "mean_wait_min": g["wait"].mean() / 60.0,
             "mean_in_vehicle_min": g["ivt"].mean() / 60.0,
-            "vmt_per_passenger_min": minutes.reindex(g.size().index, fill_value=0.0) / g["served"].sum().replace(0, np.nan),
+            "vmt_per_passenger_min": minutes.reindex(g.size().index, fill_value=0.0)
+            / g["served"].sum().replace(0, np.nan),
             "late_pickup_share": g["late_p"].sum() / g["served"].sum().replace(0, np.nan),
             "late_dropoff_share": g["late_d"].sum() / g["served"].sum().replace(0, np.nan),
         }
@@ -138,7 +157,11 @@ def kpis_by_hour(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
 def _plan_end_summary(errors: np.ndarray) -> dict:
     if not len(errors):
         return {"plan_end_error_p50_s": None, "plan_end_error_p90_s": None, "plans_completed": 0}
-    return {"plan_end_error_p50_s": float(np.median(errors)), "plan_end_error_p90_s": float(np.quantile(errors, 0.9)), "plans_completed": int(len(errors))}
+    return {
+        "plan_end_error_p50_s": float(np.median(errors)),
+        "plan_end_error_p90_s": float(np.quantile(errors, 0.9)),
+        "plans_completed": int(len(errors)),
+    }
 
 
 KPI_ROWS = [

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from ridepool_sumo.data.errors import InputError
+from ridepool_sumo.errors import InputError
 
 DATA_ENV = "RIDEPOOL_DATA"
 CACHE_ENV = "RIDEPOOL_CACHE"
@@ -25,8 +25,7 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS_DIR = PROJECT_ROOT / "sumo_scenarios"
 
 _NETWORK_ORIGIN = (
-    "the Alonso-Mora et al. (2017) Manhattan network, GitHub wallarelvo/nyc-taxi-analysis, "
-    "data/nyc-graph/*.csv"
+    "the Alonso-Mora et al. (2017) Manhattan network, GitHub wallarelvo/nyc-taxi-analysis, data/nyc-graph/*.csv"
 )
 _ZONES_ORIGIN = "NYC TLC taxi zones (taxi_zones.zip), https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page"
 _TRIPS_ORIGIN = "NYC TLC trip record data, https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page"
@@ -113,7 +112,9 @@ def data_file(data_dir: Path, relpath: str) -> Path:
     info = DATA_FILES.get(relpath)
     what = f" ({info.purpose})" if info else ""
     where = f"; public original: {info.origin}" if info else ""
-    raise DataFileMissing(f"missing input file {path}{what}{where}; set the data directory with --data-dir or ${DATA_ENV} (now: {data_dir})")
+    raise DataFileMissing(
+        f"missing input file {path}{what}{where}; set the data directory with --data-dir or ${DATA_ENV} (now: {data_dir})"
+    )
 
 
 def cache_dir() -> Path:

@@ -54,7 +54,9 @@ def plot_value_maps(table: ValueTable, zones: ZoneMap, hours: list[int], out_dir
     written = []
 
     def draw(ax, row: int, hour: int):
-        coll = PatchCollection([PolygonPatch(p.get_xy(), closed=True) for p in patches], cmap="viridis", edgecolor="white", linewidth=0.3)
+        coll = PatchCollection(
+            [PolygonPatch(p.get_xy(), closed=True) for p in patches], cmap="viridis", edgecolor="white", linewidth=0.3
+        )
         coll.set_array(table.value[row, owner])
         coll.set_clim(0.0, vmax)
         ax.add_collection(coll)
@@ -110,7 +112,14 @@ def hourly_requests(requests: pd.DataFrame) -> pd.DataFrame:
     wait = (requests["t_pickup_s"] - requests["t_submit_s"]).where(served) / 60.0
     frame = pd.DataFrame({"hour": hour, "served": served, "rejected": requests["status"] == "rejected", "wait": wait})
     g = frame.groupby("hour")
-    return pd.DataFrame({"requests": g.size(), "served": g["served"].sum(), "rejected": g["rejected"].sum(), "mean_wait_min": g["wait"].mean()})
+    return pd.DataFrame(
+        {
+            "requests": g.size(),
+            "served": g["served"].sum(),
+            "rejected": g["rejected"].sum(),
+            "mean_wait_min": g["wait"].mean(),
+        }
+    )
 
 
 def by_zone_at(values: pd.Series, zones_of: pd.Series, n_zones: int) -> np.ndarray:
@@ -192,7 +201,10 @@ def plot_runs(runs: list[Path], zones: ZoneMap, hours: list[int], out_dir: Path,
                     rej = req[(req["status"] == "rejected") & ((req["t_submit_s"] // 3600) == hour)]
                     row.append(by_zone_at(pd.Series(np.ones(len(rej))), rej["origin_zone"].astype(int), zones.n_zones))
                 else:
-                    at = pos[pos["t_s"] == pos["t_s"].iloc[np.searchsorted(pos["t_s"].to_numpy(), hour * 3600.0).clip(0, len(pos) - 1)]]
+                    at = pos[
+                        pos["t_s"]
+                        == pos["t_s"].iloc[np.searchsorted(pos["t_s"].to_numpy(), hour * 3600.0).clip(0, len(pos) - 1)]
+                    ]
                     idle = at[(at["load"] == 0) & (at["n_stops"] == 0)]
                     row.append(by_zone_at(pd.Series(np.ones(len(idle))), idle["zone"].astype(int), zones.n_zones))
             grids.append(row)
@@ -200,7 +212,12 @@ def plot_runs(runs: list[Path], zones: ZoneMap, hours: list[int], out_dir: Path,
         for r, (name, row) in enumerate(zip(names, grids)):
             for c, (hour, values) in enumerate(zip(hours, row)):
                 ax = axes[r, c]
-                coll = PatchCollection([PolygonPatch(p.get_xy(), closed=True) for p in patches], cmap="magma_r" if what == "rejections" else "Greens", edgecolor="grey", linewidth=0.3)
+                coll = PatchCollection(
+                    [PolygonPatch(p.get_xy(), closed=True) for p in patches],
+                    cmap="magma_r" if what == "rejections" else "Greens",
+                    edgecolor="grey",
+                    linewidth=0.3,
+                )
                 coll.set_array(values[owner])
                 coll.set_clim(0.0, vmax)
                 ax.add_collection(coll)
@@ -210,7 +227,9 @@ def plot_runs(runs: list[Path], zones: ZoneMap, hours: list[int], out_dir: Path,
                 when = f"{hour:02d}:00-{hour + 1:02d}:00" if what == "rejections" else f"{hour:02d}:00"
                 ax.set_title(f"{when}: {values.sum():,.0f}", fontsize=9)
             if len(runs) > 1:  # the run's name down the left of its row
-                axes[r, 0].text(-0.05, 0.5, name, rotation=90, ha="right", va="center", fontsize=8, transform=axes[r, 0].transAxes)
+                axes[r, 0].text(
+                    -0.05, 0.5, name, rotation=90, ha="right", va="center", fontsize=8, transform=axes[r, 0].transAxes
+                )
         fig.colorbar(coll, ax=axes.ravel().tolist(), shrink=0.5, label=f"{what} per zone")
         fig.suptitle(f"{what.capitalize()} by zone" + (f": {names[0]}" if len(runs) == 1 else ""))
         written.append(_save(fig, out_dir / f"map_{what.replace(' ', '_')}.{fmt}"))
@@ -229,7 +248,9 @@ def _hours(text: str) -> list[int]:
 
 @guarded("python -m ridepool_sumo.plot")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.plot", description="Pictures of value tables and runs.")
+    parser = argparse.ArgumentParser(
+        prog="python -m ridepool_sumo.plot", description="Pictures of value tables and runs."
+    )
     sub = parser.add_subparsers(dest="what", required=True)
     v = sub.add_parser("values", help="zone heatmaps of a value table")
     v.add_argument("file", type=Path, help="value table folder (or its values.parquet)")
@@ -240,7 +261,12 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("runs", type=Path, nargs="+", help="run folders (several: overlaid or side by side)")
     r.add_argument("--hours", type=_hours, default=[8, 18], help="clock hours of the zone maps (default 8,18)")
     r.add_argument("--format", choices=("png", "svg"), default="png", help="image format (default png)")
-    r.add_argument("--out", type=Path, default=None, help="folder for the figures (default: RUN/figures for one run, else required)")
+    r.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for the figures (default: RUN/figures for one run, else required)",
+    )
     add_data_dir_option(r)
     for sp in sub.choices.values():
         add_debug_option(sp)

@@ -26,25 +26,49 @@ import pandas as pd
 
 from ridepool_sumo.cli import add_debug_option, guarded, setup_logging
 from ridepool_sumo.core.stops import StopModel
-from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.results import read_tables
 from ridepool_sumo.scenario import SumoScenario, build_scenario
-from ridepool_sumo.sumo_binaries import sumo_binary
+from ridepool_sumo.sumo_io.binaries import sumo_binary
 
 REPLAY_DIR = "replay"
 CONFIG_FILE = "replay.sumocfg"
 ROUTES_FILE = "replay.rou.xml"
-VTYPE = {"id": "replay", "vClass": "taxi", "personCapacity": "6", "boardingDuration": "10", "color": "1,0.85,0", "sigma": "0", "speedFactor": "1", "speedDev": "0", "accel": "2.6", "decel": "4.5"}
+VTYPE = {
+    "id": "replay",
+    "vClass": "taxi",
+    "personCapacity": "6",
+    "boardingDuration": "10",
+    "color": "1,0.85,0",
+    "sigma": "0",
+    "speedFactor": "1",
+    "speedDev": "0",
+    "accel": "2.6",
+    "decel": "4.5",
+}
 
 
 def vehicle_stops(stops: pd.DataFrame, legs: pd.DataFrame) -> pd.DataFrame:
     """Pickup/drop-off stops per vehicle in service order, consecutive stops at one node merged;
     ``until`` = departure of the vehicle's next leg (the end of its dwell), or the stop time."""
     served = stops[stops["kind"] != "relocate"].sort_values(["vehicle", "t_s"], kind="stable")
-    new_visit = (served["node"] != served.groupby("vehicle")["node"].shift()) | (served["vehicle"] != served["vehicle"].shift())
-    visits = served.assign(visit=new_visit.cumsum()).groupby("visit").agg(vehicle=("vehicle", "first"), node=("node", "first"), t_s=("t_s", "first"), t_last=("t_s", "last"))
+    new_visit = (served["node"] != served.groupby("vehicle")["node"].shift()) | (
+        served["vehicle"] != served["vehicle"].shift()
+    )
+    visits = (
+        served.assign(visit=new_visit.cumsum())
+        .groupby("visit")
+        .agg(vehicle=("vehicle", "first"), node=("node", "first"), t_s=("t_s", "first"), t_last=("t_s", "last"))
+    )
     departs = legs.sort_values("t_depart_s")[["vehicle", "t_depart_s"]]
-    joined = pd.merge_asof(visits.sort_values("t_last"), departs, left_on="t_last", right_on="t_depart_s", by="vehicle", direction="forward")
+    joined = pd.merge_asof(
+        visits.sort_values("t_last"),
+        departs,
+        left_on="t_last",
+        right_on="t_depart_s",
+        by="vehicle",
+        direction="forward",
+    )
     joined["until"] = joined["t_depart_s"].fillna(joined["t_last"])
     return joined.sort_values(["vehicle", "t_s"], kind="stable").reset_index(drop=True)
 
@@ -78,10 +102,31 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
     for (v, node), entry in zip(zip(first["vehicle"].tolist(), first["node"].tolist()), entries.tolist()):
         mine = visits[visits["vehicle"] == v]
         last = stop_edge_id[int(mine["node"].iloc[-1])] if len(mine) else ids[entry]
-        trip = ET.SubElement(root, "trip", {"id": f"v{v}", "type": "replay", "depart": f"{t0:.2f}", "departPos": "last", "from": ids[entry], "to": last})
+        trip = ET.SubElement(
+            root,
+            "trip",
+            {
+                "id": f"v{v}",
+                "type": "replay",
+                "depart": f"{t0:.2f}",
+                "departPos": "last",
+                "from": ids[entry],
+                "to": last,
+            },
+        )
         for row in mine.itertuples():
             end = stop_pos[row.node]
-            ET.SubElement(trip, "stop", {"lane": f"{stop_edge_id[row.node]}_0", "startPos": "0", "endPos": f"{end:.2f}", "until": f"{row.until:.2f}", "parking": "true"})
+            ET.SubElement(
+                trip,
+                "stop",
+                {
+                    "lane": f"{stop_edge_id[row.node]}_0",
+                    "startPos": "0",
+                    "endPos": f"{end:.2f}",
+                    "until": f"{row.until:.2f}",
+                    "parking": "true",
+                },
+            )
         end_node = int(mine["node"].iloc[-1]) if len(mine) else int(node)
         final = {"lane": f"{last}_0", "until": f"{t_end:.2f}", "parking": "true"}
         if len(mine):
@@ -90,8 +135,21 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
     served = t["requests"][t["requests"]["status"] == "served"].sort_values("t_submit_s", kind="stable")
     for r in served.itertuples():
         o, d = int(r.origin_node), int(r.dest_node)
-        person = ET.SubElement(root, "person", {"id": f"p{r.request_id}", "depart": f"{max(r.t_submit_s, t0):.2f}", "departPos": f"{stop_pos[o]:.2f}"})
-        ET.SubElement(person, "ride", {"from": stop_edge_id[o], "to": stop_edge_id[d], "arrivalPos": f"{stop_pos[d]:.2f}", "lines": f"v{int(r.vehicle)}"})
+        person = ET.SubElement(
+            root,
+            "person",
+            {"id": f"p{r.request_id}", "depart": f"{max(r.t_submit_s, t0):.2f}", "departPos": f"{stop_pos[o]:.2f}"},
+        )
+        ET.SubElement(
+            person,
+            "ride",
+            {
+                "from": stop_edge_id[o],
+                "to": stop_edge_id[d],
+                "arrivalPos": f"{stop_pos[d]:.2f}",
+                "lines": f"v{int(r.vehicle)}",
+            },
+        )
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     ET.indent(root)
@@ -117,9 +175,14 @@ def has_display() -> bool:
 
 @guarded("python -m ridepool_sumo.replay")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.replay", description="Open a run in sumo-gui (its replay is written on first use).")
+    parser = argparse.ArgumentParser(
+        prog="python -m ridepool_sumo.replay",
+        description="Open a run in sumo-gui (its replay is written on first use).",
+    )
     parser.add_argument("run", type=Path, help="run folder")
-    parser.add_argument("--print", dest="print_only", action="store_true", help="only write the replay and print the command")
+    parser.add_argument(
+        "--print", dest="print_only", action="store_true", help="only write the replay and print the command"
+    )
     parser.add_argument("--rebuild", action="store_true", help="write the replay again")
     parser.add_argument("--data-dir", default=None, help="input data directory (for the scenario's net)")
     add_debug_option(parser)

@@ -16,11 +16,23 @@ from pathlib import Path
 
 import pandas as pd
 
-from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.paths import PROJECT_ROOT, SCENARIOS_DIR, atomic_folder, sha256_of
 from ridepool_sumo.scenario.spec import scenario_files
 
-VERSIONED_PACKAGES = ("ridepool-sumo", "numpy", "pandas", "pyarrow", "scipy", "numba", "networkx", "shapely", "pyproj", "eclipse-sumo", "libsumo")
+VERSIONED_PACKAGES = (
+    "ridepool-sumo",
+    "numpy",
+    "pandas",
+    "pyarrow",
+    "scipy",
+    "numba",
+    "networkx",
+    "shapely",
+    "pyproj",
+    "eclipse-sumo",
+    "libsumo",
+)
 
 
 def package_versions() -> dict[str, str | None]:
@@ -36,7 +48,13 @@ def package_versions() -> dict[str, str | None]:
 def git_commit() -> str | None:
     try:
         res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=PROJECT_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     if res.returncode != 0:
@@ -44,7 +62,16 @@ def git_commit() -> str | None:
     return res.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-NOT_ON_RUN_PATH = ("study", "plot.py", "compare.py", "check.py", "learn.py", "estimate_lambda.py", "traffic/calibrate.py", "scenario/__main__.py")
+NOT_ON_RUN_PATH = (
+    "study",
+    "plot.py",
+    "compare.py",
+    "check.py",
+    "learn.py",
+    "estimate_lambda.py",
+    "traffic/calibrate.py",
+    "scenario/__main__.py",
+)
 """Package parts (folders or files) a run never executes: editing them must not invalidate a
 study's runs (a test checks that no module on the run path imports one)."""
 

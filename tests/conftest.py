@@ -45,8 +45,24 @@ def grid(tmp_path_factory) -> SumoScenario:
     """A 6x6 SUMO grid (150 m links, 50 km/h) made by netgenerate, as a scenario."""
     net = tmp_path_factory.mktemp("grid") / "grid.net.xml"
     subprocess.run(
-        ["netgenerate", "--grid", "--grid.number", "6", "--grid.length", "150", "--default.lanenumber", "1",
-         "--default.speed", "13.89", "--no-internal-links", "--default-junction-type", "priority", "-o", str(net)],
-        check=True, capture_output=True,
-    )  # fmt: skip
+        [
+            "netgenerate",
+            "--grid",
+            "--grid.number",
+            "6",
+            "--grid.length",
+            "150",
+            "--default.lanenumber",
+            "1",
+            "--default.speed",
+            "13.89",
+            "--no-internal-links",
+            "--default-junction-type",
+            "priority",
+            "-o",
+            str(net),
+        ],
+        check=True,
+        capture_output=True,
+    )
     return scenario_from_net(net, VTYPES)

@@ -54,8 +54,19 @@ def straight_pair(grid) -> tuple[str, str, str]:
     for a in range(net.n_edges):
         for b in np.flatnonzero(net.edge_from == net.edge_to[a]):
             for c in np.flatnonzero(net.edge_from == net.edge_to[b]):
-                straight = lambda p, q: np.isclose(net.x_m[net.edge_from[p]] - net.x_m[net.edge_to[p]], net.x_m[net.edge_from[q]] - net.x_m[net.edge_to[q]])  # noqa: E731
-                if straight(a, b) and straight(b, c) and net.edge_to[c] != net.edge_from[a] and net.edge_to[b] != net.edge_from[a]:
+
+                def straight(p, q):
+                    return np.isclose(
+                        net.x_m[net.edge_from[p]] - net.x_m[net.edge_to[p]],
+                        net.x_m[net.edge_from[q]] - net.x_m[net.edge_to[q]],
+                    )
+
+                if (
+                    straight(a, b)
+                    and straight(b, c)
+                    and net.edge_to[c] != net.edge_from[a]
+                    and net.edge_to[b] != net.edge_from[a]
+                ):
                     return ids[a], ids[int(b)], ids[int(c)]
     raise AssertionError("the grid has no three straight links")
 
@@ -83,8 +94,10 @@ def parse_stopinfo(path: Path) -> pd.DataFrame:
 def write_tripinfo(run: Path, trips: list[tuple[str, float, float, str]]) -> None:
     """``trips``: (id, depart, duration, vaporized); duration < 0: not arrived."""
     lines = [
-        f'    <tripinfo id="{i}" depart="{d:.2f}" arrival="{d + t if t >= 0 else -1:.2f}" duration="{t:.2f}"' + (f' vaporized="{v}"' if v else "") + "/>"
+        f'    <tripinfo id="{i}" depart="{d:.2f}" arrival="{d + t if t >= 0 else -1:.2f}" duration="{t:.2f}"'
+        + (f' vaporized="{v}"' if v else "")
+        + "/>"
         for i, d, t, v in trips
-    ]  # fmt: skip
+    ]
     (run / "sumo").mkdir(parents=True)
     (run / "sumo" / "tripinfo.xml").write_text("<tripinfos>\n" + "\n".join(lines) + "\n</tripinfos>\n")

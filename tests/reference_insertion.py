@@ -77,7 +77,7 @@ def route_cost(now, stops, arrivals, req, theta, alpha, beta):
 
 def feasible(stops, arrivals, old_arrival_of, load0, capacity, req):
     load = load0
-    for idx, ((_, kind, r), a) in enumerate(zip(stops, arrivals)):
+    for (_, kind, r), a in zip(stops, arrivals):
         if kind == PICKUP:
             load += 1
             limit = req[r]["lp"]
@@ -109,7 +109,10 @@ def best_insertion(now, vehicle, new_r, req, leg, theta, alpha, beta, base, per_
         stops = []
     start_t = max(vehicle["pos_time"], now)
     at_stop = vehicle["dwell_node"] == vehicle["pos_node"]
-    if fastest_leg is not None and start_t + fastest_leg(vehicle["pos_node"], at_stop, req[new_r]["origin"]) > req[new_r]["lp"] + EPS:
+    if (
+        fastest_leg is not None
+        and start_t + fastest_leg(vehicle["pos_node"], at_stop, req[new_r]["origin"]) > req[new_r]["lp"] + EPS
+    ):
         return None
     args = (vehicle["pos_node"], start_t, vehicle["dwell_node"])
     clock = first_clock_of(vehicle, stops)

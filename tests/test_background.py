@@ -13,39 +13,64 @@ import libsumo
 import numpy as np
 import pandas as pd
 import pytest
-
-from ridepool_sumo.audit import audit_books, failed_checks
-from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.data.errors import UsageError
-from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
-from ridepool_sumo.network import TravelTimes
-from ridepool_sumo.policies import make_policy
-from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
-from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
-from ridepool_sumo.results import code_digest
-from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec, scenario_files
-from ridepool_sumo.sim.controller import Controller
-from ridepool_sumo.sim.sumo_backend import SumoBackend, traffic_statistics
-from ridepool_sumo.sumo_binaries import sumo_binary
-from ridepool_sumo.traffic.calibrate import (
-    WINDOW_MAX_STEP, HourResult, StartingPoints, _rounds, adopt, calibrate_volumes, in_context, step_window, unsettled, calibrate_with_fleet, elasticity_of, next_volume, simulate_hours, starting_points, volumes_from, write_report,
-)  # fmt: skip
-from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_times
-from ridepool_sumo.calibration.routes import random_od_routes
-from ridepool_sumo.study.collect import realised_vs_data
-from ridepool_sumo.calibration.store import ensure_calibration
-from ridepool_sumo.traffic.match import read_edgedata, weighted_quantiles
-from ridepool_sumo.traffic.od import ODModel, even_weights
-from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, Trips, sample_trips
-from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, background_key, calibrated_volumes, stored_hours
 from helpers import straight_pair  # noqa: I001
 from test_sumo_backend import dense_demand
+
+from ridepool_sumo.audit import audit_books, failed_checks
+from ridepool_sumo.calibration.routes import random_od_routes
+from ridepool_sumo.calibration.store import ensure_calibration
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
+from ridepool_sumo.errors import UsageError
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.policies import make_policy
+from ridepool_sumo.results import code_digest
+from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
+from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
+from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec, scenario_files
+from ridepool_sumo.sim.controller import Controller
+from ridepool_sumo.sim.sumo.backend import SumoBackend
+from ridepool_sumo.sim.sumo.statistics import traffic_statistics
+from ridepool_sumo.study.collect import realised_vs_data
+from ridepool_sumo.sumo_io.binaries import sumo_binary
+from ridepool_sumo.sumo_io.outputs import read_edgedata
+from ridepool_sumo.traffic.calibrate import (
+    WINDOW_MAX_STEP,
+    HourResult,
+    StartingPoints,
+    _rounds,
+    adopt,
+    calibrate_volumes,
+    calibrate_with_fleet,
+    elasticity_of,
+    in_context,
+    next_volume,
+    simulate_hours,
+    starting_points,
+    step_window,
+    unsettled,
+    volumes_from,
+    write_report,
+)
+from ridepool_sumo.traffic.match import weighted_quantiles
+from ridepool_sumo.traffic.od import ODModel, even_weights
+from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, Trips, sample_trips
+from ridepool_sumo.traffic.volumes import (
+    VolumeSettings,
+    background_dir,
+    background_key,
+    calibrated_volumes,
+    stored_hours,
+)
+from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_times
 
 BACKGROUND_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background" / "background.add.xml"
 REROUTING_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background-rerouting" / "background.add.xml"
 
 
-def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES):
+def background_grid(
+    grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES
+):
     """The grid with background traffic (vType file ``vtypes``); the data's hour h takes
     ``slowdowns[h]`` x the free-flow link times (the target the volumes are calibrated to)."""
     net = grid.network
@@ -54,7 +79,13 @@ def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tup
         hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
     network = dataclasses.replace(net, hourly_by_column_s=hourly)
     closed_idx = closed_edges(ClosureSpec(edge_ids=closed), network, None, "test") if closed else np.zeros(0, np.int64)
-    return dataclasses.replace(grid, network=network, traffic="background", background=BackgroundSpec(vtype_file=vtypes, fleet_proxy=0), closed_edges=closed_idx)
+    return dataclasses.replace(
+        grid,
+        network=network,
+        traffic="background",
+        background=BackgroundSpec(vtype_file=vtypes, fleet_proxy=0),
+        closed_edges=closed_idx,
+    )
 
 
 # -- the scenario files -------------------------------------------------------------------------------
@@ -63,13 +94,25 @@ def write_scenario(root, name: str, text: str) -> None:
     (root / name / "scenario.toml").write_text(text)
 
 
-BASE = '[network]\nsource = "data:manhattan"\n[sumo]\nvtypes = "%s"\n' % (SCENARIOS_DIR / "manhattan" / "vtypes.add.xml")
+BASE = '[network]\nsource = "data:manhattan"\n[sumo]\nvtypes = "%s"\n' % (
+    SCENARIOS_DIR / "manhattan" / "vtypes.add.xml"
+)
 
 
 def test_a_derived_scenario_inherits_field_by_field_and_shares_the_build(tmp_path):
-    write_scenario(tmp_path, "base", BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ntau_s = 600.0\n' % BACKGROUND_VTYPES)
-    write_scenario(tmp_path, "more", '[scenario]\nextends = "base"\n[background]\nfactor = 1.2\nfactor_by_hour = {"17" = 1.5}\n[closures]\nedges = [1]\n')
-    write_scenario(tmp_path, "meso", '[scenario]\nextends = "more"\n[sumo]\nmesosim = true\nvtypes = "%s"\n' % BACKGROUND_VTYPES)
+    write_scenario(
+        tmp_path,
+        "base",
+        BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ntau_s = 600.0\n' % BACKGROUND_VTYPES,
+    )
+    write_scenario(
+        tmp_path,
+        "more",
+        '[scenario]\nextends = "base"\n[background]\nfactor = 1.2\nfactor_by_hour = {"17" = 1.5}\n[closures]\nedges = [1]\n',
+    )
+    write_scenario(
+        tmp_path, "meso", '[scenario]\nextends = "more"\n[sumo]\nmesosim = true\nvtypes = "%s"\n' % BACKGROUND_VTYPES
+    )
     spec = read_spec("more", tmp_path)
     assert (spec.background.tau_s, spec.background.factor, spec.build_owner) == (600.0, 1.2, "base")
     assert spec.background.hour_factors()[17] == pytest.approx(1.8) and spec.background.hour_factors()[16] == 1.2
@@ -79,24 +122,34 @@ def test_a_derived_scenario_inherits_field_by_field_and_shares_the_build(tmp_pat
     assert not meso.closures and meso.background.factor == 1.2  # closures are not inherited, the rest is
 
 
-
 def test_a_run_depends_on_its_own_scenario_files_only(tmp_path):
     """What a run's code digest hashes of the scenarios: its chain's folders (builds aside) and the
     files they name elsewhere, so that adding or editing another scenario keeps a study's runs."""
-    write_scenario(tmp_path, "base", BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\n' % BACKGROUND_VTYPES)
+    write_scenario(
+        tmp_path, "base", BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\n' % BACKGROUND_VTYPES
+    )
     (tmp_path / "base" / "build").mkdir()
     (tmp_path / "base" / "build" / "net.xml").write_text("generated")
     (tmp_path / "base" / "notes.txt").write_text("rationale")
     write_scenario(tmp_path, "more", '[scenario]\nextends = "base"\n[background]\nfactor = 1.2\n')
     write_scenario(tmp_path, "other", '[scenario]\nextends = "base"\n[background]\nfactor = 0.8\n')
     vtypes = SCENARIOS_DIR / "manhattan" / "vtypes.add.xml"
-    expected = sorted([tmp_path / "base" / "scenario.toml", tmp_path / "base" / "notes.txt", tmp_path / "more" / "scenario.toml", vtypes, BACKGROUND_VTYPES])
+    expected = sorted(
+        [
+            tmp_path / "base" / "scenario.toml",
+            tmp_path / "base" / "notes.txt",
+            tmp_path / "more" / "scenario.toml",
+            vtypes,
+            BACKGROUND_VTYPES,
+        ]
+    )
     assert scenario_files("more", tmp_path) == expected
     assert tmp_path / "more" / "scenario.toml" not in scenario_files("other", tmp_path)
     whatif, peak = "manhattan-background-stall-peak-120", "manhattan-background-stall-peak"
     assert SCENARIOS_DIR / whatif / "scenario.toml" not in scenario_files(peak, SCENARIOS_DIR)
     assert set(scenario_files(peak, SCENARIOS_DIR)) < set(scenario_files(whatif, SCENARIOS_DIR))
     assert code_digest(peak) != code_digest(whatif)
+
 
 @pytest.mark.parametrize(
     "text, message",
@@ -105,16 +158,59 @@ def test_a_run_depends_on_its_own_scenario_files_only(tmp_path):
         ('[scenario]\nextends = "nowhere"\n', "no scenario 'nowhere'"),
         (BASE + "[background]\nfactr = 2\n", "unknown field 'factr'"),
         (BASE + '[traffic]\nmode = "heavy"\n', "[traffic] mode"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor = -1\n' % BACKGROUND_VTYPES, "[background] factor"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor_by_hour = {"25" = 1.1}\n' % BACKGROUND_VTYPES, "not a clock hour"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\njam_relief = "vanish"\n' % BACKGROUND_VTYPES, "[background] jam_relief must be one of teleport, stall"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\n' % (SCENARIOS_DIR / "manhattan" / "vtypes.add.xml"), 'no vType id="background"'),
+        (
+            BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor = -1\n' % BACKGROUND_VTYPES,
+            "[background] factor",
+        ),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor_by_hour = {"25" = 1.1}\n'
+            % BACKGROUND_VTYPES,
+            "not a clock hour",
+        ),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\njam_relief = "vanish"\n'
+            % BACKGROUND_VTYPES,
+            "[background] jam_relief must be one of teleport, stall",
+        ),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\n'
+            % (SCENARIOS_DIR / "manhattan" / "vtypes.add.xml"),
+            'no vType id="background"',
+        ),
         (BASE + "[closures]\npolygon = [[1.0, 2.0]]\n", "polygon"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 2000, policy = "myopic" }\n' % BACKGROUND_VTYPES, "calibration_fleet must be a table"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 0, policy = "myopic", date = "2024-02-22" }\n' % BACKGROUND_VTYPES, "calibration_fleet.size"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "greedy", date = "2024-02-22" }\n' % BACKGROUND_VTYPES, "calibration_fleet.policy"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "nm-rl", date = "2024-02-30" }\n' % BACKGROUND_VTYPES, "calibration_fleet.date"),
-        (BASE + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "nm-rl", date = "2024-02-22", window = [20, 16] }\n' % BACKGROUND_VTYPES, "calibration_fleet.window"),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 2000, policy = "myopic" }\n'
+            % BACKGROUND_VTYPES,
+            "calibration_fleet must be a table",
+        ),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 0, policy = "myopic", date = "2024-02-22" }\n'
+            % BACKGROUND_VTYPES,
+            "calibration_fleet.size",
+        ),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "greedy", date = "2024-02-22" }\n'
+            % BACKGROUND_VTYPES,
+            "calibration_fleet.policy",
+        ),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "nm-rl", date = "2024-02-30" }\n'
+            % BACKGROUND_VTYPES,
+            "calibration_fleet.date",
+        ),
+        (
+            BASE
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 9, policy = "nm-rl", date = "2024-02-22", window = [20, 16] }\n'
+            % BACKGROUND_VTYPES,
+            "calibration_fleet.window",
+        ),
     ],
 )
 def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, message):
@@ -125,22 +221,49 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 
 def test_the_shipped_scenarios_resolve():
-    names = ("manhattan", "manhattan-background", "manhattan-background-120", "manhattan-background-fleet", "manhattan-background-rerouting",
-             "manhattan-background-stall", "manhattan-background-stall-120", "manhattan-background-stall-peak", "manhattan-fifth-avenue-holiday")  # fmt: skip
+    names = (
+        "manhattan",
+        "manhattan-background",
+        "manhattan-background-120",
+        "manhattan-background-fleet",
+        "manhattan-background-rerouting",
+        "manhattan-background-stall",
+        "manhattan-background-stall-120",
+        "manhattan-background-stall-peak",
+        "manhattan-fifth-avenue-holiday",
+    )
     specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
     assert specs["manhattan-background"].background.calibration_fleet is None
-    assert specs["manhattan-background-fleet"].background.calibration_fleet == CalibrationFleet(2000, "myopic", "2024-02-22")
-    assert all(specs[n].background.hour_factors() == [1.2] * 24 for n in ("manhattan-background-120", "manhattan-background-stall-120"))
+    assert specs["manhattan-background-fleet"].background.calibration_fleet == CalibrationFleet(
+        2000, "myopic", "2024-02-22"
+    )
+    assert all(
+        specs[n].background.hour_factors() == [1.2] * 24
+        for n in ("manhattan-background-120", "manhattan-background-stall-120")
+    )
     assert specs["manhattan-background-rerouting"].background.vtype_file == REROUTING_VTYPES
-    assert [specs[n].background.jam_relief for n in ("manhattan-background", "manhattan-background-stall")] == ["teleport", "stall"]
-    stall, teleport = (specs[n].background.calibration_identity() for n in ("manhattan-background-stall", "manhattan-background"))
-    assert "jam_relief" not in teleport and stall == {**teleport, "jam_relief": "stall"}, "its own calibration; SUMO's rule keeps the stored one"
-    assert specs["manhattan-background-stall-120"].background.calibration_identity() == stall, "the what-if drives the stall rule's calibrated volumes"
+    assert [specs[n].background.jam_relief for n in ("manhattan-background", "manhattan-background-stall")] == [
+        "teleport",
+        "stall",
+    ]
+    stall, teleport = (
+        specs[n].background.calibration_identity() for n in ("manhattan-background-stall", "manhattan-background")
+    )
+    assert "jam_relief" not in teleport and stall == {**teleport, "jam_relief": "stall"}, (
+        "its own calibration; SUMO's rule keeps the stored one"
+    )
+    assert specs["manhattan-background-stall-120"].background.calibration_identity() == stall, (
+        "the what-if drives the stall rule's calibrated volumes"
+    )
     peak = specs["manhattan-background-stall-peak"].background
-    assert peak.calibration_identity() == stall and peak.calibration_fleet == CalibrationFleet(2000, "myopic", "2024-02-22", window=(16, 20)), "starts from the stall proxy"
+    assert peak.calibration_identity() == stall and peak.calibration_fleet == CalibrationFleet(
+        2000, "myopic", "2024-02-22", window=(16, 20)
+    ), "starts from the stall proxy"
     assert all(s.build_owner == "manhattan" for s in specs.values())
-    assert specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
+    assert (
+        specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
+    )
 
 
 def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
@@ -150,7 +273,9 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
     net = sc.network
     e = sc.closed_edges
     assert len(e) == 10
-    assert (net.lat[net.edge_to[e]] < net.lat[net.edge_from[e]]).all() and (net.lon[net.edge_to[e]] < net.lon[net.edge_from[e]]).all()
+    assert (net.lat[net.edge_to[e]] < net.lat[net.edge_from[e]]).all() and (
+        net.lon[net.edge_to[e]] < net.lon[net.edge_from[e]]
+    ).all()
     assert (sc.planning_network.time_s[e] == CLOSED_TIME_S).all() and (sc.network.time_s[e] < 100).all()
 
 
@@ -160,20 +285,41 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
         (["manhattan-background-120"], "what-if on calibrated volumes; calibrate the scenario it extends"),
         (["manhattan-fifth-avenue-holiday"], "what-if on calibrated volumes"),
         (["manhattan", "--with-fleet"], "--with-fleet: sumo_scenarios/manhattan/scenario.toml"),
-        (["manhattan-background", "--with-fleet"], "no [traffic] mode = \"background\" with a [background] calibration_fleet"),
+        (
+            ["manhattan-background", "--with-fleet"],
+            'no [traffic] mode = "background" with a [background] calibration_fleet',
+        ),
         (["manhattan-background", "--rounds", "0"], "--rounds must be at least 1"),
         (["manhattan-background", "--tolerance", "1.5"], "--tolerance must be a fraction between 0 and 1"),
         (["manhattan-background", "--workers", "0"], "--workers must be at least 1"),
         (["manhattan-background", "--hours", "20-17"], "--hours"),
-        (["manhattan-background", "--start-volume", "0"], "--start-volume must be a positive number of trips an hour, got 0"),
-        (["manhattan-background", "--start-volume", "15000", "--with-fleet"], "--start-volume sets where the proxy rounds start"),
-        (["manhattan-background", "--start-volume", "15000", "--start-from", "volumes.json"], "--start-volume and --start-from both say where the rounds start"),
+        (
+            ["manhattan-background", "--start-volume", "0"],
+            "--start-volume must be a positive number of trips an hour, got 0",
+        ),
+        (
+            ["manhattan-background", "--start-volume", "15000", "--with-fleet"],
+            "--start-volume sets where the proxy rounds start",
+        ),
+        (
+            ["manhattan-background", "--start-volume", "15000", "--start-from", "volumes.json"],
+            "--start-volume and --start-from both say where the rounds start",
+        ),
         (["manhattan-background", "--start-from", "no/volumes.json"], "--start-from no/volumes.json: no such file"),
         (["manhattan-background", "--adopt", "no/volumes.json"], "--adopt no/volumes.json: no such file"),
-        (["manhattan-background", "--adopt", "v.json", "--with-fleet"], "--adopt stores the file's hours as they were found, without rounds: --with-fleet has nothing"),
-        (["manhattan-background", "--adopt", "v.json", "--hours", "8-9"], "--adopt stores the file's hours as they were found, without rounds: --hours"),
+        (
+            ["manhattan-background", "--adopt", "v.json", "--with-fleet"],
+            "--adopt stores the file's hours as they were found, without rounds: --with-fleet has nothing",
+        ),
+        (
+            ["manhattan-background", "--adopt", "v.json", "--hours", "8-9"],
+            "--adopt stores the file's hours as they were found, without rounds: --hours",
+        ),
         (["manhattan", "--adopt", "v.json"], "--adopt: scenario manhattan has no background traffic"),
-        (["manhattan-background-stall-peak", "--with-fleet", "--hours", "17-20"], "--hours 17-20: sumo_scenarios/manhattan-background-stall-peak/scenario.toml (or what it extends) calibrates with its fleet over clock hours 16-20"),
+        (
+            ["manhattan-background-stall-peak", "--with-fleet", "--hours", "17-20"],
+            "--hours 17-20: sumo_scenarios/manhattan-background-stall-peak/scenario.toml (or what it extends) calibrates with its fleet over clock hours 16-20",
+        ),
     ],
 )
 def test_calibrate_refuses_bad_requests_before_any_sumo_run(manhattan, capsys, argv, message):
@@ -188,14 +334,24 @@ def test_start_volumes_from_a_stored_calibration(tmp_path):
     """Each hour's proxy volume, and its fleet volume only where the same fleet found it; what is
     not a calibration's volumes.json is one line naming the file (and the hour)."""
     fleet = CalibrationFleet(30, "myopic", "2024-02-22", window=(8, 10)).as_dict()
-    doc = {"hours": {"8": {"volume": 3465.0, "fleet": fleet, "proxy": {"volume": 3150.0}}, "9": {"volume": 4125.0, "fleet": {**fleet, "size": 40}, "proxy": {"volume": 3938.0}},
-                     "10": {"volume": 2000.0}}}  # fmt: skip
+    doc = {
+        "hours": {
+            "8": {"volume": 3465.0, "fleet": fleet, "proxy": {"volume": 3150.0}},
+            "9": {"volume": 4125.0, "fleet": {**fleet, "size": 40}, "proxy": {"volume": 3938.0}},
+            "10": {"volume": 2000.0},
+        }
+    }
     good = tmp_path / "volumes.json"
     good.write_text(json.dumps(doc))
     assert volumes_from(good, fleet) == ({8: 3150.0, 9: 3938.0, 10: 2000.0}, {8: 3465.0})
     assert volumes_from(good, None) == ({8: 3150.0, 9: 3938.0, 10: 2000.0}, {})
-    for text, message in (("{", "not JSON"), ('{"hours": [1]}', "not a calibration's volumes.json"), ('{"hours": {"8": {}}}', "not a calibration's volumes.json"),
-                          ('{"hours": {"25": {"volume": 10}}}', "hour 25: a clock hour 0-23"), ('{"hours": {"8": {"volume": -1}}}', "hour 8: a clock hour 0-23 with a positive volume")):  # fmt: skip
+    for text, message in (
+        ("{", "not JSON"),
+        ('{"hours": [1]}', "not a calibration's volumes.json"),
+        ('{"hours": {"8": {}}}', "not a calibration's volumes.json"),
+        ('{"hours": {"25": {"volume": 10}}}', "hour 25: a clock hour 0-23"),
+        ('{"hours": {"8": {"volume": -1}}}', "hour 8: a clock hour 0-23 with a positive volume"),
+    ):
         good.write_text(text)
         with pytest.raises(UsageError, match=re.escape(f"--start-from {good}: {message}")):
             volumes_from(good, fleet)
@@ -218,13 +374,31 @@ def test_trips_follow_the_volume_and_avoid_closed_links(grid):
     closed = np.array([0, 1])
     open_edge = np.ones(net.n_edges, bool)
     open_edge[closed] = False
-    trips = sample_trips(ODModel(even_weights(net.n_nodes), 900.0), volume, 8.5 * 3600, 10 * 3600, net, time_s, seed=4, open_edge=open_edge)
+    trips = sample_trips(
+        ODModel(even_weights(net.n_nodes), 900.0),
+        volume,
+        8.5 * 3600,
+        10 * 3600,
+        net,
+        time_s,
+        seed=4,
+        open_edge=open_edge,
+    )
     in_8 = (trips.depart_s < 9 * 3600).sum()
     assert abs(in_8 - 300) < 4 * np.sqrt(300) and abs((len(trips) - in_8) - 1200) < 4 * np.sqrt(1200)
     assert (np.diff(trips.depart_s) >= 0).all() and (trips.origin != trips.dest).all()
     assert not np.isin(trips.from_edge, closed).any() and not np.isin(trips.to_edge, closed).any()
     assert (net.edge_from[trips.from_edge] == trips.origin).all() and (net.edge_to[trips.to_edge] == trips.dest).all()
-    again = sample_trips(ODModel(even_weights(net.n_nodes), 900.0), volume, 8.5 * 3600, 10 * 3600, net, time_s, seed=4, open_edge=open_edge)
+    again = sample_trips(
+        ODModel(even_weights(net.n_nodes), 900.0),
+        volume,
+        8.5 * 3600,
+        10 * 3600,
+        net,
+        time_s,
+        seed=4,
+        open_edge=open_edge,
+    )
     assert np.array_equal(again.depart_s, trips.depart_s) and np.array_equal(again.to_edge, trips.to_edge)
 
 
@@ -274,7 +448,9 @@ def test_volume_steps_at_the_tipping_point_by_hand():
     smaller one (noise): their geometric mean; a falling secant (0.91 then 0.84 at more volume)
     steps by the elasticity instead, upwards."""
     f = np.log(0.93) / (np.log(0.93) - np.log(1.45))
-    assert next_volume([(1000.0, 0.92), (1500.0, 0.93), (2000.0, 1.45)]) == pytest.approx(np.exp(np.log(1500.0) + f * np.log(2000.0 / 1500.0)))
+    assert next_volume([(1000.0, 0.92), (1500.0, 0.93), (2000.0, 1.45)]) == pytest.approx(
+        np.exp(np.log(1500.0) + f * np.log(2000.0 / 1500.0))
+    )
     assert next_volume([(1000.0, 1.2), (1500.0, 0.9)]) == pytest.approx(np.sqrt(1500.0 * 1000.0))
     assert next_volume([(1000.0, 0.91), (1200.0, 0.84)], elasticity=1.0) == pytest.approx(1200.0 / 0.84)
 
@@ -304,21 +480,44 @@ def test_starting_points_by_hand():
         20: {"volume": 2000.0, "history": [[1000.0, 0.5], [2000.0, 1.0]], "round_wall_s": [50.0, 80.0]},
     }
     start = starting_points(first, stored, range(24), tolerance=0.05)
-    assert start.volumes[20] == 2000.0 and start.history[20] == [(1000.0, 0.5), (2000.0, 1.0)] and start.walls[20] == [50.0, 80.0]
+    assert (
+        start.volumes[20] == 2000.0
+        and start.history[20] == [(1000.0, 0.5), (2000.0, 1.0)]
+        and start.walls[20] == [50.0, 80.0]
+    )
     b = np.log(0.95 / 0.8) / np.log(1.5)
-    assert start.volumes[12] == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b)) and start.history[12] == [(1000.0, 0.8), (1500.0, 0.95)]
-    assert start.volumes[22] == pytest.approx(2000.0 * 300.0 / 600.0) and start.elasticity[22] == pytest.approx(1.0) and start.history[22] == []
+    assert start.volumes[12] == pytest.approx(1500.0 * np.exp(-np.log(0.95) / b)) and start.history[12] == [
+        (1000.0, 0.8),
+        (1500.0, 0.95),
+    ]
+    assert (
+        start.volumes[22] == pytest.approx(2000.0 * 300.0 / 600.0)
+        and start.elasticity[22] == pytest.approx(1.0)
+        and start.history[22] == []
+    )
     assert start.volumes[3] == pytest.approx(2000.0 * 130.0 / 600.0) and start.elasticity[3] == pytest.approx(1.0)
     assert start.volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0) and start.elasticity[18] == pytest.approx(1 / 3)
     fresh = starting_points(first, {}, range(8, 10), tolerance=0.05)
-    assert np.array_equal(fresh.volumes, first) and fresh.elasticity == {8: 1 / 3, 9: 1 / 3} and fresh.history == {8: [], 9: []}
-    given = starting_points(first, stored, range(10, 23), tolerance=0.05, start_volumes=dict.fromkeys(range(10, 23), 1234.0))
-    assert given.volumes[22] == given.volumes[18] == 1234.0 and given.elasticity[22] == pytest.approx(1.0), "a given start, the nearest hour's elasticity"
-    assert given.volumes[20] == 2000.0 and given.history[12] == [(1000.0, 0.8), (1500.0, 0.95)], "stored hours go on from their rounds"
+    assert (
+        np.array_equal(fresh.volumes, first)
+        and fresh.elasticity == {8: 1 / 3, 9: 1 / 3}
+        and fresh.history == {8: [], 9: []}
+    )
+    given = starting_points(
+        first, stored, range(10, 23), tolerance=0.05, start_volumes=dict.fromkeys(range(10, 23), 1234.0)
+    )
+    assert given.volumes[22] == given.volumes[18] == 1234.0 and given.elasticity[22] == pytest.approx(1.0), (
+        "a given start, the nearest hour's elasticity"
+    )
+    assert given.volumes[20] == 2000.0 and given.history[12] == [(1000.0, 0.8), (1500.0, 0.95)], (
+        "stored hours go on from their rounds"
+    )
     assert given.volumes[23] == first[23], "hours not asked for keep the first guess"
     assert starting_points(first, {}, range(8, 9), tolerance=0.05, start_volumes={8: 99.0}).volumes[8] == 99.0
     some = starting_points(first, stored, range(10, 23), tolerance=0.05, start_volumes={22: 777.0})
-    assert some.volumes[22] == 777.0 and some.volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0), "an hour without a given start: the rule"
+    assert some.volumes[22] == 777.0 and some.volumes[18] == pytest.approx(5000.0 * 280.0 / 270.0), (
+        "an hour without a given start: the rule"
+    )
 
 
 def test_rounds_keep_each_hour_as_it_finishes(grid):
@@ -379,12 +578,26 @@ def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
     volumes = np.full(24, 1000.0)
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
     with caplog.at_level("WARNING", logger="ridepool_sumo.traffic.calibrate"):
-        results = _rounds(sc, range(8, 10), start, lambda v, hours, on_hour: [on_hour(h, (data[h], np.ones(sc.network.n_edges), 0.0)) for h in hours], settings, "test", False,
-                          lambda h, history, match, walls, contexts: HourResult(history[-1][0], match, history), lambda done: None)  # fmt: skip
+        results = _rounds(
+            sc,
+            range(8, 10),
+            start,
+            lambda v, hours, on_hour: [on_hour(h, (data[h], np.ones(sc.network.n_edges), 0.0)) for h in hours],
+            settings,
+            "test",
+            False,
+            lambda h, history, match, walls, contexts: HourResult(history[-1][0], match, history),
+            lambda done: None,
+        )
     assert results[9].match.free_flow_route_median == pytest.approx(1.25)
     assert results[8].match.free_flow_route_median == pytest.approx(1 / 1.2)
     assert [r.message[:13] for r in caplog.records] == ["clock hour 09"]
-    doc = {"scenario": "grid", "settings": dataclasses.asdict(settings), "fleet_proxy_trips_per_hour": 0.0, "hours": {h: r.as_dict() for h, r in results.items()}}
+    doc = {
+        "scenario": "grid",
+        "settings": dataclasses.asdict(settings),
+        "fleet_proxy_trips_per_hour": 0.0,
+        "hours": {h: r.as_dict() for h, r in results.items()},
+    }
     write_report(doc, tmp_path)
     report = (tmp_path / "report.md").read_text()
     assert f"| {sc.network.n_edges} | 1 | 1,000, 1.00 | 1.25 |" in report and "above 1.10 at 09 h" in report
@@ -401,7 +614,10 @@ def test_calibration_reaches_its_target_and_is_stored(grid):
     assert result.history[0][1] < 0.95  # the first guess was not already there
     assert calibrated_volumes(sc, [8], settings)[8] == result.volume
     report = (background_dir(sc, settings) / "report.md").read_text()
-    assert f"| 08 | proxy | {result.volume:,.0f} |" in report and (background_dir(sc, settings) / "hourly_match.png").stat().st_size > 10_000
+    assert (
+        f"| 08 | proxy | {result.volume:,.0f} |" in report
+        and (background_dir(sc, settings) / "hourly_match.png").stat().st_size > 10_000
+    )
     with pytest.raises(UsageError, match="calibrate"):
         calibrated_volumes(sc, [8, 9], settings)
     # adopted on "another machine" (the store gone) from a copy: the same volumes, marked in the report
@@ -410,12 +626,21 @@ def test_calibration_reaches_its_target_and_is_stored(grid):
     shutil.copyfile(background_dir(sc, settings) / "volumes.json", copy)
     shutil.rmtree(background_dir(sc, settings))
     assert adopt(sc, copy, settings) == background_dir(sc, settings)
-    assert calibrated_volumes(sc, [8], settings)[8] == result.volume and stored_hours(sc, settings)[8]["adopted"]["from"] == str(copy)
+    assert calibrated_volumes(sc, [8], settings)[8] == result.volume and stored_hours(sc, settings)[8]["adopted"][
+        "from"
+    ] == str(copy)
     report = (background_dir(sc, settings) / "report.md").read_text()
     assert f"| 08 | proxy (adopted) | {result.volume:,.0f} |" in report and f"*Adopted*: stored from `{copy}`" in report
     adopted = stored_hours(sc, settings)
-    assert adopt(sc, copy, settings) == background_dir(sc, settings) and stored_hours(sc, settings) == adopted, "adopting it again changes nothing"
-    with pytest.raises(UsageError, match=re.escape(f"--adopt {copy}: found for scenario {sc.name} with key {background_key(sc, settings)}, not {sc.name}'s key")):
+    assert adopt(sc, copy, settings) == background_dir(sc, settings) and stored_hours(sc, settings) == adopted, (
+        "adopting it again changes nothing"
+    )
+    with pytest.raises(
+        UsageError,
+        match=re.escape(
+            f"--adopt {copy}: found for scenario {sc.name} with key {background_key(sc, settings)}, not {sc.name}'s key"
+        ),
+    ):
         adopt(sc, copy, dataclasses.replace(settings, od_routes=150))
     other = json.loads(copy.read_text())
     other["hours"]["8"]["volume"] *= 2
@@ -443,7 +668,9 @@ def test_hours_calibrate_on_their_own_in_parallel(grid):
         assert alone.history == together[h].history and alone.volume == together[h].volume
 
 
-def grid_fleet_run(grid, sc, fleet: CalibrationFleet, settings: VolumeSettings, hours: range, calls: list | None = None):
+def grid_fleet_run(
+    grid, sc, fleet: CalibrationFleet, settings: VolumeSettings, hours: range, calls: list | None = None
+):
     """A :data:`~ridepool_sumo.traffic.calibrate.FleetRun` of ``fleet`` myopic taxis on the grid
     serving 900 requests an hour over ``hours`` (no drain, as calibrate's runs); ``calls`` collects
     each run's (volumes, the hours it ran before calibrate stopped it)."""
@@ -464,8 +691,18 @@ def grid_fleet_run(grid, sc, fleet: CalibrationFleet, settings: VolumeSettings, 
         tt = TravelTimes(sc.planning_network, use_cache=False)
         backend = SumoBackend(sc, tt, params, folder, refresh_s=300.0, seed=settings.seed, background_volumes=volumes)
         ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
-        in_run = requests[(requests["t_submit_s"] >= run_hours.start * 3600.0) & (requests["t_submit_s"] < run_hours.stop * 3600.0)]
-        tables = ctl.run(in_run, initial, run_hours.start * 3600.0, run_hours.stop * 3600.0, progress=False, drain=False, stop=noting_stop).tables
+        in_run = requests[
+            (requests["t_submit_s"] >= run_hours.start * 3600.0) & (requests["t_submit_s"] < run_hours.stop * 3600.0)
+        ]
+        tables = ctl.run(
+            in_run,
+            initial,
+            run_hours.start * 3600.0,
+            run_hours.stop * 3600.0,
+            progress=False,
+            drain=False,
+            stop=noting_stop,
+        ).tables
         ran = range(run_hours.start, int(ended[0] // 3600.0))
         assert (tables["requests"]["status"] == "served").sum() > 300 * len(ran)
         if calls is not None:
@@ -488,12 +725,24 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
     sc = with_fleet(base, fleet)
     settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
     proxy = calibrate_volumes(sc, range(8, 9), settings, progress=False)[8]
-    result = calibrate_with_fleet(sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False)[8]
-    assert result.history[0][0] == proxy.volume and result.history[0][1] > proxy.match.routes[1] + 0.02, (proxy.history, result.history)
+    result = calibrate_with_fleet(
+        sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False
+    )[8]
+    assert result.history[0][0] == proxy.volume and result.history[0][1] > proxy.match.routes[1] + 0.02, (
+        proxy.history,
+        result.history,
+    )
     assert abs(result.match.routes[1] - 1.0) <= 0.10 and result.volume < proxy.volume, result.history
     record = stored_hours(sc, settings)[8]
-    assert record["fleet"] == fleet.as_dict() and record["proxy"]["volume"] == proxy.volume and len(record["round_wall_s"]) == len(result.history)
-    assert calibrated_volumes(sc, [8], settings)[8] == result.volume and calibrated_volumes(base, [8], settings)[8] == proxy.volume
+    assert (
+        record["fleet"] == fleet.as_dict()
+        and record["proxy"]["volume"] == proxy.volume
+        and len(record["round_wall_s"]) == len(result.history)
+    )
+    assert (
+        calibrated_volumes(sc, [8], settings)[8] == result.volume
+        and calibrated_volumes(base, [8], settings)[8] == proxy.volume
+    )
     assert "| 08 | fleet 30 myopic 2024-02-22 |" in (background_dir(sc, settings) / "report.md").read_text()
     other = with_fleet(sc, CalibrationFleet(40, "myopic", "2024-02-22"))
     with pytest.raises(UsageError, match="calibrated with its calibration_fleet .* --with-fleet"):
@@ -507,10 +756,18 @@ def test_a_window_steps_its_earliest_hour_not_settled_by_the_rounds_of_its_conte
     capped at -20 %, the hours after it hold, and it is then pending without a round at its new
     volume: nothing steps until a round measures it. At ±5 % 16:00 steps first, by the secant
     through both its rounds (capped at +10 %)."""
-    history = {16: [(22333.0, 0.870), (24566.0, 0.931)], 17: [(21548.0, 0.953), (21548.0, 1.124)],
-               18: [(24035.0, 1.116), (21850.0, 1.516)], 19: [(20500.0, 1.922), (18636.0, 2.031)]}  # fmt: skip
-    contexts = {16: [[], []], 17: [[22333.0], [24566.0]], 18: [[22333.0, 21548.0], [24566.0, 21548.0]],
-                19: [[22333.0, 21548.0, 24035.0], [24566.0, 21548.0, 21850.0]]}  # fmt: skip
+    history = {
+        16: [(22333.0, 0.870), (24566.0, 0.931)],
+        17: [(21548.0, 0.953), (21548.0, 1.124)],
+        18: [(24035.0, 1.116), (21850.0, 1.516)],
+        19: [(20500.0, 1.922), (18636.0, 2.031)],
+    }
+    contexts = {
+        16: [[], []],
+        17: [[22333.0], [24566.0]],
+        18: [[22333.0, 21548.0], [24566.0, 21548.0]],
+        19: [[22333.0, 21548.0, 24035.0], [24566.0, 21548.0, 21850.0]],
+    }
     hours, elasticity = range(16, 20), dict.fromkeys(history, 1.0 / 3.0)
     volumes = np.zeros(24)
     volumes[16:20] = [v[-1][0] for v in history.values()]
@@ -522,10 +779,14 @@ def test_a_window_steps_its_earliest_hour_not_settled_by_the_rounds_of_its_conte
     step_window(window, history, contexts, hours, pending, elasticity, WINDOW_MAX_STEP)
     assert window[17] == pytest.approx(21548.0 / 1.25) and (window[[16, 18, 19]] == volumes[[16, 18, 19]]).all()
     again = window.copy()
-    step_window(again, history, contexts, hours, unsettled(again, history, contexts, hours, 0.10), elasticity, WINDOW_MAX_STEP)
+    step_window(
+        again, history, contexts, hours, unsettled(again, history, contexts, hours, 0.10), elasticity, WINDOW_MAX_STEP
+    )
     assert (again == window).all(), "17:00 has no round at its new volume yet"
     strict = volumes.copy()
-    step_window(strict, history, contexts, hours, unsettled(strict, history, contexts, hours, 0.05), elasticity, WINDOW_MAX_STEP)
+    step_window(
+        strict, history, contexts, hours, unsettled(strict, history, contexts, hours, 0.05), elasticity, WINDOW_MAX_STEP
+    )
     assert strict[16] == pytest.approx(24566.0 * 1.1) and (strict[17:20] == volumes[17:20]).all()
 
 
@@ -543,14 +804,22 @@ def test_calibration_over_a_window_settles_its_hours_in_order(grid):
     calibrate_volumes(sc, range(8, 10), settings, progress=False, workers=2)
     settings = dataclasses.replace(settings, rounds=2, tolerance=0.02)  # 08 with the fleet at the proxy's volume: 0.973
     with pytest.raises(UsageError, match="runs clock hours 8-10 as one window"):
-        calibrate_with_fleet(sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False)
+        calibrate_with_fleet(
+            sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False
+        )
     calls: list = []
-    first = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), calls), settings, progress=False)
+    first = calibrate_with_fleet(
+        sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), calls), settings, progress=False
+    )
     assert calls[0][1] == range(8, 9) and all(hours.start == 8 for _, hours in calls)
-    assert len(first[8].history) == len(calls) and len(first.get(9, HourResult(0, None, [])).history) == sum(h.stop == 10 for _, h in calls)
+    assert len(first[8].history) == len(calls) and len(first.get(9, HourResult(0, None, [])).history) == sum(
+        h.stop == 10 for _, h in calls
+    )
     settings = dataclasses.replace(settings, rounds=4)
     more: list = []
-    again = calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), more), settings, progress=False)
+    again = calibrate_with_fleet(
+        sc, range(8, 10), grid_fleet_run(grid, sc, fleet, settings, range(8, 10), more), settings, progress=False
+    )
     assert again[8].history[: len(calls)] == first[8].history and len(again[8].history) == len(calls) + len(more)
     runs = calls + more
     assert any(h.stop == 10 for _, h in runs), "08 settled and the rounds went on to 09"
@@ -565,17 +834,36 @@ def test_calibration_over_a_window_settles_its_hours_in_order(grid):
                 assert m == seen[h, tuple(volumes[8 : h + 1])], "measured again at the same volumes"
             seen[h, tuple(volumes[8 : h + 1])] = m
             if h + 1 < run_hours.stop:
-                assert abs(m - 1.0) <= settings.tolerance, (i, h, m, "the run goes on past an hour within the tolerance only")
+                assert abs(m - 1.0) <= settings.tolerance, (
+                    i,
+                    h,
+                    m,
+                    "the run goes on past an hour within the tolerance only",
+                )
             elif h < 9:
-                assert abs(m - 1.0) > settings.tolerance, (i, h, m, "the run stops at the first hour outside the tolerance")
+                assert abs(m - 1.0) > settings.tolerance, (
+                    i,
+                    h,
+                    m,
+                    "the run stops at the first hour outside the tolerance",
+                )
         if i + 1 < len(runs):
             moved = [h for h in (8, 9) if runs[i + 1][0][h] != volumes[h]]
             assert moved in ([], [run_hours.stop - 1]), (i, moved, run_hours)
-            assert all(-np.log(WINDOW_MAX_STEP[1]) - 1e-9 <= np.log(runs[i + 1][0][h] / volumes[h]) <= np.log(WINDOW_MAX_STEP[0]) + 1e-9 for h in moved)
+            assert all(
+                -np.log(WINDOW_MAX_STEP[1]) - 1e-9
+                <= np.log(runs[i + 1][0][h] / volumes[h])
+                <= np.log(WINDOW_MAX_STEP[0]) + 1e-9
+                for h in moved
+            )
             assert all(abs(seen[h, tuple(volumes[8 : h + 1])] - 1.0) > settings.tolerance for h in moved)
-    assert stored[9]["contexts"] == [[v[8]] for v, h in runs if h.stop == 10] and stored[8]["contexts"] == [[]] * len(runs)
+    assert stored[9]["contexts"] == [[v[8]] for v, h in runs if h.stop == 10] and stored[8]["contexts"] == [[]] * len(
+        runs
+    )
     assert stored[9]["fleet"] == {**fleet.as_dict(), "window": [8, 10]}
-    assert "| 09 | fleet 30 myopic 2024-02-22 over 08-10 h |" in (background_dir(sc, settings) / "report.md").read_text()
+    assert (
+        "| 09 | fleet 30 myopic 2024-02-22 over 08-10 h |" in (background_dir(sc, settings) / "report.md").read_text()
+    )
     assert calibrated_volumes(sc, [8, 9], settings)[9] == stored[9]["volume"] == runs[-1][0][9]
     with pytest.raises(UsageError, match="calibrated over clock hours 8-10 .* hour.s. 10 too"):
         calibrated_volumes(sc, [8, 9, 10], settings)
@@ -583,17 +871,33 @@ def test_calibration_over_a_window_settles_its_hours_in_order(grid):
         calibrated_volumes(with_fleet(sc, CalibrationFleet(30, "myopic", "2024-02-22")), [8], settings)
     # another store (other OD routes: another key) started from this one's volumes.json, as on a new machine
     proxy_starts, fleet_starts = volumes_from(background_dir(sc, settings) / "volumes.json", stored[9]["fleet"])
-    assert fleet_starts == {h: stored[h]["volume"] for h in (8, 9)} and proxy_starts == {h: stored[h]["proxy"]["volume"] for h in (8, 9)}
+    assert fleet_starts == {h: stored[h]["volume"] for h in (8, 9)} and proxy_starts == {
+        h: stored[h]["proxy"]["volume"] for h in (8, 9)
+    }
     elsewhere = dataclasses.replace(settings, od_routes=150, rounds=1)
     proxied = calibrate_volumes(sc, range(8, 10), elsewhere, progress=False, workers=2, start_volumes=proxy_starts)
     assert {h: r.history[0][0] for h, r in proxied.items()} == proxy_starts
     started: list = []
-    calibrate_with_fleet(sc, range(8, 10), grid_fleet_run(grid, sc, fleet, elsewhere, range(8, 10), started), elsewhere, progress=False, start_volumes=fleet_starts)
+    calibrate_with_fleet(
+        sc,
+        range(8, 10),
+        grid_fleet_run(grid, sc, fleet, elsewhere, range(8, 10), started),
+        elsewhere,
+        progress=False,
+        start_volumes=fleet_starts,
+    )
     assert [started[0][0][h] for h in (8, 9)] == [fleet_starts[8], fleet_starts[9]]
 
 
-@pytest.fixture(scope="module", params=[(BACKGROUND_VTYPES, "teleport", 400.0), (REROUTING_VTYPES, "teleport", 400.0), (BACKGROUND_VTYPES, "stall", 10000.0)],
-                ids=["routed-once", "rerouting", "stall-rule-in-jams"])  # fmt: skip
+@pytest.fixture(
+    scope="module",
+    params=[
+        (BACKGROUND_VTYPES, "teleport", 400.0),
+        (REROUTING_VTYPES, "teleport", 400.0),
+        (BACKGROUND_VTYPES, "stall", 10000.0),
+    ],
+    ids=["routed-once", "rerouting", "stall-rule-in-jams"],
+)
 def closed_background_run(grid, tmp_path_factory, request):
     """20 minutes on the grid with 400 background trips an hour, one street link pair closed; the
     background routed once at departure, or with SUMO's rerouting device; or 10,000 trips an hour
@@ -601,7 +905,10 @@ def closed_background_run(grid, tmp_path_factory, request):
     net = grid.network
     interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
     a = int(np.flatnonzero(np.isin(net.edge_from, interior) & np.isin(net.edge_to, interior))[0])
-    pair = np.flatnonzero(((net.edge_from == net.edge_from[a]) & (net.edge_to == net.edge_to[a])) | ((net.edge_from == net.edge_to[a]) & (net.edge_to == net.edge_from[a])))
+    pair = np.flatnonzero(
+        ((net.edge_from == net.edge_from[a]) & (net.edge_to == net.edge_to[a]))
+        | ((net.edge_from == net.edge_to[a]) & (net.edge_to == net.edge_from[a]))
+    )
     vtypes, jam_relief, volume = request.param
     sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair), vtypes=vtypes)
     sc = dataclasses.replace(sc, background=dataclasses.replace(sc.background, jam_relief=jam_relief))
@@ -620,11 +927,22 @@ def test_event_checks_hold_with_background_traffic(closed_background_run):
     sc, _, tables, out, backend = closed_background_run
     result = audit_books(tables, ServiceParams().capacity, out)
     assert result["passed"], failed_checks(result)
-    assert (tables["requests"]["status"] == "served").sum() >= (20 if sc.background.jam_relief == "teleport" else 10), "of 30 (fewer in the jams)"
+    assert (tables["requests"]["status"] == "served").sum() >= (20 if sc.background.jam_relief == "teleport" else 10), (
+        "of 30 (fewer in the jams)"
+    )
     assert backend.background_trips > 100 and backend.traffic_stats["background"]["trips_finished"] > 50
-    removed = sum(e.get("vaporized") == "traci" for e in ET.parse(out / "tripinfo.xml").getroot().iter("tripinfo") if e.get("id").startswith(BACKGROUND_PREFIX))
+    removed = sum(
+        e.get("vaporized") == "traci"
+        for e in ET.parse(out / "tripinfo.xml").getroot().iter("tripinfo")
+        if e.get("id").startswith(BACKGROUND_PREFIX)
+    )
     relief = backend.gridlock_relief
-    assert removed == backend.traffic_stats["background_dropped"]["standing"] + relief["removed"] + relief["removed_for_background"], "SUMO's removals are all ours"
+    assert (
+        removed
+        == backend.traffic_stats["background_dropped"]["standing"]
+        + relief["removed"]
+        + relief["removed_for_background"]
+    ), "SUMO's removals are all ours"
     assert (relief["removed_for_background"] > 0) == (sc.background.jam_relief == "stall"), relief
 
 
@@ -633,17 +951,44 @@ def test_background_trip_statistics_by_hand(tmp_path):
     vaporized at the end) and removed ones (vaporized by TraCI, arrival = removal) counted but not
     timed (mean, median, p90), and the same by departure hour."""
     b = BACKGROUND_PREFIX
-    trips = [(f"{b}0", 3500, 3600, 100, 10, ""), (f"{b}1", 3700, 3800, 100, 10, ""), (f"{b}2", 7100, -1, 5, 50, "end"),
-             (f"{b}3", 7300, 7600, 300, 30, ""), (f"{b}4", 3800, 9000, 5200, 5000, "traci"), ("v0", 3700, 4000, 300, 0, "")]  # fmt: skip
-    rows = "".join(f'<tripinfo id="{i}" depart="{d}" arrival="{a}" duration="{u}" timeLoss="{t}" routeLength="1000" vaporized="{x}"/>' for i, d, a, u, t, x in trips)
+    trips = [
+        (f"{b}0", 3500, 3600, 100, 10, ""),
+        (f"{b}1", 3700, 3800, 100, 10, ""),
+        (f"{b}2", 7100, -1, 5, 50, "end"),
+        (f"{b}3", 7300, 7600, 300, 30, ""),
+        (f"{b}4", 3800, 9000, 5200, 5000, "traci"),
+        ("v0", 3700, 4000, 300, 0, ""),
+    ]
+    rows = "".join(
+        f'<tripinfo id="{i}" depart="{d}" arrival="{a}" duration="{u}" timeLoss="{t}" routeLength="1000" vaporized="{x}"/>'
+        for i, d, a, u, t, x in trips
+    )
     (tmp_path / "tripinfo.xml").write_text(f"<tripinfos>{rows}</tripinfos>")
     bg = traffic_statistics(tmp_path, (3600.0, 7400.0))["background"]
-    assert (bg["trips_departed"], bg["trips_finished"], bg["trips_removed"], bg["mean_duration_s"], bg["mean_time_loss_s"]) == (4, 2, 1, 200.0, 20.0)
-    assert (bg["median_duration_s"], bg["p90_duration_s"]) == pytest.approx((200.0, 100.0 + 0.9 * 200.0)), "of the finished 100 and 300 s"
+    assert (
+        bg["trips_departed"],
+        bg["trips_finished"],
+        bg["trips_removed"],
+        bg["mean_duration_s"],
+        bg["mean_time_loss_s"],
+    ) == (4, 2, 1, 200.0, 20.0)
+    assert (bg["median_duration_s"], bg["p90_duration_s"]) == pytest.approx((200.0, 100.0 + 0.9 * 200.0)), (
+        "of the finished 100 and 300 s"
+    )
     hours = bg["by_depart_hour"]
     assert sorted(hours) == ["01", "02"]
-    assert (hours["01"]["trips_departed"], hours["01"]["trips_finished"], hours["01"]["trips_removed"], hours["01"]["mean_duration_s"]) == (3, 1, 1, 100.0)
-    assert (hours["02"]["trips_departed"], hours["02"]["trips_finished"], hours["02"]["trips_removed"], hours["02"]["mean_time_loss_s"]) == (1, 1, 0, 30.0)
+    assert (
+        hours["01"]["trips_departed"],
+        hours["01"]["trips_finished"],
+        hours["01"]["trips_removed"],
+        hours["01"]["mean_duration_s"],
+    ) == (3, 1, 1, 100.0)
+    assert (
+        hours["02"]["trips_departed"],
+        hours["02"]["trips_finished"],
+        hours["02"]["trips_removed"],
+        hours["02"]["mean_time_loss_s"],
+    ) == (1, 1, 0, 30.0)
 
 
 def test_a_closure_is_respected_by_every_route(closed_background_run):
@@ -651,7 +996,7 @@ def test_a_closure_is_respected_by_every_route(closed_background_run):
     planner plans uses one."""
     sc, tt, _, out, _ = closed_background_run
     closed = set(sc.closed_edges.tolist())
-    (realised, entered), = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
+    ((realised, entered),) = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
     assert entered.sum() > 200 and entered[sc.closed_edges].sum() == 0
     fcd = pd.read_parquet(out / "fcd.parquet")
     assert set(fcd["vehicle"].unique()) <= set(range(3)), "the FCD output is the fleet's only"
@@ -674,7 +1019,7 @@ def test_the_study_table_matches_a_background_run_against_the_data_as_by_hand(cl
     routes = random_od_routes(TravelTimes(net, net.hourly_time_s(1)), 40, np.random.default_rng(0), sc.turns())
     by_hour = realised_vs_data(out / "edgedata.xml", sc, lambda hour: routes)
     assert list(by_hour) == ["01"], "the run's edgeData interval starts at 3600 s"
-    (realised, entered), = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
+    ((realised, entered),) = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
     target, free = net.hourly_time_s(1), free_flow_times(sc)
     per_route = []
     for route in routes:
@@ -683,7 +1028,9 @@ def test_the_study_table_matches_a_background_run_against_the_data_as_by_hand(cl
     seen = [e for e in range(net.n_edges) if np.isfinite(realised[e]) and entered[e] > 0]
     order = sorted(seen, key=lambda e: realised[e] / target[e])
     weights = np.cumsum([entered[e] for e in order]) / sum(entered[e] for e in order)
-    edge_median = realised[order[int(np.searchsorted(weights, 0.5))]] / target[order[int(np.searchsorted(weights, 0.5))]]
+    edge_median = (
+        realised[order[int(np.searchsorted(weights, 0.5))]] / target[order[int(np.searchsorted(weights, 0.5))]]
+    )
     p10, median, p90, e10, e50, e90 = by_hour["01"]
     assert median == pytest.approx(np.median(per_route)) and p10 <= median <= p90
     assert (p10, p90) == pytest.approx(tuple(np.quantile(per_route, [0.1, 0.9])))
@@ -713,8 +1060,25 @@ def test_rerouting_background_drives_around_a_jam_and_taxis_keep_their_route(gri
     e1, e2, e3 = straight_pair(grid)
     k1 = ids.index(e1)
     route = [ids[e] for e in block_loop(net, int(net.edge_from[k1]), ids.index(e2)) * 3] + [e1, e2, e3]
-    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{vtypes}", "--time-to-teleport", "-1",
-                   "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop", "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+    libsumo.start(
+        [
+            sumo_binary("sumo"),
+            "-n",
+            str(grid.net_file),
+            "-a",
+            f"{grid.vtype_file},{vtypes}",
+            "--time-to-teleport",
+            "-1",
+            "--device.taxi.dispatch-algorithm",
+            "traci",
+            "--device.taxi.idle-algorithm",
+            "stop",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
+    )
     try:
         libsumo.route.add("through", [e2, e3])
         libsumo.vehicle.add("blocker", "through", typeID="background")
@@ -775,7 +1139,9 @@ def test_the_warm_up_drives_at_the_windows_first_hour():
     assert np.array_equal(with_warmup(v, 17 * 3600 + 200, 17 * 3600 + 1200), v)
 
 
-@pytest.mark.parametrize("volume, same", [(1000.0, True), (7000.0, False)], ids=["below-the-tipping-point", "gridlocked"])
+@pytest.mark.parametrize(
+    "volume, same", [(1000.0, True), (7000.0, False)], ids=["below-the-tipping-point", "gridlocked"]
+)
 def test_the_stall_rule_in_a_calibration_round(grid, tmp_path, volume, same):
     """A round with ``jam_relief = "stall"`` applies the rule every controller step, as a run does:
     where no car stalls, both rules realise the same link times to the digit; in gridlock the
@@ -790,7 +1156,9 @@ def test_the_stall_rule_in_a_calibration_round(grid, tmp_path, volume, same):
         speeds = ensure_calibration(sc, hourly=False).speeds_for(None)
         folder = tmp_path / sc.background.jam_relief
         folder.mkdir()
-        realised[sc.background.jam_relief] = simulate_hours(world, volumes, range(8, 9), speeds, settings, 0.0, folder)[8][0]
+        realised[sc.background.jam_relief] = simulate_hours(world, volumes, range(8, 9), speeds, settings, 0.0, folder)[
+            8
+        ][0]
     t, s = realised["teleport"], realised["stall"]
     seen = np.isfinite(t) & np.isfinite(s)
     if same:

@@ -35,19 +35,36 @@ def outcome(capsys, args: list[str]) -> tuple[int, str]:
 
 def demand(n: int = 3, **columns) -> pd.DataFrame:
     base = {
-        "request_id": np.arange(n), "t_submit_s": 61200.0 + 10.0 * np.arange(n), "origin_node": np.full(n, 10),
-        "dest_node": np.full(n, 20), "origin_zone": np.zeros(n, int), "dest_zone": np.zeros(n, int), "date": ["2024-02-22"] * n,
-    }  # fmt: skip
+        "request_id": np.arange(n),
+        "t_submit_s": 61200.0 + 10.0 * np.arange(n),
+        "origin_node": np.full(n, 10),
+        "dest_node": np.full(n, 20),
+        "origin_zone": np.zeros(n, int),
+        "dest_zone": np.zeros(n, int),
+        "date": ["2024-02-22"] * n,
+    }
     base.update(columns)
     return pd.DataFrame(base)
 
 
 CSV_CASES = {
     "missing column": (demand().drop(columns="dest_zone"), "missing column(s) ['dest_zone']"),
-    "NaN node": (demand(origin_node=[10, np.nan, 12]), "row 3, column 'origin_node': node index must be in 0..4090, got nan"),
-    "unknown node": (demand(dest_node=[10, 11, 99_999]), "row 4, column 'dest_node': node index must be in 0..4090, got 99999"),
-    "negative time": (demand(t_submit_s=[61200.0, -5.0, 61300.0]), "row 3, column 't_submit_s': submission time must be seconds after midnight"),
-    "after the day": (demand(t_submit_s=[61200.0, 61300.0, 90_000.0]), "row 4, column 't_submit_s': submission time must be seconds after midnight, 0 <= t < 86,400"),
+    "NaN node": (
+        demand(origin_node=[10, np.nan, 12]),
+        "row 3, column 'origin_node': node index must be in 0..4090, got nan",
+    ),
+    "unknown node": (
+        demand(dest_node=[10, 11, 99_999]),
+        "row 4, column 'dest_node': node index must be in 0..4090, got 99999",
+    ),
+    "negative time": (
+        demand(t_submit_s=[61200.0, -5.0, 61300.0]),
+        "row 3, column 't_submit_s': submission time must be seconds after midnight",
+    ),
+    "after the day": (
+        demand(t_submit_s=[61200.0, 61300.0, 90_000.0]),
+        "row 4, column 't_submit_s': submission time must be seconds after midnight, 0 <= t < 86,400",
+    ),
     "duplicate id": (demand(request_id=[5, 6, 5]), "row 4, column 'request_id': duplicate request_id 5"),
 }
 
@@ -66,7 +83,10 @@ def test_bad_demand_rows_name_file_row_and_column(case, tmp_path, capsys):
     "write, message",
     [
         (lambda p: p.write_text(""), "empty file (given by --demand)"),
-        (lambda p: p.write_text("request_id,t_submit_s,origin_node,dest_node,origin_zone,dest_zone,date\n"), "no requests in the demand file"),
+        (
+            lambda p: p.write_text("request_id,t_submit_s,origin_node,dest_node,origin_zone,dest_zone,date\n"),
+            "no requests in the demand file",
+        ),
     ],
 )
 def test_empty_demand_files(write, message, tmp_path, capsys):
@@ -86,11 +106,20 @@ def test_empty_demand_files(write, message, tmp_path, capsys):
         (["--demand", "/nonexistent/demand.csv"], "/nonexistent/demand.csv: demand file not found (given by --demand)"),
         (["--date", "2019-01-01"], "--date 2019-01-01: the calibrated demand covers 2024-02-01..2024-03-31"),
         (["--date", "2024-04-10"], "--date 2024-04-10: the calibrated demand covers 2024-02-01..2024-03-31"),
-        (["--values", "/nonexistent/table", "--policy", "nm-rl"], "/nonexistent/table: no such value-table folder (given by --values)"),
-        (["--initial-positions", "/nonexistent/positions.csv"], "/nonexistent/positions.csv: file not found (given by --initial-positions)"),
+        (
+            ["--values", "/nonexistent/table", "--policy", "nm-rl"],
+            "/nonexistent/table: no such value-table folder (given by --values)",
+        ),
+        (
+            ["--initial-positions", "/nonexistent/positions.csv"],
+            "/nonexistent/positions.csv: file not found (given by --initial-positions)",
+        ),
         (["--data-dir", "/nonexistent-data"], "missing input file /nonexistent-data/manhattan/points.csv"),
         (["--scenario", "atlantis", "--backend", "sumo"], "--scenario: no scenario 'atlantis'"),
-        (["--scenario", "manhattan-background"], "--scenario manhattan-background: scenarios are SUMO worlds; use it with --backend sumo"),
+        (
+            ["--scenario", "manhattan-background"],
+            "--scenario manhattan-background: scenarios are SUMO worlds; use it with --backend sumo",
+        ),
     ],
 )
 def test_missing_inputs_are_named(extra, message, tmp_path, capsys):
@@ -102,10 +131,16 @@ def test_missing_inputs_are_named(extra, message, tmp_path, capsys):
 def test_bad_initial_positions(tmp_path, capsys):
     path = tmp_path / "positions.csv"
     pd.DataFrame({"vehicle": [0, 1], "node_id": [1, 999_999]}).to_csv(path, index=False)
-    code, line = outcome(capsys, ["--fleet", "2", *WINDOW[:6], "--no-progress", "--initial-positions", str(path), "--out", str(tmp_path / "a")])
+    code, line = outcome(
+        capsys,
+        ["--fleet", "2", *WINDOW[:6], "--no-progress", "--initial-positions", str(path), "--out", str(tmp_path / "a")],
+    )
     assert code == 2 and f"{path}, row 3, column 'node_id': unknown node id 999999" in line, line
     pd.DataFrame({"vehicle": [0, 1, 2], "node_id": [1, 2, 3]}).to_csv(path, index=False)
-    code, line = outcome(capsys, ["--fleet", "2", *WINDOW[:6], "--no-progress", "--initial-positions", str(path), "--out", str(tmp_path / "a")])
+    code, line = outcome(
+        capsys,
+        ["--fleet", "2", *WINDOW[:6], "--no-progress", "--initial-positions", str(path), "--out", str(tmp_path / "a")],
+    )
     assert code == 2 and f"{path}: 3 rows for a fleet of 2" in line, line
 
 
@@ -117,10 +152,14 @@ def test_value_table_of_the_wrong_shape(tmp_path, capsys):
     df = pd.read_parquet(SHIPPED_VALUES / "values.parquet")
     df[df["zone"] < 60].to_parquet(folder / "values.parquet")  # 60 zones, the map has 69
     (folder / "manifest.json").write_text((SHIPPED_VALUES / "manifest.json").read_text())
-    code, line = outcome(capsys, [*WINDOW, "--policy", "nm-rl", "--values", str(folder), "--out", str(tmp_path / "run")])
+    code, line = outcome(
+        capsys, [*WINDOW, "--policy", "nm-rl", "--values", str(folder), "--out", str(tmp_path / "run")]
+    )
     assert code == 2 and str(folder) in line and "value table has 60 zones, the zone map 69" in line, line
     (folder / "values.parquet").unlink()
-    code, line = outcome(capsys, [*WINDOW, "--policy", "nm-rl", "--values", str(folder), "--out", str(tmp_path / "run")])
+    code, line = outcome(
+        capsys, [*WINDOW, "--policy", "nm-rl", "--values", str(folder), "--out", str(tmp_path / "run")]
+    )
     assert code == 2 and f"{folder / 'values.parquet'}: missing" in line, line
 
 
@@ -165,7 +204,14 @@ def test_ctrl_c_is_one_line_exit_130_and_leaves_nothing(tmp_path):
     cmd = [sys.executable, "-m", "ridepool_sumo.run", "--date", "2024-02-22", "--fleet", "500", "--out", str(out)]
     env = {**os.environ, DATA_ENV: str(resolve_data_dir())}
     # SIGINT back to its default first: a shell's background job (a CI runner's, too) starts with it ignored, and Python keeps that
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 120
     seen = ""
     while time.time() < deadline and "static/myopic" not in seen:  # the progress bar: simulating
@@ -176,7 +222,9 @@ def test_ctrl_c_is_one_line_exit_130_and_leaves_nothing(tmp_path):
     lines = (seen + err).strip().splitlines()
     assert proc.returncode == 130, lines[-5:]
     assert "Traceback" not in seen + err
-    assert re.fullmatch(r"python -m ridepool_sumo.run: interrupted at t=\d\d:\d\d:\d\d; nothing written", lines[-1]), lines[-3:]
+    assert re.fullmatch(r"python -m ridepool_sumo.run: interrupted at t=\d\d:\d\d:\d\d; nothing written", lines[-1]), (
+        lines[-3:]
+    )
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(("run.tmp", "sumo-"))]
 
 
@@ -185,14 +233,22 @@ def test_garbage_rows_of_a_tlc_file_are_printed_and_summarized(tmp_path, capsys)
     pd.DataFrame(
         {
             "tpep_pickup_datetime": ["2024-02-22 17:01:00", "2024-02-22 17:02:00", "not a time", "2024-02-22 17:03:00"],
-            "tpep_dropoff_datetime": ["2024-02-22 17:20:00", "2024-02-22 17:25:00", "2024-02-22 17:30:00", "2024-02-22 17:40:00"],
+            "tpep_dropoff_datetime": [
+                "2024-02-22 17:20:00",
+                "2024-02-22 17:25:00",
+                "2024-02-22 17:30:00",
+                "2024-02-22 17:40:00",
+            ],
             "PULocationID": [161, 236, 161, 999],
             "DOLocationID": [236, 161, 236, 161],
         }
     ).to_csv(path, index=False)
     assert main([*WINDOW, "--tlc", str(path), "--out", str(tmp_path / "run")]) == 0
     printed = capsys.readouterr().out
-    assert "dropped from the demand: 1 (unparsable time)" in printed and "dropped from the demand: 1 (unknown zone)" in printed
+    assert (
+        "dropped from the demand: 1 (unparsable time)" in printed
+        and "dropped from the demand: 1 (unknown zone)" in printed
+    )
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["requests"] == 2 and summary["dropped_requests"]["unparsable_time"] == 1
 
@@ -202,7 +258,14 @@ def test_written_files_get_the_usual_permissions(tmp_path, manhattan):
 
     umask = os.umask(0o022)
     try:
-        save_requests(demand().pipe(lambda d: d.astype({"origin_node": "int32", "dest_node": "int32", "origin_zone": "int16", "dest_zone": "int16"})), tmp_path / "d.parquet")
+        save_requests(
+            demand().pipe(
+                lambda d: d.astype(
+                    {"origin_node": "int32", "dest_node": "int32", "origin_zone": "int16", "dest_zone": "int16"}
+                )
+            ),
+            tmp_path / "d.parquet",
+        )
     finally:
         os.umask(umask)
     assert (tmp_path / "d.parquet").stat().st_mode & 0o777 == 0o644

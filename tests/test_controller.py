@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import random_network
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from helpers import random_network
 from invariants import check_run_invariants
+
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import RELOCATE, FleetState
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET, RoadNetwork
@@ -62,7 +62,9 @@ def test_invariants_on_random_cases(graph_seed, n_nodes, fleet, capacity, n_requ
     origins = rng.integers(0, n_nodes, n_requests)
     dests = (origins + rng.integers(1, n_nodes, n_requests)) % n_nodes
     params = ServiceParams(capacity=capacity)
-    tables = run_static(travel, requests_frame(t_submit, origins, dests), rng.integers(0, n_nodes, fleet), 0.0, 1800.0, params, policy)
+    tables = run_static(
+        travel, requests_frame(t_submit, origins, dests), rng.integers(0, n_nodes, fleet), 0.0, 1800.0, params, policy
+    )
     check_run_invariants(tables, capacity)
     # the static simulator keeps every plan: a plan with no later insertion ends exactly when planned
     assert np.allclose(plan_end_errors(tables), 0.0, atol=1e-6)
@@ -81,11 +83,18 @@ def line_network(hop_s: float, n: int = 4, hourly_hop_s: dict[int, float] | None
     for hour, value in (hourly_hop_s or {}).items():
         hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] = value
     return RoadNetwork(
-        node_id=np.arange(1, n + 1), lat=np.full(n, 40.75), lon=-73.98 + np.arange(n) * 1e-3,
-        x_m=np.arange(n) * 500.0, y_m=np.zeros(n), edge_id=np.arange(1, len(pairs) + 1),
-        edge_from=e_from, edge_to=e_to, length_m=np.full(len(pairs), 500.0),
-        time_s=np.full(len(pairs), hop_s), hourly_by_column_s=hourly,
-    )  # fmt: skip
+        node_id=np.arange(1, n + 1),
+        lat=np.full(n, 40.75),
+        lon=-73.98 + np.arange(n) * 1e-3,
+        x_m=np.arange(n) * 500.0,
+        y_m=np.zeros(n),
+        edge_id=np.arange(1, len(pairs) + 1),
+        edge_from=e_from,
+        edge_to=e_to,
+        length_m=np.full(len(pairs), 500.0),
+        time_s=np.full(len(pairs), hop_s),
+        hourly_by_column_s=hourly,
+    )
 
 
 def test_single_trip_exact_times():
@@ -131,7 +140,9 @@ def test_hourly_link_times_keep_every_promise_across_the_hours():
     (before: 499 waits over 600 s and 2,178 late drop-offs in a day of Manhattan)."""
     base = random_network(30, seed=21, extent_m=2500.0)
     factor = np.array([0.5, 2.0, 1.0, 1.7, 0.6, 1.3] * 4)
-    net = dataclasses.replace(base, hourly_by_column_s=base.time_s[:, None] * np.roll(factor, -HOURLY_COLUMN_OFFSET)[None, :])
+    net = dataclasses.replace(
+        base, hourly_by_column_s=base.time_s[:, None] * np.roll(factor, -HOURLY_COLUMN_OFFSET)[None, :]
+    )
     travel = TravelTimes(net, use_cache=False)
     rng = np.random.default_rng(8)
     n = 120
@@ -160,14 +171,34 @@ def test_a_stop_predicate_ends_the_window_at_the_step_it_answers_true():
         return t >= 120.0
 
     def controller() -> Controller:
-        return Controller(StaticBackend(travel, params), make_policy("myopic", params), travel, params, np.zeros(travel.n_nodes, dtype=np.int32))
+        return Controller(
+            StaticBackend(travel, params),
+            make_policy("myopic", params),
+            travel,
+            params,
+            np.zeros(travel.n_nodes, dtype=np.int32),
+        )
 
-    tables = controller().run(requests_frame([10.0], [2], [0]), np.array([0], np.int32), 0.0, 900.0, progress=False, drain=False, stop=stop).tables
+    tables = (
+        controller()
+        .run(
+            requests_frame([10.0], [2], [0]),
+            np.array([0], np.int32),
+            0.0,
+            900.0,
+            progress=False,
+            drain=False,
+            stop=stop,
+        )
+        .tables
+    )
     assert asked == [0.0, 30.0, 60.0, 90.0, 120.0]
     r = tables["requests"].iloc[0]
     assert r["t_assign_s"] == 30.0 and np.isnan(r["t_pickup_s"])
     with pytest.raises(ValueError, match="only with drain=False"):
-        controller().run(requests_frame([10.0], [2], [0]), np.array([0], np.int32), 0.0, 900.0, progress=False, stop=stop)
+        controller().run(
+            requests_frame([10.0], [2], [0]), np.array([0], np.int32), 0.0, 900.0, progress=False, stop=stop
+        )
 
 
 def test_window_excludes_early_requests_and_rejects_leftovers_at_end():

@@ -11,7 +11,6 @@ import pandas as pd
 import pytest
 
 from ridepool_sumo.data.calibrated import HOURLY_FILE, _read_counts
-from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.data.roads import (
     HOURLY_COLUMN_OFFSET,
     MAX_SPEED_MPS,
@@ -19,6 +18,7 @@ from ridepool_sumo.data.roads import (
     load_road_network,
 )
 from ridepool_sumo.data.zones import build_zone_map
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.paths import DataFileMissing, data_file, resolve_data_dir
 
 

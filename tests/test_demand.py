@@ -10,11 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.data.calibrated import CalibrationInputs, generate_calibrated_day
+from ridepool_sumo.data.day import calibration_inputs, hourly_counts
 from ridepool_sumo.data.requests import COLUMNS, load_requests, save_requests
 from ridepool_sumo.data.tlc import requests_from_tlc
-from ridepool_sumo.data.day import calibration_inputs, hourly_counts
-from ridepool_sumo.data.calibrated import CalibrationInputs, generate_calibrated_day
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.learning.dates import LEARNING_DATES, TEST_DATES
 from ridepool_sumo.paths import data_file
 
@@ -70,13 +70,20 @@ def test_tlc_loader_counts_every_drop_reason(manhattan):
     raw.loc[2, "PULocationID"] = 264
     raw.loc[3, "DOLocationID"] = 132  # JFK airport
     req, report = requests_from_tlc(path, dt.date(2024, 2, 6), manhattan.zones, trips=raw)
-    assert report.dropped == {"unparsable_time": 1, "dropoff_before_pickup": 1, "unknown_zone": 1, "outside_manhattan": 1}
+    assert report.dropped == {
+        "unparsable_time": 1,
+        "dropoff_before_pickup": 1,
+        "unknown_zone": 1,
+        "outside_manhattan": 1,
+    }
     assert report.kept == len(req) == 36
 
 
 def test_generator_matches_real_marginals(calib, day):
     expected = calib.expected_day_total(DAY)
-    derived = pd.read_csv(data_file(calib.data_dir, "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv"))
+    derived = pd.read_csv(
+        data_file(calib.data_dir, "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv")
+    )
     est = float(derived.loc[derived["date"] == DAY.isoformat(), "est_manhattan_internal"].iloc[0])
     assert expected == pytest.approx(est, rel=0.002)  # the independently derived estimate
     assert abs(len(day) - expected) / expected < 0.02
@@ -97,7 +104,9 @@ def test_generator_matches_real_marginals(calib, day):
 
 
 def test_twenty_paper_days_average_near_the_paper(calib):
-    derived = pd.read_csv(data_file(calib.data_dir, "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv"))
+    derived = pd.read_csv(
+        data_file(calib.data_dir, "trips/derived/feb2024_daily_citywide_and_est_manhattan_internal.csv")
+    )
     days = [dt.date.fromisoformat(d) for d in derived.loc[derived["paper_set"].notna(), "date"]]
     assert [d.isoformat() for d in days] == sorted(LEARNING_DATES + TEST_DATES)  # the paper's 14 + 6 days
     mean = np.mean([calib.expected_day_total(d) for d in days])
@@ -140,11 +149,36 @@ def data_copy_with(tmp_path, manhattan, relpath: str, edit) -> Path:
 @pytest.mark.parametrize(
     "relpath, edit, attribute, message",
     [
-        ("trips/yellow_2024-01_04_daily_pickups_citywide.csv", lambda d: d.assign(Volume=d["Volume"].where(~d.index.isin([2, 7]), -1)), "daily", "row 4, column 'Volume': unparsable timestamp or count"),  # the first of two
-        ("trips/yellow_2024-01_04_daily_pickups_citywide.csv", lambda d: d.assign(TimePeriod=d["TimePeriod"].where(d.index != 0, "noon")), "daily", "row 2, column 'TimePeriod': unparsable timestamp or count"),
-        ("trips/yellow_2024-01_04_hourly_pickups_citywide.csv", lambda d: d.drop(columns="Volume"), "hourly", "column 'Volume': required column is missing"),
-        ("trips/yellow_2024-02_03_top20zones_hourly_pickups.csv", lambda d: d.drop(columns="pickups"), "top_zone_hourly", "column 'pickups': required column is missing"),
-        ("trips/yellow_2024-02_03_top20zones_hourly_pickups.csv", lambda d: d.assign(pickups=d["pickups"].where(~d.index.isin([5, 9]), None)), "top_zone_hourly", "row 7: unparsable timestamp or pickups"),
+        (
+            "trips/yellow_2024-01_04_daily_pickups_citywide.csv",
+            lambda d: d.assign(Volume=d["Volume"].where(~d.index.isin([2, 7]), -1)),
+            "daily",
+            "row 4, column 'Volume': unparsable timestamp or count",
+        ),  # the first of two
+        (
+            "trips/yellow_2024-01_04_daily_pickups_citywide.csv",
+            lambda d: d.assign(TimePeriod=d["TimePeriod"].where(d.index != 0, "noon")),
+            "daily",
+            "row 2, column 'TimePeriod': unparsable timestamp or count",
+        ),
+        (
+            "trips/yellow_2024-01_04_hourly_pickups_citywide.csv",
+            lambda d: d.drop(columns="Volume"),
+            "hourly",
+            "column 'Volume': required column is missing",
+        ),
+        (
+            "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv",
+            lambda d: d.drop(columns="pickups"),
+            "top_zone_hourly",
+            "column 'pickups': required column is missing",
+        ),
+        (
+            "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv",
+            lambda d: d.assign(pickups=d["pickups"].where(~d.index.isin([5, 9]), None)),
+            "top_zone_hourly",
+            "row 7: unparsable timestamp or pickups",
+        ),
     ],
 )
 def test_bad_count_files_name_file_row_and_column(tmp_path, manhattan, relpath, edit, attribute, message):
@@ -163,7 +197,9 @@ def inputs_with(tmp_path, manhattan, relpath: str, edit) -> CalibrationInputs:
 def test_a_missing_hourly_count_names_the_file_and_the_first_missing_hour(tmp_path, manhattan):
     relpath = "trips/yellow_2024-01_04_hourly_pickups_citywide.csv"
     gone = ("2024-02-22 05:00:00", "2024-02-22 09:00:00")
-    inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: d[~d["TimePeriod"].astype(str).str.slice(0, 19).isin(gone)])
+    inputs = inputs_with(
+        tmp_path, manhattan, relpath, lambda d: d[~d["TimePeriod"].astype(str).str.slice(0, 19).isin(gone)]
+    )
     with pytest.raises(DataError, match=re.escape(f"no hourly count for {gone[0]}")) as err:
         inputs.expected_hourly(DAY)
     assert relpath in str(err.value)
@@ -171,7 +207,9 @@ def test_a_missing_hourly_count_names_the_file_and_the_first_missing_hour(tmp_pa
 
 def test_a_day_without_zone_hour_counts_names_the_file(tmp_path, manhattan):
     relpath = "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv"
-    inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: d[~d["timestamp"].astype(str).str.startswith(DAY.isoformat())])
+    inputs = inputs_with(
+        tmp_path, manhattan, relpath, lambda d: d[~d["timestamp"].astype(str).str.startswith(DAY.isoformat())]
+    )
     with pytest.raises(DataError, match=f"no zone-hour counts for {DAY}") as err:
         inputs.expected_zone_hour(DAY)
     assert relpath in str(err.value)
@@ -188,7 +226,14 @@ def test_the_covered_days_are_the_generators(calib):
         calib.expected_day_total(after)
     text = str(err.value)
     assert f"covers {first}..{last}" in text
-    assert all(name in text for name in ("yellow_2024-01_04_daily_pickups_citywide.csv", "yellow_2024-01_04_hourly_pickups_citywide.csv", "yellow_2024-02_03_top20zones_hourly_pickups.csv"))
+    assert all(
+        name in text
+        for name in (
+            "yellow_2024-01_04_daily_pickups_citywide.csv",
+            "yellow_2024-01_04_hourly_pickups_citywide.csv",
+            "yellow_2024-02_03_top20zones_hourly_pickups.csv",
+        )
+    )
 
 
 def test_the_top_zones_never_claim_more_than_95_percent_of_an_hour(tmp_path, manhattan):
@@ -196,7 +241,14 @@ def test_the_top_zones_never_claim_more_than_95_percent_of_an_hour(tmp_path, man
     expected demand, the other zones the remaining 5 % (other hours unchanged)."""
     relpath = "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv"
     at = f"{DAY.isoformat()} 18:00"
-    inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: d.assign(pickups=d["pickups"].where(~d["timestamp"].astype(str).str.startswith(at), d["pickups"] * 50)))
+    inputs = inputs_with(
+        tmp_path,
+        manhattan,
+        relpath,
+        lambda d: d.assign(
+            pickups=d["pickups"].where(~d["timestamp"].astype(str).str.startswith(at), d["pickups"] * 50)
+        ),
+    )
     table, lam = inputs.expected_zone_hour(DAY), inputs.expected_hourly(DAY)
     top = inputs.top_zone_hourly
     zones = top[top["timestamp"].dt.date == DAY]["zone"].unique()
@@ -208,7 +260,10 @@ def test_the_top_zones_never_claim_more_than_95_percent_of_an_hour(tmp_path, man
 def test_weekend_days_are_saturday_and_sunday(calib):
     """Friday 23 and Monday 26 February 2024 are weekdays, the days between the weekend: the day's
     total uses the sample's weekday or weekend Manhattan share."""
-    share = {d: calib.expected_day_total(dt.date(2024, 2, d)) / float(calib.daily[pd.Timestamp(dt.date(2024, 2, d))]) for d in (23, 24, 25, 26)}
+    share = {
+        d: calib.expected_day_total(dt.date(2024, 2, d)) / float(calib.daily[pd.Timestamp(dt.date(2024, 2, d))])
+        for d in (23, 24, 25, 26)
+    }
     weekday, weekend = calib.internal_share(weekend=False), calib.internal_share(weekend=True)
     assert weekday != pytest.approx(weekend, rel=1e-6)
     assert [share[d] for d in (23, 24, 25, 26)] == pytest.approx([weekday, weekend, weekend, weekday], rel=1e-12)
@@ -232,7 +287,9 @@ def test_a_row_of_the_first_zone_is_kept(tmp_path, manhattan, calib):
     relpath = "trips/yellow_2024-02_03_top20zones_hourly_pickups.csv"
     first = int(calib.zones.location_id[0])
     inputs = inputs_with(tmp_path, manhattan, relpath, lambda d: pd.concat([d, d.head(1).assign(PULocationID=first)]))
-    assert (inputs.top_zone_hourly["zone"] == 0).sum() == 1 and len(inputs.top_zone_hourly) == len(calib.top_zone_hourly) + 1
+    assert (inputs.top_zone_hourly["zone"] == 0).sum() == 1 and len(inputs.top_zone_hourly) == len(
+        calib.top_zone_hourly
+    ) + 1
 
 
 def test_every_zone_is_a_possible_destination(calib):

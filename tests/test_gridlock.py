@@ -8,12 +8,24 @@ from __future__ import annotations
 import libsumo
 import numpy as np
 import pytest
-
-from ridepool_sumo.sim.gridlock import DRAIN_STANDING_S, BackgroundStalls, GRIDLOCK_S, MERGE_S, STALL_M, StallWatch, clear_for_drain, let_in, release, relieve_gridlock
-from ridepool_sumo.sim.sumo_backend import NO_JUMPS, traffic_statistics
-from ridepool_sumo.sumo_binaries import sumo_binary
 from helpers import straight_pair
 from test_background import BACKGROUND_VTYPES
+
+from ridepool_sumo.sim.sumo.statistics import traffic_statistics
+from ridepool_sumo.sumo_io.binaries import sumo_binary
+from ridepool_sumo.sumo_io.command import NO_JUMPS
+from ridepool_sumo.traffic.gridlock import (
+    DRAIN_STANDING_S,
+    GRIDLOCK_S,
+    MERGE_S,
+    STALL_M,
+    BackgroundStalls,
+    StallWatch,
+    clear_for_drain,
+    let_in,
+    release,
+    relieve_gridlock,
+)
 
 SPACE_M = 7.5
 
@@ -39,8 +51,21 @@ def test_a_taxi_creeping_in_a_queue_is_stalled_though_sumo_never_sees_it_wait(gr
     waiting time restarts every 80 s and never reaches GRIDLOCK_S, but it has driven less than
     STALL_M in GRIDLOCK_S; a taxi driving freely on another street is never stalled."""
     e1, e2, e3 = straight_pair(grid)
-    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}",
-                   "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+    libsumo.start(
+        [
+            sumo_binary("sumo"),
+            "-n",
+            str(grid.net_file),
+            "-a",
+            f"{grid.vtype_file},{BACKGROUND_VTYPES}",
+            "--time-to-teleport",
+            "-1",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
+    )
     try:
         libsumo.route.add("line", [e1, e2, e3])
         libsumo.vehicle.add("creeper", "line", typeID="background")
@@ -52,7 +77,11 @@ def test_a_taxi_creeping_in_a_queue_is_stalled_though_sumo_never_sees_it_wait(gr
             libsumo.vehicle.setSpeed("creeper", 1.0 if t % 80 == 0 else 0.0)
             libsumo.simulationStep(t)
             max_wait = max(max_wait, libsumo.vehicle.getWaitingTime("v0"))
-            if t % 30 == 0 and stalled_at is None and watch.stalled(np.array([True]), np.array([libsumo.vehicle.getDistance("v0")]), t).size:
+            if (
+                t % 30 == 0
+                and stalled_at is None
+                and watch.stalled(np.array([True]), np.array([libsumo.vehicle.getDistance("v0")]), t).size
+            ):
                 stalled_at = t
         crept = libsumo.vehicle.getDistance("v0")
     finally:
@@ -70,9 +99,25 @@ def jam(grid, tmp_path):
     e1, e2, e3 = straight_pair(grid)
 
     def start(queue_prefix: str, n_queue: int):
-        libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}",
-                       "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
-                       "--tripinfo-output", str(tmp_path / "tripinfo.xml"), "--tripinfo-output.write-unfinished", "true"])  # fmt: skip
+        libsumo.start(
+            [
+                sumo_binary("sumo"),
+                "-n",
+                str(grid.net_file),
+                "-a",
+                f"{grid.vtype_file},{BACKGROUND_VTYPES}",
+                "--time-to-teleport",
+                "-1",
+                "--no-step-log",
+                "true",
+                "--no-warnings",
+                "true",
+                "--tripinfo-output",
+                str(tmp_path / "tripinfo.xml"),
+                "--tripinfo-output.write-unfinished",
+                "true",
+            ]
+        )
         libsumo.route.add("through", [e2, e3])
         libsumo.route.add("taxi", [e1, e2, e3])
         libsumo.vehicle.add("blocker", "through", typeID="background")
@@ -140,14 +185,21 @@ def test_in_the_drain_a_standing_queue_leaves_at_once(jam, tmp_path):
     waiting = [x for x in libsumo.simulation.getPendingVehicles() if x.startswith("bg")]
     assert len(queue) >= 18 and waiting and min(libsumo.vehicle.getWaitingTime(x) for x in queue) >= DRAIN_STANDING_S
     assert clear_for_drain(libsumo) == (len(waiting), len(queue))
-    assert libsumo.edge.getLastStepVehicleIDs(e2) == ("blocker",) and set(libsumo.vehicle.getIDList()) == {"blocker", "v0"}
+    assert libsumo.edge.getLastStepVehicleIDs(e2) == ("blocker",) and set(libsumo.vehicle.getIDList()) == {
+        "blocker",
+        "v0",
+    }
     assert libsumo.simulation.getPendingVehicles() == ()
     libsumo.simulationStep(300)
     assert libsumo.vehicle.getRoadID("v0") == e2, "the taxi drove on into the emptied link"
     assert clear_for_drain(libsumo) == (0, 0)
     libsumo.close()
     background = traffic_statistics(tmp_path, (0.0, 300.0))["background"]
-    assert (background["trips_departed"], background["trips_finished"], background["trips_removed"]) == (len(queue), 0, len(queue))
+    assert (background["trips_departed"], background["trips_finished"], background["trips_removed"]) == (
+        len(queue),
+        0,
+        len(queue),
+    )
 
 
 def test_nothing_happens_while_the_next_link_has_room(jam):
@@ -158,8 +210,25 @@ def test_nothing_happens_while_the_next_link_has_room(jam):
 
 
 def start_taxi_sumo(grid) -> None:
-    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}", "--time-to-teleport", "-1",
-                   "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop", "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+    libsumo.start(
+        [
+            sumo_binary("sumo"),
+            "-n",
+            str(grid.net_file),
+            "-a",
+            f"{grid.vtype_file},{BACKGROUND_VTYPES}",
+            "--time-to-teleport",
+            "-1",
+            "--device.taxi.dispatch-algorithm",
+            "traci",
+            "--device.taxi.idle-algorithm",
+            "stop",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
+    )
 
 
 def test_a_taxi_queued_short_of_its_stop_serves_it_where_it_stands(grid):
@@ -184,7 +253,11 @@ def test_a_taxi_queued_short_of_its_stop_serves_it_where_it_stands(grid):
         libsumo.vehicle.setStop("v1", e3, pos=10.0, duration=10)
         libsumo.simulationStep(20 + GRIDLOCK_S + 40)
         pos = libsumo.vehicle.getLanePosition("v0")
-        assert libsumo.vehicle.getRoadID("v0") == e2 and pos < length / 2 and libsumo.vehicle.getWaitingTime("v0") >= GRIDLOCK_S
+        assert (
+            libsumo.vehicle.getRoadID("v0") == e2
+            and pos < length / 2
+            and libsumo.vehicle.getWaitingTime("v0") >= GRIDLOCK_S
+        )
         assert libsumo.person.getVehicle("p1") == "", "not yet boarded"
         assert relieve_gridlock(libsumo, "v1", SPACE_M) is None, "v1 queues behind v0 and its stop is on the next link"
         assert relieve_gridlock(libsumo, "v0", SPACE_M) == "stopped_short"
@@ -212,7 +285,9 @@ def test_a_taxi_that_finds_no_gap_to_leave_its_stop_is_let_in(grid):
         libsumo.vehicle.dispatchTaxi("v0", [libsumo.person.getTaxiReservations(0)[0].id])
         libsumo.vehicle.add("blocker", "r", typeID="background", depart="30")
         libsumo.simulationStep(31)
-        libsumo.vehicle.setStop("blocker", e2, pos=53.5 + 12 * 7.5, duration=200)  # the queue stands every 7.5 m, one car at 53.5 m
+        libsumo.vehicle.setStop(
+            "blocker", e2, pos=53.5 + 12 * 7.5, duration=200
+        )  # the queue stands every 7.5 m, one car at 53.5 m
         for k in range(40):
             libsumo.vehicle.add(f"bg{k}", "r", typeID="background", depart=str(35 + 2 * k))
         libsumo.simulationStep(100)
@@ -223,7 +298,9 @@ def test_a_taxi_that_finds_no_gap_to_leave_its_stop_is_let_in(grid):
         queue = {x: libsumo.vehicle.getLanePosition(x) for x in libsumo.lane.getLastStepVehicleIDs(f"{e2}_0")}
         too_close = [x for x, pos in queue.items() if rear - libsumo.vehicle.getMinGap(x) < pos <= rear]
         assert too_close, "a car stands behind the taxi but within its minimum gap: it must pass, not hold"
-        nearest = max((x for x, pos in queue.items() if pos <= rear - libsumo.vehicle.getMinGap(x)), key=queue.__getitem__)
+        nearest = max(
+            (x for x, pos in queue.items() if pos <= rear - libsumo.vehicle.getMinGap(x)), key=queue.__getitem__
+        )
         held: list[str] = []
         for t in range(int(100 + MERGE_S) + 10, 600, 10):  # as the backend does each step: release, then hold again
             release(libsumo, held)
@@ -232,12 +309,18 @@ def test_a_taxi_that_finds_no_gap_to_leave_its_stop_is_let_in(grid):
             libsumo.simulationStep(t)
             if not libsumo.vehicle.getStopState("v0") & 1:
                 break
-        assert not libsumo.vehicle.getStopState("v0") & 1 and libsumo.vehicle.getRoadID("v0") == e2, "the taxi pulled out"
-        assert libsumo.vehicle.getRoadID(nearest) == e2 and libsumo.vehicle.getLanePosition(nearest) < libsumo.vehicle.getLanePosition("v0"), "ahead of the car that held still"
+        assert not libsumo.vehicle.getStopState("v0") & 1 and libsumo.vehicle.getRoadID("v0") == e2, (
+            "the taxi pulled out"
+        )
+        assert libsumo.vehicle.getRoadID(nearest) == e2 and libsumo.vehicle.getLanePosition(
+            nearest
+        ) < libsumo.vehicle.getLanePosition("v0"), "ahead of the car that held still"
         release(libsumo, held)
         before = libsumo.vehicle.getLanePosition(nearest)
         libsumo.simulationStep(libsumo.simulation.getTime() + 20)
-        assert libsumo.vehicle.getRoadID(nearest) != e2 or libsumo.vehicle.getLanePosition(nearest) > before, "released, it drives on"
+        assert libsumo.vehicle.getRoadID(nearest) != e2 or libsumo.vehicle.getLanePosition(nearest) > before, (
+            "released, it drives on"
+        )
     finally:
         libsumo.close()
 
@@ -250,10 +333,28 @@ def test_a_taxi_that_collides_is_not_teleported(grid, tmp_path, jumps):
     taxi off the network past its route's end)."""
     e1, e2, e3 = straight_pair(grid)
     options = ["--time-to-teleport", "-1"] if jumps else list(NO_JUMPS)
-    libsumo.start([sumo_binary("sumo"), "-n", str(grid.net_file), "-a", f"{grid.vtype_file},{BACKGROUND_VTYPES}", *options,
-                   "--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop",
-                   "--statistic-output", str(tmp_path / "statistics.xml"), "--tripinfo-output", str(tmp_path / "tripinfo.xml"),
-                   "--no-step-log", "true", "--no-warnings", "true"])  # fmt: skip
+    libsumo.start(
+        [
+            sumo_binary("sumo"),
+            "-n",
+            str(grid.net_file),
+            "-a",
+            f"{grid.vtype_file},{BACKGROUND_VTYPES}",
+            *options,
+            "--device.taxi.dispatch-algorithm",
+            "traci",
+            "--device.taxi.idle-algorithm",
+            "stop",
+            "--statistic-output",
+            str(tmp_path / "statistics.xml"),
+            "--tripinfo-output",
+            str(tmp_path / "tripinfo.xml"),
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
+    )
     try:
         libsumo.route.add("line", [e1, e2, e3])
         libsumo.vehicle.add("lead", "line", typeID="background", departSpeed="max")

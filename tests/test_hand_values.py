@@ -9,6 +9,9 @@ import datetime as dt
 import numpy as np
 import pandas as pd
 import pytest
+from test_controller import line_network
+from test_learning import candidates, nm_rl_with
+from test_rebalancing import one_node_zones, search_of, value_table
 
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import PICKUP, REQUEST_STATES, UNSEEN, FleetState, RequestBook
@@ -18,9 +21,6 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.policies.rebalancing import ValueRebalancer
 from ridepool_sumo.sim.simulation import RunConfig, execute_run
-from test_controller import line_network
-from test_learning import candidates, nm_rl_with
-from test_rebalancing import one_node_zones, search_of, value_table
 
 
 def test_latest_dropoff_is_the_papers_rule():
@@ -78,7 +78,9 @@ def tiny_run_tables() -> dict[str, pd.DataFrame]:
             "load_after": [1, 1, 0, 2, 1, 0],
         }
     )
-    positions = pd.DataFrame({"t_s": [0.0, 0.0], "vehicle": [0, 1], "node": [0, 0], "zone": [0, 0], "load": [0, 0], "n_stops": [0, 0]})
+    positions = pd.DataFrame(
+        {"t_s": [0.0, 0.0], "vehicle": [0, 1], "node": [0, 0], "zone": [0, 0], "load": [0, 0], "n_stops": [0, 0]}
+    )
     assignments = pd.DataFrame({"t_s": [], "vehicle": [], "end_node_after": [], "end_time_after_s": []})
     return {"requests": requests, "legs": legs, "stops": stops, "positions": positions, "assignments": assignments}
 
@@ -120,7 +122,9 @@ def test_algorithm_2_moves_idle_vehicles_of_balanced_zones_never_of_deficit_zone
     fleet = FleetState.create(np.array([0, 1, 2, 2]), 6, 0.0)
     for v in (2, 3):
         fleet.stop_node[v, 0], fleet.stop_kind[v, 0], fleet.stop_req[v, 0], fleet.n_stops[v] = 0, PICKUP, 0, 1
-    reb = ValueRebalancer(ServiceParams(), make_policy("myopic", ServiceParams()), value_table([1.0, 2.0, 1.0]), one_node_zones(3), seed=0)
+    reb = ValueRebalancer(
+        ServiceParams(), make_policy("myopic", ServiceParams()), value_table([1.0, 2.0, 1.0]), one_node_zones(3), seed=0
+    )
     assert reb.imbalance(0.0, fleet).tolist() == [0.0, -0.25, 0.25]
     orders = reb.plan(0.0, fleet, None, [], search_of(travel))
     assert [(o.vehicle, o.node) for o in orders] == [(0, 1)]
@@ -129,7 +133,9 @@ def test_algorithm_2_moves_idle_vehicles_of_balanced_zones_never_of_deficit_zone
 @pytest.mark.parametrize("name", ["myopic", "nm-beta", "nm-rl"])
 def test_every_policy_leaves_a_request_without_candidates_pending(name):
     values = np.ones((288, 1))
-    options = {"values": nm_rl_with(values, np.array([0])).values, "node_zone": np.array([0])} if name == "nm-rl" else {}
+    options = (
+        {"values": nm_rl_with(values, np.array([0])).values, "node_zone": np.array([0])} if name == "nm-rl" else {}
+    )
     policy = make_policy(name, ServiceParams(), **options)
     assert policy.choose(candidates(cost_after=np.zeros(0)), now=0.0) == -1
 
@@ -154,7 +160,12 @@ def test_nm_rl_discounts_intervals_counted_from_now():
     values[:, 1] = 2.0
     policy = nm_rl_with(values, np.array([0, 1]))
     now = 18 * 3600.0
-    cand = candidates(end_time_before=np.array([now]), end_time_after=np.array([now + 600.0]), end_node_after=np.array([1]), cost_after=np.array([100.0]))
+    cand = candidates(
+        end_time_before=np.array([now]),
+        end_time_after=np.array([now + 600.0]),
+        end_node_after=np.array([1]),
+        cost_after=np.array([100.0]),
+    )
     future, cost_gain = policy.evaluate(cand, now)
     assert future == pytest.approx([0.81 * 2.0 - 1.0]) and cost_gain == pytest.approx([-100.0])
 
@@ -168,12 +179,19 @@ def test_nm_rl_default_lambda_is_the_papers_and_decides():
     assert policy.lam == 0.005
     cand = candidates(cost_after=np.array([100.0, 300.0]), end_node_after=np.array([0, 1]))
     assert policy.choose(cand, now=0.0) == 0
-    assert make_policy("nm-rl", ServiceParams(), values=policy.values, node_zone=np.array([0, 1]), lam=0.001).choose(cand, now=0.0) == 1
+    assert (
+        make_policy("nm-rl", ServiceParams(), values=policy.values, node_zone=np.array([0, 1]), lam=0.001).choose(
+            cand, now=0.0
+        )
+        == 1
+    )
 
 
 @pytest.fixture(scope="module")
 def calib(manhattan) -> CalibrationInputs:
-    return CalibrationInputs(manhattan.data_dir, manhattan.zones, zone_travel_times(manhattan.travel_times.time_s, manhattan.zones))
+    return CalibrationInputs(
+        manhattan.data_dir, manhattan.zones, zone_travel_times(manhattan.travel_times.time_s, manhattan.zones)
+    )
 
 
 def test_hourly_manhattan_share_against_a_slow_twin(calib):
@@ -188,7 +206,9 @@ def test_hourly_manhattan_share_against_a_slow_twin(calib):
     day = dt.date(2024, 2, 22)
     hours = pd.date_range(pd.Timestamp(day), periods=24, freq="h")
     weight = calib.hourly.reindex(hours).to_numpy() * np.asarray(slow)
-    np.testing.assert_allclose(calib.expected_hourly(day), calib.expected_day_total(day) * weight / weight.sum(), rtol=1e-12)
+    np.testing.assert_allclose(
+        calib.expected_hourly(day), calib.expected_day_total(day) * weight / weight.sum(), rtol=1e-12
+    )
 
 
 def test_zone_shares_against_a_slow_twin(calib):
@@ -214,7 +234,15 @@ def test_zone_travel_times_by_hand():
     from ridepool_sumo.data.zones import ZoneMap
 
     time_s = np.array([[0.0, 10.0, 30.0], [20.0, 0.0, 50.0], [60.0, 80.0, 0.0]], dtype=np.float32)
-    zones = ZoneMap(np.array([1, 2]), ["A", "B"], [None, None], np.array([0, 0, 1], np.int32), np.array(["interior"] * 3), [np.array([0, 1]), np.array([2])], np.zeros(2, bool))
+    zones = ZoneMap(
+        np.array([1, 2]),
+        ["A", "B"],
+        [None, None],
+        np.array([0, 0, 1], np.int32),
+        np.array(["interior"] * 3),
+        [np.array([0, 1]), np.array([2])],
+        np.zeros(2, bool),
+    )
     np.testing.assert_allclose(zone_travel_times(time_s, zones), [[7.5, 40.0], [70.0, 0.0]])
 
 
@@ -243,7 +271,9 @@ def test_weekend_shares_against_a_slow_twin(calib):
     s = calib.sample[calib.sample["weekend"]]
     assert calib.internal_share(weekend=True) == pytest.approx(((s["o"] >= 0) & (s["d"] >= 0)).mean(), rel=1e-12)
     near = s[s["hour"].isin([23, 0, 1])]
-    assert calib.hourly_internal_share(weekend=True)[0] == pytest.approx(((near["o"] >= 0) & (near["d"] >= 0)).mean(), rel=1e-12)
+    assert calib.hourly_internal_share(weekend=True)[0] == pytest.approx(
+        ((near["o"] >= 0) & (near["d"] >= 0)).mean(), rel=1e-12
+    )
 
 
 def test_a_generated_day_by_its_rules(calib):
@@ -255,11 +285,15 @@ def test_a_generated_day_by_its_rules(calib):
     for end in ("origin", "dest"):
         for z, nodes in req.groupby(f"{end}_zone")[f"{end}_node"]:
             assert np.isin(nodes, zones.zone_nodes[z]).all()
-    assert req["t_submit_s"].between(0.0, 86_400.0, inclusive="left").all() and req["t_submit_s"].is_monotonic_increasing
+    assert (
+        req["t_submit_s"].between(0.0, 86_400.0, inclusive="left").all() and req["t_submit_s"].is_monotonic_increasing
+    )
     per_hour = np.bincount((req["t_submit_s"] // 3600).astype(int), minlength=24)
     expected = calib.expected_hourly(day)
     assert (np.abs(per_hour - expected) <= 4 * np.sqrt(expected) + 1).all()
-    assert req.attrs["provenance"]["day_type"] == "weekend" and req.attrs["provenance"]["expected_total"] == pytest.approx(expected.sum(), abs=0.06)
+    assert req.attrs["provenance"]["day_type"] == "weekend" and req.attrs["provenance"][
+        "expected_total"
+    ] == pytest.approx(expected.sum(), abs=0.06)
     # within the hour uniformly: the first and last ten minutes each hold about a sixth
     minute = (req["t_submit_s"] % 3600) / 60
     assert abs((minute < 10).mean() - 1 / 6) < 0.02 and abs((minute >= 50).mean() - 1 / 6) < 0.02
@@ -277,7 +311,16 @@ def test_a_fresh_fleet_and_book_hold_no_stops_and_no_vehicle(manhattan):
     fleet = FleetState.create(np.array([0, 5]), 6, 0.0, max_stops=4)
     assert (fleet.dwell_node == -1).all() and (fleet.n_stops == 0).all()
     assert (fleet.stop_node == -1).all() and (fleet.stop_kind == -1).all() and (fleet.stop_req == -1).all()
-    requests = pd.DataFrame({"request_id": [7], "t_submit_s": [0.0], "origin_node": [1], "dest_node": [2], "origin_zone": [0], "dest_zone": [0]})
+    requests = pd.DataFrame(
+        {
+            "request_id": [7],
+            "t_submit_s": [0.0],
+            "origin_node": [1],
+            "dest_node": [2],
+            "origin_zone": [0],
+            "dest_zone": [0],
+        }
+    )
     book = RequestBook.from_requests(requests, manhattan.travel_times.time_s, ServiceParams())
     assert book.vehicle.tolist() == [-1] and book.state.tolist() == [UNSEEN]
     assert len(set(REQUEST_STATES)) == 6 and len(set(REQUEST_STATES.values())) == 6
@@ -285,15 +328,28 @@ def test_a_fresh_fleet_and_book_hold_no_stops_and_no_vehicle(manhattan):
 
 def test_stop_matrices_grow_by_doubling_and_keep_every_stop():
     fleet = FleetState.create(np.array([0, 1]), 6, 0.0, max_stops=4)
-    fleet.stop_node[0, :3], fleet.stop_kind[0, :3], fleet.stop_req[0, :3], fleet.n_stops[0] = [5, 6, 7], PICKUP, [1, 2, 3], 3
+    fleet.stop_node[0, :3], fleet.stop_kind[0, :3], fleet.stop_req[0, :3], fleet.n_stops[0] = (
+        [5, 6, 7],
+        PICKUP,
+        [1, 2, 3],
+        3,
+    )
     before = fleet.stop_node
     fleet.ensure_room(1)  # 3 + 1 = 4 stops fit in 4
     fleet.ensure_room(0)
     assert fleet.stop_node is before and fleet.max_stops == 4
     fleet.ensure_room(2)  # 5 > 4: twice as wide
     assert fleet.max_stops == 8 and fleet.stop_node.shape == fleet.stop_kind.shape == fleet.stop_req.shape == (2, 8)
-    assert fleet.stop_node[0, :3].tolist() == [5, 6, 7] and fleet.stop_req[0, :3].tolist() == [1, 2, 3] and (fleet.stop_kind[0, :3] == PICKUP).all()
-    assert (fleet.stop_node[:, 3:] == -1).all() and (fleet.stop_kind[:, 3:] == -1).all() and (fleet.stop_req[:, 3:] == -1).all()
+    assert (
+        fleet.stop_node[0, :3].tolist() == [5, 6, 7]
+        and fleet.stop_req[0, :3].tolist() == [1, 2, 3]
+        and (fleet.stop_kind[0, :3] == PICKUP).all()
+    )
+    assert (
+        (fleet.stop_node[:, 3:] == -1).all()
+        and (fleet.stop_kind[:, 3:] == -1).all()
+        and (fleet.stop_req[:, 3:] == -1).all()
+    )
     fleet.ensure_room(11)  # 14 > 8 and below 2 x 8: 16
     assert fleet.max_stops == 16
     fleet.ensure_room(40)  # 43 > 2 x 16: as wide as needed

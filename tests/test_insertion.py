@@ -7,9 +7,17 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
-
-from reference_insertion import best_insertion, first_clock_of, hourly_node_stops, link_stops, node_stops, route_cost, simulate_route
 from helpers import random_travel_times
+from reference_insertion import (
+    best_insertion,
+    first_clock_of,
+    hourly_node_stops,
+    link_stops,
+    node_stops,
+    route_cost,
+    simulate_route,
+)
+
 from ridepool_sumo.core.insertion import CostWeights, InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
@@ -38,7 +46,9 @@ def make_book(origins, dests, submits, tt, params=ServiceParams(), pickups=None,
     book = RequestBook.from_requests(df, tt, params)
     if stop_model is not None:  # the direct ride stop to stop, as the controller sets it at submission
         rows = np.arange(n)
-        book.set_deadlines(rows, stop_model.leg_times(one_layer(tt), book.t_submit, book.origin, True, book.dest), params)
+        book.set_deadlines(
+            rows, stop_model.leg_times(one_layer(tt), book.t_submit, book.origin, True, book.dest), params
+        )
     if pickups is not None:
         book.t_pickup[:] = pickups
     return book
@@ -85,7 +95,9 @@ def random_case(rng: np.random.Generator, tt: np.ndarray, stop_model=None):
         ok_plan = [(int(rng.integers(0, n_nodes)), RELOCATE, -1)]
         n_onboard = 0
     # the stop matrix exactly as wide as the plan: the kernel's buffers must hold a full matrix
-    fleet = FleetState.create(np.array([int(rng.integers(0, n_nodes))]), cap, now + rng.uniform(-50, 40), max_stops=max(len(ok_plan), 1))
+    fleet = FleetState.create(
+        np.array([int(rng.integers(0, n_nodes))]), cap, now + rng.uniform(-50, 40), max_stops=max(len(ok_plan), 1)
+    )
     fleet.capacity[0] = cap
     fleet.load[0] = n_onboard
     fleet.dwell_node[0] = fleet.pos_node[0] if rng.random() < 0.3 else -1
@@ -154,11 +166,24 @@ def agree_with_brute_force(search, leg, tt, rng, n_cases, stop_model=None, clock
         # the kernel's chosen positions must cost what the reference says the optimum costs
         stops = veh["stops"] if not (len(veh["stops"]) == 1 and veh["stops"][0][1] == RELOCATE) else []
         i, j = int(cand.pickup_pos[0]), int(cand.dropoff_pos[0])
-        route = stops[:i] + [(int(book.origin[r]), PICKUP, r)] + stops[i:j] + [(int(book.dest[r]), DROPOFF, r)] + stops[j:]
-        arr = simulate_route(veh["pos_node"], max(veh["pos_time"], now), veh["dwell_node"], route, leg, BASE, PAX, first_clock_of(veh, stops))
+        route = (
+            stops[:i] + [(int(book.origin[r]), PICKUP, r)] + stops[i:j] + [(int(book.dest[r]), DROPOFF, r)] + stops[j:]
+        )
+        arr = simulate_route(
+            veh["pos_node"],
+            max(veh["pos_time"], now),
+            veh["dwell_node"],
+            route,
+            leg,
+            BASE,
+            PAX,
+            first_clock_of(veh, stops),
+        )
         assert cand.end_time_after[0] == pytest.approx(arr[-1], abs=1e-3)
         assert cand.end_node_after[0] == route[-1][0]
-        assert cand.cost_after[0] == pytest.approx(route_cost(now, route, arr, as_reference_requests(book), 0.5, 1.4, beta), abs=1e-3)
+        assert cand.cost_after[0] == pytest.approx(
+            route_cost(now, route, arr, as_reference_requests(book), 0.5, 1.4, beta), abs=1e-3
+        )
     return n_feasible
 
 
@@ -189,7 +214,15 @@ def test_kernel_agrees_with_brute_force_on_hourly_layers(graph_seed):
     search = InsertionSearch(hourly, BASE, PAX, StopModel.at_nodes(tt.shape[0]))
     leg = hourly_node_stops(layers, now - 400.0, 300.0)
     fastest = hourly_node_stops(layers[2:], 0.0, 1.0)
-    n_feasible = agree_with_brute_force(search, leg, tt, np.random.default_rng(200 + graph_seed), 1500, clocks=True, fastest_leg=lambda a, s, b: fastest(a, s, b, 0.0))
+    n_feasible = agree_with_brute_force(
+        search,
+        leg,
+        tt,
+        np.random.default_rng(200 + graph_seed),
+        1500,
+        clocks=True,
+        fastest_leg=lambda a, s, b: fastest(a, s, b, 0.0),
+    )
     assert n_feasible > 350
 
 
@@ -263,7 +296,11 @@ def test_one_search_serves_fleets_of_any_size():
     fleet = FleetState.create(np.array([0, 1, 2, 3, 0]), 6, 0.0)
     got = search.for_request(0.0, 0, fleet, book, CostWeights())
     fresh = InsertionSearch(one_layer(tt), BASE, PAX).for_request(0.0, 0, fleet, book, CostWeights())
-    assert len(got) == 5 and got.vehicle.tolist() == fresh.vehicle.tolist() and np.allclose(got.cost_increase, fresh.cost_increase)
+    assert (
+        len(got) == 5
+        and got.vehicle.tolist() == fresh.vehicle.tolist()
+        and np.allclose(got.cost_increase, fresh.cost_increase)
+    )
 
 
 def test_commit_insertion_orders_stops():
@@ -301,7 +338,14 @@ def test_empty_route_closed_form_agrees_with_the_kernel(stops):
     for beta in (0.0, 0.005):
         weights = CostWeights(beta=beta)
         for origin, dest in rng.integers(0, 30, (20, 2)):
-            book = make_book([origin], [dest], [now], tt, ServiceParams(max_wait_s=1e6, detour_cap_s=1e6, detour_base_s=1e6), stop_model=model)
+            book = make_book(
+                [origin],
+                [dest],
+                [now],
+                tt,
+                ServiceParams(max_wait_s=1e6, detour_cap_s=1e6, detour_base_s=1e6),
+                stop_model=model,
+            )
             kernel = search.for_request(now, 0, fleet, book, weights)
             closed = search.empty_routes(np.arange(12), np.full(12, origin), int(dest), now, now, fleet, weights)
             assert len(kernel) == 12

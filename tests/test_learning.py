@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from test_controller import line_network, requests_frame
 
 from ridepool_sumo.core.insertion import Candidates
 from ridepool_sumo.core.params import ServiceParams
@@ -22,8 +23,8 @@ from ridepool_sumo.plot import plot_value_maps
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
-from ridepool_sumo.sim.sumo_backend import SumoBackend, fcd_nodes
-from test_controller import line_network, requests_frame
+from ridepool_sumo.sim.sumo.backend import SumoBackend
+from ridepool_sumo.sim.sumo.statistics import fcd_nodes
 
 
 def test_n_step_returns_by_hand():
@@ -158,10 +159,16 @@ def test_sumo_fcd_and_events_give_the_same_episodes(grid, tmp_path):
     o = rng.integers(0, net.n_nodes, n)
     requests = requests_frame(np.sort(rng.uniform(0, 900, n)), o, (o + 7) % net.n_nodes)
     backend = SumoBackend(grid, travel, params, tmp_path, plan_times="static")
-    tables = Controller(backend, make_policy("myopic", params), travel, params, node_zone).run(requests, np.array([0, 20]), 0.0, 900.0, progress=False).tables
+    tables = (
+        Controller(backend, make_policy("myopic", params), travel, params, node_zone)
+        .run(requests, np.array([0, 20]), 0.0, 900.0, progress=False)
+        .tables
+    )
     from_events = episodes_from_events(tables, interval_s=300.0, n_intervals=6)
     fcd = pd.read_parquet(tmp_path / "fcd.parquet")
-    from_fcd = episodes_from_fcd(fcd, fcd_nodes(grid, fcd), tables["assignments"], node_zone, 2, interval_s=300.0, n_intervals=6)
+    from_fcd = episodes_from_fcd(
+        fcd, fcd_nodes(grid, fcd), tables["assignments"], node_zone, 2, interval_s=300.0, n_intervals=6
+    )
     assert from_events == from_fcd
     assert (from_fcd.zone[:, :4] >= 0).all() and from_fcd.reward.sum() == len(tables["assignments"])
     # the 30 s samples agree too, not only the interval starts
@@ -174,10 +181,16 @@ def test_sumo_fcd_and_events_give_the_same_episodes(grid, tmp_path):
 def candidates(**cols) -> Candidates:
     n = len(next(iter(cols.values())))
     base = dict(
-        vehicle=np.arange(n, dtype=np.int32), pickup_pos=np.zeros(n, np.int32), dropoff_pos=np.zeros(n, np.int32),
-        cost_before=np.zeros(n), cost_after=np.full(n, 100.0), end_node_before=np.zeros(n, np.int32),
-        end_time_before=np.zeros(n), end_node_after=np.zeros(n, np.int32), end_time_after=np.full(n, 600.0),
-    )  # fmt: skip
+        vehicle=np.arange(n, dtype=np.int32),
+        pickup_pos=np.zeros(n, np.int32),
+        dropoff_pos=np.zeros(n, np.int32),
+        cost_before=np.zeros(n),
+        cost_after=np.full(n, 100.0),
+        end_node_before=np.zeros(n, np.int32),
+        end_time_before=np.zeros(n),
+        end_node_after=np.zeros(n, np.int32),
+        end_time_after=np.full(n, 600.0),
+    )
     base.update({k: np.asarray(v) for k, v in cols.items()})
     return Candidates(**base)
 
@@ -206,7 +219,13 @@ def test_nm_rl_prefers_the_cheaper_insertion_when_values_tie():
 
 
 def test_lambda_estimate_is_the_ratio_of_means():
-    df = pd.DataFrame({"n_candidates": [2, 3], "candidates_future_gain_sum": [-0.4, -0.6], "candidates_cost_gain_sum": [-100.0, -150.0]})
+    df = pd.DataFrame(
+        {
+            "n_candidates": [2, 3],
+            "candidates_future_gain_sum": [-0.4, -0.6],
+            "candidates_cost_gain_sum": [-100.0, -150.0],
+        }
+    )
     lam, future, cost, n = lambda_from_assignments(df)
     assert n == 5 and future == pytest.approx(-0.2) and cost == pytest.approx(-50.0) and lam == pytest.approx(0.004)
     with pytest.raises(ValueError, match="nm-rl"):

@@ -28,8 +28,24 @@ def test_kpis_by_hour_by_hand():
     legs = pd.DataFrame({"t_depart_s": [7 * H + 600, 8 * H + 300], "t_arrive_s": [7 * H + 1200, 8 * H + 660]})
     out = kpis_by_hour({"requests": requests, "legs": legs})
     assert out.loc[7].to_dict() == pytest.approx(
-        {"requests": 2, "service_rate": 0.5, "mean_wait_min": 2.0, "mean_in_vehicle_min": 10.0, "vmt_per_passenger_min": 10.0, "late_pickup_share": 0.0, "late_dropoff_share": 0.0}
+        {
+            "requests": 2,
+            "service_rate": 0.5,
+            "mean_wait_min": 2.0,
+            "mean_in_vehicle_min": 10.0,
+            "vmt_per_passenger_min": 10.0,
+            "late_pickup_share": 0.0,
+            "late_dropoff_share": 0.0,
+        }
     )
     assert out.loc[8].to_dict() == pytest.approx(
-        {"requests": 1, "service_rate": 1.0, "mean_wait_min": 5.0, "mean_in_vehicle_min": 15.0, "vmt_per_passenger_min": 6.0, "late_pickup_share": 0.0, "late_dropoff_share": 1.0}
+        {
+            "requests": 1,
+            "service_rate": 1.0,
+            "mean_wait_min": 5.0,
+            "mean_in_vehicle_min": 15.0,
+            "vmt_per_passenger_min": 6.0,
+            "late_pickup_share": 0.0,
+            "late_dropoff_share": 1.0,
+        }
     )

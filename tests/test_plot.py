@@ -57,7 +57,22 @@ def test_hourly_requests_by_hand():
 
 
 def test_plot_run_cli_writes_every_figure(rebalanced_run, tmp_path, capsys):
-    assert main(["run", str(rebalanced_run), str(rebalanced_run), "--hours", "17", "--format", "svg", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(rebalanced_run),
+                str(rebalanced_run),
+                "--hours",
+                "17",
+                "--format",
+                "svg",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     names = {"hourly.svg", "fleet_state.svg", "occupancy.svg", "map_rejections.svg", "map_idle_vehicles.svg"}
     assert {p.name for p in tmp_path.iterdir()} == names
     assert all((tmp_path / n).stat().st_size > 5_000 for n in names)

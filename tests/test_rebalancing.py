@@ -6,31 +6,32 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from helpers import random_network
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from helpers import random_network
 from invariants import check_run_invariants
-from ridepool_sumo.core.insertion import CostWeights, InsertionSearch, commit_insertion
+from test_controller import line_network, requests_frame
+
+from ridepool_sumo.core.insertion import Candidates, CostWeights, InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import PICKUP, RELOCATE, FleetState, RequestBook
 from ridepool_sumo.learning.td import TDConfig, ValueTable
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
-from ridepool_sumo.core.insertion import Candidates
 from ridepool_sumo.policies.base import MatchingPolicy
 from ridepool_sumo.policies.rebalancing import RejectionRebalancer, ValueRebalancer, make_rebalancer
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
-from ridepool_sumo.sim.sumo_backend import SumoBackend
-from test_controller import line_network, requests_frame
+from ridepool_sumo.sim.sumo.backend import SumoBackend
 
 PARAMS = ServiceParams()
 
 
 def one_node_zones(n: int) -> SimpleNamespace:
     """Zone z = node z: every draw inside a zone is that node, so outcomes are exact."""
-    return SimpleNamespace(n_zones=n, node_zone=np.arange(n, dtype=np.int32), zone_nodes=[np.array([z]) for z in range(n)])
+    return SimpleNamespace(
+        n_zones=n, node_zone=np.arange(n, dtype=np.int32), zone_nodes=[np.array([z]) for z in range(n)]
+    )
 
 
 def value_table(row: list[float]) -> ValueTable:
@@ -50,7 +51,9 @@ def test_algorithm_2_on_a_hand_made_case():
     travel = TravelTimes(line_network(100.0, n=5), use_cache=False)
     fleet = FleetState.create(np.array([0, 0, 4, 2]), 6, 0.0)
     fleet.stop_node[3, 0], fleet.stop_kind[3, 0], fleet.stop_req[3, 0], fleet.n_stops[3] = 3, PICKUP, 0, 1
-    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([0, 4, 1, 3, 0]), one_node_zones(5), seed=0)
+    reb = ValueRebalancer(
+        PARAMS, make_policy("myopic", PARAMS), value_table([0, 4, 1, 3, 0]), one_node_zones(5), seed=0
+    )
     assert reb.imbalance(0.0, fleet) == pytest.approx([0.5, -0.5, 0.125, -0.375, 0.25])
     orders = reb.plan(0.0, fleet, None, [], search_of(travel))
     assert [(o.vehicle, o.node, o.reason) for o in orders] == [(0, 1, "rl"), (2, 3, "rl")]
@@ -63,7 +66,9 @@ def test_algorithm_2_with_nm_rl_matching_uses_the_values():
     fleet = FleetState.create(np.array([0, 2]), 6, 0.0)
     table = value_table([1.0, 6.0, 0.2])  # zone 1 is the deficit; node 0 worth 1.0, node 2 worth 0.2
     policy = make_policy("nm-rl", PARAMS, values=table, node_zone=np.arange(3))
-    orders = ValueRebalancer(PARAMS, policy, table, one_node_zones(3), seed=0).plan(0.0, fleet, None, [], search_of(travel))
+    orders = ValueRebalancer(PARAMS, policy, table, one_node_zones(3), seed=0).plan(
+        0.0, fleet, None, [], search_of(travel)
+    )
     assert [(o.vehicle, o.node) for o in orders] == [(1, 1)]
 
 
@@ -82,7 +87,9 @@ def test_a_zero_demand_zone_with_delta_zero_receives_no_vehicle():
     (v0 and v1 are both 100 s away; the lowest index wins), and zone 0 (Δ = 0) gets none."""
     travel = TravelTimes(line_network(100.0, n=3), use_cache=False)
     fleet = FleetState.create(np.array([0, 2, 2, 2]), 6, 0.0)
-    reb = ValueRebalancer(PARAMS, make_policy("myopic", PARAMS), value_table([1.0, 2.0, 1.0]), one_node_zones(3), seed=0)
+    reb = ValueRebalancer(
+        PARAMS, make_policy("myopic", PARAMS), value_table([1.0, 2.0, 1.0]), one_node_zones(3), seed=0
+    )
     assert reb.imbalance(0.0, fleet).tolist() == [0.0, -0.5, 0.5]
     assert [(o.vehicle, o.node) for o in reb.plan(0.0, fleet, None, [], search_of(travel))] == [(0, 1)]
 
@@ -107,14 +114,18 @@ def test_a_step_with_nothing_to_move_draws_no_random_nodes():
     """Zones of five nodes on a line of ten: a balanced step (no deficit zone) must leave the random
     stream alone, so the next step's relocation equals what a fresh rebalancer decides."""
     travel = TravelTimes(line_network(100.0, n=10), use_cache=False)
-    zones = SimpleNamespace(n_zones=2, node_zone=np.repeat([0, 1], 5).astype(np.int32), zone_nodes=[np.arange(5), np.arange(5, 10)])
+    zones = SimpleNamespace(
+        n_zones=2, node_zone=np.repeat([0, 1], 5).astype(np.int32), zone_nodes=[np.arange(5), np.arange(5, 10)]
+    )
     balanced = FleetState.create(np.array([0, 9]), 6, 0.0)  # A = D = [.5, .5]
     skewed = FleetState.create(np.array([0, 1]), 6, 0.0)  # A = [1, 0]: zone 1 is a deficit
     policy = make_policy("myopic", PARAMS)
     reb = ValueRebalancer(PARAMS, policy, value_table([1.0, 1.0]), zones, seed=3)
     assert reb.plan(0.0, balanced, None, [], search_of(travel)) == []
     after = reb.plan(0.0, skewed, None, [], search_of(travel))
-    fresh = ValueRebalancer(PARAMS, policy, value_table([1.0, 1.0]), zones, seed=3).plan(0.0, skewed, None, [], search_of(travel))
+    fresh = ValueRebalancer(PARAMS, policy, value_table([1.0, 1.0]), zones, seed=3).plan(
+        0.0, skewed, None, [], search_of(travel)
+    )
     assert len(after) == 1 and after == fresh
 
 
@@ -132,7 +143,12 @@ def test_rebalancers_respect_a_policy_that_declines():
     travel = TravelTimes(line_network(100.0, n=3), use_cache=False)
     fleet = FleetState.create(np.array([0, 2]), 6, 0.0)
     book = book_of([1], [2], [0.0], travel.time_s)
-    assert ValueRebalancer(PARAMS, Declining(), value_table([0.0, 1.0, 0.0]), one_node_zones(3), seed=0).plan(0.0, fleet, book, [], search_of(travel)) == []
+    assert (
+        ValueRebalancer(PARAMS, Declining(), value_table([0.0, 1.0, 0.0]), one_node_zones(3), seed=0).plan(
+            0.0, fleet, book, [], search_of(travel)
+        )
+        == []
+    )
     assert RejectionRebalancer(PARAMS, Declining()).plan(0.0, fleet, book, [0], search_of(travel)) == []
 
 
@@ -166,14 +182,23 @@ def test_matched_relocating_vehicle_drops_its_relocation():
     book = book_of([1], [2], [0.0], travel.time_s)
     fleet = FleetState.create(np.array([0]), 6, 0.0)
     fleet.stop_node[0, 0], fleet.stop_kind[0, 0], fleet.stop_req[0, 0], fleet.n_stops[0] = 4, RELOCATE, -1, 1
-    cand = InsertionSearch(travel, PARAMS.dwell_base_s, PARAMS.dwell_per_passenger_s).for_request(0.0, 0, fleet, book, CostWeights())
+    cand = InsertionSearch(travel, PARAMS.dwell_base_s, PARAMS.dwell_per_passenger_s).for_request(
+        0.0, 0, fleet, book, CostWeights()
+    )
     assert len(cand) == 1 and cand.cost_before[0] == 0.0 and cand.end_node_before[0] == 0  # seen as idle
     commit_insertion(fleet, 0, int(cand.pickup_pos[0]), int(cand.dropoff_pos[0]), 0, 1, 2)
     assert [k for _, k, _ in fleet.stops_of(0)] == [PICKUP, 1]
 
 
 def run_with(travel, requests, initial, rebalancer, end):
-    ctl = Controller(StaticBackend(travel, PARAMS), rebalancer.policy, travel, PARAMS, np.arange(travel.n_nodes, dtype=np.int32) % 3, rebalancer)
+    ctl = Controller(
+        StaticBackend(travel, PARAMS),
+        rebalancer.policy,
+        travel,
+        PARAMS,
+        np.arange(travel.n_nodes, dtype=np.int32) % 3,
+        rebalancer,
+    )
     return ctl.run(requests, np.asarray(initial), 0.0, end, progress=False).tables
 
 
@@ -183,7 +208,9 @@ def test_relocation_in_the_event_stream():
     travel = TravelTimes(line_network(400.0, n=5), use_cache=False)
     reb = RejectionRebalancer(PARAMS, make_policy("myopic", PARAMS))
     tables = run_with(travel, requests_frame([0.0], [4], [3]), [0], reb, 3000.0)
-    assert tables["relocations"][["t_s", "vehicle", "to_node", "reason"]].values.tolist() == [[600.0, 0, 4, "rejection"]]
+    assert tables["relocations"][["t_s", "vehicle", "to_node", "reason"]].values.tolist() == [
+        [600.0, 0, 4, "rejection"]
+    ]
     stops = tables["stops"]
     assert stops["kind"].astype(str).tolist() == ["relocate"] and stops["node"].tolist() == [4]
     assert stops["t_s"].iloc[0] == pytest.approx(2200.0) and stops["load_after"].iloc[0] == 0
@@ -207,7 +234,13 @@ def test_a_match_cancels_the_relocation():
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(graph_seed=st.integers(0, 10_000), fleet=st.integers(1, 5), n_requests=st.integers(1, 50), kind=st.sampled_from(["rl", "rejection"]), data=st.data())
+@given(
+    graph_seed=st.integers(0, 10_000),
+    fleet=st.integers(1, 5),
+    n_requests=st.integers(1, 50),
+    kind=st.sampled_from(["rl", "rejection"]),
+    data=st.data(),
+)
 def test_invariants_hold_with_rebalancing(graph_seed, fleet, n_requests, kind, data):
     net = random_network(20, graph_seed, extent_m=4000.0)
     travel = TravelTimes(net, use_cache=False)
@@ -215,8 +248,14 @@ def test_invariants_hold_with_rebalancing(graph_seed, fleet, n_requests, kind, d
     o = rng.integers(0, 20, n_requests)
     req = requests_frame(np.sort(rng.uniform(0, 1800, n_requests)), o, (o + rng.integers(1, 20, n_requests)) % 20)
     policy = make_policy("myopic", PARAMS)
-    zones = SimpleNamespace(n_zones=3, node_zone=np.arange(20, dtype=np.int32) % 3, zone_nodes=[np.arange(z, 20, 3) for z in range(3)])
-    reb = ValueRebalancer(PARAMS, policy, value_table([1.0, 2.0, 3.0]), zones, seed=1) if kind == "rl" else RejectionRebalancer(PARAMS, policy)
+    zones = SimpleNamespace(
+        n_zones=3, node_zone=np.arange(20, dtype=np.int32) % 3, zone_nodes=[np.arange(z, 20, 3) for z in range(3)]
+    )
+    reb = (
+        ValueRebalancer(PARAMS, policy, value_table([1.0, 2.0, 3.0]), zones, seed=1)
+        if kind == "rl"
+        else RejectionRebalancer(PARAMS, policy)
+    )
     tables = run_with(travel, req, rng.integers(0, 20, fleet), reb, 1800.0)
     check_run_invariants(tables, PARAMS.capacity)
     # every relocate stop was ordered, at most once per order
@@ -234,7 +273,9 @@ def test_sumo_relocation_drives_the_taxi_to_the_target(grid, tmp_path):
     policy = make_policy("myopic", params)
     far = int(np.argmax(travel.time_s[0]))
     backend = SumoBackend(grid, travel, params, tmp_path, plan_times="static")
-    ctl = Controller(backend, policy, travel, params, np.zeros(net.n_nodes, np.int32), RejectionRebalancer(params, policy))
+    ctl = Controller(
+        backend, policy, travel, params, np.zeros(net.n_nodes, np.int32), RejectionRebalancer(params, policy)
+    )
     tables = ctl.run(requests_frame([0.0], [far], [0]), np.array([0]), 0.0, 300.0, progress=False).tables
     assert tables["requests"]["status"].astype(str).tolist() == ["rejected"]
     assert tables["relocations"]["to_node"].tolist() == [far]

@@ -12,16 +12,35 @@ import pandas as pd
 from ridepool_sumo.replay import main as replay_main
 from ridepool_sumo.results import read_tables
 from ridepool_sumo.sim.simulation import RunConfig, execute_run
-from ridepool_sumo.sumo_binaries import sumo_binary
+from ridepool_sumo.sumo_io.binaries import sumo_binary
 
 
 def replayed(cfg, tmp_path) -> tuple[set[str], dict[int, tuple[str, float]]]:
     """(vehicle ids, request id -> (vehicle, ride start)) of a headless SUMO run of the replay."""
     out = tmp_path / "replay-tripinfo.xml"
-    subprocess.run([sumo_binary("sumo"), "-c", str(cfg), "--tripinfo-output", str(out), "--tripinfo-output.write-unfinished", "true", "--no-step-log", "true"], check=True, capture_output=True)
+    subprocess.run(
+        [
+            sumo_binary("sumo"),
+            "-c",
+            str(cfg),
+            "--tripinfo-output",
+            str(out),
+            "--tripinfo-output.write-unfinished",
+            "true",
+            "--no-step-log",
+            "true",
+        ],
+        check=True,
+        capture_output=True,
+    )
     root = ET.parse(out).getroot()
     vehicles = {e.get("id") for e in root.iter("tripinfo")}
-    rides = {int(p.get("id")[1:]): (r.get("vehicle"), float(r.get("depart"))) for p in root.iter("personinfo") for r in p.iter("ride") if float(r.get("arrival", -1)) > 0}
+    rides = {
+        int(p.get("id")[1:]): (r.get("vehicle"), float(r.get("depart")))
+        for p in root.iter("personinfo")
+        for r in p.iter("ride")
+        if float(r.get("arrival", -1)) > 0
+    }
     return vehicles, rides
 
 
@@ -39,9 +58,13 @@ def check_replay(run, cfg, tmp_path, fleet: int) -> None:
 
 def test_static_run_replays_in_sumo(tmp_path, manhattan, capsys):
     run = tmp_path / "static"
-    execute_run(RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=25), run, progress=False, inputs=manhattan)
+    execute_run(
+        RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=25), run, progress=False, inputs=manhattan
+    )
     assert replay_main([str(run), "--print"]) == 0
-    assert "open with: " in (printed := capsys.readouterr().out) and f"-c {run / 'replay' / 'replay.sumocfg'}" in printed
+    assert (
+        "open with: " in (printed := capsys.readouterr().out) and f"-c {run / 'replay' / 'replay.sumocfg'}" in printed
+    )
     check_replay(run, run / "replay" / "replay.sumocfg", tmp_path, 25)
 
 
@@ -49,9 +72,18 @@ def test_sumo_run_folder_holds_its_replay(tmp_path, manhattan):
     run = tmp_path / "sumo"
     umask = os.umask(0o022)
     try:
-        _, summary = execute_run(RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=40, backend="sumo"), run, progress=False, inputs=manhattan)
+        _, summary = execute_run(
+            RunConfig(date="2024-02-22", start="08:00", end="08:05", fleet=40, backend="sumo"),
+            run,
+            progress=False,
+            inputs=manhattan,
+        )
     finally:
         os.umask(umask)
     assert summary["checks"]["passed"], summary["checks"]  # the books against SUMO's own outputs
-    assert {(p.name, p.stat().st_mode & 0o777) for p in (run, run / "sumo", run / "replay")} == {("sumo", 0o755), ("replay", 0o755), (run.name, 0o755)}
+    assert {(p.name, p.stat().st_mode & 0o777) for p in (run, run / "sumo", run / "replay")} == {
+        ("sumo", 0o755),
+        ("replay", 0o755),
+        (run.name, 0o755),
+    }
     check_replay(run, run / "replay" / "replay.sumocfg", tmp_path, 40)

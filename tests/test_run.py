@@ -5,15 +5,15 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from helpers import parse_stopinfo
 from invariants import check_run_invariants
-from ridepool_sumo.data.errors import UsageError
+
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run, table_digest
 from ridepool_sumo.run import main
-from ridepool_sumo.sim.simulation import RunConfig, RunFailed, execute_run, failed_run_folder
 from ridepool_sumo.sim.recorder import EVENT_TABLES
+from ridepool_sumo.sim.simulation import RunConfig, RunFailed, execute_run, failed_run_folder
 
 WINDOW = {"date": "2024-02-22", "start": "17:00", "end": "17:20", "fleet": 500}
 
@@ -61,7 +61,9 @@ def test_existing_run_folder_is_not_clobbered(tmp_path, base_run, manhattan):
 
 def test_cli_nm_beta_with_demand_file(tmp_path, base_run, capsys):
     tables, _, _ = read_run(base_run)
-    demand = tables["requests"][["request_id", "t_submit_s", "origin_node", "dest_node", "origin_zone", "dest_zone"]].assign(date="2024-02-22")
+    demand = tables["requests"][
+        ["request_id", "t_submit_s", "origin_node", "dest_node", "origin_zone", "dest_zone"]
+    ].assign(date="2024-02-22")
     demand.to_csv(tmp_path / "demand.csv", index=False)
     args = ["--policy", "nm-beta", "--fleet", "500", "--date", "2024-02-22", "--start", "17:00", "--end", "17:20"]
     assert main([*args, "--demand", str(tmp_path / "demand.csv"), "--out", str(tmp_path / "nm"), "--no-progress"]) == 0
@@ -103,12 +105,17 @@ def test_a_failed_run_keeps_its_events_and_sumo_outputs_until_the_next_attempt(t
     assert failed == failed_run_folder(out) and not out.exists()
     tables, summary, manifest = read_run(failed)
     status = tables["requests"]["status"].astype(str).value_counts()
-    assert status.get("onboard", 0) + status.get("assigned", 0) > 0 and summary["requests_by_status"] == status[status > 0].to_dict()
+    assert (
+        status.get("onboard", 0) + status.get("assigned", 0) > 0
+        and summary["requests_by_status"] == status[status > 0].to_dict()
+    )
     assert summary["stopped_at_s"] > 8 * 3600 + 300 and "still have stops" in summary["failed"]
     assert manifest["config"]["fleet"] == 200 and manifest["sumo"]["dispatch_errors"] == 0
     sumo = parse_stopinfo(failed / "sumo" / "stopinfo.xml")  # every act we booked is in SUMO's closed output
     ours = tables["stops"].assign(kind=lambda d: d["kind"].astype(str))
-    assert set(zip(ours["vehicle"], ours["kind"], ours["request_id"])) <= set(zip(sumo["vehicle"], sumo["kind"], sumo["request_id"]))
+    assert set(zip(ours["vehicle"], ours["kind"], ours["request_id"])) <= set(
+        zip(sumo["vehicle"], sumo["kind"], sumo["request_id"])
+    )
     assert not list(tmp_path.glob("*.tmp-*"))
     execute_run(config, out, progress=False, inputs=manhattan)
     assert out.is_dir() and not failed.exists()

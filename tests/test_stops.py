@@ -7,10 +7,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+from test_controller import line_network
 
 from ridepool_sumo.core.stops import StopModel, stop_links
 from ridepool_sumo.network import TravelTimes
-from test_controller import line_network
 
 
 def star_network(lengths_m, times_s):
@@ -22,7 +22,15 @@ def star_network(lengths_m, times_s):
     e_to = np.r_[np.arange(1, n + 1), np.zeros(n)].astype(np.int32)
     length = np.r_[lengths_m, lengths_m].astype(float)
     time = np.r_[times_s, times_s].astype(float)
-    return dataclasses.replace(base, edge_id=np.arange(1, 2 * n + 1), edge_from=e_from, edge_to=e_to, length_m=length, time_s=time, hourly_by_column_s=np.repeat(time[:, None], 24, axis=1))
+    return dataclasses.replace(
+        base,
+        edge_id=np.arange(1, 2 * n + 1),
+        edge_from=e_from,
+        edge_to=e_to,
+        length_m=length,
+        time_s=time,
+        hourly_by_column_s=np.repeat(time[:, None], 24, axis=1),
+    )
 
 
 def test_a_nodes_stop_link_is_its_quickest_link_of_at_least_20_m():
@@ -49,8 +57,15 @@ def test_a_node_without_an_outgoing_link_is_named():
     their stops; the error names the first."""
     net = star_network([30.0, 40.0, 50.0], [1.0, 2.0, 3.0])
     keep = ~np.isin(net.edge_from, [2, 3])
-    net = dataclasses.replace(net, edge_id=net.edge_id[keep], edge_from=net.edge_from[keep], edge_to=net.edge_to[keep], length_m=net.length_m[keep],
-                              time_s=net.time_s[keep], hourly_by_column_s=net.hourly_by_column_s[keep])  # fmt: skip
+    net = dataclasses.replace(
+        net,
+        edge_id=net.edge_id[keep],
+        edge_from=net.edge_from[keep],
+        edge_to=net.edge_to[keep],
+        length_m=net.length_m[keep],
+        time_s=net.time_s[keep],
+        hourly_by_column_s=net.hourly_by_column_s[keep],
+    )
     with pytest.raises(ValueError, match=r"^node 2 has no outgoing link for a stop$"):
         stop_links(net)
 

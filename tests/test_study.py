@@ -17,11 +17,12 @@ import pandas as pd
 import pytest
 from helpers import write_tripinfo
 
+from ridepool_sumo.results import NOT_ON_RUN_PATH, read_run, run_path_files
 from ridepool_sumo.scenario import PROJECT_ROOT
 from ridepool_sumo.sim.simulation import RunConfig
-from ridepool_sumo.study.__main__ import main as study_main, run_study
+from ridepool_sumo.study.__main__ import main as study_main
+from ridepool_sumo.study.__main__ import run_study
 from ridepool_sumo.study.collect import collect, current_committed_rows, record_of
-from ridepool_sumo.results import NOT_ON_RUN_PATH, read_run, run_path_files
 from ridepool_sumo.study.executors import LocalExecutor, RayExecutor, RunFailure, RunTask, run_packed, unpack_run
 from ridepool_sumo.study.fleet_for import bisect_fleet
 from ridepool_sumo.study.grid import StudyError, config_identity, load_study, run_name
@@ -51,10 +52,15 @@ def write_study(folder: Path, text: str) -> Path:
 
 
 def test_grid_is_the_product_of_lists_and_shared_runs_carry_every_block(tmp_path):
-    folder = write_study(tmp_path / "s", TINY + '\n[[runs]]\nname = "tau"\ndate = "2024-02-22"\npolicy = "nm-rl+rl"\nrebalance_every_s = [30, 120]\n')
+    folder = write_study(
+        tmp_path / "s",
+        TINY + '\n[[runs]]\nname = "tau"\ndate = "2024-02-22"\npolicy = "nm-rl+rl"\nrebalance_every_s = [30, 120]\n',
+    )
     study = load_study(folder)
     assert len(study.runs) == 3  # myopic, nm-rl+rl at tau 30 (in both blocks), nm-rl+rl at tau 120
-    shared = run_name(RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=60, policy="nm-rl", rebalancing="rl"))
+    shared = run_name(
+        RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=60, policy="nm-rl", rebalancing="rl")
+    )
     assert study.blocks[shared] == ["main", "tau"]
     tau120 = [n for n, c in study.runs.items() if c.rebalance_every_s == 120.0]
     assert len(tau120) == 1 and tau120[0] != shared and tau120[0].startswith(shared + "_")
@@ -83,7 +89,10 @@ def test_bad_study_file_is_one_line_naming_file_and_field(tmp_path, capsys, extr
 def test_study_runs_reuses_records_failures_and_reports(tmp_path):
     """Two good runs and one that fails (its start positions file is missing): the good ones land
     with passing book checks, the failure is recorded, a second call reruns only the failure."""
-    folder = write_study(tmp_path / "s", TINY + '\n[[runs]]\nname = "broken"\ndate = "2024-02-22"\ninitial_positions = "/nonexistent/positions.csv"\n')
+    folder = write_study(
+        tmp_path / "s",
+        TINY + '\n[[runs]]\nname = "broken"\ndate = "2024-02-22"\ninitial_positions = "/nonexistent/positions.csv"\n',
+    )
     study = load_study(folder)
     first = run_configs(study.runs, study.runs_dir, LocalExecutor(workers=2), progress=False)
     assert len(first.ran) == 2 and len(first.failed) == 1
@@ -118,9 +127,18 @@ def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(
 
     table = collect(study).set_index("run")
     assert table.loc[gone, "status"] == "ok" and table.loc[gone, "source"] == "committed table"
-    assert table.loc[gone, "served"] == before.loc[gone, "served"] and table.loc[gone, "service_rate"] == before.loc[gone, "service_rate"]
+    assert (
+        table.loc[gone, "served"] == before.loc[gone, "served"]
+        and table.loc[gone, "service_rate"] == before.loc[gone, "service_rate"]
+    )
     assert (table.drop(index=gone)["source"] == "run folder").all()
-    again = run_configs(study.runs, study.runs_dir, LocalExecutor(workers=1), progress=False, committed=set(current_committed_rows(study)))
+    again = run_configs(
+        study.runs,
+        study.runs_dir,
+        LocalExecutor(workers=1),
+        progress=False,
+        committed=set(current_committed_rows(study)),
+    )
     assert again.committed == [gone] and not again.ran and not (study.runs_dir / gone).exists()
     assert "1 of the finished from the committed `comparison.csv`" in write_report(study, collect(study)).read_text()
 
@@ -151,7 +169,9 @@ def test_a_background_run_is_stale_once_its_volumes_are_recalibrated(tmp_path):
 
     background = folder_with({"traffic": "background", "background_volumes": drove})
     now = list(drove)
-    assert is_reusable(background, config, "abc", lambda c: now) and not is_reusable(background, config, "abd", lambda c: now)
+    assert is_reusable(background, config, "abc", lambda c: now) and not is_reusable(
+        background, config, "abd", lambda c: now
+    )
     now[16] = 1.0  # an hour outside the window
     assert is_reusable(background, config, "abc", lambda c: now)
     now[18] = 16_000.0
@@ -193,22 +213,45 @@ def test_the_study_table_pairs_each_background_run_with_its_run_without_the_flee
     study = load_study(write_study(tmp_path / "s", PAIRS))
     t16 = 16 * 3600.0
     trips = {
-        (1, 0): [("bg0", t16, 600, ""), ("bg1", t16 + 10, 700, ""), ("bg2", t16 + 20, 500, ""), ("bg4", t16 + 30, 800, ""), ("bg3", t16 + 3600, 400, "")],
-        (2000, 0): [("bg0", t16, 660, ""), ("bg1", t16 + 10, 680, ""), ("bg2", t16 + 20, 900, "traci"), ("bg4", t16 + 30, 5000, ""), ("bg3", t16 + 3600, 900, "")],
+        (1, 0): [
+            ("bg0", t16, 600, ""),
+            ("bg1", t16 + 10, 700, ""),
+            ("bg2", t16 + 20, 500, ""),
+            ("bg4", t16 + 30, 800, ""),
+            ("bg3", t16 + 3600, 400, ""),
+        ],
+        (2000, 0): [
+            ("bg0", t16, 660, ""),
+            ("bg1", t16 + 10, 680, ""),
+            ("bg2", t16 + 20, 900, "traci"),
+            ("bg4", t16 + 30, 5000, ""),
+            ("bg3", t16 + 3600, 900, ""),
+        ],
         (2000, 1): [("bg0", t16, 100, "")],
-    }  # fmt: skip
+    }
     names = {}
     for name, config in study.runs.items():
         folder = study.runs_dir / name
         folder.mkdir(parents=True)
-        (folder / "manifest.json").write_text(json.dumps({"config": config_identity(config), "code_digest": "x", "sumo": {"traffic": "background"}}))
+        (folder / "manifest.json").write_text(
+            json.dumps({"config": config_identity(config), "code_digest": "x", "sumo": {"traffic": "background"}})
+        )
         (folder / "summary.json").write_text("{}")
         write_tripinfo(folder, trips[config.fleet, config.seed])
         names[config.fleet, config.seed] = name
     table = collect(study).set_index("run")
     paired = json.loads(table.loc[names[2000, 0], "background_paired"])
     assert list(paired) == ["16"]
-    assert paired["16"] == pytest.approx({"both": 3, "mean change [s]": 4240 / 3, "median change [s]": 60.0, "mean change, both within 1 h [s]": 20.0, "base only": 1, "run only": 0})
+    assert paired["16"] == pytest.approx(
+        {
+            "both": 3,
+            "mean change [s]": 4240 / 3,
+            "median change [s]": 60.0,
+            "mean change, both within 1 h [s]": 20.0,
+            "base only": 1,
+            "run only": 0,
+        }
+    )
     assert table.loc[[names[1, 0], names[2000, 1]], "background_paired"].isna().all()
 
 
@@ -232,7 +275,9 @@ def alive(pid: int) -> bool:
 def test_local_workers_end_when_the_study_is_killed():
     """SIGKILL the process that owns the pool (SIGTERM without Ctrl-C's process group): its worker,
     busy with a two-minute task, is gone within seconds instead of finishing it."""
-    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_POOL], stdout=subprocess.PIPE, text=True, cwd=PROJECT_ROOT)
+    child = subprocess.Popen(
+        [sys.executable, "-c", CHILD_WITH_POOL], stdout=subprocess.PIPE, text=True, cwd=PROJECT_ROOT
+    )
     worker = int(child.stdout.readline())
     child.kill()
     child.wait()
@@ -258,8 +303,15 @@ def test_local_workers_end_when_the_study_alone_is_interrupted(tmp_path):
     two workers run full days (a minute each here): the study ends within seconds and takes its
     workers with it, instead of waiting for their runs."""
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
-    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_STUDY, str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=PROJECT_ROOT, env=env,
-                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    child = subprocess.Popen(
+        [sys.executable, "-c", CHILD_WITH_STUDY, str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        cwd=PROJECT_ROOT,
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         assert child.stdout.readline().strip() == "started"
         time.sleep(8.0)  # the workers are spawned and into their runs
@@ -282,7 +334,9 @@ def test_a_remote_run_that_fails_ships_back_what_it_did(tmp_path, monkeypatch):
     import ridepool_sumo.sim.controller as controller
 
     monkeypatch.setattr(controller, "MAX_DRAIN_S", 0.0)
-    outcome = run_packed(RunTask(RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=60), str(tmp_path / "unused")))
+    outcome = run_packed(
+        RunTask(RunConfig(date="2024-02-22", start="17:00", end="17:10", fleet=60), str(tmp_path / "unused"))
+    )
     assert isinstance(outcome, RunFailure) and "still have stops" in outcome.error and outcome.outputs
     folder = unpack_run(outcome.outputs, tmp_path / "run.failed", overwrite=False)
     tables, summary, _ = read_run(folder)
@@ -329,13 +383,34 @@ def test_report_headlines_are_computed_from_the_table(tmp_path):
     rows = []
     for variant, service, wait in (("myopic", 0.80, 330.0), ("nm-rl", 0.90, 300.0), ("nm-rl+rl", 0.95, 240.0)):
         for date in ("2024-02-22", "2024-02-23"):
-            rows.append({
-                "run": f"{variant}-{date}", "blocks": "main", "status": "ok", "date": date, "start": "00:00", "end": "24:00",
-                "backend": "static", "variant": variant, "fleet": 700, "seed": 0, "rebalance_every_s": 30.0, "values": "shipped",
-                "service_rate": service, "mean_wait_s": wait, "mean_in_vehicle_s": 1200.0, "vmt_per_passenger_min": 8.0,
-                "relocation_vehicle_minutes": 0.0, "served": 100, "late_pickups": 0, "late_dropoffs": 0,
-                "rejections_by_hour": json.dumps([0] * 24), "checks_failed": "", "wall_time_s": 1.0, "code_digest": "x",
-            })  # fmt: skip
+            rows.append(
+                {
+                    "run": f"{variant}-{date}",
+                    "blocks": "main",
+                    "status": "ok",
+                    "date": date,
+                    "start": "00:00",
+                    "end": "24:00",
+                    "backend": "static",
+                    "variant": variant,
+                    "fleet": 700,
+                    "seed": 0,
+                    "rebalance_every_s": 30.0,
+                    "values": "shipped",
+                    "service_rate": service,
+                    "mean_wait_s": wait,
+                    "mean_in_vehicle_s": 1200.0,
+                    "vmt_per_passenger_min": 8.0,
+                    "relocation_vehicle_minutes": 0.0,
+                    "served": 100,
+                    "late_pickups": 0,
+                    "late_dropoffs": 0,
+                    "rejections_by_hour": json.dumps([0] * 24),
+                    "checks_failed": "",
+                    "wall_time_s": 1.0,
+                    "code_digest": "x",
+                }
+            )
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
     matching = report.split("### NM-RL vs myopic")[1].split("###")[0]
     row = next(cells(line) for line in matching.splitlines() if line.startswith("|") and cells(line)[0] == "700")
@@ -351,18 +426,44 @@ def test_report_twin_and_value_sections_from_the_table(tmp_path):
     folder = write_study(tmp_path / "s", TINY)
     rows = []
     for backend, variant, values, service, block in (
-        ("static", "myopic", "shipped", 0.60, "twin"), ("static", "nm-rl", "shipped", 0.70, "twin"),
-        ("sumo", "myopic", "shipped", 0.55, "twin"), ("sumo", "nm-rl", "shipped", 0.63, "twin"), ("sumo", "nm-rl", "sumo-table", 0.61, "sumo-values"),
-    ):  # fmt: skip
-        rows.append({
-            "run": f"{backend}-{variant}-{values}", "blocks": block, "status": "ok", "date": "2024-02-22", "start": "16:00", "end": "20:00",
-            "backend": backend, "variant": variant, "fleet": 700, "seed": 0, "rebalance_every_s": 30.0, "values": values,
-            "service_rate": service, "mean_wait_s": 300.0, "mean_in_vehicle_s": 1200.0, "vmt_per_passenger_min": 8.0,
-            "relocation_vehicle_minutes": 0.0, "served": 100, "late_pickups": 1, "late_dropoffs": 2,
-            "rejections_by_hour": json.dumps([0] * 24), "checks_failed": "", "wall_time_s": 1.0, "code_digest": "x",
-        })  # fmt: skip
+        ("static", "myopic", "shipped", 0.60, "twin"),
+        ("static", "nm-rl", "shipped", 0.70, "twin"),
+        ("sumo", "myopic", "shipped", 0.55, "twin"),
+        ("sumo", "nm-rl", "shipped", 0.63, "twin"),
+        ("sumo", "nm-rl", "sumo-table", 0.61, "sumo-values"),
+    ):
+        rows.append(
+            {
+                "run": f"{backend}-{variant}-{values}",
+                "blocks": block,
+                "status": "ok",
+                "date": "2024-02-22",
+                "start": "16:00",
+                "end": "20:00",
+                "backend": backend,
+                "variant": variant,
+                "fleet": 700,
+                "seed": 0,
+                "rebalance_every_s": 30.0,
+                "values": values,
+                "service_rate": service,
+                "mean_wait_s": 300.0,
+                "mean_in_vehicle_s": 1200.0,
+                "vmt_per_passenger_min": 8.0,
+                "relocation_vehicle_minutes": 0.0,
+                "served": 100,
+                "late_pickups": 1,
+                "late_dropoffs": 2,
+                "rejections_by_hour": json.dumps([0] * 24),
+                "checks_failed": "",
+                "wall_time_s": 1.0,
+                "code_digest": "x",
+            }
+        )
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
-    gain = next(cells(line) for line in report.splitlines() if line.startswith("|") and cells(line)[:2] == ["700", "NM-RL"])
+    gain = next(
+        cells(line) for line in report.splitlines() if line.startswith("|") and cells(line)[:2] == ["700", "NM-RL"]
+    )
     assert gain[2:] == ["+10.00 (1)", "+8.00 (1)", "80 %"]
     values = [cells(line) for line in report.split("## NM-RL on SUMO")[1].splitlines() if line.startswith("| sumo")]
     assert [(v[3], v[4]) for v in values] == [("shipped", "63.00"), ("sumo-table", "61.00")]
@@ -378,32 +479,122 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
     folder = write_study(tmp_path / "s", TINY)
     base, factors = np.arange(24) * 1000.0, [1.0] * 17 + [1.2] * 7
     rows = []
-    for fleet, variant, block, by_hour, mean, median in ((1, "myopic", "traffic-no-fleet", (600.0, 1000.0), 800.0, 700.0), (2000, "nm-rl", "traffic", (660.0, 900.0), 840.0, 714.0)):
-        hours = {f"{h}": {"trips_departed": 100, "trips_finished": 90, "trips_removed": 4, "mean_duration_s": d, "median_duration_s": d - 50.0, "mean_time_loss_s": 0.0} for h, d in zip((16, 17), by_hour)}
-        rows.append({
-            "run": f"bg-{fleet}", "blocks": block, "status": "ok", "date": "2024-02-22", "start": "16:00", "end": "18:00",
-            "backend": "sumo", "scenario": "manhattan-background", "variant": variant, "fleet": fleet, "seed": 0, "rebalance_every_s": 30.0,
-            "values": "shipped", "service_rate": 0.9, "mean_wait_s": 300.0, "mean_in_vehicle_s": 1200.0, "vmt_per_passenger_min": 8.0,
-            "relocation_vehicle_minutes": 0.0, "served": 100, "late_pickups": 0, "late_dropoffs": 0, "plan_end_error_p50_s": 0.0,
-            "rejections_by_hour": json.dumps([0] * 24), "checks_failed": "", "wall_time_s": 60.0, "code_digest": "x",
-            "background_trips": 200, "background_finished": 180, "background_removed": 8, "background_never_entered": 3 * fleet, "background_mean_duration_s": mean, "background_median_duration_s": median, "background_mean_time_loss_s": 0.0,
-            "background_by_hour": json.dumps(hours), "teleports": 0, "gridlock_stopped_short": 0, "gridlock_removed": 0,
-            "gridlock_removed_for_background": 0, "gridlock_rerouted": 0, "gridlock_let_in": 0, "sumo_stepping_s": 30.0,
-            "traffic": "background", "background_volumes": json.dumps(base.tolist()), "background_factors": json.dumps(factors),
-            "background_paired": None if fleet == 1 else json.dumps({"16": {"both": 85, "mean change [s]": 30.4, "median change [s]": 12.0, "mean change, both within 1 h [s]": 8.0, "base only": 5, "run only": 2}}),
-        })  # fmt: skip
+    for fleet, variant, block, by_hour, mean, median in (
+        (1, "myopic", "traffic-no-fleet", (600.0, 1000.0), 800.0, 700.0),
+        (2000, "nm-rl", "traffic", (660.0, 900.0), 840.0, 714.0),
+    ):
+        hours = {
+            f"{h}": {
+                "trips_departed": 100,
+                "trips_finished": 90,
+                "trips_removed": 4,
+                "mean_duration_s": d,
+                "median_duration_s": d - 50.0,
+                "mean_time_loss_s": 0.0,
+            }
+            for h, d in zip((16, 17), by_hour)
+        }
+        rows.append(
+            {
+                "run": f"bg-{fleet}",
+                "blocks": block,
+                "status": "ok",
+                "date": "2024-02-22",
+                "start": "16:00",
+                "end": "18:00",
+                "backend": "sumo",
+                "scenario": "manhattan-background",
+                "variant": variant,
+                "fleet": fleet,
+                "seed": 0,
+                "rebalance_every_s": 30.0,
+                "values": "shipped",
+                "service_rate": 0.9,
+                "mean_wait_s": 300.0,
+                "mean_in_vehicle_s": 1200.0,
+                "vmt_per_passenger_min": 8.0,
+                "relocation_vehicle_minutes": 0.0,
+                "served": 100,
+                "late_pickups": 0,
+                "late_dropoffs": 0,
+                "plan_end_error_p50_s": 0.0,
+                "rejections_by_hour": json.dumps([0] * 24),
+                "checks_failed": "",
+                "wall_time_s": 60.0,
+                "code_digest": "x",
+                "background_trips": 200,
+                "background_finished": 180,
+                "background_removed": 8,
+                "background_never_entered": 3 * fleet,
+                "background_mean_duration_s": mean,
+                "background_median_duration_s": median,
+                "background_mean_time_loss_s": 0.0,
+                "background_by_hour": json.dumps(hours),
+                "teleports": 0,
+                "gridlock_stopped_short": 0,
+                "gridlock_removed": 0,
+                "gridlock_removed_for_background": 0,
+                "gridlock_rerouted": 0,
+                "gridlock_let_in": 0,
+                "sumo_stepping_s": 30.0,
+                "traffic": "background",
+                "background_volumes": json.dumps(base.tolist()),
+                "background_factors": json.dumps(factors),
+                "background_paired": None
+                if fleet == 1
+                else json.dumps(
+                    {
+                        "16": {
+                            "both": 85,
+                            "mean change [s]": 30.4,
+                            "median change [s]": 12.0,
+                            "mean change, both within 1 h [s]": 8.0,
+                            "base only": 5,
+                            "run only": 2,
+                        }
+                    }
+                ),
+            }
+        )
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
-    paired = [cells(line) for line in report.split("paired trip by trip")[1].split("Background trips an hour")[0].splitlines() if line.startswith("| manhattan-background")]
+    paired = [
+        cells(line)
+        for line in report.split("paired trip by trip")[1].split("Background trips an hour")[0].splitlines()
+        if line.startswith("| manhattan-background")
+    ]
     assert paired == [["manhattan-background", "NM-RL, 2,000", "16", "85", "12", "30", "8", "5", "2"]]
-    assert "makes the median background trip 2.0 % longer (714 s vs 700 s) and the mean background trip 5.0 % longer (840 s vs 800 s) than without the fleet" in report
-    runs = {c[1]: c for c in map(cells, report.split("Background traffic (")[1].split("Background trips by departure hour")[0].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
+    assert (
+        "makes the median background trip 2.0 % longer (714 s vs 700 s) and the mean background trip 5.0 % longer (840 s vs 800 s) than without the fleet"
+        in report
+    )
+    runs = {
+        c[1]: c
+        for c in map(
+            cells, report.split("Background traffic (")[1].split("Background trips by departure hour")[0].splitlines()
+        )
+        if len(c) > 6 and c[0] == "manhattan-background"
+    }
     assert runs["NM-RL, 2,000"][2:5] == ["200", "180", "8"] and runs["NM-RL, 2,000"][5] == "6000"
-    by_hour = {(c[1], c[2]): c for c in map(cells, report.split("Background trips by departure hour")[1].split("paired trip by trip")[0].splitlines()) if len(c) > 6 and c[0] == "manhattan-background"}
+    by_hour = {
+        (c[1], c[2]): c
+        for c in map(
+            cells, report.split("Background trips by departure hour")[1].split("paired trip by trip")[0].splitlines()
+        )
+        if len(c) > 6 and c[0] == "manhattan-background"
+    }
     assert by_hour[("NM-RL, 2,000", "16")][-1] == "10.0" and by_hour[("NM-RL, 2,000", "17")][-1] == "-10.0"
     assert by_hour[("Myopic, 1", "17")][-4:] == ["4", "950.0", "1000.0", ""]
     assert (folder / "figures" / "background_by_hour.png").is_file()
-    drove = [cells(line) for line in report.split("Background trips an hour the runs drove")[1].split("Wall time per window hour")[0].splitlines() if line.startswith("| manhattan-background")]
-    assert drove == [["manhattan-background", "16,000", "20,400", "not copied: no calibration of these hours stored here"]]
+    drove = [
+        cells(line)
+        for line in report.split("Background trips an hour the runs drove")[1]
+        .split("Wall time per window hour")[0]
+        .splitlines()
+        if line.startswith("| manhattan-background")
+    ]
+    assert drove == [
+        ["manhattan-background", "16,000", "20,400", "not copied: no calibration of these hours stored here"]
+    ]
 
 
 def cells(line: str) -> list[str]:
@@ -438,7 +629,9 @@ def test_no_module_a_run_executes_imports_one_the_code_digest_leaves_out():
     assert package / "sim" / "sumo_backend.py" in on_path and not set((package / "study").glob("*.py")) & on_path
     for source in sorted(on_path):
         outside = sorted(str(f.relative_to(package)) for f in imported_files(source) - on_path)
-        assert not outside, f"{source.relative_to(package)} imports {outside}, which the code digest leaves out ({NOT_ON_RUN_PATH})"
+        assert not outside, (
+            f"{source.relative_to(package)} imports {outside}, which the code digest leaves out ({NOT_ON_RUN_PATH})"
+        )
 
 
 def test_every_shipped_study_loads_and_its_runs_are_valid():

@@ -7,19 +7,22 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import with_seats
 from helpers import parse_stopinfo
 from invariants import check_plan_order
+from test_controller import requests_frame
+
 from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import DROPOFF, PICKUP
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
-from ridepool_sumo.core.state import DROPOFF, PICKUP
-from ridepool_sumo.sim.sumo_backend import SumoBackend, booking_order, realised_edge_times
-from test_controller import requests_frame
+from ridepool_sumo.sim.sumo.backend import SumoBackend
+from ridepool_sumo.sim.sumo.books import booking_order
+from ridepool_sumo.sim.sumo.planning_times import realised_edge_times
+
 
 def run(grid, backend_name, requests, initial, end, out_dir, params=ServiceParams()):
     tt = TravelTimes(grid.network, use_cache=False)
@@ -83,7 +86,10 @@ def test_sumo_outputs_agree_with_the_controller(pooled_run):
     ours = tables["stops"].assign(kind=lambda d: d["kind"].astype(str))
     booked = set(zip(ours["vehicle"], ours["kind"], ours["request_id"]))
     assert set(zip(sumo["vehicle"], sumo["kind"], sumo["request_id"])) <= booked
-    rides = {int(p.get("id")[1:]): p.find("ride").get("vehicle") for p in ET.parse(out / "tripinfo.xml").getroot().iter("personinfo")}
+    rides = {
+        int(p.get("id")[1:]): p.find("ride").get("vehicle")
+        for p in ET.parse(out / "tripinfo.xml").getroot().iter("personinfo")
+    }
     served = tables["requests"][tables["requests"]["status"] == "served"]
     assert all(rides[r] == f"v{v}" for r, v in zip(served["request_id"], served["vehicle"]))
     assert (out / "fcd.parquet").is_file()
@@ -151,7 +157,13 @@ def test_hourly_link_speeds_are_set_in_sumo(grid, tmp_path):
     backend = SumoBackend(scenario, travel, params, tmp_path, plan_times="static", hourly_speeds=True)
     empty = requests_frame([], [], [])
     t0 = 7 * 3600 + 3540.0
-    backend.start(FleetState.create(np.array([0]), 6, t0), RequestBook.from_requests(empty, travel.time_s, params), t0, t0 + 120, np.array([], dtype=np.int64))
+    backend.start(
+        FleetState.create(np.array([0]), 6, t0),
+        RequestBook.from_requests(empty, travel.time_s, params),
+        t0,
+        t0 + 120,
+        np.array([], dtype=np.int64),
+    )
     lanes = [e + "_0" for e in scenario.sumo_edge_ids]
     speeds = lambda: np.array([libsumo.lane.getMaxSpeed(lane) for lane in lanes])  # noqa: E731
     assert speeds() == pytest.approx(backend.calibration.speeds_for(7), rel=1e-9)
@@ -175,7 +187,13 @@ def test_realised_edge_times_by_hand():
     assert realised_edge_times(real, planned, planning, target) == pytest.approx([27.5, 10.0, 50.0 / 1.5, 80.0])
 
 
-@pytest.mark.parametrize("backend_name, where", [("static", r"vehicle \d+ at node \d+ until t=\d+ s, next stop node \d+"), ("sumo", r"taxi v\d+ on \S+ at \d+ m, [\d.]+ m/s, (driving|at its stop).*planned for requests \[\d")])
+@pytest.mark.parametrize(
+    "backend_name, where",
+    [
+        ("static", r"vehicle \d+ at node \d+ until t=\d+ s, next stop node \d+"),
+        ("sumo", r"taxi v\d+ on \S+ at \d+ m, [\d.]+ m/s, (driving|at its stop).*planned for requests \[\d"),
+    ],
+)
 def test_a_fleet_that_does_not_finish_says_where_it_stands(grid, tmp_path, monkeypatch, backend_name, where):
     """With no time to drain, the run fails naming how many vehicles still have stops and where
     the first of them stand, from the backend's own state."""

@@ -5,7 +5,6 @@ from __future__ import annotations
 import importlib.util
 
 import pytest
-
 from helpers import write_tripinfo
 
 from ridepool_sumo.scenario import PROJECT_ROOT
@@ -26,17 +25,54 @@ def test_background_trips_paired_by_hand(tmp_path):
     (mean -320, median -20); within 1 h in both: +60, -20 (mean +20); bg3 in the base only. At
     17 h bg4 (+100) in both, bg5 in the run only."""
     t16, t17 = 16 * 3600.0, 17 * 3600.0
-    base = [("bg0", t16, 600, ""), ("bg1", t16 + 10, 700, ""), ("bg2", t16 + 20, 4000, ""), ("bg3", t16 + 30, 500, ""),
-            ("bg4", t17, 800, ""), ("bg5", t17 + 5, 300, "traci"), ("taxi0", t16, 100, "")]  # fmt: skip
-    run = [("bg0", t16, 660, ""), ("bg1", t16 + 10, 680, ""), ("bg2", t16 + 20, 3000, ""), ("bg3", t16 + 30, -1, ""),
-           ("bg4", t17, 900, ""), ("bg5", t17 + 5, 900, "")]  # fmt: skip
+    base = [
+        ("bg0", t16, 600, ""),
+        ("bg1", t16 + 10, 700, ""),
+        ("bg2", t16 + 20, 4000, ""),
+        ("bg3", t16 + 30, 500, ""),
+        ("bg4", t17, 800, ""),
+        ("bg5", t17 + 5, 300, "traci"),
+        ("taxi0", t16, 100, ""),
+    ]
+    run = [
+        ("bg0", t16, 660, ""),
+        ("bg1", t16 + 10, 680, ""),
+        ("bg2", t16 + 20, 3000, ""),
+        ("bg3", t16 + 30, -1, ""),
+        ("bg4", t17, 900, ""),
+        ("bg5", t17 + 5, 900, ""),
+    ]
     write_tripinfo(tmp_path / "base", base)
     write_tripinfo(tmp_path / "run", run)
     b, r = finished_trips(tmp_path / "base"), finished_trips(tmp_path / "run")
-    assert sorted(b.index) == ["bg0", "bg1", "bg2", "bg3", "bg4"] and sorted(r.index) == ["bg0", "bg1", "bg2", "bg4", "bg5"]
+    assert sorted(b.index) == ["bg0", "bg1", "bg2", "bg3", "bg4"] and sorted(r.index) == [
+        "bg0",
+        "bg1",
+        "bg2",
+        "bg4",
+        "bg5",
+    ]
     paired = paired_by_hour(r, b, t16, t17 + 3600.0)
-    assert paired.loc[16].to_dict() == pytest.approx({"both": 3, "mean change [s]": -320.0, "median change [s]": -20.0, "mean change, both within 1 h [s]": 20.0, "base only": 1, "run only": 0})
-    assert paired.loc[17].to_dict() == pytest.approx({"both": 1, "mean change [s]": 100.0, "median change [s]": 100.0, "mean change, both within 1 h [s]": 100.0, "base only": 0, "run only": 1})
+    assert paired.loc[16].to_dict() == pytest.approx(
+        {
+            "both": 3,
+            "mean change [s]": -320.0,
+            "median change [s]": -20.0,
+            "mean change, both within 1 h [s]": 20.0,
+            "base only": 1,
+            "run only": 0,
+        }
+    )
+    assert paired.loc[17].to_dict() == pytest.approx(
+        {
+            "both": 1,
+            "mean change [s]": 100.0,
+            "median change [s]": 100.0,
+            "mean change, both within 1 h [s]": 100.0,
+            "base only": 0,
+            "run only": 1,
+        }
+    )
     hours = load_tool("background_trips").by_hour(b, t16, t17 + 3600.0)
     assert hours.loc[16, "finished"] == 4 and hours.loc[16, "p50 [s]"] == 650.0 and hours.loc[16, "over 1 h"] == 1
 

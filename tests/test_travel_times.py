@@ -5,8 +5,8 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 import pytest
-
 from helpers import random_network
+
 from ridepool_sumo.network import TravelTimes
 
 

@@ -31,17 +31,25 @@ def by_hour(trips: pd.DataFrame, start_s: float, end_s: float) -> pd.DataFrame:
     trips = trips[(trips["depart"] >= start_s) & (trips["depart"] < end_s)]
     hour = (trips["depart"] // 3600 % 24).astype(int).rename("hour")
     duration = trips["duration"].groupby(hour)
-    return pd.DataFrame({
-        "finished": duration.size(), "p50 [s]": duration.median(), "p90 [s]": duration.quantile(0.9),
-        "p99 [s]": duration.quantile(0.99), "mean [s]": duration.mean(), "over 1 h": duration.apply(lambda d: int((d > 3600).sum())),
-    })  # fmt: skip
+    return pd.DataFrame(
+        {
+            "finished": duration.size(),
+            "p50 [s]": duration.median(),
+            "p90 [s]": duration.quantile(0.9),
+            "p99 [s]": duration.quantile(0.99),
+            "mean [s]": duration.mean(),
+            "over 1 h": duration.apply(lambda d: int((d > 3600).sum())),
+        }
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (each with sumo/tripinfo.xml)")
     parser.add_argument("--window", default="16:00-20:00", help="departures START-END (HH:MM-HH:MM)")
-    parser.add_argument("--base", type=Path, help="a run folder to pair each run's trips with (the run without the fleet)")
+    parser.add_argument(
+        "--base", type=Path, help="a run folder to pair each run's trips with (the run without the fleet)"
+    )
     args = parser.parse_args()
     start, end = (clock_to_seconds(x) for x in args.window.split("-"))
     base = finished_trips(args.base) if args.base else None

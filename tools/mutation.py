@@ -37,11 +37,33 @@ from ridepool_sumo.paths import DATA_ENV, resolve_data_dir  # noqa: E402
 STORE = ROOT / ".cache" / "mutation"
 # group -> (modules mutated, tests run, fresh numba cache per mutant)
 GROUPS: dict[str, tuple[list[str], list[str], bool]] = {
-    "kernel": (["ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"], ["tests/test_insertion.py", "tests/test_stops.py", "tests/test_controller.py"], True),
-    "core": (["ridepool_sumo/core/params.py", "ridepool_sumo/core/state.py"], ["tests/test_hand_values.py", "tests/test_controller.py", "tests/test_insertion.py"], False),
-    "metrics": (["ridepool_sumo/metrics.py"], ["tests/test_hand_values.py", "tests/test_metrics_rules.py", "tests/test_metrics_by_hour.py", "tests/test_plot.py"], False),
+    "kernel": (
+        ["ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"],
+        ["tests/test_insertion.py", "tests/test_stops.py", "tests/test_controller.py"],
+        True,
+    ),
+    "core": (
+        ["ridepool_sumo/core/params.py", "ridepool_sumo/core/state.py"],
+        ["tests/test_hand_values.py", "tests/test_controller.py", "tests/test_insertion.py"],
+        False,
+    ),
+    "metrics": (
+        ["ridepool_sumo/metrics.py"],
+        [
+            "tests/test_hand_values.py",
+            "tests/test_metrics_rules.py",
+            "tests/test_metrics_by_hour.py",
+            "tests/test_plot.py",
+        ],
+        False,
+    ),
     "policies": (
-        ["ridepool_sumo/policies/base.py", "ridepool_sumo/policies/cost_based.py", "ridepool_sumo/policies/nm_rl.py", "ridepool_sumo/policies/rebalancing.py"],
+        [
+            "ridepool_sumo/policies/base.py",
+            "ridepool_sumo/policies/cost_based.py",
+            "ridepool_sumo/policies/nm_rl.py",
+            "ridepool_sumo/policies/rebalancing.py",
+        ],
         ["tests/test_hand_values.py", "tests/test_rebalancing.py", "tests/test_learning.py", "tests/test_insertion.py"],
         False,
     ),
@@ -64,7 +86,13 @@ def copy_checkout(dest: Path, ref: str | None = None) -> None:
         archive = subprocess.run(["git", "archive", ref], cwd=ROOT, capture_output=True, check=True).stdout
         subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
         return
-    files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    files = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
     for rel in files:
         src = ROOT / rel
         if src.is_file():
@@ -74,7 +102,9 @@ def copy_checkout(dest: Path, ref: str | None = None) -> None:
 
 def config_text(modules: list[str], tests: list[str], fresh_cache: bool, timeout_s: float) -> str:
     pytest = f"{sys.executable} -m pytest -x -q -p no:cacheprovider -k 'not sumo' {' '.join(tests)}"
-    command = f"{sys.executable} {ROOT / 'tools' / 'mutation.py'} --fresh-numba-cache -- {pytest}" if fresh_cache else pytest
+    command = (
+        f"{sys.executable} {ROOT / 'tools' / 'mutation.py'} --fresh-numba-cache -- {pytest}" if fresh_cache else pytest
+    )
     excluded = ", ".join(repr(e) for e in EXCLUDED_OPERATORS)
     return (
         "[cosmic-ray]\n"
@@ -82,7 +112,7 @@ def config_text(modules: list[str], tests: list[str], fresh_cache: bool, timeout
         f"timeout = {timeout_s}\n"
         "excluded-modules = []\n"
         f"test-command = {command!r}\n\n"
-        "[cosmic-ray.distributor]\nname = \"local\"\n\n"
+        '[cosmic-ray.distributor]\nname = "local"\n\n'
         f"[cosmic-ray.filters.operators-filter]\nexclude-operators = [{excluded}]\n"
     )
 
@@ -99,7 +129,9 @@ def keep_sample(session: Path, n: int, seed: int = 0) -> int:
     try:
         pending = sorted(item.job_id for item in db.pending_work_items)
         kept = set(random.Random(seed).sample(pending, min(n, len(pending))))
-        db.set_multiple_results([job for job in pending if job not in kept], WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+        db.set_multiple_results(
+            [job for job in pending if job not in kept], WorkResult(worker_outcome=WorkerOutcome.SKIPPED)
+        )
     finally:
         db.close()
     return len(pending)
@@ -108,7 +140,11 @@ def keep_sample(session: Path, n: int, seed: int = 0) -> int:
 def mutant_specs(session: Path) -> set[tuple]:
     """Where and how each of a session's mutants changes the code."""
     with sqlite3.connect(session) as db:
-        return set(db.execute("SELECT module_path, operator_name, occurrence, start_pos_row, start_pos_col FROM mutation_specs"))
+        return set(
+            db.execute(
+                "SELECT module_path, operator_name, occurrence, start_pos_row, start_pos_col FROM mutation_specs"
+            )
+        )
 
 
 def reopen_survivors(session: Path, fresh: Path) -> int:
@@ -121,7 +157,9 @@ def reopen_survivors(session: Path, fresh: Path) -> int:
         return db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'").rowcount
 
 
-def run_group(name: str, timeout_s: float, ref: str | None = None, sample: int | None = None, survivors: bool = False) -> Path:
+def run_group(
+    name: str, timeout_s: float, ref: str | None = None, sample: int | None = None, survivors: bool = False
+) -> Path:
     modules, tests, fresh = GROUPS[name]
     STORE.mkdir(parents=True, exist_ok=True)
     session = session_file(name, ref)
@@ -136,18 +174,37 @@ def run_group(name: str, timeout_s: float, ref: str | None = None, sample: int |
         cfg = work / "cosmic-ray.toml"
         cfg.write_text(config_text(modules, tests, fresh, timeout_s))
         # the copy lives elsewhere: give it this checkout's data directory (its default is relative to the checkout)
-        env = {**os.environ, "PYTHONPATH": str(work), "NUMBA_CACHE_DIR": str(work / ".numba-cache"), DATA_ENV: str(resolve_data_dir())}
-        baseline = subprocess.run(shlex.split(tomllib.loads(cfg.read_text())["cosmic-ray"]["test-command"]), cwd=work, env=env, capture_output=True, text=True)
+        env = {
+            **os.environ,
+            "PYTHONPATH": str(work),
+            "NUMBA_CACHE_DIR": str(work / ".numba-cache"),
+            DATA_ENV: str(resolve_data_dir()),
+        }
+        baseline = subprocess.run(
+            shlex.split(tomllib.loads(cfg.read_text())["cosmic-ray"]["test-command"]),
+            cwd=work,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
         if baseline.returncode != 0:  # else every mutant would count as killed
-            raise SystemExit(f"[{name}] the unmutated tests fail in the copy; fix that first:\n{baseline.stdout[-2000:]}")
+            raise SystemExit(
+                f"[{name}] the unmutated tests fail in the copy; fix that first:\n{baseline.stdout[-2000:]}"
+            )
         if survivors:
             new = work / "fresh.sqlite"
             for step in (["cosmic-ray", "init", str(cfg), str(new)], ["cr-filter-operators", str(new), str(cfg)]):
                 subprocess.run(step, cwd=work, env=env, check=True, capture_output=True)
-            print(f"[{name}] re-testing the {reopen_survivors(session, new)} survivors of the stored session", flush=True)
+            print(
+                f"[{name}] re-testing the {reopen_survivors(session, new)} survivors of the stored session", flush=True
+            )
             subprocess.run(["cosmic-ray", "exec", str(cfg), str(session)], cwd=work, env=env, check=True)
             return session
-        for step in (["cosmic-ray", "init", str(cfg), str(session)], ["cr-filter-operators", str(session), str(cfg)], ["cosmic-ray", "exec", str(cfg), str(session)]):
+        for step in (
+            ["cosmic-ray", "init", str(cfg), str(session)],
+            ["cr-filter-operators", str(session), str(cfg)],
+            ["cosmic-ray", "exec", str(cfg), str(session)],
+        ):
             if step[0] == "cosmic-ray" and step[1] == "exec" and sample is not None:
                 pool = keep_sample(session, sample)
                 print(f"[{name}] a random sample of {min(sample, pool)} of its {pool} mutants (seed 0)", flush=True)
@@ -175,7 +232,14 @@ def report(session: Path) -> tuple[int, int, list[str]]:
             tested += 1
             if result.test_outcome == TestOutcome.SURVIVED:
                 m = item.mutations[0]
-                changed = next((line[1:].strip() for line in (result.diff or "").splitlines() if line.startswith("+") and not line.startswith("+++")), "")
+                changed = next(
+                    (
+                        line[1:].strip()
+                        for line in (result.diff or "").splitlines()
+                        if line.startswith("+") and not line.startswith("+++")
+                    ),
+                    "",
+                )
                 survivors.append(f"{m.module_path}:{m.start_pos[0]}  {m.operator_name.split('/')[-1]}  -> {changed}")
             else:
                 killed += 1
@@ -191,11 +255,19 @@ def main(argv: list[str] | None = None) -> int:
             return subprocess.call(argv[2:], env={**os.environ, "NUMBA_CACHE_DIR": cache, "NUMBA_BOUNDSCHECK": "1"})
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--groups", default=",".join(GROUPS), help=f"comma-separated, of {', '.join(GROUPS)}")
-    p.add_argument("--timeout", type=float, default=600.0, help="seconds a mutant's tests may take (then it counts as killed)")
+    p.add_argument(
+        "--timeout", type=float, default=600.0, help="seconds a mutant's tests may take (then it counts as killed)"
+    )
     p.add_argument("--report", action="store_true", help="only print the stored sessions' results")
     p.add_argument("--ref", default=None, help="mutate this git revision's code with its own tests (a 'before' score)")
-    p.add_argument("--sample", type=int, default=None, help="test only a seeded random sample of this many mutants per group")
-    p.add_argument("--survivors", action="store_true", help="re-test only the stored session's survivors with the current tests (after adding tests)")
+    p.add_argument(
+        "--sample", type=int, default=None, help="test only a seeded random sample of this many mutants per group"
+    )
+    p.add_argument(
+        "--survivors",
+        action="store_true",
+        help="re-test only the stored session's survivors with the current tests (after adding tests)",
+    )
     args = p.parse_args(argv)
     groups = [g.strip() for g in args.groups.split(",") if g.strip()]
     unknown = [g for g in groups if g not in GROUPS]
@@ -203,7 +275,11 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"unknown group(s) {unknown}; known: {', '.join(GROUPS)}")
     total_killed = total_tested = 0
     for name in groups:
-        session = session_file(name, args.ref) if args.report else run_group(name, args.timeout, args.ref, args.sample, args.survivors)
+        session = (
+            session_file(name, args.ref)
+            if args.report
+            else run_group(name, args.timeout, args.ref, args.sample, args.survivors)
+        )
         if not session.is_file():
             print(f"{name}: no session (run it first)")
             continue

@@ -1,6 +1,6 @@
 """Does this SUMO's mesoscopic model carry the taxi commands the SUMO backend sends?
 
-The backend (``ridepool_sumo/sim/sumo_backend.py``) re-dispatches taxis wherever they are, at a
+The backend (``ridepool_sumo/sim/sumo/``) re-dispatches taxis wherever they are, at a
 stop they stand at too (pooling changes a plan while its taxi boards or alights), and sends an
 idle taxi off its idling stop with ``insertStop`` + ``resume``. Each case below does one of these
 to one taxi on a 6x6 grid, micro and meso, each in a child process of its own so that a crash of
@@ -41,14 +41,30 @@ HORIZON_S = 1200
 
 def make_grid(folder: Path) -> Path:
     """A 6x6 grid of one-lane 150 m links (the tests' grid), made by netgenerate."""
-    from ridepool_sumo.sumo_binaries import sumo_binary
+    from ridepool_sumo.sumo_io.binaries import sumo_binary
 
     net = folder / "grid.net.xml"
     subprocess.run(
-        [sumo_binary("netgenerate"), "--grid", "--grid.number", "6", "--grid.length", "150", "--default.lanenumber", "1",
-         "--default.speed", "13.89", "--no-internal-links", "--default-junction-type", "priority", "-o", str(net)],
-        check=True, capture_output=True,
-    )  # fmt: skip
+        [
+            sumo_binary("netgenerate"),
+            "--grid",
+            "--grid.number",
+            "6",
+            "--grid.length",
+            "150",
+            "--default.lanenumber",
+            "1",
+            "--default.speed",
+            "13.89",
+            "--no-internal-links",
+            "--default-junction-type",
+            "priority",
+            "-o",
+            str(net),
+        ],
+        check=True,
+        capture_output=True,
+    )
     return net
 
 
@@ -57,8 +73,23 @@ def run_case(model: str, case: str, net: Path) -> str:
     Only libsumo is imported here (it ignores the program name), so the child runs on any path."""
     import libsumo as traci
 
-    cmd = ["sumo", "-n", str(net), "-a", str(VTYPES), "--device.taxi.dispatch-algorithm", "traci",
-           "--device.taxi.idle-algorithm", "stop", "--no-step-log", "true", "--no-warnings", "true", "--end", str(HORIZON_S)]  # fmt: skip
+    cmd = [
+        "sumo",
+        "-n",
+        str(net),
+        "-a",
+        str(VTYPES),
+        "--device.taxi.dispatch-algorithm",
+        "traci",
+        "--device.taxi.idle-algorithm",
+        "stop",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--end",
+        str(HORIZON_S),
+    ]
     traci.start(cmd + (["--mesosim"] if model == "meso" else []))
     try:
         traci.route.add("entry", ["A0B0"])
@@ -120,11 +151,15 @@ def probe(models: tuple[str, ...] = MODELS, cases: tuple[str, ...] = CASES) -> d
         for model in models:
             outcomes[model] = {}
             for case in cases:
-                child = subprocess.run([sys.executable, __file__, "--child", model, case, str(net)], capture_output=True, text=True)
+                child = subprocess.run(
+                    [sys.executable, __file__, "--child", model, case, str(net)], capture_output=True, text=True
+                )
                 if child.returncode < 0:
                     outcomes[model][case] = f"crashed (signal {-child.returncode})"
                 elif child.returncode != 0:
-                    outcomes[model][case] = "error: " + (child.stderr.strip().splitlines() or ["exit %d" % child.returncode])[-1]
+                    outcomes[model][case] = (
+                        "error: " + (child.stderr.strip().splitlines() or ["exit %d" % child.returncode])[-1]
+                    )
                 else:
                     outcomes[model][case] = child.stdout.strip().splitlines()[-1]
     return outcomes

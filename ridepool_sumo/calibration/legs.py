@@ -40,7 +40,14 @@ class LegModel:
         return dict(self.__dict__)
 
 
-def leg_routes(scenario: SumoScenario, travel_times: TravelTimes, model: StopModel, n: int, rng: np.random.Generator, turns: set[tuple[int, int]]):
+def leg_routes(
+    scenario: SumoScenario,
+    travel_times: TravelTimes,
+    model: StopModel,
+    n: int,
+    rng: np.random.Generator,
+    turns: set[tuple[int, int]],
+):
     """``n`` random stop-to-stop legs: (routes, start nodes, end nodes), through SUMO connections.
 
     Half end at a random node, half at a node within ``NEAR_M`` of the start: pooled routes are
@@ -69,7 +76,13 @@ def leg_routes(scenario: SumoScenario, travel_times: TravelTimes, model: StopMod
 
 
 def fit_leg_model(
-    scenario: SumoScenario, travel_times: TravelTimes, speeds: np.ndarray, pool: concurrent.futures.Executor, n: int = 1000, batches: int = 2, seed: int = 0
+    scenario: SumoScenario,
+    travel_times: TravelTimes,
+    speeds: np.ndarray,
+    pool: concurrent.futures.Executor,
+    n: int = 1000,
+    batches: int = 2,
+    seed: int = 0,
 ) -> LegModel:
     """Drive ``n`` stop-to-stop legs at ``speeds`` and fit the leg model against ``travel_times``."""
     rng = np.random.default_rng([seed, 7])
@@ -83,7 +96,21 @@ def fit_leg_model(
         depart = np.sort(rng.uniform(0.0, LEG_SPREAD_S, len(part)))
         pos = model.stop_pos_m[starts[part]]  # start and end stops share the offset rule
         end_pos = model.stop_pos_m[ends[part]]
-        jobs.append((part, ProbeRun(str(scenario.net_file), str(scenario.vtype_file), scenario.sumo_edge_ids, speeds, [routes[k] for k in part], depart, np.c_[pos, end_pos], seed=seed)))
+        jobs.append(
+            (
+                part,
+                ProbeRun(
+                    str(scenario.net_file),
+                    str(scenario.vtype_file),
+                    scenario.sumo_edge_ids,
+                    speeds,
+                    [routes[k] for k in part],
+                    depart,
+                    np.c_[pos, end_pos],
+                    seed=seed,
+                ),
+            )
+        )
     for (part, _), res in zip(jobs, pool.map(run_probes, [j for _, j in jobs])):
         realised[part] = res.leg_time_s
     ok = np.isfinite(realised)
@@ -97,5 +124,15 @@ def fit_leg_model(
         m = (length >= lo) & (length < hi)
         if m.sum() >= 5:
             bb, aa = np.polyfit(planned[m], realised[m], 1)
-            bins.append({"length_m": [lo, None if np.isinf(hi) else hi], "legs": int(m.sum()), "a_s": float(aa), "b": float(bb), "mean_extra_s": float(np.mean(realised[m] - planned[m]))})
-    return LegModel(overhead, float(a), float(b), (float(np.median(resid)), float(np.quantile(resid, 0.9))), bins, int(ok.sum()))
+            bins.append(
+                {
+                    "length_m": [lo, None if np.isinf(hi) else hi],
+                    "legs": int(m.sum()),
+                    "a_s": float(aa),
+                    "b": float(bb),
+                    "mean_extra_s": float(np.mean(realised[m] - planned[m])),
+                }
+            )
+    return LegModel(
+        overhead, float(a), float(b), (float(np.median(resid)), float(np.quantile(resid, 0.9))), bins, int(ok.sum())
+    )

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ridepool_sumo.sumo_binaries import sumo_binary
+from ridepool_sumo.sumo_io.command import NO_TELEPORT, sumo_command
+from ridepool_sumo.sumo_io.outputs import read_stopinfo, read_vehroutes
 
 PROBE_TYPE = "probe"
 MAX_PROBE_DRIVE_S = 3600.0
@@ -43,7 +44,9 @@ class ProbeRun:
     speeds_mps: np.ndarray  # per edge, set with edge.setMaxSpeed before any probe departs
     routes: list[np.ndarray]  # edge indices per probe
     depart_s: np.ndarray  # per probe
-    stop_pos_m: np.ndarray | None = None  # (probes, 2): leg probes depart at [:, 0] on the first edge, stop at [:, 1] on the last
+    stop_pos_m: np.ndarray | None = (
+        None  # (probes, 2): leg probes depart at [:, 0] on the first edge, stop at [:, 1] on the last
+    )
     seed: int = 0
 
 
@@ -81,12 +84,15 @@ def run_probes(job: ProbeRun) -> ProbeResult:
         folder = Path(tmp)
         vtypes = probe_vtype_file(job.vtype_file, folder)
         routes_out, stops_out = folder / "vehroutes.xml", folder / "stops.xml"
-        traci.start([
-            sumo_binary("sumo"), "-n", job.net_file, "-a", str(vtypes), "--begin", "0", "--seed", str(job.seed),
-            "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
-            "--vehroute-output", str(routes_out), "--vehroute-output.exit-times", "true",
-            "--stop-output", str(stops_out),
-        ])  # fmt: skip
+        outputs = (
+            "--vehroute-output",
+            str(routes_out),
+            "--vehroute-output.exit-times",
+            "true",
+            "--stop-output",
+            str(stops_out),
+        )
+        traci.start(sumo_command(job.net_file, [vtypes], begin=0, seed=job.seed, options=(*NO_TELEPORT, *outputs)))
         try:
             for e, speed in zip(job.edge_ids, np.asarray(job.speeds_mps).tolist()):
                 traci.edge.setMaxSpeed(e, speed)
@@ -94,10 +100,19 @@ def run_probes(job: ProbeRun) -> ProbeResult:
                 edges = [job.edge_ids[e] for e in route.tolist()]
                 traci.route.add(f"r{k}", edges)
                 if job.stop_pos_m is None:
-                    traci.vehicle.add(f"p{k}", f"r{k}", typeID=PROBE_TYPE, depart=f"{depart:.1f}", departSpeed="max", departPos="base")
+                    traci.vehicle.add(
+                        f"p{k}", f"r{k}", typeID=PROBE_TYPE, depart=f"{depart:.1f}", departSpeed="max", departPos="base"
+                    )
                 else:
                     start_pos, end_pos = (float(x) for x in job.stop_pos_m[k])
-                    traci.vehicle.add(f"p{k}", f"r{k}", typeID=PROBE_TYPE, depart=f"{depart:.1f}", departSpeed="0", departPos=f"{start_pos:.2f}")
+                    traci.vehicle.add(
+                        f"p{k}",
+                        f"r{k}",
+                        typeID=PROBE_TYPE,
+                        depart=f"{depart:.1f}",
+                        departSpeed="0",
+                        departPos=f"{start_pos:.2f}",
+                    )
                     traci.vehicle.setStop(f"p{k}", edges[-1], pos=end_pos, duration=1.0)
             horizon = float(np.max(job.depart_s, initial=0.0)) + MAX_PROBE_DRIVE_S
             while traci.simulation.getMinExpectedNumber() > 0 and traci.simulation.getTime() < horizon:
@@ -112,12 +127,10 @@ def _parse(routes_out: Path, stops_out: Path, job: ProbeRun, n_edges: int) -> Pr
     edge_sum, edge_count = np.zeros(n_edges), np.zeros(n_edges, dtype=np.int64)
     n = len(job.routes)
     route_time, depart = np.full(n, np.nan), np.full(n, np.nan)
-    for veh in ET.parse(routes_out).getroot().iter("vehicle"):
-        k = int(veh.get("id")[1:])
-        depart[k] = float(veh.get("depart"))
-        route = veh.find("route")
-        edges = [index[e] for e in route.get("edges").split()]
-        exits = np.array([float(x) for x in route.get("exitTimes").split()])
+    for veh in read_vehroutes(routes_out):
+        k = int(veh.vehicle[1:])
+        depart[k] = veh.depart_s
+        edges, exits = [index[e] for e in veh.edges], veh.exit_s
         if len(edges) >= 3:
             inner = np.asarray(edges[1:-1])
             np.add.at(edge_sum, inner, np.diff(exits[:-1]))
@@ -125,9 +138,10 @@ def _parse(routes_out: Path, stops_out: Path, job: ProbeRun, n_edges: int) -> Pr
             route_time[k] = exits[-2] - exits[0]
     leg_time = np.full(n, np.nan)
     if job.stop_pos_m is not None:
-        for stop in ET.parse(stops_out).getroot().iter("stopinfo"):
-            k = int(stop.get("id")[1:])
-            leg_time[k] = float(stop.get("started")) - depart[k]
+        stops = read_stopinfo(stops_out)
+        for vid, started in zip(stops["id"], stops["started"]):
+            k = int(vid[1:])
+            leg_time[k] = started - depart[k]
     return ProbeResult(edge_sum, edge_count, route_time, leg_time)
 
 

@@ -68,17 +68,41 @@ class SpeedFit:
         }
 
 
-def measure(scenario: SumoScenario, speeds: np.ndarray, routes: list[np.ndarray], pool: concurrent.futures.Executor, batches: int, seed: int) -> ProbeResult:
+def measure(
+    scenario: SumoScenario,
+    speeds: np.ndarray,
+    routes: list[np.ndarray],
+    pool: concurrent.futures.Executor,
+    batches: int,
+    seed: int,
+) -> ProbeResult:
     """Drive ``routes`` at ``speeds`` in ``batches`` parallel SUMO runs; results merged per edge."""
     rng = np.random.default_rng(seed)
     jobs = []
     for b in range(batches):
         part = list(range(b, len(routes), batches))
         depart = np.sort(rng.uniform(0.0, PROBE_SPREAD_S, len(part)))
-        jobs.append((part, ProbeRun(str(scenario.net_file), str(scenario.vtype_file), scenario.sumo_edge_ids, speeds, [routes[k] for k in part], depart, seed=seed)))
+        jobs.append(
+            (
+                part,
+                ProbeRun(
+                    str(scenario.net_file),
+                    str(scenario.vtype_file),
+                    scenario.sumo_edge_ids,
+                    speeds,
+                    [routes[k] for k in part],
+                    depart,
+                    seed=seed,
+                ),
+            )
+        )
     results = list(pool.map(run_probes, [job for _, job in jobs]))
     n_edges = len(speeds)
-    edge_sum, edge_count, route_time = np.zeros(n_edges), np.zeros(n_edges, dtype=np.int64), np.full(len(routes), np.nan)
+    edge_sum, edge_count, route_time = (
+        np.zeros(n_edges),
+        np.zeros(n_edges, dtype=np.int64),
+        np.full(len(routes), np.nan),
+    )
     for (part, _), res in zip(jobs, results):
         edge_sum += res.edge_sum_s
         edge_count += res.edge_count
@@ -109,7 +133,9 @@ def calibrate_speeds(
         driven = res.edge_count > 0
         realised = np.where(driven, res.edge_sum_s / np.maximum(res.edge_count, 1), np.nan)
         fit.rounds.append(RoundStats.of(realised / target_s, res.route_time_s[:n_validation] / route_target))
-        log.info("round %d: edges p10/p50/p90 %s, routes %s", k, _fmt(fit.rounds[-1].edges), _fmt(fit.rounds[-1].routes))
+        log.info(
+            "round %d: edges p10/p50/p90 %s, routes %s", k, _fmt(fit.rounds[-1].edges), _fmt(fit.rounds[-1].routes)
+        )
         at_cap = speeds >= cap - 1e-9
         fit.unreachable = int((driven & at_cap & (realised > (1 + REACHED_TOLERANCE) * target_s)).sum())
         fit.unobserved = int((~driven).sum())

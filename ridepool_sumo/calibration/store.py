@@ -23,13 +23,13 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ridepool_sumo.paths import usual_mode
 from ridepool_sumo.calibration.legs import fit_leg_model
 from ridepool_sumo.calibration.probes import worker_count
 from ridepool_sumo.calibration.routes import covering_routes, random_od_routes
 from ridepool_sumo.calibration.speeds import calibrate_speeds
 from ridepool_sumo.core.stops import stop_links
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.paths import usual_mode
 from ridepool_sumo.scenario import SumoScenario
 
 log = logging.getLogger(__name__)
@@ -62,7 +62,9 @@ class Calibration:
         """Speeds for the daily-mean targets (``hour=None``) or one clock hour's."""
         column = DAILY if hour is None else hour_column(hour)
         if column not in self.speeds:
-            raise LookupError(f"no hourly calibration; run: python -m ridepool_sumo.scenario calibrate {self.info.get('scenario', 'NAME')} --hourly")
+            raise LookupError(
+                f"no hourly calibration; run: python -m ridepool_sumo.scenario calibrate {self.info.get('scenario', 'NAME')} --hourly"
+            )
         return self.speeds[column].to_numpy(np.float64)
 
     @property
@@ -83,7 +85,9 @@ def calibration_dir(scenario: SumoScenario, settings: CalibrationSettings = Cali
     return scenario.build_dir / f"calibration-{calibration_key(scenario, settings)}"
 
 
-def load_calibration(scenario: SumoScenario, settings: CalibrationSettings = CalibrationSettings()) -> Calibration | None:
+def load_calibration(
+    scenario: SumoScenario, settings: CalibrationSettings = CalibrationSettings()
+) -> Calibration | None:
     """The stored calibration if it was made for this build and these settings, else None."""
     folder = calibration_dir(scenario, settings)
     try:
@@ -96,16 +100,30 @@ def load_calibration(scenario: SumoScenario, settings: CalibrationSettings = Cal
     return Calibration(info["key"], speeds, float(info["leg_model"]["overhead_s"]), info)
 
 
-def ensure_calibration(scenario: SumoScenario, hourly: bool = False, settings: CalibrationSettings = CalibrationSettings(), workers: int | None = None) -> Calibration:
+def ensure_calibration(
+    scenario: SumoScenario,
+    hourly: bool = False,
+    settings: CalibrationSettings = CalibrationSettings(),
+    workers: int | None = None,
+) -> Calibration:
     """The stored calibration, computed first when missing or stale (or without hourly speeds)."""
     cal = load_calibration(scenario, settings)
     if cal is None or (hourly and not cal.hourly):
-        log.info("calibrating SUMO scenario %s to the data's link times%s (once per build)", scenario.name, " and hours" if hourly else "")
+        log.info(
+            "calibrating SUMO scenario %s to the data's link times%s (once per build)",
+            scenario.name,
+            " and hours" if hourly else "",
+        )
         cal = calibrate_scenario(scenario, hourly, settings, workers)
     return cal
 
 
-def calibrate_scenario(scenario: SumoScenario, hourly: bool = False, settings: CalibrationSettings = CalibrationSettings(), workers: int | None = None) -> Calibration:
+def calibrate_scenario(
+    scenario: SumoScenario,
+    hourly: bool = False,
+    settings: CalibrationSettings = CalibrationSettings(),
+    workers: int | None = None,
+) -> Calibration:
     """Calibrate per-edge speeds (daily, and every clock hour if ``hourly``) and the leg model."""
     net = scenario.network
     travel = TravelTimes(net, use_cache=net.n_nodes > 500)
@@ -123,12 +141,28 @@ def calibrate_scenario(scenario: SumoScenario, hourly: bool = False, settings: C
                 loss = net.time_s - net.length_m / columns[DAILY]
                 start = net.length_m / np.maximum(target - loss, 1e-3)
             fit = calibrate_speeds(
-                scenario, target, routes, settings.validation_routes, pool,
-                rounds=settings.rounds if name == DAILY else settings.hourly_rounds, batches=n_workers, seed=settings.seed, start_speeds=start,
-            )  # fmt: skip
+                scenario,
+                target,
+                routes,
+                settings.validation_routes,
+                pool,
+                rounds=settings.rounds if name == DAILY else settings.hourly_rounds,
+                batches=n_workers,
+                seed=settings.seed,
+                start_speeds=start,
+            )
             columns[name], stats[name] = fit.speeds_mps, fit.summary()
-            log.info("%s: routes p10/p50/p90 %s -> %s; %d unreachable, %d unobserved edges", name, stats[name]["before"]["routes_p10_p50_p90"], stats[name]["after"]["routes_p10_p50_p90"], fit.unreachable, fit.unobserved)
-        legs = fit_leg_model(scenario, travel, columns[DAILY], pool, n=settings.leg_probes, batches=n_workers, seed=settings.seed)
+            log.info(
+                "%s: routes p10/p50/p90 %s -> %s; %d unreachable, %d unobserved edges",
+                name,
+                stats[name]["before"]["routes_p10_p50_p90"],
+                stats[name]["after"]["routes_p10_p50_p90"],
+                fit.unreachable,
+                fit.unobserved,
+            )
+        legs = fit_leg_model(
+            scenario, travel, columns[DAILY], pool, n=settings.leg_probes, batches=n_workers, seed=settings.seed
+        )
     info = {
         "key": calibration_key(scenario, settings),
         "scenario": scenario.name,
@@ -170,7 +204,9 @@ def report_markdown(info: dict) -> str:
     ]
     for name, s in info["targets"].items():
         b, a = s["before"], s["after"]
-        lines.append(f"| {name} | {fmt(b['edges_p10_p50_p90'])} | {fmt(a['edges_p10_p50_p90'])} | {fmt(b['routes_p10_p50_p90'])} | {fmt(a['routes_p10_p50_p90'])} | {s['unreachable_edges']} | {s['unobserved_edges']} |")
+        lines.append(
+            f"| {name} | {fmt(b['edges_p10_p50_p90'])} | {fmt(a['edges_p10_p50_p90'])} | {fmt(b['routes_p10_p50_p90'])} | {fmt(a['routes_p10_p50_p90'])} | {s['unreachable_edges']} | {s['unobserved_edges']} |"
+        )
     legs = info["leg_model"]
     lines += [
         "",
@@ -184,5 +220,7 @@ def report_markdown(info: dict) -> str:
     ]
     for row in legs["by_length"]:
         lo, hi = row["length_m"]
-        lines.append(f"| {lo:.0f}-{'' if hi is None else f'{hi:.0f}'} | {row['legs']} | {row['a_s']:.2f} | {row['b']:.4f} | {row['mean_extra_s']:.2f} |")
+        lines.append(
+            f"| {lo:.0f}-{'' if hi is None else f'{hi:.0f}'} | {row['legs']} | {row['a_s']:.2f} | {row['b']:.4f} | {row['mean_extra_s']:.2f} |"
+        )
     return "\n".join(lines) + "\n"

@@ -84,12 +84,49 @@ def _after_node(node: int, kind: int) -> int:
 
 @numba.njit(cache=True)
 def _insertion_search(
-    now, o, d, t_sub_new, lp_new, ld_new,
-    pos_node, pos_time, dwell_node, drive_clock, load, capacity, n_stops, stop_node, stop_kind, stop_req,
-    req_submit, req_lp, req_ld, req_pickup,
-    layers, fastest, layer_start, layer_len, theta, alpha, beta, dwell_base, dwell_pax, leave_node, leave_s, approach_s, overhead,
-    out_v, out_i, out_j, out_cb, out_ca, out_enb, out_etb, out_ena, out_eta,
-):  # fmt: skip
+    now,
+    o,
+    d,
+    t_sub_new,
+    lp_new,
+    ld_new,
+    pos_node,
+    pos_time,
+    dwell_node,
+    drive_clock,
+    load,
+    capacity,
+    n_stops,
+    stop_node,
+    stop_kind,
+    stop_req,
+    req_submit,
+    req_lp,
+    req_ld,
+    req_pickup,
+    layers,
+    fastest,
+    layer_start,
+    layer_len,
+    theta,
+    alpha,
+    beta,
+    dwell_base,
+    dwell_pax,
+    leave_node,
+    leave_s,
+    approach_s,
+    overhead,
+    out_v,
+    out_i,
+    out_j,
+    out_cb,
+    out_ca,
+    out_enb,
+    out_etb,
+    out_ena,
+    out_eta,
+):
     n_veh = pos_node.shape[0]
     max_n = stop_node.shape[1]
     arr = np.empty(max_n)
@@ -115,9 +152,18 @@ def _insertion_search(
         if n == 1 and stop_kind[v, 0] == RELOCATE:
             n = 0  # a relocation is dropped when the vehicle is matched
         # the drive from s0 keeps the link times of the hour it departed in
-        tt0 = tt1 if one else layers[layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)]
+        tt0 = (
+            tt1
+            if one
+            else layers[
+                layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)
+            ]
+        )
         # through its other stops it may reach o in a faster later hour: prune by the fastest hour's times
-        if t0 + leg_time(tt0 if one else fastest, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead) > lp_new + EPS:
+        if (
+            t0 + leg_time(tt0 if one else fastest, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
+            > lp_new + EPS
+        ):
             continue
         cap = capacity[v]
         pn0 = s0 if at_stop0 else -1
@@ -174,7 +220,13 @@ def _insertion_search(
             if i == 0:
                 b_node, b_t, b_load, b_prev, b_cum = s0, t0, load[v], pn0, 0.0
             else:
-                b_node, b_t, b_load, b_prev, b_cum = stop_node[v, i - 1], dep[i - 1], load_after[i - 1], prev_after[i - 1], cum[i - 1]
+                b_node, b_t, b_load, b_prev, b_cum = (
+                    stop_node[v, i - 1],
+                    dep[i - 1],
+                    load_after[i - 1],
+                    prev_after[i - 1],
+                    cum[i - 1],
+                )
             if b_load + 1 > cap:
                 continue
             tt = tt0 if one or i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
@@ -214,7 +266,16 @@ def _insertion_search(
                     k_node, k_dep, k_prev = d, d_dep, d
                     for k in range(j, n):
                         nk, kk = stop_node[v, k], stop_kind[v, k]
-                        a_k = k_dep + leg_time(layers[layer_of(k_dep, layer_start, layer_len, n_layers)], k_node, True, nk, leave_node, leave_s, approach_s, overhead)
+                        a_k = k_dep + leg_time(
+                            layers[layer_of(k_dep, layer_start, layer_len, n_layers)],
+                            k_node,
+                            True,
+                            nk,
+                            leave_node,
+                            leave_s,
+                            approach_s,
+                            overhead,
+                        )
                         if a_k - arr[k] > slack[k] + EPS:
                             feasible = False
                             break
@@ -267,7 +328,9 @@ class InsertionSearch:
     ``stop_model`` are read at every search, so refreshed tables are used at once.
     """
 
-    def __init__(self, travel_times, dwell_base_s: float, dwell_per_passenger_s: float, stop_model: StopModel | None = None):
+    def __init__(
+        self, travel_times, dwell_base_s: float, dwell_per_passenger_s: float, stop_model: StopModel | None = None
+    ):
         self.travel_times = travel_times
         self.dwell_base_s = float(dwell_base_s)
         self.dwell_per_passenger_s = float(dwell_per_passenger_s)
@@ -286,7 +349,15 @@ class InsertionSearch:
     def _out(self, n: int) -> tuple[np.ndarray, ...]:
         if not self._buffers or len(self._buffers[0]) < n:
             ints = [np.empty(n, dtype=np.int32) for _ in range(3)]
-            self._buffers = (*ints, np.empty(n), np.empty(n), np.empty(n, np.int32), np.empty(n), np.empty(n, np.int32), np.empty(n))
+            self._buffers = (
+                *ints,
+                np.empty(n),
+                np.empty(n),
+                np.empty(n, np.int32),
+                np.empty(n),
+                np.empty(n, np.int32),
+                np.empty(n),
+            )
         return self._buffers
 
     def search(
@@ -304,13 +375,41 @@ class InsertionSearch:
         out = self._out(fleet.n_vehicles)
         sm, tt = self.stop_model, self.travel_times
         count = _insertion_search(
-            float(now), int(origin), int(dest), float(t_submit), float(latest_pickup), float(latest_dropoff),
-            fleet.pos_node, fleet.pos_time, fleet.dwell_node, fleet.drive_clock_s, fleet.load, fleet.capacity, fleet.n_stops,
-            fleet.stop_node, fleet.stop_kind, fleet.stop_req,
-            book.t_submit, book.latest_pickup, book.latest_dropoff, book.t_pickup,
-            tt.time_layers, self._fastest_of(tt.time_layers), float(tt.layer_start_s), float(tt.layer_len_s), weights.theta, weights.alpha, weights.beta,
-            self.dwell_base_s, self.dwell_per_passenger_s, sm.leave_node, sm.leave_s, sm.approach_s, sm.leg_overhead_s, *out,
-        )  # fmt: skip
+            float(now),
+            int(origin),
+            int(dest),
+            float(t_submit),
+            float(latest_pickup),
+            float(latest_dropoff),
+            fleet.pos_node,
+            fleet.pos_time,
+            fleet.dwell_node,
+            fleet.drive_clock_s,
+            fleet.load,
+            fleet.capacity,
+            fleet.n_stops,
+            fleet.stop_node,
+            fleet.stop_kind,
+            fleet.stop_req,
+            book.t_submit,
+            book.latest_pickup,
+            book.latest_dropoff,
+            book.t_pickup,
+            tt.time_layers,
+            self._fastest_of(tt.time_layers),
+            float(tt.layer_start_s),
+            float(tt.layer_len_s),
+            weights.theta,
+            weights.alpha,
+            weights.beta,
+            self.dwell_base_s,
+            self.dwell_per_passenger_s,
+            sm.leave_node,
+            sm.leave_s,
+            sm.approach_s,
+            sm.leg_overhead_s,
+            *out,
+        )
         return Candidates(*(a[:count].copy() for a in out))
 
     def direct_times(self, now: float, origin: np.ndarray, dest: np.ndarray) -> np.ndarray:
@@ -319,11 +418,27 @@ class InsertionSearch:
 
     def for_request(self, now: float, r: int, fleet: FleetState, book: RequestBook, weights: CostWeights) -> Candidates:
         return self.search(
-            now, book.origin[r], book.dest[r], book.t_submit[r], book.latest_pickup[r], book.latest_dropoff[r],
-            fleet, book, weights,
-        )  # fmt: skip
+            now,
+            book.origin[r],
+            book.dest[r],
+            book.t_submit[r],
+            book.latest_pickup[r],
+            book.latest_dropoff[r],
+            fleet,
+            book,
+            weights,
+        )
 
-    def empty_routes(self, vehicles: np.ndarray, pickup: np.ndarray, dropoff: int, t_submit: float, now: float, fleet: FleetState, weights: CostWeights) -> Candidates:
+    def empty_routes(
+        self,
+        vehicles: np.ndarray,
+        pickup: np.ndarray,
+        dropoff: int,
+        t_submit: float,
+        now: float,
+        fleet: FleetState,
+        weights: CostWeights,
+    ) -> Candidates:
         """The kernel's answer for vehicles without stops, vectorized over vehicles, with one pickup
         node per vehicle and no deadlines (rebalancing scores relocations as such pseudo-requests).
 
@@ -339,7 +454,11 @@ class InsertionSearch:
         a_drop = a_pick + dwell + sm.leg_times(tt, a_pick + dwell, pickup, True, np.full(len(vehicles), dropoff))
         te = a_drop - now
         w = weights
-        cost = w.theta * te + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - t_submit)) + (1 - w.theta) * w.beta * te * te
+        cost = (
+            w.theta * te
+            + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - t_submit))
+            + (1 - w.theta) * w.beta * te * te
+        )
         n = len(vehicles)
         return Candidates(
             vehicle=np.asarray(vehicles, dtype=np.int32),
@@ -361,7 +480,11 @@ def commit_insertion(fleet: FleetState, v: int, i: int, j: int, r: int, origin: 
         n = 0
     if n + 2 > fleet.max_stops:
         fleet.ensure_room(2)
-    for arr, p_val, d_val in ((fleet.stop_node, origin, dest), (fleet.stop_kind, PICKUP, DROPOFF), (fleet.stop_req, r, r)):
+    for arr, p_val, d_val in (
+        (fleet.stop_node, origin, dest),
+        (fleet.stop_kind, PICKUP, DROPOFF),
+        (fleet.stop_req, r, r),
+    ):
         row = arr[v, :n].copy()
         arr[v, : n + 2] = np.concatenate((row[:i], [p_val], row[i:j], [d_val], row[j:]))
     fleet.n_stops[v] = n + 2

@@ -53,7 +53,14 @@ class StopModel:
     @classmethod
     def on_stop_links(cls, network: RoadNetwork, edge_times_s: np.ndarray, leg_overhead_s: float = 0.0) -> StopModel:
         edge, pos = stop_links(network)
-        model = cls(network.edge_to[edge].astype(np.int32), np.zeros(network.n_nodes), np.zeros(network.n_nodes), float(leg_overhead_s), edge, pos)
+        model = cls(
+            network.edge_to[edge].astype(np.int32),
+            np.zeros(network.n_nodes),
+            np.zeros(network.n_nodes),
+            float(leg_overhead_s),
+            edge,
+            pos,
+        )
         model.set_edge_times(network, edge_times_s)
         return model
 
@@ -72,20 +79,36 @@ class StopModel:
         reaches next. One rule for the live fleet state and for SUMO's FCD (learning)."""
         edge = np.asarray(edge, dtype=np.int64)
         tail = network.edge_from[edge]
-        at_stop = (self.stop_edge[tail] == edge) & (np.asarray(pos_m) <= np.maximum(self.stop_pos_m[tail], SUMO_MIN_STOP_POS_M) + 0.1)
+        at_stop = (self.stop_edge[tail] == edge) & (
+            np.asarray(pos_m) <= np.maximum(self.stop_pos_m[tail], SUMO_MIN_STOP_POS_M) + 0.1
+        )
         return np.where(at_stop, tail, network.edge_to[edge]).astype(np.int32)
 
     def leg_times(self, times, depart_s: np.ndarray, a: np.ndarray, from_stop: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Planned leg times (vectorized): departing at ``depart_s`` from ``a`` (a stop where
         ``from_stop``) to stops ``b``; ``times`` has ``time_layers``, ``layer_start_s``, ``layer_len_s``
         (a :class:`~ridepool_sumo.network.TravelTimes` or its hourly stack)."""
-        arrays = np.broadcast_arrays(np.asarray(depart_s, np.float64), np.asarray(a, np.int64), np.asarray(b, np.int64), np.asarray(from_stop, np.bool_))
+        arrays = np.broadcast_arrays(
+            np.asarray(depart_s, np.float64),
+            np.asarray(a, np.int64),
+            np.asarray(b, np.int64),
+            np.asarray(from_stop, np.bool_),
+        )
         shape = arrays[0].shape
         depart_s, a, b, from_stop = (np.array(x).ravel() for x in arrays)  # writeable copies for numba
         out = _legs(
-            times.time_layers, float(times.layer_start_s), float(times.layer_len_s), depart_s, a, from_stop, b,
-            self.leave_node, self.leave_s, self.approach_s, self.leg_overhead_s,
-        )  # fmt: skip
+            times.time_layers,
+            float(times.layer_start_s),
+            float(times.layer_len_s),
+            depart_s,
+            a,
+            from_stop,
+            b,
+            self.leave_node,
+            self.leave_s,
+            self.approach_s,
+            self.leg_overhead_s,
+        )
         return out.reshape(shape)
 
 
@@ -101,7 +124,9 @@ def stop_links(network: RoadNetwork) -> tuple[np.ndarray, np.ndarray]:
     at one node sit on different links, +70 %.)
     """
     too_short = network.length_m < MIN_STOP_LINK_M
-    order = np.lexsort((network.time_s, np.where(too_short, -network.length_m, 0.0), too_short, network.edge_from))  # by node, long enough first, quickest first
+    order = np.lexsort(
+        (network.time_s, np.where(too_short, -network.length_m, 0.0), too_short, network.edge_from)
+    )  # by node, long enough first, quickest first
     first = np.r_[True, network.edge_from[order][1:] != network.edge_from[order][:-1]]
     edge = np.full(network.n_nodes, -1, dtype=np.int64)
     edge[network.edge_from[order][first]] = order[first]

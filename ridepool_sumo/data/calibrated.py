@@ -26,10 +26,10 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq
 
-from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.data.requests import make_requests
 from ridepool_sumo.data.tlc import draw_nodes
 from ridepool_sumo.data.zones import ZoneMap
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.paths import data_file
 
 SAMPLE_FILE = "trips/tlc_yellow_2024H1_sample10k.parquet"
@@ -57,7 +57,9 @@ def _read_counts(path: Path, time_col: str, value_col: str) -> pd.Series:
     bad = stamps.isna() | values.isna() | (values < 0)
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
-        raise DataError(path, "unparsable timestamp or count", row=i + 2, column=value_col if stamps.notna().iloc[i] else time_col)
+        raise DataError(
+            path, "unparsable timestamp or count", row=i + 2, column=value_col if stamps.notna().iloc[i] else time_col
+        )
     return pd.Series(values.to_numpy(dtype=float), index=stamps)
 
 
@@ -140,8 +142,16 @@ class CalibrationInputs:
     @cached_property
     def covered_dates(self) -> tuple[dt.date, dt.date]:
         """First and last date with daily, hourly and zone-hour counts: the days it can make."""
-        firsts = (self.daily.index.min().date(), self.hourly.index.min().date(), self.top_zone_hourly["timestamp"].min().date())
-        lasts = (self.daily.index.max().date(), self.hourly.index.max().date(), self.top_zone_hourly["timestamp"].max().date())
+        firsts = (
+            self.daily.index.min().date(),
+            self.hourly.index.min().date(),
+            self.top_zone_hourly["timestamp"].min().date(),
+        )
+        lasts = (
+            self.daily.index.max().date(),
+            self.hourly.index.max().date(),
+            self.top_zone_hourly["timestamp"].max().date(),
+        )
         return max(firsts), min(lasts)
 
     def expected_day_total(self, date: dt.date) -> float:
@@ -149,9 +159,10 @@ class CalibrationInputs:
         day = pd.Timestamp(date)
         if not first <= date <= last or day not in self.daily.index:
             raise DataError(
-                self.data_dir / "trips", f"--date {date}: the calibrated demand covers {first}..{last} (the days of {DAILY_FILE.split('/')[-1]}, "
+                self.data_dir / "trips",
+                f"--date {date}: the calibrated demand covers {first}..{last} (the days of {DAILY_FILE.split('/')[-1]}, "
                 f"{HOURLY_FILE.split('/')[-1]} and {TOP_ZONES_FILE.split('/')[-1]}); for other days give --tlc or --demand",
-            )  # fmt: skip
+            )
         return float(self.daily[day]) * self.internal_share(_is_weekend(date))
 
     def expected_hourly(self, date: dt.date) -> np.ndarray:
@@ -173,16 +184,16 @@ class CalibrationInputs:
         if day.empty:
             raise DataError(self.data_dir / TOP_ZONES_FILE, f"no zone-hour counts for {date}")
         top_counts = np.zeros((24, z))
-        np.add.at(top_counts, (day["timestamp"].dt.hour.to_numpy(), day["zone"].to_numpy()), day["pickups"].to_numpy(float))
+        np.add.at(
+            top_counts, (day["timestamp"].dt.hour.to_numpy(), day["zone"].to_numpy()), day["pickups"].to_numpy(float)
+        )
         is_top = np.zeros(z, dtype=bool)
         is_top[day["zone"].unique()] = True
         top_internal = top_counts * self.zone_internal_share()[None, :]
         # never let the top zones claim more than 95 % of an hour (they carry ~64 % on average)
         scale = np.minimum(1.0, 0.95 * lam_h / np.maximum(top_internal.sum(axis=1), 1e-9))
         top_internal *= scale[:, None]
-        rest_share = np.bincount(
-            self.sample.loc[self.sample["internal"], "o"], minlength=z
-        ).astype(float)
+        rest_share = np.bincount(self.sample.loc[self.sample["internal"], "o"], minlength=z).astype(float)
         rest_share[is_top] = 0.0
         rest_share /= rest_share.sum()
         rest = (lam_h - top_internal.sum(axis=1))[:, None] * rest_share[None, :]

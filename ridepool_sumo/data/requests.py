@@ -29,7 +29,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ridepool_sumo.data.errors import DataError, read_csv_table
+from ridepool_sumo.errors import DataError, read_csv_table
 from ridepool_sumo.paths import usual_mode
 
 COLUMNS: dict[str, str] = {
@@ -66,7 +66,11 @@ def validate_requests(
     if missing:
         raise DataError(source, f"missing column(s) {missing}; a Requests table has {list(COLUMNS)}")
     checks = [
-        ("t_submit_s", lambda s: np.isfinite(s) & (s >= 0) & (s < DAY_S), f"submission time must be seconds after midnight, 0 <= t < {DAY_S:,.0f}"),
+        (
+            "t_submit_s",
+            lambda s: np.isfinite(s) & (s >= 0) & (s < DAY_S),
+            f"submission time must be seconds after midnight, 0 <= t < {DAY_S:,.0f}",
+        ),
         ("origin_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
         ("dest_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
         ("origin_zone", lambda s: (s >= 0) & (s < n_zones), f"zone index must be in 0..{n_zones - 1}"),
@@ -78,11 +82,15 @@ def validate_requests(
         if not good.all():
             i = int(np.flatnonzero(~good)[0])
             bad = df[col].iloc[i]
-            raise DataError(source, f"{message}, got {bad.item() if hasattr(bad, 'item') else bad!r}", row=i + first_row, column=col)
+            raise DataError(
+                source, f"{message}, got {bad.item() if hasattr(bad, 'item') else bad!r}", row=i + first_row, column=col
+            )
     dup = df["request_id"].duplicated()
     if dup.any():
         i = int(np.flatnonzero(dup.to_numpy())[0])
-        raise DataError(source, f"duplicate request_id {df['request_id'].iloc[i]}", row=i + first_row, column="request_id")
+        raise DataError(
+            source, f"duplicate request_id {df['request_id'].iloc[i]}", row=i + first_row, column="request_id"
+        )
     return make_requests({c: df[c].to_numpy() for c in COLUMNS}, dict(df.attrs.get("provenance", {})))
 
 
@@ -118,7 +126,9 @@ def load_requests(path: Path, n_nodes: int, n_zones: int) -> pd.DataFrame:
         try:
             table = pq.read_table(path)
         except (OSError, pa.ArrowException) as exc:
-            raise DataError(path, f"not a readable parquet file (given by --demand): {' '.join(str(exc).split())}") from None
+            raise DataError(
+                path, f"not a readable parquet file (given by --demand): {' '.join(str(exc).split())}"
+            ) from None
         raw = (table.schema.metadata or {}).get(_META_KEY)
         provenance = json.loads(raw) if raw else {"source": "parquet", "file": str(path)}
         df = table.to_pandas()

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 from pyproj import Transformer
 
-from ridepool_sumo.data.errors import DataError, check_unique, read_numeric_csv
+from ridepool_sumo.errors import DataError, check_unique, read_numeric_csv
 from ridepool_sumo.paths import data_file
 
 HOURLY_COLUMN_OFFSET = 5
@@ -111,7 +111,9 @@ def load_road_network(data_dir: Path, day_type: str = "week") -> RoadNetwork:
         i = int(np.flatnonzero(bad_coord.to_numpy())[0])
         raise DataError(points_path, "latitude/longitude out of range", row=i + 1, column="lat")
 
-    edges = read_numeric_csv(edges_path, ["edge_id", "from_node", "to_node"], integer={"edge_id", "from_node", "to_node"})
+    edges = read_numeric_csv(
+        edges_path, ["edge_id", "from_node", "to_node"], integer={"edge_id", "from_node", "to_node"}
+    )
     check_unique(edges_path, edges["edge_id"].to_numpy(), "edge_id")
     node_ids = points["id"].to_numpy()
     order = np.argsort(node_ids)
@@ -147,7 +149,9 @@ def load_road_network(data_dir: Path, day_type: str = "week") -> RoadNetwork:
     extra = ~times.index.isin(edges["edge_id"])
     if extra.any():
         i = int(np.flatnonzero(extra)[0])
-        raise DataError(times_path, f"unknown edge_id {times.index[i]} (not in {edges_path.name})", row=i + 1, column="edge_id")
+        raise DataError(
+            times_path, f"unknown edge_id {times.index[i]} (not in {edges_path.name})", row=i + 1, column="edge_id"
+        )
     hourly = times.loc[edges["edge_id"], hour_cols].to_numpy(dtype=float)
 
     lat, lon = points["lat"].to_numpy(), points["lon"].to_numpy()
@@ -169,7 +173,9 @@ def load_road_network(data_dir: Path, day_type: str = "week") -> RoadNetwork:
     )
 
 
-def estimate_hourly_column_offset(hourly_by_column_s: np.ndarray, demand_by_clock_hour: np.ndarray) -> tuple[int, np.ndarray]:
+def estimate_hourly_column_offset(
+    hourly_by_column_s: np.ndarray, demand_by_clock_hour: np.ndarray
+) -> tuple[int, np.ndarray]:
     """Shift s maximising corr(network-mean time of column k, demand at clock hour (k+s) mod 24).
 
     Congestion follows demand, so the right alignment of the columns is the shift at which the

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.data.errors import DataError, read_csv_table
 from ridepool_sumo.data.requests import make_requests
 from ridepool_sumo.data.zones import ZoneMap
+from ridepool_sumo.errors import DataError, read_csv_table
 
 _TIME_COLUMNS = {
     "yellow": ("tpep_pickup_datetime", "tpep_dropoff_datetime"),
@@ -48,7 +48,10 @@ class TlcLoadReport:
 def read_tlc_file(path: Path) -> pd.DataFrame:
     path = Path(path)
     if not path.is_file():
-        raise DataError(path, "TLC trip file not found (given by --tlc; monthly trip records: https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page)")
+        raise DataError(
+            path,
+            "TLC trip file not found (given by --tlc; monthly trip records: https://www.nyc.gov/site/tlc/about/tlc-trip-record-data.page)",
+        )
     if path.suffix.lower() == ".csv":
         return read_csv_table(path, "--tlc")
     try:

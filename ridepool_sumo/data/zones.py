@@ -19,8 +19,8 @@ import shapely
 from pyproj import Transformer
 from shapely.geometry import shape
 
-from ridepool_sumo.data.errors import DataError
 from ridepool_sumo.data.roads import UTM18N, RoadNetwork
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.paths import data_file
 
 ZONES_FILE = "taxi_zones/manhattan_zones_wgs84.geojson"

@@ -34,14 +34,20 @@ class Episodes:
         return self.zone.shape[1]
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Episodes) and np.array_equal(self.zone, other.zone) and np.array_equal(self.reward, other.reward)
+        return (
+            isinstance(other, Episodes)
+            and np.array_equal(self.zone, other.zone)
+            and np.array_equal(self.reward, other.reward)
+        )
 
 
 def _interval_of(t_s: np.ndarray, interval_s: float) -> np.ndarray:
     return np.floor(np.asarray(t_s) / interval_s + 1e-9).astype(np.int64)
 
 
-def rewards_from_assignments(assignments: pd.DataFrame, n_vehicles: int, n_intervals: int, interval_s: float) -> np.ndarray:
+def rewards_from_assignments(
+    assignments: pd.DataFrame, n_vehicles: int, n_intervals: int, interval_s: float
+) -> np.ndarray:
     reward = np.zeros((n_vehicles, n_intervals), dtype=np.int32)
     k = _interval_of(assignments["t_s"].to_numpy(), interval_s)
     ok = (k >= 0) & (k < n_intervals)
@@ -59,7 +65,9 @@ def states_from_samples(t_s, vehicle, zone, n_vehicles: int, n_intervals: int, i
     return out
 
 
-def episodes_from_events(tables: dict[str, pd.DataFrame], date: str = "", interval_s: float = INTERVAL_S, n_intervals: int = N_INTERVALS) -> Episodes:
+def episodes_from_events(
+    tables: dict[str, pd.DataFrame], date: str = "", interval_s: float = INTERVAL_S, n_intervals: int = N_INTERVALS
+) -> Episodes:
     """Episodes from a run's ``positions`` and ``assignments`` tables (any backend)."""
     pos = tables["positions"]
     n_v = int(pos["vehicle"].max()) + 1 if len(pos) else 0
@@ -78,7 +86,7 @@ def episodes_from_fcd(
     n_intervals: int = N_INTERVALS,
 ) -> Episodes:
     """Episodes from SUMO FCD (``t_s, vehicle``) and the node each FCD row stands for
-    (:func:`ridepool_sumo.sim.sumo_backend.fcd_nodes`, the backend's own position rule)."""
+    (:func:`ridepool_sumo.sim.sumo.statistics.fcd_nodes`, the backend's own position rule)."""
     zone = node_zone[np.asarray(fcd_node, dtype=np.int64)]
     states = states_from_samples(fcd["t_s"], fcd["vehicle"], zone, n_vehicles, n_intervals, interval_s)
     return Episodes(states, rewards_from_assignments(assignments, n_vehicles, n_intervals, interval_s), date)

@@ -50,7 +50,9 @@ class ValueTable:
 
     @classmethod
     def zeros(cls, n_zones: int, config: TDConfig = TDConfig()) -> ValueTable:
-        return cls(np.zeros((config.n_intervals, n_zones)), np.zeros((config.n_intervals, n_zones), dtype=np.int64), config)
+        return cls(
+            np.zeros((config.n_intervals, n_zones)), np.zeros((config.n_intervals, n_zones), dtype=np.int64), config
+        )
 
     @property
     def n_zones(self) -> int:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.data.errors import DataError
+from ridepool_sumo.errors import DataError
 from ridepool_sumo.learning.td import TDConfig, ValueTable
 from ridepool_sumo.paths import PROJECT_ROOT, atomic_folder
 

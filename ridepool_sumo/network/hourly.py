@@ -34,7 +34,9 @@ class HourlyTravelTimes:
 
     def _hour_tables(self, hour: int) -> TravelTimes:
         if hour not in self._tables:
-            self._tables[hour] = TravelTimes(self.network, self.network.hourly_time_s(hour % 24), use_cache=self.use_cache)
+            self._tables[hour] = TravelTimes(
+                self.network, self.network.hourly_time_s(hour % 24), use_cache=self.use_cache
+            )
         return self._tables[hour]
 
     def advance(self, t: float) -> None:

@@ -86,7 +86,11 @@ class TravelTimes:
             log.info("travel times loaded from cache %s", folder)
         else:
             if folder is not None:
-                log.info("building all-pairs travel times and paths for %d nodes (once per set of link times, about 30 s; cached in %s)", self.network.n_nodes, folder)
+                log.info(
+                    "building all-pairs travel times and paths for %d nodes (once per set of link times, about 30 s; cached in %s)",
+                    self.network.n_nodes,
+                    folder,
+                )
             t0 = time.perf_counter()
             tables = self._compute(edge_times_s)
             if folder is not None:
@@ -164,7 +168,9 @@ def all_pairs_times(n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, ed
     return np.ascontiguousarray(dist_rev.T, dtype=np.float32)
 
 
-def all_pairs_times_to_file(n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, path: str) -> str:
+def all_pairs_times_to_file(
+    n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, path: str
+) -> str:
     """:func:`all_pairs_times` written to ``path`` (.npy): handing 67 MB back through a process
     pipe costs more than the file on a RAM disk."""
     np.save(path, all_pairs_times(n_nodes, edge_from, edge_to, edge_times_s))

@@ -37,7 +37,13 @@ class Relocation:
 
 
 def pseudo_request_candidates(
-    vehicles: np.ndarray, pickup: np.ndarray, dropoff: int, now: float, fleet: FleetState, search: InsertionSearch, policy: MatchingPolicy
+    vehicles: np.ndarray,
+    pickup: np.ndarray,
+    dropoff: int,
+    now: float,
+    fleet: FleetState,
+    search: InsertionSearch,
+    policy: MatchingPolicy,
 ) -> Candidates:
     """Idle ``vehicles`` each serving (pickup[i] -> dropoff), submitted now, costed by the policy's weights."""
     return search.empty_routes(vehicles, pickup, dropoff, now, now, fleet, policy.weights)
@@ -47,7 +53,9 @@ class Rebalancer(ABC):
     name = ""
 
     @abstractmethod
-    def plan(self, now: float, fleet: FleetState, book: RequestBook, rejected: list[int], search: InsertionSearch) -> list[Relocation]:
+    def plan(
+        self, now: float, fleet: FleetState, book: RequestBook, rejected: list[int], search: InsertionSearch
+    ) -> list[Relocation]:
         """Relocation orders for idle vehicles; ``rejected`` are the requests rejected this step;
         ``search`` times and costs the candidate relocations as the matching does."""
 
@@ -69,7 +77,9 @@ class RejectionRebalancer(Rebalancer):
             if not idle:
                 break
             vehicles = np.asarray(idle)
-            cand = pseudo_request_candidates(vehicles, np.full(len(vehicles), book.origin[r]), int(book.dest[r]), now, fleet, search, self.policy)
+            cand = pseudo_request_candidates(
+                vehicles, np.full(len(vehicles), book.origin[r]), int(book.dest[r]), now, fleet, search, self.policy
+            )
             k = self.policy.choose(cand, now)
             if k < 0:
                 continue
@@ -106,7 +116,10 @@ class ValueRebalancer(Rebalancer):
         idle = list(idle[delta[zone_of] >= 0])
         if not idle or not len(deficit):
             return []
-        pick_node = {z: int(self.rng.choice(self.zones.zone_nodes[z])) for z in sorted(set(self.zones.node_zone[fleet.pos_node[idle]].tolist()))}
+        pick_node = {
+            z: int(self.rng.choice(self.zones.zone_nodes[z]))
+            for z in sorted(set(self.zones.node_zone[fleet.pos_node[idle]].tolist()))
+        }
         orders = []
         for z in deficit.tolist():
             if not idle:
@@ -114,7 +127,9 @@ class ValueRebalancer(Rebalancer):
             target = int(self.rng.choice(self.zones.zone_nodes[z]))
             vehicles = np.asarray(idle)
             pickups = np.array([pick_node[int(self.zones.node_zone[fleet.pos_node[v]])] for v in vehicles])
-            k = self.policy.choose(pseudo_request_candidates(vehicles, pickups, target, now, fleet, search, self.policy), now)
+            k = self.policy.choose(
+                pseudo_request_candidates(vehicles, pickups, target, now, fleet, search, self.policy), now
+            )
             if k < 0:
                 continue
             orders.append(Relocation(int(vehicles[k]), target, "rl"))
@@ -125,7 +140,15 @@ class ValueRebalancer(Rebalancer):
 REBALANCERS = ("none", "rejection", "rl")
 
 
-def make_rebalancer(name: str, params: ServiceParams, policy: MatchingPolicy, *, seed: int, values: ValueTable | None = None, zones: ZoneMap | None = None) -> Rebalancer | None:
+def make_rebalancer(
+    name: str,
+    params: ServiceParams,
+    policy: MatchingPolicy,
+    *,
+    seed: int,
+    values: ValueTable | None = None,
+    zones: ZoneMap | None = None,
+) -> Rebalancer | None:
     if name == "none":
         return None
     if name == "rejection":

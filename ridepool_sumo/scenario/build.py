@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ridepool_sumo.scenario.closures import closed_edges, with_closures
-from ridepool_sumo.scenario.spec import BackgroundSpec, read_spec
 from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
 from ridepool_sumo.paths import SCENARIOS_DIR, data_file, resolve_data_dir, sha256_of
-from ridepool_sumo.sumo_binaries import sumo_binary
+from ridepool_sumo.scenario.closures import closed_edges, with_closures
+from ridepool_sumo.scenario.spec import BackgroundSpec, read_spec
+from ridepool_sumo.sumo_io.binaries import sumo_binary
 
 log = logging.getLogger(__name__)
 _BUILD_FORMAT = "scenario-v1"
@@ -82,14 +82,19 @@ class SumoScenario:
             seen[n] = rank[i] + 1
         return order[start[nodes] + rank % count[nodes]]
 
-
     def turns(self) -> set[tuple[int, int]]:
         """The net's connections as (from edge, to edge) pairs of network edge indices."""
         import sumolib
 
         index = {e: k for k, e in enumerate(self.sumo_edge_ids)}
         net = sumolib.net.readNet(str(self.net_file))
-        return {(index[e.getID()], index[o.getID()]) for e in net.getEdges() if e.getID() in index for o in e.getOutgoing() if o.getID() in index}
+        return {
+            (index[e.getID()], index[o.getID()])
+            for e in net.getEdges()
+            if e.getID() in index
+            for o in e.getOutgoing()
+            if o.getID() in index
+        }
 
 
 def _netconvert_version() -> str:
@@ -122,7 +127,13 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
     inputs = [data_file(root, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[spec.day_type])]
     options = list(spec.netconvert_options)
     digest = hashlib.sha256(_BUILD_FORMAT.encode())
-    for part in [sha256_of(owner / "scenario.toml"), sha256_of(spec.vtype_file), *map(sha256_of, inputs), json.dumps(options), _netconvert_version()]:
+    for part in [
+        sha256_of(owner / "scenario.toml"),
+        sha256_of(spec.vtype_file),
+        *map(sha256_of, inputs),
+        json.dumps(options),
+        _netconvert_version(),
+    ]:
         digest.update(part.encode())
     key = digest.hexdigest()[:16]
     build = owner / "build"
@@ -134,7 +145,16 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
         log.info("building SUMO scenario %s (inputs changed)", spec.build_owner)
         stem = build / spec.build_owner
         write_plain_xml(network, stem.with_suffix(".nod.xml"), stem.with_suffix(".edg.xml"))
-        cmd = [sumo_binary("netconvert"), "-n", str(stem.with_suffix(".nod.xml")), "-e", str(stem.with_suffix(".edg.xml")), "-o", str(net_file), *options]
+        cmd = [
+            sumo_binary("netconvert"),
+            "-n",
+            str(stem.with_suffix(".nod.xml")),
+            "-e",
+            str(stem.with_suffix(".edg.xml")),
+            "-o",
+            str(net_file),
+            *options,
+        ]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(f"netconvert failed ({res.returncode}): {res.stderr[-2000:]}")
@@ -144,7 +164,9 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
             f'    <time><step-length value="{spec.step_length}"/></time>\n'
             "</configuration>\n"
         )
-        stamp.write_text(json.dumps({"key": key, "netconvert": _netconvert_version(), "options": options}, indent=2) + "\n")
+        stamp.write_text(
+            json.dumps({"key": key, "netconvert": _netconvert_version(), "options": options}, indent=2) + "\n"
+        )
     zone_of_node = None
     if spec.closures.zone_ids or spec.traffic == "background":
         from ridepool_sumo.data.zones import build_zone_map
@@ -152,12 +174,20 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
         zones = build_zone_map(network, root)
         zone_of_node = zones.location_id[zones.node_zone]
     return SumoScenario(
-        name=name, net_file=net_file, vtype_file=spec.vtype_file, network=network,
-        sumo_edge_ids=[str(e) for e in network.edge_id], step_length=spec.step_length, build_key=key,
-        traffic=spec.traffic, background=spec.background,
+        name=name,
+        net_file=net_file,
+        vtype_file=spec.vtype_file,
+        network=network,
+        sumo_edge_ids=[str(e) for e in network.edge_id],
+        step_length=spec.step_length,
+        build_key=key,
+        traffic=spec.traffic,
+        background=spec.background,
         closed_edges=closed_edges(spec.closures, network, zone_of_node, str(spec.file)),
-        mesosim=spec.mesosim, zone_of_node=zone_of_node, data_dir=root,
-    )  # fmt: skip
+        mesosim=spec.mesosim,
+        zone_of_node=zone_of_node,
+        data_dir=root,
+    )
 
 
 def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0) -> SumoScenario:
@@ -181,13 +211,18 @@ def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0
     length = np.array([e.getLength() for e in edges])
     network = RoadNetwork(
         node_id=np.arange(1, len(nodes) + 1, dtype=np.int64),
-        lat=np.asarray(lat), lon=np.asarray(lon), x_m=x_m, y_m=y_m,
+        lat=np.asarray(lat),
+        lon=np.asarray(lon),
+        x_m=x_m,
+        y_m=y_m,
         edge_id=np.arange(1, len(edges) + 1, dtype=np.int64),
         edge_from=np.array([index[e.getFromNode().getID()] for e in edges], dtype=np.int32),
         edge_to=np.array([index[e.getToNode().getID()] for e in edges], dtype=np.int32),
         length_m=length,
         time_s=length / np.array([e.getSpeed() for e in edges]),
         hourly_by_column_s=np.repeat((length / np.array([e.getSpeed() for e in edges]))[:, None], 24, axis=1),
-    )  # fmt: skip
+    )
     key = hashlib.sha256((sha256_of(Path(net_file)) + sha256_of(Path(vtype_file))).encode()).hexdigest()[:16]
-    return SumoScenario(Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length, key)
+    return SumoScenario(
+        Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length, key
+    )

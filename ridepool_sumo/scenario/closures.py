@@ -14,8 +14,8 @@ import numpy as np
 from shapely import contains_xy
 from shapely.geometry import Polygon
 
-from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.data.roads import RoadNetwork
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.scenario.spec import ClosureSpec
 
 CLOSED_TIME_S = 1.0e6
@@ -51,12 +51,17 @@ def _check_connected(network: RoadNetwork, closed: np.ndarray, where: str) -> No
     from scipy.sparse.csgraph import connected_components
 
     keep = ~closed
-    graph = csr_matrix((np.ones(int(keep.sum())), (network.edge_from[keep], network.edge_to[keep])), shape=(network.n_nodes, network.n_nodes))
+    graph = csr_matrix(
+        (np.ones(int(keep.sum())), (network.edge_from[keep], network.edge_to[keep])),
+        shape=(network.n_nodes, network.n_nodes),
+    )
     n, label = connected_components(graph, directed=True, connection="strong")
     if n > 1:
         main = np.bincount(label).argmax()
         cut = network.node_id[label != main]
-        raise UsageError(f"{where}: [closures] cut {len(cut)} node(s) off the rest of the network (node ids {', '.join(map(str, cut[:5].tolist()))}{' ...' if len(cut) > 5 else ''}); close fewer links")
+        raise UsageError(
+            f"{where}: [closures] cut {len(cut)} node(s) off the rest of the network (node ids {', '.join(map(str, cut[:5].tolist()))}{' ...' if len(cut) > 5 else ''}); close fewer links"
+        )
 
 
 def with_closures(network: RoadNetwork, closed: np.ndarray) -> RoadNetwork:

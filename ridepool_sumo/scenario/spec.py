@@ -19,7 +19,7 @@ Tables and fields (every field is checked; a bad one is one line naming the file
   hours in one run, so that each hour starts from the queues the hour before left),
   ``factor`` (x every hour's calibrated volume) and ``factor_by_hour`` (``{"17" = 1.3}``, x that
   clock hour on top), ``jam_relief`` (how a background jam ends: ``teleport``, SUMO's own rule, or
-  ``stall``, the taxis' rule for background cars too: :class:`~ridepool_sumo.sim.gridlock.BackgroundStalls`).
+  ``stall``, the taxis' rule for background cars too: :class:`~ridepool_sumo.traffic.gridlock.BackgroundStalls`).
 - ``[closures]`` closed links: ``edges`` (network edge ids), ``zones`` (TLC LocationIDs: every link
   with both ends in one of them), ``polygon`` (``[[lon, lat], ...]``: every link with both ends
   inside), ``rationale``.
@@ -36,8 +36,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ridepool_sumo.data.errors import UsageError
 from ridepool_sumo.data.roads import DAY_TYPES
+from ridepool_sumo.errors import UsageError
 
 TRAFFIC_MODES = ("imposed", "background")
 _INHERITED = ("network", "netconvert", "sumo", "traffic", "background")
@@ -47,7 +47,16 @@ _FIELDS = {
     "netconvert": {"options"},
     "sumo": {"vtypes", "step_length", "mesosim"},
     "traffic": {"mode"},
-    "background": {"vtypes", "tau_s", "portal_share", "fleet_proxy", "calibration_fleet", "factor", "factor_by_hour", "jam_relief"},
+    "background": {
+        "vtypes",
+        "tau_s",
+        "portal_share",
+        "fleet_proxy",
+        "calibration_fleet",
+        "factor",
+        "factor_by_hour",
+        "jam_relief",
+    },
     "closures": {"edges", "zones", "polygon", "rationale"},
 }
 _FILE_FIELDS = {("sumo", "vtypes"), ("background", "vtypes")}
@@ -62,7 +71,9 @@ class CalibrationFleet:
     size: int
     policy: str
     date: str
-    window: tuple[int, int] | None = None  # clock hours [start, end) run as one: each hour carries the last one's queues
+    window: tuple[int, int] | None = (
+        None  # clock hours [start, end) run as one: each hour carries the last one's queues
+    )
 
     def as_dict(self) -> dict:
         """What a stored hour records of its fleet (no ``window`` key without one, as hours stored before it existed)."""
@@ -92,7 +103,13 @@ class BackgroundSpec:
         """What the calibrated volumes depend on (the factors do not: they scale the result); the
         jam rule only when it is not SUMO's own, so that volumes calibrated before it existed stay valid."""
         stall = {"jam_relief": self.jam_relief} if self.jam_relief != "teleport" else {}
-        return {"vtypes": self.vtype_file.read_text(), "tau_s": self.tau_s, "portal_share": self.portal_share, "fleet_proxy": self.fleet_proxy, **stall}
+        return {
+            "vtypes": self.vtype_file.read_text(),
+            "tau_s": self.tau_s,
+            "portal_share": self.portal_share,
+            "fleet_proxy": self.fleet_proxy,
+            **stall,
+        }
 
 
 @dataclass(frozen=True)
@@ -147,7 +164,11 @@ def scenario_files(name: str, scenarios_dir: Path) -> list[Path]:
     for _, file, raw in _chain(name, scenarios_dir):
         folder = file.parent
         files.update(p for p in folder.rglob("*") if p.is_file() and "build" not in p.relative_to(folder).parts)
-        files.update(Path(raw[table][key]) for table, key in _FILE_FIELDS if key in raw.get(table, {}) and Path(raw[table][key]).is_file())
+        files.update(
+            Path(raw[table][key])
+            for table, key in _FILE_FIELDS
+            if key in raw.get(table, {}) and Path(raw[table][key]).is_file()
+        )
     return sorted(files)
 
 
@@ -160,7 +181,9 @@ def _chain(name: str, scenarios_dir: Path) -> list[tuple[str, Path, dict]]:
             asked = f"{chain[-1][1]}: [scenario] extends" if chain else "--scenario"
             raise UsageError(f"{asked}: no scenario {name!r} ({file} missing); known: {', '.join(known)}")
         if any(n == name for n, _, _ in chain):
-            raise UsageError(f"{file}: [scenario] extends forms a cycle: {' -> '.join([n for n, _, _ in chain] + [name])}")
+            raise UsageError(
+                f"{file}: [scenario] extends forms a cycle: {' -> '.join([n for n, _, _ in chain] + [name])}"
+            )
         raw = _load(file)
         declared = raw.get("scenario", {}).get("name", name)
         if declared != name:
@@ -201,15 +224,21 @@ def _merge(chain: list[tuple[str, Path, dict]]) -> dict[str, dict]:
 
 
 def _net_identity(merged: dict[str, dict]) -> str:
-    return json.dumps([merged.get("network", {}), merged.get("netconvert", {}), merged.get("sumo", {}).get("vtypes")], sort_keys=True)
+    return json.dumps(
+        [merged.get("network", {}), merged.get("netconvert", {}), merged.get("sumo", {}).get("vtypes")], sort_keys=True
+    )
 
 
-def _number(where: str, table: str, key: str, value, positive: bool = True, low: float | None = None, high: float | None = None) -> float:
+def _number(
+    where: str, table: str, key: str, value, positive: bool = True, low: float | None = None, high: float | None = None
+) -> float:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and (value > 0 if positive else True)
     ok = ok and (low is None or value >= low) and (high is None or value <= high)
     if not ok:
         bounds = f" within [{low}, {high}]" if low is not None else ""
-        raise UsageError(f"{where}: [{table}] {key} must be a {'positive ' if positive else ''}number{bounds}, got {value!r}")
+        raise UsageError(
+            f"{where}: [{table}] {key} must be a {'positive ' if positive else ''}number{bounds}, got {value!r}"
+        )
     return float(value)
 
 
@@ -223,7 +252,7 @@ def _file(where: str, table: str, key: str, value) -> Path:
 def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: dict, owner: str) -> ScenarioSpec:
     network, sumo, traffic = merged.get("network", {}), merged.get("sumo", {}), merged.get("traffic", {})
     if network.get("source") != "data:manhattan":
-        raise UsageError(f"{where}: [network] source must be \"data:manhattan\", got {network.get('source')!r}")
+        raise UsageError(f'{where}: [network] source must be "data:manhattan", got {network.get("source")!r}')
     day_type = network.get("day_type", "week")
     if day_type not in DAY_TYPES:
         raise UsageError(f"{where}: [network] day_type must be one of {', '.join(DAY_TYPES)}, got {day_type!r}")
@@ -239,20 +268,26 @@ def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: di
     if mode not in TRAFFIC_MODES:
         raise UsageError(f"{where}: [traffic] mode must be one of {', '.join(TRAFFIC_MODES)}, got {mode!r}")
     return ScenarioSpec(
-        name=name, file=file, description=str(own.get("scenario", {}).get("description", "")),
-        source=network["source"], day_type=day_type, netconvert_options=tuple(options),
+        name=name,
+        file=file,
+        description=str(own.get("scenario", {}).get("description", "")),
+        source=network["source"],
+        day_type=day_type,
+        netconvert_options=tuple(options),
         vtype_file=_file(where, "sumo", "vtypes", sumo["vtypes"]),
         step_length=_number(where, "sumo", "step_length", sumo.get("step_length", 1.0)),
-        mesosim=mesosim, traffic=mode,
+        mesosim=mesosim,
+        traffic=mode,
         background=_background(where, merged.get("background", {})) if mode == "background" else None,
-        closures=_closures(where, own.get("closures", {})), build_owner=owner,
+        closures=_closures(where, own.get("closures", {})),
+        build_owner=owner,
         rationale=str(own.get("scenario", {}).get("rationale", "")),
-    )  # fmt: skip
+    )
 
 
 def _background(where: str, bg: dict) -> BackgroundSpec:
     if "vtypes" not in bg:
-        raise UsageError(f"{where}: [background] vtypes is required with [traffic] mode = \"background\"")
+        raise UsageError(f'{where}: [background] vtypes is required with [traffic] mode = "background"')
     by_hour = bg.get("factor_by_hour", {})
     if not isinstance(by_hour, dict):
         raise UsageError(f"{where}: [background] factor_by_hour must be a table of clock hour = factor")
@@ -266,14 +301,18 @@ def _background(where: str, bg: dict) -> BackgroundSpec:
         raise UsageError(f"{where}: [background] fleet_proxy must be a whole number >= 0, got {fleet_proxy!r}")
     jam_relief = bg.get("jam_relief", "teleport")
     if jam_relief not in JAM_RELIEFS:
-        raise UsageError(f"{where}: [background] jam_relief must be one of {', '.join(JAM_RELIEFS)}, got {jam_relief!r}")
+        raise UsageError(
+            f"{where}: [background] jam_relief must be one of {', '.join(JAM_RELIEFS)}, got {jam_relief!r}"
+        )
     vtype_file = _file(where, "background", "vtypes", bg["vtypes"])
     if 'id="background"' not in vtype_file.read_text():
-        raise UsageError(f"{where}: [background] vtypes: {vtype_file} defines no vType id=\"background\"")
+        raise UsageError(f'{where}: [background] vtypes: {vtype_file} defines no vType id="background"')
     return BackgroundSpec(
         vtype_file=vtype_file,
         tau_s=_number(where, "background", "tau_s", bg.get("tau_s", 900.0)),
-        portal_share=_number(where, "background", "portal_share", bg.get("portal_share", 0.25), positive=False, low=0.0, high=1.0),
+        portal_share=_number(
+            where, "background", "portal_share", bg.get("portal_share", 0.25), positive=False, low=0.0, high=1.0
+        ),
         fleet_proxy=fleet_proxy,
         factor=_number(where, "background", "factor", bg.get("factor", 1.0)),
         factor_by_hour=factors,
@@ -286,8 +325,15 @@ def _calibration_fleet(where: str, fleet) -> CalibrationFleet:
     from ridepool_sumo.policies import POLICIES
 
     field_ = f"{where}: [background] calibration_fleet"
-    if not isinstance(fleet, dict) or not {"size", "policy", "date"} <= set(fleet) <= {"size", "policy", "date", "window"}:
-        raise UsageError(f"{field_} must be a table {{ size = 2000, policy = \"myopic\", date = \"2024-02-22\" }} (optionally window = [16, 20]), got {fleet!r}")
+    if not isinstance(fleet, dict) or not {"size", "policy", "date"} <= set(fleet) <= {
+        "size",
+        "policy",
+        "date",
+        "window",
+    }:
+        raise UsageError(
+            f'{field_} must be a table {{ size = 2000, policy = "myopic", date = "2024-02-22" }} (optionally window = [16, 20]), got {fleet!r}'
+        )
     size, policy, date, window = fleet["size"], fleet["policy"], fleet["date"], fleet.get("window")
     if not isinstance(size, int) or isinstance(size, bool) or size < 1:
         raise UsageError(f"{field_}.size must be a whole number >= 1, got {size!r}")
@@ -297,9 +343,15 @@ def _calibration_fleet(where: str, fleet) -> CalibrationFleet:
         dt.date.fromisoformat(str(date))
     except ValueError:
         raise UsageError(f"{field_}.date must be a date YYYY-MM-DD, got {date!r}") from None
-    hours_ok = isinstance(window, list) and len(window) == 2 and all(isinstance(h, int) and not isinstance(h, bool) for h in window)
+    hours_ok = (
+        isinstance(window, list)
+        and len(window) == 2
+        and all(isinstance(h, int) and not isinstance(h, bool) for h in window)
+    )
     if window is not None and not (hours_ok and 0 <= window[0] < window[1] <= 24):
-        raise UsageError(f"{field_}.window must be [START, END] clock hours with 0 <= START < END <= 24, got {window!r}")
+        raise UsageError(
+            f"{field_}.window must be [START, END] clock hours with 0 <= START < END <= 24, got {window!r}"
+        )
     return CalibrationFleet(size, policy, str(date), None if window is None else (window[0], window[1]))
 
 
@@ -311,7 +363,11 @@ def _closures(where: str, closures: dict) -> ClosureSpec:
         return tuple(values)
 
     polygon = closures.get("polygon", [])
-    ok = isinstance(polygon, list) and all(isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) for c in p) for p in polygon)
+    ok = isinstance(polygon, list) and all(
+        isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) for c in p) for p in polygon
+    )
     if not ok or (polygon and len(polygon) < 3):
         raise UsageError(f"{where}: [closures] polygon must be a list of at least 3 [lon, lat] points")
-    return ClosureSpec(ids("edges"), ids("zones"), tuple((float(a), float(b)) for a, b in polygon), str(closures.get("rationale", "")))
+    return ClosureSpec(
+        ids("edges"), ids("zones"), tuple((float(a), float(b)) for a, b in polygon), str(closures.get("rationale", ""))
+    )

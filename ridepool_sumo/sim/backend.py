@@ -37,6 +37,16 @@ class StepReport:
     leg_relocation: np.ndarray  # bool, the leg ended at a relocation stop
 
 
+@dataclass(frozen=True)
+class RunInfo:
+    """What a backend tells the run's books about itself beyond the events: the manifest's
+    ``sumo`` section, the summary's ``timings.sumo`` and ``sumo_traffic``."""
+
+    manifest: dict
+    timings: dict
+    traffic: dict
+
+
 class Backend(Protocol):
     name: str
 
@@ -56,3 +66,6 @@ class Backend(Protocol):
 
     def close(self) -> None:
         """Release resources and flush outputs."""
+
+    def run_info(self) -> RunInfo | None:
+        """What the manifest and summary record of this backend (None: nothing beyond the events)."""

@@ -24,8 +24,19 @@ from tqdm import tqdm
 
 from ridepool_sumo.core.insertion import InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.data.errors import Interrupted
-from ridepool_sumo.core.state import ASSIGNED, DROPOFF, ONBOARD, PENDING, PICKUP, REJECTED, RELOCATE, SERVED, FleetState, RequestBook
+from ridepool_sumo.core.state import (
+    ASSIGNED,
+    DROPOFF,
+    ONBOARD,
+    PENDING,
+    PICKUP,
+    REJECTED,
+    RELOCATE,
+    SERVED,
+    FleetState,
+    RequestBook,
+)
+from ridepool_sumo.errors import Interrupted
 from ridepool_sumo.policies.base import MatchingPolicy
 from ridepool_sumo.policies.rebalancing import Rebalancer
 from ridepool_sumo.sim.backend import Backend, StepReport
@@ -81,7 +92,9 @@ class Controller:
         self.rebalancer = rebalancer
         self.rebalance_every_s = rebalance_every_s
         self.params = params
-        self.search = InsertionSearch(travel_times, params.dwell_base_s, params.dwell_per_passenger_s, backend.stop_model)
+        self.search = InsertionSearch(
+            travel_times, params.dwell_base_s, params.dwell_per_passenger_s, backend.stop_model
+        )
         self.node_zone = node_zone
         self.travel_times = travel_times
 
@@ -117,18 +130,38 @@ class Controller:
         except KeyboardInterrupt:
             raise Interrupted(self.clock_s) from None
         except Exception as exc:
-            raise RunAborted(f"{type(exc).__name__}: {exc}", self.clock_s, RunOutput(recorder.tables(book, window), timings)) from exc
+            raise RunAborted(
+                f"{type(exc).__name__}: {exc}", self.clock_s, RunOutput(recorder.tables(book, window), timings)
+            ) from exc
         finally:
             self.backend.close()
         return RunOutput(recorder.tables(book, window), timings)
 
-    def _loop(self, book, fleet, window, start_s, end_s, recorder, timings, progress, drain: bool, stop: Callable[[float], bool] | None) -> None:
+    def _loop(
+        self,
+        book,
+        fleet,
+        window,
+        start_s,
+        end_s,
+        recorder,
+        timings,
+        progress,
+        drain: bool,
+        stop: Callable[[float], bool] | None,
+    ) -> None:
         p = self.params
         next_req = 0  # index into ``window``
         pending: list[int] = []
         rejected: list[int] = []  # since the last rebalancing round
         n_steps = int(np.floor((end_s - start_s) / p.step_s)) + 1
-        bar = tqdm(total=n_steps, desc=f"{self.backend.name}/{self.policy.name}", unit="step", disable=not progress, mininterval=1.0)
+        bar = tqdm(
+            total=n_steps,
+            desc=f"{self.backend.name}/{self.policy.name}",
+            unit="step",
+            disable=not progress,
+            mininterval=1.0,
+        )
         with bar:  # closed (and its line ended) before an interrupt's message
             t = start_s
             while t <= end_s:
@@ -199,7 +232,15 @@ class Controller:
                 v = int(cand.vehicle[k])
                 if fleet.n_stops[v] == 0 or fleet.stop_kind[v, 0] == RELOCATE:
                     fleet.pos_time[v] = max(fleet.pos_time[v], t)  # an idle vehicle leaves now
-                commit_insertion(fleet, v, int(cand.pickup_pos[k]), int(cand.dropoff_pos[k]), r, int(book.origin[r]), int(book.dest[r]))
+                commit_insertion(
+                    fleet,
+                    v,
+                    int(cand.pickup_pos[k]),
+                    int(cand.dropoff_pos[k]),
+                    r,
+                    int(book.origin[r]),
+                    int(book.dest[r]),
+                )
                 book.state[r] = ASSIGNED
                 book.vehicle[r] = v
                 book.t_assign[r] = t
@@ -213,7 +254,9 @@ class Controller:
                 still.append(r)
         return still, changed, rejected
 
-    def _rebalance(self, t: float, fleet: FleetState, book: RequestBook, rejected: list[int], recorder: EventRecorder) -> set[int]:
+    def _rebalance(
+        self, t: float, fleet: FleetState, book: RequestBook, rejected: list[int], recorder: EventRecorder
+    ) -> set[int]:
         """Give idle vehicles the rebalancer's relocation stops."""
         changed = set()
         for order in self.rebalancer.plan(t, fleet, book, rejected, self.search):
@@ -227,7 +270,9 @@ class Controller:
             changed.add(v)
         return changed
 
-    def _drain(self, t: float, fleet: FleetState, book: RequestBook, recorder: EventRecorder, timings: RunTimings) -> None:
+    def _drain(
+        self, t: float, fleet: FleetState, book: RequestBook, recorder: EventRecorder, timings: RunTimings
+    ) -> None:
         """Let the fleet finish its plans after the window, with no new requests."""
         deadline = t + MAX_DRAIN_S
         while fleet.n_stops.any():
@@ -235,7 +280,9 @@ class Controller:
             if t > deadline:
                 stuck = np.flatnonzero(fleet.n_stops)
                 seen = "; ".join(self.backend.describe(int(v)) for v in stuck[:3])
-                raise RuntimeError(f"{len(stuck)} vehicles still have stops {MAX_DRAIN_S:.0f} s after the window: {seen}")
+                raise RuntimeError(
+                    f"{len(stuck)} vehicles still have stops {MAX_DRAIN_S:.0f} s after the window: {seen}"
+                )
             self._advance(t, book, recorder, timings)
             recorder.snapshot(t, fleet)
             t += self.params.step_s

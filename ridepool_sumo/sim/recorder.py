@@ -23,6 +23,7 @@ from ridepool_sumo.core.insertion import Candidates
 from ridepool_sumo.core.state import REQUEST_STATES, STOP_KINDS, FleetState, RequestBook
 from ridepool_sumo.sim.backend import StepReport
 
+
 def is_multiple(x: float, period: float) -> bool:
     """Whether time ``x`` falls on the grid of ``period`` (up to float noise)."""
     phase = x / period
@@ -56,12 +57,20 @@ class EventRecorder:
             self._assign_extra.append(extra)
         self._assign.append(
             (
-                t, r, int(cand.vehicle[k]), int(cand.pickup_pos[k]), int(cand.dropoff_pos[k]),
-                float(cand.cost_before[k]), float(cand.cost_after[k]),
-                int(cand.end_node_before[k]), float(cand.end_time_before[k]),
-                int(cand.end_node_after[k]), float(cand.end_time_after[k]), len(cand),
+                t,
+                r,
+                int(cand.vehicle[k]),
+                int(cand.pickup_pos[k]),
+                int(cand.dropoff_pos[k]),
+                float(cand.cost_before[k]),
+                float(cand.cost_after[k]),
+                int(cand.end_node_before[k]),
+                float(cand.end_time_before[k]),
+                int(cand.end_node_after[k]),
+                float(cand.end_time_after[k]),
+                len(cand),
             )
-        )  # fmt: skip
+        )
 
     def relocation(self, t: float, vehicle: int, from_node: int, to_node: int, reason: str) -> None:
         self._reloc.append((t, vehicle, from_node, to_node, reason))
@@ -85,7 +94,9 @@ class EventRecorder:
 
     def _relocation_table(self) -> pd.DataFrame:
         df = pd.DataFrame(self._reloc, columns=["t_s", "vehicle", "from_node", "to_node", "reason"])
-        df = df.astype({"t_s": np.float64, "vehicle": np.int32, "from_node": np.int32, "to_node": np.int32, "reason": str})
+        df = df.astype(
+            {"t_s": np.float64, "vehicle": np.int32, "from_node": np.int32, "to_node": np.int32, "reason": str}
+        )
         df["from_zone"] = self.node_zone[df["from_node"].to_numpy()].astype(np.int16)
         df["to_zone"] = self.node_zone[df["to_node"].to_numpy()].astype(np.int16)
         return df
@@ -145,18 +156,36 @@ class EventRecorder:
                 "dist_m": self._cat("leg_dist_m", np.float64),
                 "relocation": self._cat("leg_relocation", bool),
             }
-        ).sort_values(["t_depart_s", "t_arrive_s"], kind="stable", ignore_index=True)  # a step may report a cut-short leg after its successor
+        ).sort_values(
+            ["t_depart_s", "t_arrive_s"], kind="stable", ignore_index=True
+        )  # a step may report a cut-short leg after its successor
 
     def _assignment_table(self, book: RequestBook) -> pd.DataFrame:
         cols = [
-            "t_s", "request_row", "vehicle", "pickup_pos", "dropoff_pos", "cost_before", "cost_after",
-            "end_node_before", "end_time_before_s", "end_node_after", "end_time_after_s", "n_candidates",
-        ]  # fmt: skip
+            "t_s",
+            "request_row",
+            "vehicle",
+            "pickup_pos",
+            "dropoff_pos",
+            "cost_before",
+            "cost_after",
+            "end_node_before",
+            "end_time_before_s",
+            "end_node_after",
+            "end_time_after_s",
+            "n_candidates",
+        ]
         df = pd.DataFrame(self._assign, columns=cols)
         if self._assign_extra:
             df = pd.concat([df, pd.DataFrame(self._assign_extra)], axis=1)
-        df.insert(1, "request_id", book.request_id[df.pop("request_row").to_numpy(np.int64)] if len(df) else np.zeros(0, np.int64))
-        return df.astype({"vehicle": np.int32, "pickup_pos": np.int16, "dropoff_pos": np.int16, "n_candidates": np.int32})
+        df.insert(
+            1,
+            "request_id",
+            book.request_id[df.pop("request_row").to_numpy(np.int64)] if len(df) else np.zeros(0, np.int64),
+        )
+        return df.astype(
+            {"vehicle": np.int32, "pickup_pos": np.int16, "dropoff_pos": np.int16, "n_candidates": np.int32}
+        )
 
     def _position_table(self) -> pd.DataFrame:
         n_v = len(self._pos[0][0]) if self._pos else 0

@@ -26,23 +26,23 @@ import pandas as pd
 from ridepool_sumo.audit import audit_books
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.calibrated import DAILY_FILE, HOURLY_FILE, SAMPLE_FILE, TOP_ZONES_FILE
-from ridepool_sumo.data.errors import DataError, UsageError, read_csv_table
+from ridepool_sumo.data.day import demand_for_day
 from ridepool_sumo.data.requests import load_requests
 from ridepool_sumo.data.roads import DAY_TYPES
 from ridepool_sumo.data.zones import ZONES_FILE
-from ridepool_sumo.data.day import demand_for_day
+from ridepool_sumo.errors import DataError, UsageError, read_csv_table
 from ridepool_sumo.inputs import ManhattanInputs, load_inputs
 from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values
 from ridepool_sumo.metrics import summarize
-from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.network import TravelTimes
-from ridepool_sumo.scenario.build import SCENARIOS_DIR
-from ridepool_sumo.scenario.spec import read_spec
+from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.paths import data_file, sha256_of, usual_mode
 from ridepool_sumo.policies import POLICIES, make_policy
 from ridepool_sumo.policies.base import MatchingPolicy
 from ridepool_sumo.policies.rebalancing import REBALANCERS, Rebalancer, make_rebalancer
 from ridepool_sumo.results import code_digest, data_checksums, git_commit, package_versions, write_run
+from ridepool_sumo.scenario.build import SCENARIOS_DIR
+from ridepool_sumo.scenario.spec import read_spec
 from ridepool_sumo.sim.controller import Controller, RunAborted
 from ridepool_sumo.sim.static_backend import StaticBackend
 
@@ -164,14 +164,31 @@ class PreparedRun:
     nodes: np.ndarray
 
     def controller(self, backend) -> Controller:
-        return Controller(backend, self.policy, backend.travel_times, self.params, self.inputs.zones.node_zone, self.rebalancer, self.config.rebalance_every_s)
+        return Controller(
+            backend,
+            self.policy,
+            backend.travel_times,
+            self.params,
+            self.inputs.zones.node_zone,
+            self.rebalancer,
+            self.config.rebalance_every_s,
+        )
 
     def simulate(self, backend, progress: bool, drain: bool = True, stop: Callable[[float], bool] | None = None):
         """Run the controller on ``backend`` over the window (shared tables back to the daily mean
         after a SUMO run); ``stop``: see :meth:`Controller.run`."""
         start_s, end_s = self.config.window_s()
         try:
-            return self.controller(backend).run(self.requests, self.nodes, start_s, end_s, progress=progress, positions_period_s=self.config.positions_period_s, drain=drain, stop=stop)
+            return self.controller(backend).run(
+                self.requests,
+                self.nodes,
+                start_s,
+                end_s,
+                progress=progress,
+                positions_period_s=self.config.positions_period_s,
+                drain=drain,
+                stop=stop,
+            )
         finally:
             if self.config.backend == "sumo":
                 self.inputs.travel_times.refresh(self.inputs.network.time_s)
@@ -188,7 +205,9 @@ def prepare_run(config: RunConfig, inputs: ManhattanInputs | None = None) -> Pre
     params = ServiceParams()
     policy = make_policy(config.policy, params, **policy_options(config, inputs))
     values = load_table(config) if config.rebalancing == "rl" else None
-    rebalancer = make_rebalancer(config.rebalancing, params, policy, values=values, zones=inputs.zones, seed=config.seed)
+    rebalancer = make_rebalancer(
+        config.rebalancing, params, policy, values=values, zones=inputs.zones, seed=config.seed
+    )
     nodes = initial_nodes(config, inputs.network.n_nodes, inputs.network.node_index)
     return PreparedRun(config, inputs, requests, demand_files, params, policy, rebalancer, nodes)
 
@@ -203,7 +222,9 @@ def execute_run(
         raise UsageError(f"--out {out}: the run folder exists; choose another --out or pass --overwrite")
     run = prepare_run(config, inputs)
     inputs, params, requests = run.inputs, run.params, run.requests
-    staging = usual_mode(Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None)))
+    staging = usual_mode(
+        Path(tempfile.mkdtemp(prefix="sumo-", dir=Path(out).parent if Path(out).parent.exists() else None))
+    )
     try:
         backend = make_backend(config, inputs, params, staging, config.window_s()[0])
         try:
@@ -218,7 +239,10 @@ def execute_run(
         if config.backend == "sumo":  # a replay sumo-gui opens (moved out of staging first), and SUMO's outputs
             from ridepool_sumo.replay import REPLAY_DIR, write_replay
 
-            extra = {REPLAY_DIR: write_replay(result.tables, backend.scenario, staging / REPLAY_DIR).parent, "sumo": staging}
+            extra = {
+                REPLAY_DIR: write_replay(result.tables, backend.scenario, staging / REPLAY_DIR).parent,
+                "sumo": staging,
+            }
         folder = write_run(out, result.tables, summary, manifest, overwrite=overwrite, extra=extra)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -239,15 +263,22 @@ def write_failed_run(out: Path, exc: RunAborted, run: PreparedRun, backend, stag
         "requests_by_status": {str(k): int(n) for k, n in status.items() if n},
         "wall_time_s": time.perf_counter() - wall0,
     }
-    manifest = run_manifest(run.config, run.inputs, run.policy, run.params, run.requests, run.demand_files, backend, summary)
+    manifest = run_manifest(
+        run.config, run.inputs, run.policy, run.params, run.requests, run.demand_files, backend, summary
+    )
     extra = {"sumo": staging} if run.config.backend == "sumo" else None
     folder = write_run(failed_run_folder(out), exc.output.tables, summary, manifest, overwrite=True, extra=extra)
     log.error("the run stopped at t=%.0f s: %s; what it did until then is in %s", exc.clock_s, exc, folder)
     return folder
 
 
-def fleet_traffic(config: RunConfig, folder: Path, background_volumes: np.ndarray, inputs: ManhattanInputs | None = None,
-                  stop: Callable[[float], bool] | None = None) -> dict:  # fmt: skip
+def fleet_traffic(
+    config: RunConfig,
+    folder: Path,
+    background_volumes: np.ndarray,
+    inputs: ManhattanInputs | None = None,
+    stop: Callable[[float], bool] | None = None,
+) -> dict:
     """The SUMO traffic of ``config``'s fleet in its window on these 24 base background volumes
     (instead of the calibrated ones): the rounds of ``calibrate --with-fleet``. Stops at the
     window's end (no drain, no books) or where ``stop(t)`` says so; SUMO's edgeData goes to
@@ -256,18 +287,28 @@ def fleet_traffic(config: RunConfig, folder: Path, background_volumes: np.ndarra
     backend = make_backend(config, run.inputs, run.params, Path(folder), config.window_s()[0], background_volumes)
     wall0 = time.perf_counter()
     run.simulate(backend, progress=False, drain=False, stop=stop)
-    return {"wall_s": time.perf_counter() - wall0, "sumo": dict(backend.timings), "traffic": dict(backend.traffic_stats)}
+    info = backend.run_info()
+    return {"wall_s": time.perf_counter() - wall0, "sumo": info.timings, "traffic": info.traffic}
 
 
 def validate(config: RunConfig) -> None:
     """Every option checked before anything is loaded or simulated."""
-    choices = {"backend": (config.backend, BACKENDS), "policy": (config.policy, tuple(sorted(POLICIES))), "rebalancing": (config.rebalancing, REBALANCERS), "link-times": (config.link_times, ("daily", "hourly"))}
+    choices = {
+        "backend": (config.backend, BACKENDS),
+        "policy": (config.policy, tuple(sorted(POLICIES))),
+        "rebalancing": (config.rebalancing, REBALANCERS),
+        "link-times": (config.link_times, ("daily", "hourly")),
+    }
     for option, (value, allowed) in choices.items():
         if value not in allowed:
             raise UsageError(f"--{option}: {value!r} is not one of {', '.join(allowed)}")
     if not isinstance(config.fleet, int) or config.fleet <= 0:
         raise UsageError(f"--fleet must be a positive whole number, got {config.fleet!r}")
-    for option, value in (("--rebalance-every", config.rebalance_every_s), ("--positions-period", config.positions_period_s), ("--tt-refresh-min", config.tt_refresh_min)):
+    for option, value in (
+        ("--rebalance-every", config.rebalance_every_s),
+        ("--positions-period", config.positions_period_s),
+        ("--tt-refresh-min", config.tt_refresh_min),
+    ):
         if not value > 0:
             raise UsageError(f"{option} must be positive, got {value!r}")
     service_date(config.date)
@@ -293,14 +334,18 @@ def run_summary(result, backend, wall0: float) -> dict:
         "step_mean_s": float(steps.mean()) if len(steps) else None,
         "step_p99_s": float(np.quantile(steps, 0.99)) if len(steps) else None,
     }
-    if backend.name == "sumo":
-        summary["timings"]["sumo"] = dict(backend.timings)
-        summary["sumo_traffic"] = dict(backend.traffic_stats)
+    info = backend.run_info()
+    if info is not None:
+        summary["timings"]["sumo"] = info.timings
+        summary["sumo_traffic"] = info.traffic
     return summary
 
 
 def run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary) -> dict:
-    input_files = [data_file(inputs.data_dir, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[inputs.network.day_type], ZONES_FILE)]
+    input_files = [
+        data_file(inputs.data_dir, f)
+        for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[inputs.network.day_type], ZONES_FILE)
+    ]
     manifest = {
         "config": dataclasses.asdict(config),
         "seed": config.seed,
@@ -317,26 +362,9 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
         "values": values_provenance(config),
         "wall_time_s": summary["wall_time_s"],
     }
-    if backend.name == "sumo":
-        manifest["sumo"] = {
-            "net_file": str(backend.scenario.net_file),
-            "version": sumo_version(),
-            "dispatch_errors": backend.dispatch_errors,
-            "out_of_order_stops": backend.out_of_order_stops,
-            "stale_stops_released": backend.stale_stops_released,
-            "idle_drives": backend.idle_drives,
-            "stops_resumed_after_redispatch": backend.stops_resumed,
-            "calibration": backend.calibration.key,
-            "leg_overhead_calibrated_s": backend.calibration.leg_overhead_s,
-            "leg_overhead_final_s": backend.stop_model.leg_overhead_s,
-            "scenario": backend.scenario.name,
-            "traffic": backend.scenario.traffic,
-            "mesosim": backend.scenario.mesosim,
-            "background_trips": backend.background_trips,
-            "background_volumes": backend.background_base,
-            "background_factors": backend.scenario.background.hour_factors() if backend.scenario.background else None,
-            "closed_edges": [int(backend.scenario.network.edge_id[e]) for e in backend.scenario.closed_edges],
-        }
+    info = backend.run_info()
+    if info is not None:
+        manifest["sumo"] = info.manifest
     return manifest
 
 
@@ -345,8 +373,14 @@ def policy_options(config: RunConfig, inputs: ManhattanInputs) -> dict:
     if config.policy == "nm-rl":
         values = load_table(config)
         if values.n_zones != inputs.zones.n_zones:
-            raise DataError(values_folder(config), f"value table has {values.n_zones} zones, the zone map {inputs.zones.n_zones}")
-        return {"values": values, "node_zone": inputs.zones.node_zone, **({} if config.lam is None else {"lam": config.lam})}
+            raise DataError(
+                values_folder(config), f"value table has {values.n_zones} zones, the zone map {inputs.zones.n_zones}"
+            )
+        return {
+            "values": values,
+            "node_zone": inputs.zones.node_zone,
+            **({} if config.lam is None else {"lam": config.lam}),
+        }
     return {} if config.beta is None else {"beta": config.beta}
 
 
@@ -368,30 +402,41 @@ def values_provenance(config: RunConfig) -> dict | None:
     return {"path": str(folder), "sha256": sha256_of(folder / "values.parquet")}
 
 
-def make_backend(config: RunConfig, inputs: ManhattanInputs, params: ServiceParams, sumo_output: Path, start_s: float, background_volumes: np.ndarray | None = None):
+def make_backend(
+    config: RunConfig,
+    inputs: ManhattanInputs,
+    params: ServiceParams,
+    sumo_output: Path,
+    start_s: float,
+    background_volumes: np.ndarray | None = None,
+):
     """The static-link-time simulator (daily-mean or clock-hour link times) or the SUMO backend, as the config asks."""
     if config.backend == "static":
         times = HourlyTravelTimes(inputs.network, start_s) if config.link_times == "hourly" else inputs.travel_times
         return StaticBackend(times, params)
     from ridepool_sumo.scenario import build_scenario
-    from ridepool_sumo.sim.sumo_backend import SumoBackend
+    from ridepool_sumo.sim.sumo.backend import SumoBackend
 
     scenario = build_scenario(config.scenario, inputs.data_dir)
     travel_times = TravelTimes(scenario.planning_network) if len(scenario.closed_edges) else inputs.travel_times
     return SumoBackend(
-        scenario, travel_times, params, sumo_output, plan_times=config.plan_times,
-        refresh_s=60.0 * config.tt_refresh_min, seed=config.seed, hourly_speeds=config.sumo_hourly_speeds, background_volumes=background_volumes,
-    )  # fmt: skip
-
-
-def sumo_version() -> str:
-    import libsumo
-
-    return str(libsumo.getVersion()) if hasattr(libsumo, "getVersion") else "unknown"
+        scenario,
+        travel_times,
+        params,
+        sumo_output,
+        plan_times=config.plan_times,
+        refresh_s=60.0 * config.tt_refresh_min,
+        seed=config.seed,
+        hourly_speeds=config.sumo_hourly_speeds,
+        background_volumes=background_volumes,
+    )
 
 
 def default_out(config: RunConfig) -> Path:
     window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
     rebalancing = "" if config.rebalancing == "none" else f"+{config.rebalancing}"
     scenario = f"_{config.scenario}" if config.backend == "sumo" and config.scenario != RunConfig.scenario else ""
-    return Path("results") / f"{config.date}_{window}_{config.backend}{scenario}_{config.policy}{rebalancing}_f{config.fleet}_s{config.seed}"
+    return (
+        Path("results")
+        / f"{config.date}_{window}_{config.backend}{scenario}_{config.policy}{rebalancing}_f{config.fleet}_s{config.seed}"
+    )

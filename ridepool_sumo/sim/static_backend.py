@@ -25,14 +25,48 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.sim.backend import StepReport
 
+
 @numba.njit(cache=True)
 def _advance(
-    t_target, pos_node, pos_time, dwell_node, drive_clock, load, n_stops, stop_node, stop_kind, stop_req,
-    layers, hop_layers, layer_start, layer_len, csr_indptr, csr_to, csr_len, dwell_base, dwell_pax, leg_overhead,
-    leg_start, leg_from, leg_dist, leg_reloc,
-    ev_v, ev_r, ev_k, ev_t, ev_n, ev_l,
-    lg_v, lg_t0, lg_t1, lg_from, lg_to, lg_load, lg_dist, lg_reloc,
-):  # fmt: skip
+    t_target,
+    pos_node,
+    pos_time,
+    dwell_node,
+    drive_clock,
+    load,
+    n_stops,
+    stop_node,
+    stop_kind,
+    stop_req,
+    layers,
+    hop_layers,
+    layer_start,
+    layer_len,
+    csr_indptr,
+    csr_to,
+    csr_len,
+    dwell_base,
+    dwell_pax,
+    leg_overhead,
+    leg_start,
+    leg_from,
+    leg_dist,
+    leg_reloc,
+    ev_v,
+    ev_r,
+    ev_k,
+    ev_t,
+    ev_n,
+    ev_l,
+    lg_v,
+    lg_t0,
+    lg_t1,
+    lg_from,
+    lg_to,
+    lg_load,
+    lg_dist,
+    lg_reloc,
+):
     n_ev = 0
     n_lg = 0
     n_layers = layers.shape[0]
@@ -54,7 +88,14 @@ def _advance(
                     load[v] += 1
                 elif kind == DROPOFF:
                     load[v] -= 1
-                ev_v[n_ev], ev_r[n_ev], ev_k[n_ev], ev_t[n_ev], ev_n[n_ev], ev_l[n_ev] = v, stop_req[v, 0], kind, a, p, load[v]
+                ev_v[n_ev], ev_r[n_ev], ev_k[n_ev], ev_t[n_ev], ev_n[n_ev], ev_l[n_ev] = (
+                    v,
+                    stop_req[v, 0],
+                    kind,
+                    a,
+                    p,
+                    load[v],
+                )
                 n_ev += 1
                 pos_time[v] = a + _dwell(dwell_node[v], p, kind, dwell_base, dwell_pax)
                 dwell_node[v] = _after_node(p, kind)
@@ -93,7 +134,9 @@ class StaticBackend:
 
     name = "static"
 
-    def __init__(self, travel_times: TravelTimes | HourlyTravelTimes, params: ServiceParams, leg_overhead_s: float = 0.0):
+    def __init__(
+        self, travel_times: TravelTimes | HourlyTravelTimes, params: ServiceParams, leg_overhead_s: float = 0.0
+    ):
         self.travel_times = travel_times
         self.params = params
         self.stop_model = StopModel.at_nodes(travel_times.n_nodes, leg_overhead_s)
@@ -115,14 +158,52 @@ class StaticBackend:
     def advance_to(self, t: float) -> StepReport:
         f, tt = self.fleet, self.travel_times
         size = int(f.n_stops.sum()) + 1
-        ev = (np.empty(size, np.int32), np.empty(size, np.int64), np.empty(size, np.int8), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32))
-        lg = (np.empty(size, np.int32), np.empty(size), np.empty(size), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size, np.int32), np.empty(size), np.empty(size, np.bool_))
+        ev = (
+            np.empty(size, np.int32),
+            np.empty(size, np.int64),
+            np.empty(size, np.int8),
+            np.empty(size),
+            np.empty(size, np.int32),
+            np.empty(size, np.int32),
+        )
+        lg = (
+            np.empty(size, np.int32),
+            np.empty(size),
+            np.empty(size),
+            np.empty(size, np.int32),
+            np.empty(size, np.int32),
+            np.empty(size, np.int32),
+            np.empty(size),
+            np.empty(size, np.bool_),
+        )
         n_ev, n_lg = _advance(
-            float(t), f.pos_node, f.pos_time, f.dwell_node, f.drive_clock_s, f.load, f.n_stops, f.stop_node, f.stop_kind, f.stop_req,
-            tt.time_layers, tt.next_hop_layers, float(tt.layer_start_s), float(tt.layer_len_s), tt.csr_indptr, tt.csr_to, tt.csr_length_m,
-            self.params.dwell_base_s, self.params.dwell_per_passenger_s, self.stop_model.leg_overhead_s,
-            self._leg_start, self._leg_from, self._leg_dist, self._leg_reloc, *ev, *lg,
-        )  # fmt: skip
+            float(t),
+            f.pos_node,
+            f.pos_time,
+            f.dwell_node,
+            f.drive_clock_s,
+            f.load,
+            f.n_stops,
+            f.stop_node,
+            f.stop_kind,
+            f.stop_req,
+            tt.time_layers,
+            tt.next_hop_layers,
+            float(tt.layer_start_s),
+            float(tt.layer_len_s),
+            tt.csr_indptr,
+            tt.csr_to,
+            tt.csr_length_m,
+            self.params.dwell_base_s,
+            self.params.dwell_per_passenger_s,
+            self.stop_model.leg_overhead_s,
+            self._leg_start,
+            self._leg_from,
+            self._leg_dist,
+            self._leg_reloc,
+            *ev,
+            *lg,
+        )
         self._sync_hour(t)
         legs = [a[:n_lg] for a in lg]
         if self._cut_legs:
@@ -137,7 +218,18 @@ class StaticBackend:
         f = self.fleet
         for v in vehicles.tolist():
             if self._leg_start[v] >= 0.0 and self._leg_reloc[v] and f.stop_kind[v, 0] != RELOCATE:
-                self._cut_legs.append((v, self._leg_start[v], f.pos_time[v], self._leg_from[v], f.pos_node[v], f.load[v], self._leg_dist[v], True))
+                self._cut_legs.append(
+                    (
+                        v,
+                        self._leg_start[v],
+                        f.pos_time[v],
+                        self._leg_from[v],
+                        f.pos_node[v],
+                        f.load[v],
+                        self._leg_dist[v],
+                        True,
+                    )
+                )
                 self._leg_start[v] = -1.0  # the next leg starts when it leaves that node
                 self._leg_reloc[v] = False
 
@@ -147,3 +239,6 @@ class StaticBackend:
 
     def close(self) -> None:
         pass
+
+    def run_info(self) -> None:
+        return None

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.audit import failed_checks
-from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import code_digest, read_run
 from ridepool_sumo.sim.simulation import RunConfig, clock_to_seconds
@@ -30,17 +30,30 @@ from ridepool_sumo.study.fleet_for import fleet_configs
 from ridepool_sumo.study.grid import Study, variant_of
 from ridepool_sumo.study.paired_trips import TRIPINFO, paired_record
 from ridepool_sumo.study.runner import RunRecord, failure_file
-from ridepool_sumo.traffic.match import EDGEDATA_FILE, match_of, read_edgedata
+from ridepool_sumo.sumo_io.outputs import read_edgedata
+from ridepool_sumo.traffic.match import EDGEDATA_FILE, match_of
 
 if TYPE_CHECKING:
     from ridepool_sumo.scenario import SumoScenario
 
 log = logging.getLogger(__name__)
 KPIS = (
-    "requests", "served", "rejected", "service_rate", "mean_wait_s", "mean_in_vehicle_s", "vmt_per_passenger_min",
-    "relocation_vehicle_minutes", "vehicle_km", "empty_vehicle_km", "occupancy_time_weighted", "pooled_share",
-    "late_pickups", "late_dropoffs", "plan_end_error_p50_s",
-)  # fmt: skip
+    "requests",
+    "served",
+    "rejected",
+    "service_rate",
+    "mean_wait_s",
+    "mean_in_vehicle_s",
+    "vmt_per_passenger_min",
+    "relocation_vehicle_minutes",
+    "vehicle_km",
+    "empty_vehicle_km",
+    "occupancy_time_weighted",
+    "pooled_share",
+    "late_pickups",
+    "late_dropoffs",
+    "plan_end_error_p50_s",
+)
 FLEET_FOR_BLOCK = "fleet-for"
 TABLE_FILE = "comparison.csv"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
@@ -61,7 +74,11 @@ def study_runs(study: Study) -> tuple[dict[str, RunConfig], dict[str, list[str]]
                 configs.setdefault(name, config)
                 blocks.setdefault(name, [])
     for name, config in configs.items():
-        if variant_of(config) in (spec.policy, spec.reference) and config.date in spec.dates and FLEET_FOR_BLOCK not in blocks[name]:
+        if (
+            variant_of(config) in (spec.policy, spec.reference)
+            and config.date in spec.dates
+            and FLEET_FOR_BLOCK not in blocks[name]
+        ):
             blocks[name].append(FLEET_FOR_BLOCK)
     return configs, blocks
 
@@ -83,18 +100,31 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
     rows = []
     for name, config in configs.items():
         row = {
-            "run": name, "blocks": ";".join(blocks[name]), "date": config.date, "start": config.start, "end": config.end,
-            "backend": config.backend, "scenario": config.scenario, "variant": variant_of(config), "fleet": config.fleet,
-            "seed": config.seed, "rebalance_every_s": config.rebalance_every_s, "values": Path(config.values).name if config.values else "shipped",
-        }  # fmt: skip
+            "run": name,
+            "blocks": ";".join(blocks[name]),
+            "date": config.date,
+            "start": config.start,
+            "end": config.end,
+            "backend": config.backend,
+            "scenario": config.scenario,
+            "variant": variant_of(config),
+            "fleet": config.fleet,
+            "seed": config.seed,
+            "rebalance_every_s": config.rebalance_every_s,
+            "values": Path(config.values).name if config.values else "shipped",
+        }
         columns = _run_columns(study.runs_dir, name, config, recompute)
         if columns.get("traffic") == "background":
-            columns["background_paired"] = _paired_with_no_fleet(study.runs_dir, name, config, no_fleet.get(_trips_key(config)))
+            columns["background_paired"] = _paired_with_no_fleet(
+                study.runs_dir, name, config, no_fleet.get(_trips_key(config))
+            )
         if columns["status"] == "missing" and name in carried:
             columns = {k: v for k, v in carried[name].items() if k not in row} | {"source": COMMITTED_TABLE}
         rows.append({**row, **columns})
     table = pd.DataFrame(rows)
-    return table.sort_values(["blocks", "backend", "variant", "fleet", "date", "seed", "run"], kind="stable").reset_index(drop=True)
+    return table.sort_values(
+        ["blocks", "backend", "variant", "fleet", "date", "seed", "run"], kind="stable"
+    ).reset_index(drop=True)
 
 
 def _trips_key(config: RunConfig) -> tuple:
@@ -105,9 +135,16 @@ def _trips_key(config: RunConfig) -> tuple:
 def _paired_with_no_fleet(runs_dir: Path, name: str, config: RunConfig, base: str | None) -> str | None:
     """The run's background trips paired with the study's run of the same trips without the fleet
     (:func:`~ridepool_sumo.study.paired_trips.paired_record`), when both folders are here."""
-    if base is None or config.fleet == NO_FLEET or not (runs_dir / name / TRIPINFO).is_file() or not (runs_dir / base / TRIPINFO).is_file():
+    if (
+        base is None
+        or config.fleet == NO_FLEET
+        or not (runs_dir / name / TRIPINFO).is_file()
+        or not (runs_dir / base / TRIPINFO).is_file()
+    ):
         return None
-    return json.dumps(paired_record(runs_dir / name, runs_dir / base, clock_to_seconds(config.start), clock_to_seconds(config.end)))
+    return json.dumps(
+        paired_record(runs_dir / name, runs_dir / base, clock_to_seconds(config.start), clock_to_seconds(config.end))
+    )
 
 
 def current_committed_rows(study: Study) -> dict[str, dict]:
@@ -119,7 +156,9 @@ def current_committed_rows(study: Study) -> dict[str, dict]:
     current = {}
     for name, row in committed_rows(study.folder).items():
         config = configs.get(name)
-        if config is not None and record_of(row).is_current(config, digests.setdefault(config.scenario, code_digest(config.scenario))):
+        if config is not None and record_of(row).is_current(
+            config, digests.setdefault(config.scenario, code_digest(config.scenario))
+        ):
             current[name] = row
     return current
 
@@ -132,12 +171,19 @@ def committed_rows(folder: Path) -> dict[str, dict]:
     try:
         table = pd.read_csv(path, dtype={"run": str, "code_digest": str, "requests_digest": str})
     except (ValueError, pd.errors.ParserError) as exc:
-        raise UsageError(f"{path}: not a readable table ({exc}); delete it and `study report` rebuilds it from runs/") from None
+        raise UsageError(
+            f"{path}: not a readable table ({exc}); delete it and `study report` rebuilds it from runs/"
+        ) from None
     missing = {"run", "status", "backend", "code_digest"} - set(table.columns)
     if missing:
-        raise UsageError(f"{path}: not a study table (no column {', '.join(sorted(missing))}); delete it and `study report` rebuilds it from runs/")
+        raise UsageError(
+            f"{path}: not a study table (no column {', '.join(sorted(missing))}); delete it and `study report` rebuilds it from runs/"
+        )
     table = table[table["status"] == "ok"].astype(object)
-    return {r["run"]: {k: None if isinstance(v, float) and v != v else v for k, v in r.items()} for r in table.to_dict("records")}
+    return {
+        r["run"]: {k: None if isinstance(v, float) and v != v else v for k, v in r.items()}
+        for r in table.to_dict("records")
+    }
 
 
 def record_of(row: dict) -> RunRecord:
@@ -145,7 +191,9 @@ def record_of(row: dict) -> RunRecord:
     if "traffic" not in row and row.get("backend") == "sumo":
         return RunRecord(None, None, None)
     volumes = row.get("background_volumes")
-    return RunRecord(row.get("code_digest"), row.get("traffic"), json.loads(volumes) if isinstance(volumes, str) else None)
+    return RunRecord(
+        row.get("code_digest"), row.get("traffic"), json.loads(volumes) if isinstance(volumes, str) else None
+    )
 
 
 def traffic_columns(summary: dict) -> dict:
@@ -154,24 +202,36 @@ def traffic_columns(summary: dict) -> dict:
     background = traffic.get("background", {})
     sumo = summary.get("timings", {}).get("sumo", {})
     return {
-        "background_trips": background.get("trips_departed"), "background_finished": background.get("trips_finished"),
-        "background_removed": background.get("trips_removed"), "background_never_entered": traffic.get("background_dropped", {}).get("unstarted"),
-        "background_mean_duration_s": background.get("mean_duration_s"), "background_median_duration_s": background.get("median_duration_s"),
+        "background_trips": background.get("trips_departed"),
+        "background_finished": background.get("trips_finished"),
+        "background_removed": background.get("trips_removed"),
+        "background_never_entered": traffic.get("background_dropped", {}).get("unstarted"),
+        "background_mean_duration_s": background.get("mean_duration_s"),
+        "background_median_duration_s": background.get("median_duration_s"),
         "background_mean_time_loss_s": background.get("mean_time_loss_s"),
         "background_by_hour": json.dumps(background["by_depart_hour"]) if "by_depart_hour" in background else None,
-        "teleports": traffic.get("teleports"), "gridlock_stopped_short": traffic.get("gridlock_stopped_short"), "gridlock_removed": traffic.get("gridlock_removed"), "gridlock_removed_for_background": traffic.get("gridlock_removed_for_background"), "gridlock_rerouted": traffic.get("gridlock_rerouted"), "gridlock_let_in": traffic.get("gridlock_let_in"), "sumo_stepping_s": sumo.get("stepping_s"),
-    }  # fmt: skip
+        "teleports": traffic.get("teleports"),
+        "gridlock_stopped_short": traffic.get("gridlock_stopped_short"),
+        "gridlock_removed": traffic.get("gridlock_removed"),
+        "gridlock_removed_for_background": traffic.get("gridlock_removed_for_background"),
+        "gridlock_rerouted": traffic.get("gridlock_rerouted"),
+        "gridlock_let_in": traffic.get("gridlock_let_in"),
+        "sumo_stepping_s": sumo.get("stepping_s"),
+    }
 
 
 def _run_columns(runs_dir: Path, name: str, config: RunConfig, recompute: bool) -> dict:
     folder = runs_dir / name
     if (folder / "manifest.json").is_file():
-        tables, summary, manifest = read_run(folder) if recompute else ({}, _json(folder / "summary.json"), _json(folder / "manifest.json"))
+        tables, summary, manifest = (
+            read_run(folder) if recompute else ({}, _json(folder / "summary.json"), _json(folder / "manifest.json"))
+        )
         if recompute:
             summary = {**summary, **summarize(tables)}
         sumo, edgedata = manifest.get("sumo") or {}, folder / "sumo" / EDGEDATA_FILE
         return {
-            "status": "ok", "source": RUN_FOLDER,
+            "status": "ok",
+            "source": RUN_FOLDER,
             **{k: summary.get(k) for k in KPIS},
             "rejections_by_hour": json.dumps(summary.get("rejections_by_hour")),
             "checks_failed": ";".join(failed_checks(summary["checks"])) if "checks" in summary else "not checked",
@@ -180,17 +240,23 @@ def _run_columns(runs_dir: Path, name: str, config: RunConfig, recompute: bool) 
             "traffic": sumo.get("traffic"),
             "background_volumes": json.dumps(sumo["background_volumes"]) if sumo.get("background_volumes") else None,
             "background_factors": json.dumps(sumo["background_factors"]) if sumo.get("background_factors") else None,
-            "realised_vs_data": json.dumps(realised_vs_data(edgedata, _scenario(config.scenario), functools.partial(_routes, config.scenario))) if edgedata.is_file() else None,
+            "realised_vs_data": json.dumps(
+                realised_vs_data(edgedata, _scenario(config.scenario), functools.partial(_routes, config.scenario))
+            )
+            if edgedata.is_file()
+            else None,
             "code_digest": manifest.get("code_digest"),
             "requests_digest": manifest.get("event_digests", {}).get("requests", "")[:16],
-        }  # fmt: skip
+        }
     failed = failure_file(runs_dir, name)
     if failed.is_file():
         return {"status": "failed", "error": _json(failed).get("error")}
     return {"status": "missing"}
 
 
-def realised_vs_data(edgedata: Path, scenario: SumoScenario, routes_of: Callable[[int], list[np.ndarray]]) -> dict[str, list[float]]:
+def realised_vs_data(
+    edgedata: Path, scenario: SumoScenario, routes_of: Callable[[int], list[np.ndarray]]
+) -> dict[str, list[float]]:
     """SUMO's own edgeData of a background run against the data's link times of each hour:
     {hour: [p10, median, p90 over the hour's routes ``routes_of(hour)`` (the calibration target),
     the same over edges weighted by the vehicles that entered them]}."""
@@ -219,7 +285,9 @@ def _routes(scenario_name: str, hour: int) -> list[np.ndarray]:
 
     scenario = _scenario(scenario_name)
     net = scenario.network
-    return random_od_routes(TravelTimes(net, net.hourly_time_s(hour)), 1000, np.random.default_rng([0, hour]), scenario.turns())
+    return random_od_routes(
+        TravelTimes(net, net.hourly_time_s(hour)), 1000, np.random.default_rng([0, hour]), scenario.turns()
+    )
 
 
 def _json(path: Path) -> dict:

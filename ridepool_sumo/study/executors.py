@@ -26,9 +26,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.paths import CACHE_ENV, DATA_ENV, atomic_folder
 from ridepool_sumo.sim.simulation import RunConfig, execute_run, failed_run_folder
+
 
 @dataclass(frozen=True)
 class RunTask:
@@ -60,7 +61,9 @@ def execute_task(task: RunTask) -> tuple[str, dict] | RunFailure:
 
 def lost(exc: BaseException) -> RunFailure:
     """A worker that died (crash, killed) rather than failed."""
-    return RunFailure(f"worker lost: {type(exc).__name__}: {exc}".splitlines()[0], "".join(traceback.format_exception(exc)))
+    return RunFailure(
+        f"worker lost: {type(exc).__name__}: {exc}".splitlines()[0], "".join(traceback.format_exception(exc))
+    )
 
 
 def kill_children() -> None:
@@ -87,8 +90,12 @@ def _die_with_parent(parent: int, poll_s: float) -> None:
 
 def local_pool(workers: int, poll_s: float = 1.0) -> concurrent.futures.ProcessPoolExecutor:
     """Fresh processes (spawned: no state inherited from the caller) that end with this one."""
-    return concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                                  initializer=_die_with_parent, initargs=(os.getpid(), poll_s))  # fmt: skip
+    return concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_die_with_parent,
+        initargs=(os.getpid(), poll_s),
+    )
 
 
 class LocalExecutor:
@@ -160,7 +167,12 @@ class RayExecutor:
         if self.started_here:
             if address is None:
                 env = {k: os.environ[k] for k in (DATA_ENV, CACHE_ENV) if k in os.environ}
-                ray.init(num_cpus=workers or os.cpu_count(), runtime_env={"env_vars": env}, include_dashboard=False, log_to_driver=False)
+                ray.init(
+                    num_cpus=workers or os.cpu_count(),
+                    runtime_env={"env_vars": env},
+                    include_dashboard=False,
+                    log_to_driver=False,
+                )
             else:
                 ray.init(address=address, log_to_driver=False)
 

@@ -72,7 +72,18 @@ def mean_service(runs_dir: Path, names: list[str]) -> float:
     return sum(rates) / len(rates)
 
 
-def find_fleet(settings: dict, variant: str, dates: list[str], target: float, low: int, high: int, step: int, runs_dir: Path, executor, progress: bool = True) -> FleetAnswer:
+def find_fleet(
+    settings: dict,
+    variant: str,
+    dates: list[str],
+    target: float,
+    low: int,
+    high: int,
+    step: int,
+    runs_dir: Path,
+    executor,
+    progress: bool = True,
+) -> FleetAnswer:
     """Bisect with real runs (through ``executor``, into ``runs_dir``)."""
 
     def service_at(fleet: int) -> float:

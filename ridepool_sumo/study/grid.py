@@ -17,7 +17,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.sim.simulation import RunConfig
 
 STUDY_FILE = "study.toml"
@@ -83,7 +83,17 @@ def run_name(config: RunConfig) -> str:
     window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
     scenario = f"_{config.scenario}" if config.backend == "sumo" and config.scenario != RunConfig.scenario else ""
     base = f"{config.date}_{window}_{config.backend}{scenario}_{variant_of(config)}_f{config.fleet}_s{config.seed}"
-    shown = {"date", "start", "end", "backend", "policy", "rebalancing", "fleet", "seed", *(["scenario"] if scenario else [])}
+    shown = {
+        "date",
+        "start",
+        "end",
+        "backend",
+        "policy",
+        "rebalancing",
+        "fleet",
+        "seed",
+        *(["scenario"] if scenario else []),
+    }
     default = config_identity(RunConfig(date=config.date))
     extra = {k: v for k, v in config_identity(config).items() if k not in shown and v != default[k]}
     if not extra:
@@ -171,8 +181,13 @@ def _fleet_for(section: dict | None, path: Path) -> FleetFor | None:
         return None
     try:
         return FleetFor(
-            policy=section["policy"], reference=section["reference"], reference_fleet=int(section["reference_fleet"]),
-            dates=tuple(section["dates"]), low=int(section["low"]), high=int(section["high"]), step=int(section.get("step", 50)),
-        )  # fmt: skip
+            policy=section["policy"],
+            reference=section["reference"],
+            reference_fleet=int(section["reference_fleet"]),
+            dates=tuple(section["dates"]),
+            low=int(section["low"]),
+            high=int(section["high"]),
+            step=int(section.get("step", 50)),
+        )
     except KeyError as exc:
         raise StudyError(f"{path}: [fleet_for] needs field {exc.args[0]!r}") from None

@@ -42,18 +42,24 @@ def paired_by_hour(run: pd.DataFrame, base: pd.DataFrame, start_s: float, end_s:
         return trips.groupby((trips["depart"] // 3600 % 24).astype(int).rename("hour"))
 
     change = per_hour(both)["change"]
-    return pd.DataFrame({
-        "both": change.size(), "mean change [s]": change.mean(), "median change [s]": change.median(),
-        "mean change, both within 1 h [s]": per_hour(short)["change"].mean(),
-        "base only": per_hour(base[~base.index.isin(run.index)]).size(),
-        "run only": per_hour(run[~run.index.isin(base.index)]).size(),
-    }).fillna(0)  # fmt: skip
+    return pd.DataFrame(
+        {
+            "both": change.size(),
+            "mean change [s]": change.mean(),
+            "median change [s]": change.median(),
+            "mean change, both within 1 h [s]": per_hour(short)["change"].mean(),
+            "base only": per_hour(base[~base.index.isin(run.index)]).size(),
+            "run only": per_hour(run[~run.index.isin(base.index)]).size(),
+        }
+    ).fillna(0)
 
 
 def paired_record(run: Path, base: Path, start_s: float, end_s: float) -> dict[str, dict[str, float]]:
     """:func:`paired_by_hour` of two run folders as the study table keeps it: {"HH": {column: value}}."""
     tripinfo = (Path(base) / TRIPINFO).resolve()
-    table = paired_by_hour(finished_trips(run), _finished_once(tripinfo.parent.parent, tripinfo.stat().st_mtime_ns), start_s, end_s)
+    table = paired_by_hour(
+        finished_trips(run), _finished_once(tripinfo.parent.parent, tripinfo.stat().st_mtime_ns), start_s, end_s
+    )
     return {f"{int(hour):02d}": {k: float(v) for k, v in row.items()} for hour, row in table.iterrows()}
 
 

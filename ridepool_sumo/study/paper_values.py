@@ -15,12 +15,24 @@ NMRL_VS_MYOPIC: dict[str, dict[int, float]] = {
 }
 
 # "Fleet size reduction": NM-RL at 1,500 serves 95.5 %, myopic at 2,000 serves 94.3 %
-FLEET_FOR = {"reference": "myopic", "reference_fleet": 2000, "reference_service": 94.3, "policy": "nm-rl", "fleet": 1500, "service_at_fleet": 95.5}
+FLEET_FOR = {
+    "reference": "myopic",
+    "reference_fleet": 2000,
+    "reference_service": 94.3,
+    "policy": "nm-rl",
+    "fleet": 1500,
+    "service_at_fleet": 95.5,
+}
 
 # "Rebalancing results": largest change over the fleets ("up to") of R-RL / R-B vs NM-RL alone
 REBALANCING_VS_NMRL: dict[str, dict[str, float]] = {
     "nm-rl+rl": {"service_rate": 15.1, "mean_wait_s": -27.3, "mean_in_vehicle_s": -12.5, "vmt_per_passenger_min": 17.3},
-    "nm-rl+rejection": {"service_rate": 13.4, "mean_wait_s": -16.3, "mean_in_vehicle_s": -8.0, "vmt_per_passenger_min": 6.1},
+    "nm-rl+rejection": {
+        "service_rate": 13.4,
+        "mean_wait_s": -16.3,
+        "mean_in_vehicle_s": -8.0,
+        "vmt_per_passenger_min": 6.1,
+    },
 }
 
 # "Rejections": NM-RL cuts the peak-hour (18:00) rejections at 1,500 by "around 50 percent"

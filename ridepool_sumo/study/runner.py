@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.sim.simulation import RunConfig
 from ridepool_sumo.study.executors import RunFailure, RunTask
@@ -97,7 +97,14 @@ def calibrated_volumes_of(config: RunConfig) -> np.ndarray | None:
         return None
 
 
-def run_configs(configs: Mapping[str, RunConfig], runs_dir: Path, executor, desc: str = "runs", progress: bool = True, committed: Collection[str] = ()) -> Progress:
+def run_configs(
+    configs: Mapping[str, RunConfig],
+    runs_dir: Path,
+    executor,
+    desc: str = "runs",
+    progress: bool = True,
+    committed: Collection[str] = (),
+) -> Progress:
     """Make sure ``runs_dir/<name>`` is a finished run of each config, unless it has no folder and
     is in ``committed`` (the runs whose rows in the study's committed table are current); returns
     what it did."""
@@ -114,10 +121,24 @@ def run_configs(configs: Mapping[str, RunConfig], runs_dir: Path, executor, desc
             done.committed.append(name)
         else:
             todo.append((name, RunTask(config, str(folder), overwrite=True)))
-    log.info("%s: %d to run, %d reused, %d in the committed table only (code %s)", desc, len(todo), len(done.reused), len(done.committed), ", ".join(digests.values()))
+    log.info(
+        "%s: %d to run, %d reused, %d in the committed table only (code %s)",
+        desc,
+        len(todo),
+        len(done.reused),
+        len(done.committed),
+        ", ".join(digests.values()),
+    )
     if not todo:
         return done
-    bar = tqdm(total=len(configs), initial=len(done.reused) + len(done.committed), desc=desc, unit="run", disable=not progress, smoothing=0.0)
+    bar = tqdm(
+        total=len(configs),
+        initial=len(done.reused) + len(done.committed),
+        desc=desc,
+        unit="run",
+        disable=not progress,
+        smoothing=0.0,
+    )
     t0 = time.perf_counter()
     try:
         for i, outcome in executor.run([task for _, task in todo]):
@@ -129,7 +150,12 @@ def run_configs(configs: Mapping[str, RunConfig], runs_dir: Path, executor, desc
                 failure_file(runs_dir, name).unlink(missing_ok=True)
                 done.ran.append(name)
                 rate = outcome[1].get("service_rate")
-                log.info("run %s done in %.0f s (service %s)", name, outcome[1]["wall_time_s"], "-" if rate is None else f"{rate:.2%}")
+                log.info(
+                    "run %s done in %.0f s (service %s)",
+                    name,
+                    outcome[1]["wall_time_s"],
+                    "-" if rate is None else f"{rate:.2%}",
+                )
             bar.update(1)
     finally:
         bar.close()

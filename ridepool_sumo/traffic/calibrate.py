@@ -89,14 +89,15 @@ from tqdm import tqdm
 from ridepool_sumo.calibration.routes import random_od_routes
 from ridepool_sumo.calibration.store import ensure_calibration
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import atomic_folder
 from ridepool_sumo.scenario import SumoScenario
-from ridepool_sumo.sim.gridlock import BackgroundStalls
-from ridepool_sumo.sim.sumo_backend import TAXI_SPACE_M
-from ridepool_sumo.sumo_binaries import sumo_binary
-from ridepool_sumo.traffic.match import EDGEDATA_FILE, Match, free_flow_route_median, match_of, read_edgedata
+from ridepool_sumo.sim.sumo.session import TAXI_SPACE_M
+from ridepool_sumo.sumo_io.command import sumo_command
+from ridepool_sumo.sumo_io.outputs import read_edgedata
+from ridepool_sumo.traffic.gridlock import BackgroundStalls
+from ridepool_sumo.traffic.match import EDGEDATA_FILE, Match, free_flow_route_median, match_of
 from ridepool_sumo.traffic.trips import with_warmup, write_trips
 from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, background_key, proxy_result, stored_hours
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_flow_times
@@ -135,7 +136,12 @@ class HourResult:
     contexts: list[list[float]] | None = None  # a window's rounds: the volumes the hours before it drove in each
 
     def as_dict(self) -> dict:
-        doc = {"volume": self.volume, **self.match.as_dict(), "history": [list(h) for h in self.history], "round_wall_s": self.round_wall_s}
+        doc = {
+            "volume": self.volume,
+            **self.match.as_dict(),
+            "history": [list(h) for h in self.history],
+            "round_wall_s": self.round_wall_s,
+        }
         if self.fleet is not None:
             doc.update(fleet=self.fleet, proxy=self.proxy)
         if self.contexts is not None:
@@ -177,7 +183,13 @@ class StartingPoints:
     contexts: dict[int, list[list[float]]] = field(default_factory=dict)
 
 
-def starting_points(first: np.ndarray, stored: dict[int, dict], hours: range, tolerance: float, start_volumes: dict[int, float] | None = None) -> StartingPoints:
+def starting_points(
+    first: np.ndarray,
+    stored: dict[int, dict],
+    hours: range,
+    tolerance: float,
+    start_volumes: dict[int, float] | None = None,
+) -> StartingPoints:
     """See the module doc: a stored hour continues its own proxy rounds (from their next step, or
     at its volume again when that was within ``tolerance``); else the nearest stored hour's volume
     (circular distance, the earlier on a tie) scaled by ``first[h] / first[nearest]``, or the
@@ -210,11 +222,15 @@ def read_stored(path: Path, where: str) -> dict:
         records = {int(h): r for h, r in doc["hours"].items()}
         volumes = {h: (float(r["volume"]), float(proxy_result(r)["volume"])) for h, r in records.items()}
     except FileNotFoundError:
-        raise UsageError(f"{where}: no such file (a calibration's volumes.json, e.g. sumo_scenarios/NAME/build/background-KEY/volumes.json)") from None
+        raise UsageError(
+            f"{where}: no such file (a calibration's volumes.json, e.g. sumo_scenarios/NAME/build/background-KEY/volumes.json)"
+        ) from None
     except json.JSONDecodeError as exc:
         raise UsageError(f"{where}: not JSON ({exc.msg}, line {exc.lineno})") from None
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise UsageError(f"{where}: not a calibration's volumes.json (\"hours\": {{HOUR: {{\"volume\": TRIPS, ...}}}}): {type(exc).__name__} {exc}") from None
+        raise UsageError(
+            f'{where}: not a calibration\'s volumes.json ("hours": {{HOUR: {{"volume": TRIPS, ...}}}}): {type(exc).__name__} {exc}'
+        ) from None
     bad = [h for h, v in volumes.items() if not (0 <= h < 24 and min(v) > 0)]
     if bad:
         raise UsageError(f"{where}: hour {bad[0]}: a clock hour 0-23 with a positive volume expected")
@@ -242,8 +258,10 @@ def adopt(scenario: SumoScenario, path: Path, settings: VolumeSettings = VolumeS
     doc = read_stored(path, where)
     key = background_key(scenario, settings)
     if doc.get("scenario") != scenario.name or doc.get("key") != key:
-        raise UsageError(f"{where}: found for scenario {doc.get('scenario')} with key {doc.get('key')}, not {scenario.name}'s key {key} here "
-                         "(its build, speed calibration, data or settings differ): use --start-from to calibrate from its volumes instead")  # fmt: skip
+        raise UsageError(
+            f"{where}: found for scenario {doc.get('scenario')} with key {doc.get('key')}, not {scenario.name}'s key {key} here "
+            "(its build, speed calibration, data or settings differ): use --start-from to calibrate from its volumes instead"
+        )
     folder = background_dir(scenario, settings)
 
     def unmarked(hours: dict) -> dict:
@@ -251,16 +269,23 @@ def adopt(scenario: SumoScenario, path: Path, settings: VolumeSettings = VolumeS
 
     stored = stored_hours(scenario, settings)
     if stored and unmarked(stored) != unmarked(doc["hours"]):
-        raise UsageError(f"{where}: {folder} already holds a calibration of hour(s) {', '.join(map(str, sorted(stored)))}; remove that folder to adopt this one")
+        raise UsageError(
+            f"{where}: {folder} already holds a calibration of hour(s) {', '.join(map(str, sorted(stored)))}; remove that folder to adopt this one"
+        )
     mark = {"from": str(path), "on": time.strftime("%Y-%m-%d")}
-    doc = {**doc, "hours": {h: {**r, "adopted": mark} for h, r in doc["hours"].items()}}  # where this store's hours came from, even if adopted there too
+    doc = {
+        **doc,
+        "hours": {h: {**r, "adopted": mark} for h, r in doc["hours"].items()},
+    }  # where this store's hours came from, even if adopted there too
     with atomic_folder(folder) as staging:
         (staging / "volumes.json").write_text(json.dumps(doc, indent=2) + "\n")
         write_report(doc, staging)
     return folder
 
 
-def resume(record: dict, elasticity: float, tolerance: float, max_step: tuple[float, float] = MAX_STEP) -> tuple[float, list[tuple[float, float]], list[float]]:
+def resume(
+    record: dict, elasticity: float, tolerance: float, max_step: tuple[float, float] = MAX_STEP
+) -> tuple[float, list[tuple[float, float]], list[float]]:
     """Where a stored hour's rounds go on: its volume again when its last round was within
     ``tolerance``, else the next step; with its rounds and their wall times so far."""
     rounds, walls = stored_rounds(record)
@@ -273,7 +298,9 @@ def stored_rounds(record: dict) -> tuple[list[tuple[float, float]], list[float]]
     return [(float(v), float(m)) for v, m in record["history"]], [float(w) for w in record.get("round_wall_s", [])]
 
 
-def next_volume(history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0, max_step: tuple[float, float] = MAX_STEP) -> float:
+def next_volume(
+    history: list[tuple[float, float]], elasticity: float = 1.0 / 3.0, max_step: tuple[float, float] = MAX_STEP
+) -> float:
     """The volume whose route median should be 1, from the rounds so far, in log volume vs log
     median. Once rounds lie on both sides of 1: interpolated between the largest volume that
     was too fast and the smallest that was too slow (their geometric mean where the largest too
@@ -311,11 +338,27 @@ def elasticity_of(history: list[tuple[float, float]]) -> float:
 def route_sets(scenario: SumoScenario, hours: range, settings: VolumeSettings) -> dict[int, list]:
     """Each hour's random OD routes on the data's times of that hour (seeded by hour)."""
     net = scenario.network
-    return {h: random_od_routes(TravelTimes(net, net.hourly_time_s(h)), settings.od_routes, np.random.default_rng([settings.seed, h]), scenario.turns()) for h in hours}
+    return {
+        h: random_od_routes(
+            TravelTimes(net, net.hourly_time_s(h)),
+            settings.od_routes,
+            np.random.default_rng([settings.seed, h]),
+            scenario.turns(),
+        )
+        for h in hours
+    }
 
 
-def simulate_hours(world: BackgroundWorld, volumes: np.ndarray, hours: range, speeds: np.ndarray, settings: VolumeSettings, proxy_volume: float, folder: Path,
-                   options: tuple[str, ...] = ()) -> dict[int, tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+def simulate_hours(
+    world: BackgroundWorld,
+    volumes: np.ndarray,
+    hours: range,
+    speeds: np.ndarray,
+    settings: VolumeSettings,
+    proxy_volume: float,
+    folder: Path,
+    options: tuple[str, ...] = (),
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """One SUMO run over ``hours`` (after the warm-up); per hour (realised link times, entries).
     ``options``: more SUMO options (``tools/bench/sumo_background_options.py`` compares some)."""
     import libsumo
@@ -326,14 +369,19 @@ def simulate_hours(world: BackgroundWorld, volumes: np.ndarray, hours: range, sp
     trips = world.trips(with_warmup(volumes + proxy_volume, t_begin, t_measure), t_begin, t_end, settings.seed)
     routes = write_trips(trips, sc.sumo_edge_ids, folder / "background.rou.xml")
     additional = folder / "edgedata.add.xml"
-    additional.write_text(f'<additional>\n    <edgeData id="match" file="{EDGEDATA_FILE}" begin="{t_measure}" end="{t_end}" period="3600" excludeEmpty="true"/>\n</additional>\n')
-    cmd = [
-        sumo_binary("sumo"), "-n", str(sc.net_file), "-a", f"{sc.background.vtype_file},{additional}", "-r", str(routes),
-        "--begin", str(t_begin), "--end", str(t_end), "--step-length", str(sc.step_length), "--seed", str(settings.seed),
-        "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",  # as in a run: the vType's rule
-    ]  # fmt: skip
-    if sc.mesosim:
-        cmd.append("--mesosim")
+    additional.write_text(
+        f'<additional>\n    <edgeData id="match" file="{EDGEDATA_FILE}" begin="{t_measure}" end="{t_end}" period="3600" excludeEmpty="true"/>\n</additional>\n'
+    )
+    cmd = sumo_command(
+        sc.net_file,
+        [sc.background.vtype_file, additional],
+        begin=t_begin,
+        end=t_end,
+        seed=settings.seed,
+        step_length=sc.step_length,
+        routes=routes,
+        mesosim=sc.mesosim,
+    )  # as in a run: no global teleport, the vType's rule
     libsumo.start(cmd + list(options))
     try:
         for e, v in zip(sc.sumo_edge_ids, speeds.tolist()):
@@ -372,7 +420,9 @@ def _proxy_hour(job: tuple[np.ndarray, int, np.ndarray, VolumeSettings, float]) 
     return realised, entered, time.perf_counter() - wall0
 
 
-def proxy_measure(world: BackgroundWorld, speeds: np.ndarray, settings: VolumeSettings, proxy_volume: float, workers: int = 1) -> Measure:
+def proxy_measure(
+    world: BackgroundWorld, speeds: np.ndarray, settings: VolumeSettings, proxy_volume: float, workers: int = 1
+) -> Measure:
     """A :data:`Measure` that simulates the hours with the fleet proxy, ``workers`` at a time
     (each hour on its own: all are measured, whatever the :data:`OnHour` returns)."""
 
@@ -383,8 +433,12 @@ def proxy_measure(world: BackgroundWorld, speeds: np.ndarray, settings: VolumeSe
             for h, job in jobs.items():
                 on_hour(h, _proxy_hour(job))
             return
-        with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context("fork"),
-                                                    initializer=_set_world, initargs=(world,)) as pool:  # fmt: skip
+        with concurrent.futures.ProcessPoolExecutor(
+            min(workers, len(jobs)),
+            mp_context=multiprocessing.get_context("fork"),
+            initializer=_set_world,
+            initargs=(world,),
+        ) as pool:
             futures = {pool.submit(_proxy_hour, job): h for h, job in jobs.items()}
             for f in concurrent.futures.as_completed(futures):
                 on_hour(futures[f], f.result())
@@ -392,8 +446,15 @@ def proxy_measure(world: BackgroundWorld, speeds: np.ndarray, settings: VolumeSe
     return measure
 
 
-def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSettings = VolumeSettings(), data_dir: Path | str | None = None,
-                      progress: bool = True, workers: int = 1, start_volumes: dict[int, float] | None = None) -> dict[int, HourResult]:  # fmt: skip
+def calibrate_volumes(
+    scenario: SumoScenario,
+    hours: range,
+    settings: VolumeSettings = VolumeSettings(),
+    data_dir: Path | str | None = None,
+    progress: bool = True,
+    workers: int = 1,
+    start_volumes: dict[int, float] | None = None,
+) -> dict[int, HourResult]:
     """Calibrate ``hours`` with the fleet proxy (``workers`` hours at a time), store them beside
     any stored before, write the report; returns them. ``start_volumes``: where the hours not
     stored yet start (trips per hour), instead of the rule of :func:`starting_points`."""
@@ -401,48 +462,89 @@ def calibrate_volumes(scenario: SumoScenario, hours: range, settings: VolumeSett
     hour = free_flow_hour(scenario)
     speeds = ensure_calibration(scenario, hourly=hour is not None).speeds_for(hour)
     proxy = world.fleet_proxy_volume(scenario.background.fleet_proxy)
-    start = starting_points(first_guess(world, settings), stored_hours(scenario, settings), hours, settings.tolerance, start_volumes)
+    start = starting_points(
+        first_guess(world, settings), stored_hours(scenario, settings), hours, settings.tolerance, start_volumes
+    )
     measure = proxy_measure(world, speeds, settings, proxy, workers)
 
-    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float], contexts: list[list[float]] | None) -> HourResult:
+    def result_of(
+        h: int, history: list[tuple[float, float]], match: Match, walls: list[float], contexts: list[list[float]] | None
+    ) -> HourResult:
         return HourResult(float(history[-1][0]), match, history, round_wall_s=walls)
 
-    return _rounds(scenario, hours, start, measure, settings, "with the fleet proxy", progress, result_of, lambda done: store(scenario, settings, done, proxy))
+    return _rounds(
+        scenario,
+        hours,
+        start,
+        measure,
+        settings,
+        "with the fleet proxy",
+        progress,
+        result_of,
+        lambda done: store(scenario, settings, done, proxy),
+    )
 
 
-def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetRun, settings: VolumeSettings = VolumeSettings(), progress: bool = True,
-                         start_volumes: dict[int, float] | None = None) -> dict[int, HourResult]:  # fmt: skip
+def calibrate_with_fleet(
+    scenario: SumoScenario,
+    hours: range,
+    fleet_run: FleetRun,
+    settings: VolumeSettings = VolumeSettings(),
+    progress: bool = True,
+    start_volumes: dict[int, float] | None = None,
+) -> dict[int, HourResult]:
     """Refine ``hours``' stored proxy calibration with the real fleet on the road (``fleet_run``:
     the hours one after the other, each in a run of its own; with the fleet's ``window``, one run
     of the window per round), store and report them; returns them. Hours stored with this fleet
     continue their rounds; the others start at their proxy volume, or at ``start_volumes``."""
     fleet = scenario.background.calibration_fleet
     if fleet is None:
-        raise UsageError(f"scenario {scenario.name}: --with-fleet needs [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }} in its file")
+        raise UsageError(
+            f"scenario {scenario.name}: --with-fleet needs [background] calibration_fleet = {{ size = ..., policy = ..., date = ... }} in its file"
+        )
     window = fleet.window_hours()
     max_step = MAX_STEP if window is None else WINDOW_MAX_STEP
     if window is not None and hours != window:
-        raise UsageError(f"scenario {scenario.name}: its calibration_fleet runs clock hours {window.start}-{window.stop} as one window; "
-                         f"calibrate those (--hours {window.start}-{window.stop}), not {hours.start}-{hours.stop}")  # fmt: skip
+        raise UsageError(
+            f"scenario {scenario.name}: its calibration_fleet runs clock hours {window.start}-{window.stop} as one window; "
+            f"calibrate those (--hours {window.start}-{window.stop}), not {hours.start}-{hours.stop}"
+        )
     stored = stored_hours(scenario, settings)
     missing = [h for h in hours if h not in stored]
     if missing:
-        raise UsageError(f"scenario {scenario.name}: clock hour(s) {', '.join(map(str, missing))} have no proxy calibration to start from; run calibrate without --with-fleet first")
+        raise UsageError(
+            f"scenario {scenario.name}: clock hour(s) {', '.join(map(str, missing))} have no proxy calibration to start from; run calibrate without --with-fleet first"
+        )
     proxies = {h: proxy_result(stored[h]) for h in hours}
     elasticity = {h: elasticity_of([tuple(r) for r in proxies[h]["history"]]) for h in hours}
-    start = StartingPoints(np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)]), elasticity, {h: [] for h in hours}, {h: [] for h in hours})
+    start = StartingPoints(
+        np.array([stored[h]["volume"] if h in stored else 0.0 for h in range(24)]),
+        elasticity,
+        {h: [] for h in hours},
+        {h: [] for h in hours},
+    )
     continued = [h for h in hours if stored[h].get("fleet") == fleet.as_dict()]
     for h in hours:
         if h not in continued:
             start.volumes[h] = (start_volumes or {}).get(h, proxies[h]["volume"])
         elif window is None:
-            start.volumes[h], start.history[h], start.walls[h] = resume(stored[h], elasticity[h], settings.tolerance, max_step)
+            start.volumes[h], start.history[h], start.walls[h] = resume(
+                stored[h], elasticity[h], settings.tolerance, max_step
+            )
         else:  # where the last round left the window; the earliest hour not settled steps (module doc)
             start.volumes[h], (start.history[h], start.walls[h]) = float(stored[h]["volume"]), stored_rounds(stored[h])
             start.contexts[h] = [list(map(float, c)) for c in stored[h].get("contexts", [])]
     if window is not None:
         contexts = {h: start.contexts.get(h, []) for h in hours}
-        step_window(start.volumes, start.history, contexts, hours, unsettled(start.volumes, start.history, contexts, hours, settings.tolerance), elasticity, max_step)
+        step_window(
+            start.volumes,
+            start.history,
+            contexts,
+            hours,
+            unsettled(start.volumes, start.history, contexts, hours, settings.tolerance),
+            elasticity,
+            max_step,
+        )
 
     def fleet_hours(volumes: np.ndarray, run_hours: range, on_hour: OnHour) -> None:
         """One fleet run over ``run_hours``, each hour handed to ``on_hour`` as SUMO ends it (and
@@ -461,7 +563,11 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
                         if not on_hour(h, (realised, entered, (time.perf_counter() - wall0) / len(handed))):
                             stopped.append(h)
                             if h + 1 < run_hours.stop:
-                                log.info("the fleet run stops at %02d:00: the hours after %02d h would be measured after volumes about to change", h + 1, h)
+                                log.info(
+                                    "the fleet run stops at %02d:00: the hours after %02d h would be measured after volumes about to change",
+                                    h + 1,
+                                    h,
+                                )
                             return True
                 return False
 
@@ -476,12 +582,26 @@ def calibrate_with_fleet(scenario: SumoScenario, hours: range, fleet_run: FleetR
         for h in pending:
             fleet_hours(volumes, range(h, h + 1), on_hour)
 
-    def result_of(h: int, history: list[tuple[float, float]], match: Match, walls: list[float], contexts: list[list[float]] | None) -> HourResult:
+    def result_of(
+        h: int, history: list[tuple[float, float]], match: Match, walls: list[float], contexts: list[list[float]] | None
+    ) -> HourResult:
         return HourResult(float(history[-1][0]), match, history, fleet.as_dict(), proxies[h], walls, contexts)
 
     over = "" if window is None else f" over {window.start:02d}-{window.stop:02d} h as one window"
     what = f"with {fleet.size} {fleet.policy} taxis{over}"
-    return _rounds(scenario, hours, start, measure, settings, what, progress, result_of, lambda done: store(scenario, settings, done), max_step, window=window is not None)
+    return _rounds(
+        scenario,
+        hours,
+        start,
+        measure,
+        settings,
+        what,
+        progress,
+        result_of,
+        lambda done: store(scenario, settings, done),
+        max_step,
+        window=window is not None,
+    )
 
 
 ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float], list[list[float]] | None], HourResult]
@@ -489,9 +609,19 @@ ResultOf = Callable[[int, list[tuple[float, float]], Match, list[float], list[li
 times and (a window) their contexts."""
 
 
-def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure: Measure, settings: VolumeSettings,
-            what: str, progress: bool, result_of: ResultOf, keep: Callable[[dict[int, HourResult]], object],
-            max_step: tuple[float, float] = MAX_STEP, window: bool = False) -> dict[int, HourResult]:  # fmt: skip
+def _rounds(
+    scenario: SumoScenario,
+    hours: range,
+    start: StartingPoints,
+    measure: Measure,
+    settings: VolumeSettings,
+    what: str,
+    progress: bool,
+    result_of: ResultOf,
+    keep: Callable[[dict[int, HourResult]], object],
+    max_step: tuple[float, float] = MAX_STEP,
+    window: bool = False,
+) -> dict[int, HourResult]:
     """Measure, match and step each hour's volume until its route median is within tolerance of 1
     or the rounds are used up; each hour goes to ``keep`` with its rounds so far as soon as it is
     measured (a later call continues them). ``measure`` is given the pending hours and may measure
@@ -505,8 +635,13 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
     for h in hours:
         floor = free_flow_route_median(free, net.hourly_time_s(h), routes[h])
         if floor > 1.0 + settings.tolerance:
-            log.warning("clock hour %02d: free flow alone realises %.2f of the data's route times, so no background volume "
-                        "can bring it within ±%.0f %%; its rounds lower the volume", h, floor, 100 * settings.tolerance)  # fmt: skip
+            log.warning(
+                "clock hour %02d: free flow alone realises %.2f of the data's route times, so no background volume "
+                "can bring it within ±%.0f %%; its rounds lower the volume",
+                h,
+                floor,
+                100 * settings.tolerance,
+            )
     volumes, elasticity = start.volumes.copy(), start.elasticity
     history = {h: list(start.history[h]) for h in hours}
     walls = {h: list(start.walls[h]) for h in hours}
@@ -514,16 +649,34 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
     matches: dict[int, Match] = {}
     pending = unsettled(volumes, history, contexts, hours, settings.tolerance) if window else list(hours)
     results: dict[int, HourResult] = {}
-    bar = tqdm(range(settings.rounds), desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}", unit="round", disable=not progress)
+    bar = tqdm(
+        range(settings.rounds),
+        desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}",
+        unit="round",
+        disable=not progress,
+    )
     for round_no in bar:
         if not pending:
-            log.info("clock hours %02d-%02d %s: every one within ±%.0f %%", hours.start, hours.stop, what, 100 * settings.tolerance)
+            log.info(
+                "clock hours %02d-%02d %s: every one within ±%.0f %%",
+                hours.start,
+                hours.stop,
+                what,
+                100 * settings.tolerance,
+            )
             break
         wall0, measured = time.perf_counter(), []
-        log.info("round %d (%s) starts, trips an hour: %s", round_no + 1, what,
-                 ", ".join(f"{h:02d} h {volumes[h]:,.0f}" + ("" if h in pending else " (settled)") for h in (hours if window else pending)))  # fmt: skip
+        log.info(
+            "round %d (%s) starts, trips an hour: %s",
+            round_no + 1,
+            what,
+            ", ".join(
+                f"{h:02d} h {volumes[h]:,.0f}" + ("" if h in pending else " (settled)")
+                for h in (hours if window else pending)
+            ),
+        )
 
-        def take(h: int, hour: Measured) -> bool:
+        def take(h: int, hour: Measured, measured: list[int] = measured) -> bool:
             """Record, store and log the hour; whether it is within the tolerance."""
             realised, entered, wall = hour
             measured.append(h)
@@ -539,7 +692,13 @@ def _rounds(scenario: SumoScenario, hours: range, start: StartingPoints, measure
             return abs(matches[h].routes[1] - 1.0) <= settings.tolerance
 
         measure(volumes, pending, take)
-        log.info("round %d (%s, %.0f s): route medians %s", round_no + 1, what, time.perf_counter() - wall0, " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in sorted(measured)))
+        log.info(
+            "round %d (%s, %.0f s): route medians %s",
+            round_no + 1,
+            what,
+            time.perf_counter() - wall0,
+            " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in sorted(measured)),
+        )
         if window:
             pending = unsettled(volumes, history, contexts, hours, settings.tolerance)
             step_window(volumes, history, contexts, hours, pending, elasticity, max_step)
@@ -556,7 +715,9 @@ def context_of(volumes: np.ndarray, hours: range, hour: int) -> list[float]:
     return [float(volumes[k]) for k in hours if k < hour]
 
 
-def in_context(volumes: np.ndarray, history: list[tuple[float, float]], contexts: list[list[float]], hours: range, hour: int) -> list[tuple[float, float]]:
+def in_context(
+    volumes: np.ndarray, history: list[tuple[float, float]], contexts: list[list[float]], hours: range, hour: int
+) -> list[tuple[float, float]]:
     """``hour``'s rounds of a window run after the volumes the hours before it drive now: a round
     run after other volumes there measured another hour (at 17:00 on Manhattan, 0.95 and 1.12
     at one volume, 16:00 raised 10 % in between)."""
@@ -564,7 +725,13 @@ def in_context(volumes: np.ndarray, history: list[tuple[float, float]], contexts
     return [r for r, c in zip(history, contexts) if c == present]
 
 
-def unsettled(volumes: np.ndarray, history: dict[int, list[tuple[float, float]]], contexts: dict[int, list[list[float]]], hours: range, tolerance: float) -> list[int]:
+def unsettled(
+    volumes: np.ndarray,
+    history: dict[int, list[tuple[float, float]]],
+    contexts: dict[int, list[list[float]]],
+    hours: range,
+    tolerance: float,
+) -> list[int]:
     """A window's hours not settled, in order: an hour is settled when its last round ran at its
     present volume after the present volumes of the hours before it, within ``tolerance`` of 1."""
 
@@ -575,8 +742,15 @@ def unsettled(volumes: np.ndarray, history: dict[int, list[tuple[float, float]]]
     return [h for h in hours if not settled(h)]
 
 
-def step_window(volumes: np.ndarray, history: dict[int, list[tuple[float, float]]], contexts: dict[int, list[list[float]]], hours: range,
-                pending: list[int], elasticity: dict[int, float], max_step: tuple[float, float]) -> None:  # fmt: skip
+def step_window(
+    volumes: np.ndarray,
+    history: dict[int, list[tuple[float, float]]],
+    contexts: dict[int, list[list[float]]],
+    hours: range,
+    pending: list[int],
+    elasticity: dict[int, float],
+    max_step: tuple[float, float],
+) -> None:
     """Step (in place) the earliest pending hour of a window by :func:`next_volume` over its rounds
     in the present context, once it has one at its present volume (else the next round measures it first)."""
     if not pending:
@@ -587,13 +761,25 @@ def step_window(volumes: np.ndarray, history: dict[int, list[tuple[float, float]
         volumes[h] = next_volume(rounds, elasticity[h], max_step)
 
 
-def repeat_check(hour: int, volumes: np.ndarray, history: list[tuple[float, float]], contexts: list[list[float]], median: float, hours: range) -> None:
+def repeat_check(
+    hour: int,
+    volumes: np.ndarray,
+    history: list[tuple[float, float]],
+    contexts: list[list[float]],
+    median: float,
+    hours: range,
+) -> None:
     """Log a window hour measured again at the same volumes (its earlier medians beside the new
     one): its trips and the controller's decisions repeat, so a difference is SUMO's own (e.g.
     random numbers shared with the later vehicles that a longer run loads)."""
     again = [m for v, m in in_context(volumes, history, contexts, hours, hour) if v == volumes[hour]]
     if again:
-        log.info("clock hour %02d measured again at the same volumes: route median %.3f (before: %s)", hour, median, ", ".join(f"{m:.3f}" for m in again))
+        log.info(
+            "clock hour %02d measured again at the same volumes: route median %.3f (before: %s)",
+            hour,
+            median,
+            ", ".join(f"{m:.3f}" for m in again),
+        )
 
 
 def controller_fleet_run(scenario: SumoScenario, seed: int = 0, data_dir: Path | str | None = None) -> FleetRun:
@@ -605,25 +791,48 @@ def controller_fleet_run(scenario: SumoScenario, seed: int = 0, data_dir: Path |
     fleet = scenario.background.calibration_fleet
 
     def run(volumes: np.ndarray, hours: range, folder: Path, stop: Callable[[float], bool]) -> None:
-        config = RunConfig(date=fleet.date, start=f"{hours.start:02d}:00", end=f"{hours.stop:02d}:00", fleet=fleet.size, policy=fleet.policy,
-                           backend="sumo", seed=seed, scenario=scenario.name, data_dir=None if data_dir is None else str(data_dir))  # fmt: skip
+        config = RunConfig(
+            date=fleet.date,
+            start=f"{hours.start:02d}:00",
+            end=f"{hours.stop:02d}:00",
+            fleet=fleet.size,
+            policy=fleet.policy,
+            backend="sumo",
+            seed=seed,
+            scenario=scenario.name,
+            data_dir=None if data_dir is None else str(data_dir),
+        )
         info = fleet_traffic(config, folder, volumes, stop=stop)
         bg = info["traffic"].get("background", {})
-        log.info("fleet run of (up to) %02d-%02d h: %.0f s wall, SUMO stepping %.0f s; %s background trips, %s teleports", hours.start, hours.stop, info["wall_s"],
-                 info["sumo"]["stepping_s"], bg.get("trips_departed", "?"), info["traffic"].get("teleports", "?"))  # fmt: skip
+        log.info(
+            "fleet run of (up to) %02d-%02d h: %.0f s wall, SUMO stepping %.0f s; %s background trips, %s teleports",
+            hours.start,
+            hours.stop,
+            info["wall_s"],
+            info["sumo"]["stepping_s"],
+            bg.get("trips_departed", "?"),
+            info["traffic"].get("teleports", "?"),
+        )
 
     return run
 
 
-def store(scenario: SumoScenario, settings: VolumeSettings, results: dict[int, HourResult], proxy_volume: float | None = None) -> Path:
+def store(
+    scenario: SumoScenario, settings: VolumeSettings, results: dict[int, HourResult], proxy_volume: float | None = None
+) -> Path:
     """Merge ``results`` into the stored calibration and rewrite its report (atomically);
     ``proxy_volume`` None keeps the stored one."""
     folder = background_dir(scenario, settings)
     hours = {**stored_hours(scenario, settings), **{h: r.as_dict() for h, r in results.items()}}
     if proxy_volume is None:
         proxy_volume = json.loads((folder / "volumes.json").read_text())["fleet_proxy_trips_per_hour"]
-    doc = {"key": background_key(scenario, settings), "scenario": scenario.name, "settings": asdict(settings),
-           "fleet_proxy_trips_per_hour": proxy_volume, "hours": {str(h): hours[h] for h in sorted(hours)}}  # fmt: skip
+    doc = {
+        "key": background_key(scenario, settings),
+        "scenario": scenario.name,
+        "settings": asdict(settings),
+        "fleet_proxy_trips_per_hour": proxy_volume,
+        "hours": {str(h): hours[h] for h in sorted(hours)},
+    }
     with atomic_folder(folder) as staging:
         (staging / "volumes.json").write_text(json.dumps(doc, indent=2) + "\n")
         write_report(doc, staging)
@@ -645,43 +854,90 @@ def write_report(doc: dict, folder: Path) -> None:
     hours = {int(h): v for h, v in doc["hours"].items()}
     s = doc["settings"]
     lines = [
-        f"# Background traffic calibration: {doc['scenario']}", "",
+        f"# Background traffic calibration: {doc['scenario']}",
+        "",
         f"Volumes of background trips per clock hour, calibrated so that the median realised / data time over {s['od_routes']} random routes "
         f"is 1 (goal: within ±10 %; stop at ±{100 * s['tolerance']:.0f} % or when a call's rounds are used up, {s['rounds']} in the last call), with a fleet on the road: "
         f"*proxy*: {doc['fleet_proxy_trips_per_hour']:.0f} trips per hour of the OD model on top; *fleet*: the controller's own runs "
-        "with the calibration fleet (size, policy, day), starting from the proxy's volume. Realised / data (p10 / median / p90):", "",
+        "with the calibration fleet (size, policy, day), starting from the proxy's volume. Realised / data (p10 / median / p90):",
+        "",
         "| hour | with | trips / h | routes | edges (flow-weighted) | edges seen | rounds | proxy: trips / h, route median | free flow alone: route median |",
         "|---|---|---|---|---|---|---|---|---|",
-    ]  # fmt: skip
+    ]
     for h, v in sorted(hours.items()):
         r, e = v["routes_p10_median_p90"], v["edges_p10_median_p90"]
         f, p = v.get("fleet"), proxy_result(v)
-        with_ = (f"fleet {f['size']:,} {f['policy']} {f['date']}" + (f" over {f['window'][0]:02d}-{f['window'][1]:02d} h" if "window" in f else "")) if f else "proxy"
+        with_ = (
+            (
+                f"fleet {f['size']:,} {f['policy']} {f['date']}"
+                + (f" over {f['window'][0]:02d}-{f['window'][1]:02d} h" if "window" in f else "")
+            )
+            if f
+            else "proxy"
+        )
         with_ += " (adopted)" if "adopted" in v else ""
-        lines.append(f"| {h:02d} | {with_} | {v['volume']:,.0f} | {r[0]:.2f} / **{r[1]:.2f}** / {r[2]:.2f} | {e[0]:.2f} / **{e[1]:.2f}** / {e[2]:.2f} "
-                     f"| {v['edges_seen']} | {len(v['history'])} | {p['volume']:,.0f}, {p['routes_p10_median_p90'][1]:.2f} | {_floor_text(v)} |")  # fmt: skip
+        lines.append(
+            f"| {h:02d} | {with_} | {v['volume']:,.0f} | {r[0]:.2f} / **{r[1]:.2f}** / {r[2]:.2f} | {e[0]:.2f} / **{e[1]:.2f}** / {e[2]:.2f} "
+            f"| {v['edges_seen']} | {len(v['history'])} | {p['volume']:,.0f}, {p['routes_p10_median_p90'][1]:.2f} | {_floor_text(v)} |"
+        )
     within = [h for h, v in hours.items() if abs(v["routes_p10_median_p90"][1] - 1.0) <= 0.10]
     floors = [h for h, v in hours.items() if v.get("free_flow_route_median", 0.0) > 1.10]
     adopted = sorted({(v["adopted"]["from"], v["adopted"]["on"]) for v in hours.values() if "adopted" in v})
-    lines += ["", f"Route median within ±10 %: {len(within)} of {len(hours)} calibrated hours. Hours not listed are not calibrated.",
-              "*Free flow alone*: the route median of an empty network, the floor no background volume goes below"
-              + (f"; above 1.10 at {', '.join(f'{h:02d}' for h in sorted(floors))} h, whose shortest routes in the data are faster than free flow." if floors else "."), "",
-              *(f"*Adopted*: stored from `{src}` on {on} (same key: found on the same inputs elsewhere), not measured on this machine; "
-                "a run's edgeData tells whether SUMO repeats it here." for src, on in adopted), *([""] if adopted else []),
-              "![hourly match](hourly_match.png)", ""]  # fmt: skip
+    lines += [
+        "",
+        f"Route median within ±10 %: {len(within)} of {len(hours)} calibrated hours. Hours not listed are not calibrated.",
+        "*Free flow alone*: the route median of an empty network, the floor no background volume goes below"
+        + (
+            f"; above 1.10 at {', '.join(f'{h:02d}' for h in sorted(floors))} h, whose shortest routes in the data are faster than free flow."
+            if floors
+            else "."
+        ),
+        "",
+        *(
+            f"*Adopted*: stored from `{src}` on {on} (same key: found on the same inputs elsewhere), not measured on this machine; "
+            "a run's edgeData tells whether SUMO repeats it here."
+            for src, on in adopted
+        ),
+        *([""] if adopted else []),
+        "![hourly match](hourly_match.png)",
+        "",
+    ]
     (folder / "report.md").write_text("\n".join(lines))
     fig, ax = plt.subplots(figsize=(8, 4))
     hs = sorted(hours)
-    for key, label, color, dx in (("routes_p10_median_p90", "routes", "tab:blue", -0.1), ("edges_p10_median_p90", "edges (flow-weighted)", "tab:orange", 0.1)):
+    for key, label, color, dx in (
+        ("routes_p10_median_p90", "routes", "tab:blue", -0.1),
+        ("edges_p10_median_p90", "edges (flow-weighted)", "tab:orange", 0.1),
+    ):
         q = np.full((24, 3), np.nan)  # NaN at the hours not calibrated, so the line breaks there
         q[hs] = [hours[h][key] for h in hs]
         x = np.arange(24) + dx
-        ax.errorbar(x, q[:, 1], yerr=[q[:, 1] - q[:, 0], q[:, 2] - q[:, 1]], fmt="o-", color=color, capsize=3, label=f"{label}: median, p10-p90")
+        ax.errorbar(
+            x,
+            q[:, 1],
+            yerr=[q[:, 1] - q[:, 0], q[:, 2] - q[:, 1]],
+            fmt="o-",
+            color=color,
+            capsize=3,
+            label=f"{label}: median, p10-p90",
+        )
     refined = [h for h in hs if hours[h].get("fleet")]
     if refined:  # what the proxy alone gave at the hours the fleet refined
-        ax.plot(refined, [proxy_result(hours[h])["routes_p10_median_p90"][1] for h in refined], "x", color="tab:blue", label="routes: median with the proxy")
+        ax.plot(
+            refined,
+            [proxy_result(hours[h])["routes_p10_median_p90"][1] for h in refined],
+            "x",
+            color="tab:blue",
+            label="routes: median with the proxy",
+        )
     floored = [h for h in hs if "free_flow_route_median" in hours[h]]
-    ax.plot(floored, [hours[h]["free_flow_route_median"] for h in floored], "v", color="grey", label="routes: free flow alone (the floor)")
+    ax.plot(
+        floored,
+        [hours[h]["free_flow_route_median"] for h in floored],
+        "v",
+        color="grey",
+        label="routes: free flow alone (the floor)",
+    )
     ax.axhspan(0.9, 1.1, color="grey", alpha=0.15, label="goal ±10 %")
     ax.set_xlim(-0.5, 23.5)  # the whole day, so that the hours not calibrated show
     ax.set_xticks(range(0, 24, 2))
@@ -692,4 +948,3 @@ def write_report(doc: dict, folder: Path) -> None:
     fig.tight_layout()
     fig.savefig(folder / "hourly_match.png", dpi=120)
     plt.close(fig)
-

@@ -14,9 +14,7 @@ the links whose noisy times in the data are faster than at the free-flow hour.
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -32,31 +30,17 @@ class Match:
     free_flow_route_median: float
 
     def as_dict(self) -> dict:
-        return {"edges_p10_median_p90": list(self.edges), "routes_p10_median_p90": list(self.routes), "edges_seen": self.edges_seen,
-                "free_flow_route_median": self.free_flow_route_median}  # fmt: skip
+        return {
+            "edges_p10_median_p90": list(self.edges),
+            "routes_p10_median_p90": list(self.routes),
+            "edges_seen": self.edges_seen,
+            "free_flow_route_median": self.free_flow_route_median,
+        }
 
 
-def read_edgedata(path: Path, sumo_edge_ids: list[str]) -> dict[float, tuple[np.ndarray, np.ndarray]]:
-    """Per interval begin (s): (travel time, vehicles entered) per edge, NaN / 0 where none drove.
-    A file SUMO is still writing has the intervals that ended so far (SUMO flushes each as it
-    ends, but closes the root only at the end)."""
-    index = {e: k for k, e in enumerate(sumo_edge_ids)}
-    text = path.read_text()
-    if "</meandata>" not in text:
-        text += "</meandata>\n"
-    out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-    for interval in ET.fromstring(text).iter("interval"):
-        tt, entered = np.full(len(index), np.nan), np.zeros(len(index))
-        for edge in interval.iter("edge"):
-            k = index.get(edge.get("id"))
-            if k is not None and edge.get("traveltime") is not None:
-                tt[k] = float(edge.get("traveltime"))
-                entered[k] = float(edge.get("entered", 0.0))
-        out[float(interval.get("begin"))] = (tt, entered)
-    return out
-
-
-def weighted_quantiles(values: np.ndarray, weights: np.ndarray, q: tuple[float, ...] = (0.1, 0.5, 0.9)) -> tuple[float, ...]:
+def weighted_quantiles(
+    values: np.ndarray, weights: np.ndarray, q: tuple[float, ...] = (0.1, 0.5, 0.9)
+) -> tuple[float, ...]:
     """Quantiles of ``values`` where each counts ``weights`` times (the lower value at a tie)."""
     order = np.argsort(values, kind="stable")
     cum = np.cumsum(weights[order]) / weights.sum()
@@ -73,7 +57,9 @@ def free_flow_route_median(free_flow_s: np.ndarray, target_s: np.ndarray, routes
     return float(np.median(route_ratios(free_flow_s, target_s, routes)))
 
 
-def match_of(realised_s: np.ndarray, entered: np.ndarray, target_s: np.ndarray, free_flow_s: np.ndarray, routes: list[np.ndarray]) -> Match:
+def match_of(
+    realised_s: np.ndarray, entered: np.ndarray, target_s: np.ndarray, free_flow_s: np.ndarray, routes: list[np.ndarray]
+) -> Match:
     seen = np.isfinite(realised_s) & (entered > 0)
     if not seen.any():
         raise ValueError("SUMO saw no traffic on any edge in the interval")

@@ -33,7 +33,9 @@ class ODModel:
         row = attraction.sum(axis=1)
         return ODSampler(attraction, row, w * row)
 
-    def sample(self, n: int, time_s: np.ndarray, rng: np.random.Generator, allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def sample(
+        self, n: int, time_s: np.ndarray, rng: np.random.Generator, allowed: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         return self.sampler(time_s, allowed).draw(n, rng)
 
 
@@ -60,7 +62,9 @@ def even_weights(n_nodes: int) -> np.ndarray:
     return np.full(n_nodes, 1.0 / n_nodes)
 
 
-def mixed_weights(internal: np.ndarray, portal_nodes: np.ndarray, portal_weights: np.ndarray, portal_share: float) -> np.ndarray:
+def mixed_weights(
+    internal: np.ndarray, portal_nodes: np.ndarray, portal_weights: np.ndarray, portal_share: float
+) -> np.ndarray:
     """(1 - s) · internal weights + s · portal weights at the portal nodes, normalised."""
     if not 0.0 <= portal_share <= 1.0:
         raise ValueError(f"portal share must be within [0, 1], got {portal_share}")

@@ -42,7 +42,9 @@ MAX_SNAP_M = 800.0
 """A portal farther than this from every node is a mistake in the list (or another network)."""
 
 
-def portal_nodes(network: RoadNetwork, portals: tuple[Portal, ...] = MANHATTAN_PORTALS) -> tuple[np.ndarray, np.ndarray]:
+def portal_nodes(
+    network: RoadNetwork, portals: tuple[Portal, ...] = MANHATTAN_PORTALS
+) -> tuple[np.ndarray, np.ndarray]:
     """(node index, weight) of each portal: the nearest network node."""
     nodes, weights = [], []
     for p in portals:

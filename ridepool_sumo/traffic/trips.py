@@ -66,7 +66,16 @@ def hour_pieces(t0: float, t1: float) -> list[tuple[float, float, int]]:
     return pieces
 
 
-def sample_trips(model: ODModel, volume_per_hour: np.ndarray, t0: float, t1: float, network: RoadNetwork, time_s: np.ndarray, seed: int, open_edge: np.ndarray | None = None) -> Trips:
+def sample_trips(
+    model: ODModel,
+    volume_per_hour: np.ndarray,
+    t0: float,
+    t1: float,
+    network: RoadNetwork,
+    time_s: np.ndarray,
+    seed: int,
+    open_edge: np.ndarray | None = None,
+) -> Trips:
     """The background trips departing in [t0, t1), sorted by departure (reproducible per seed; a
     piece's trips depend only on the seed, the piece and its hour's volume)."""
     volume_per_hour = np.asarray(volume_per_hour, dtype=float)

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ridepool_sumo.calibration.store import calibration_dir
-from ridepool_sumo.data.errors import UsageError
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.scenario import SumoScenario
 
 _FORMAT = "background-v2"
@@ -27,15 +27,24 @@ class VolumeSettings:
     warmup_s: float = 1800.0
     tolerance: float = 0.05
     od_routes: int = 1000
-    peak_trips_per_km: float = 18.0  # first guess: trips per hour per km of link at the slowest hour (Manhattan: ~20,000 in all)
+    peak_trips_per_km: float = (
+        18.0  # first guess: trips per hour per km of link at the slowest hour (Manhattan: ~20,000 in all)
+    )
     seed: int = 0
 
 
 def background_key(scenario: SumoScenario, settings: VolumeSettings) -> str:
     if scenario.background is None:
-        raise UsageError(f"scenario {scenario.name}: [traffic] mode is not \"background\"; nothing to calibrate")
-    parts = [_FORMAT, scenario.build_key, calibration_dir(scenario).name, json.dumps(scenario.background.calibration_identity(), sort_keys=True),
-             str(scenario.mesosim), str(scenario.step_length), json.dumps({k: v for k, v in asdict(settings).items() if k in _KEYED}, sort_keys=True)]  # fmt: skip
+        raise UsageError(f'scenario {scenario.name}: [traffic] mode is not "background"; nothing to calibrate')
+    parts = [
+        _FORMAT,
+        scenario.build_key,
+        calibration_dir(scenario).name,
+        json.dumps(scenario.background.calibration_identity(), sort_keys=True),
+        str(scenario.mesosim),
+        str(scenario.step_length),
+        json.dumps({k: v for k, v in asdict(settings).items() if k in _KEYED}, sort_keys=True),
+    ]
     h = hashlib.sha256(":".join(parts).encode())
     h.update(np.ascontiguousarray(scenario.network.hourly_by_column_s).tobytes())
     return h.hexdigest()[:16]
@@ -50,7 +59,9 @@ def stored_hours(scenario: SumoScenario, settings: VolumeSettings = VolumeSettin
     return {int(h): v for h, v in json.loads(path.read_text())["hours"].items()} if path.is_file() else {}
 
 
-def calibrated_volumes(scenario: SumoScenario, hours: list[int], settings: VolumeSettings = VolumeSettings()) -> np.ndarray:
+def calibrated_volumes(
+    scenario: SumoScenario, hours: list[int], settings: VolumeSettings = VolumeSettings()
+) -> np.ndarray:
     """The 24 base volumes (trips per hour) for a run over ``hours``; every one must be calibrated:
     the proxy's volume, or for a scenario with a ``calibration_fleet`` the volume found with it."""
     stored = stored_hours(scenario, settings)
@@ -61,15 +72,23 @@ def calibrated_volumes(scenario: SumoScenario, hours: list[int], settings: Volum
         window = fleet.window_hours() if fleet else None
         outside = [h for h in missing if window is not None and h not in window]
         if outside:
-            raise UsageError(f"scenario {scenario.name}: its volumes are calibrated over clock hours {window.start}-{window.stop} (calibration_fleet window); "
-                             f"the run needs hour(s) {', '.join(map(str, outside))} too: run within the window, or on the scenario it extends")  # fmt: skip
+            raise UsageError(
+                f"scenario {scenario.name}: its volumes are calibrated over clock hours {window.start}-{window.stop} (calibration_fleet window); "
+                f"the run needs hour(s) {', '.join(map(str, outside))} too: run within the window, or on the scenario it extends"
+            )
         span = f"{min(missing)}-{max(missing) + 1}" if window is None else f"{window.start}-{window.stop}"
         how = f" with its calibration_fleet {wanted}" if wanted else ""
         raise UsageError(
             f"scenario {scenario.name}: no background volume calibrated{how} for clock hour(s) {', '.join(map(str, missing))}; "
-            f"run: python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {span}" + (" --with-fleet" if wanted else "")
+            f"run: python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {span}"
+            + (" --with-fleet" if wanted else "")
         )
-    return np.array([0.0 if h not in stored else stored[h]["volume"] if wanted else proxy_result(stored[h])["volume"] for h in range(24)])
+    return np.array(
+        [
+            0.0 if h not in stored else stored[h]["volume"] if wanted else proxy_result(stored[h])["volume"]
+            for h in range(24)
+        ]
+    )
 
 
 def proxy_result(record: dict) -> dict:

@@ -45,8 +45,12 @@ def od_model(scenario: SumoScenario, data_dir: Path | str | None = None) -> ODMo
     tau = bg.tau_s if bg else 900.0
     if scenario.zone_of_node is None:
         return ODModel(even_weights(scenario.network.n_nodes), tau)
-    sample = pd.read_parquet(data_file(resolve_data_dir(data_dir or scenario.data_dir), TLC_SAMPLE), columns=["PULocationID", "DOLocationID"])
-    internal = zone_activity_weights(sample["PULocationID"].to_numpy(), sample["DOLocationID"].to_numpy(), scenario.zone_of_node)
+    sample = pd.read_parquet(
+        data_file(resolve_data_dir(data_dir or scenario.data_dir), TLC_SAMPLE), columns=["PULocationID", "DOLocationID"]
+    )
+    internal = zone_activity_weights(
+        sample["PULocationID"].to_numpy(), sample["DOLocationID"].to_numpy(), scenario.zone_of_node
+    )
     nodes, weights = portal_nodes(scenario.network)
     return ODModel(mixed_weights(internal, nodes, weights, bg.portal_share if bg else 0.0), tau)
 
@@ -66,7 +70,16 @@ class BackgroundWorld:
         return cls(scenario, od_model(scenario, data_dir), free, TravelTimes(scenario.planning_network, free).time_s)
 
     def trips(self, volume_per_hour: np.ndarray, t0: float, t1: float, seed: int) -> Trips:
-        return sample_trips(self.model, volume_per_hour, t0, t1, self.scenario.network, self.time_s, seed, self.scenario.open_edge_mask())
+        return sample_trips(
+            self.model,
+            volume_per_hour,
+            t0,
+            t1,
+            self.scenario.network,
+            self.time_s,
+            seed,
+            self.scenario.open_edge_mask(),
+        )
 
     def fleet_proxy_volume(self, n_vehicles: int) -> float:
         """Trips per hour that keep ``n_vehicles`` always driving the OD model's trips."""

@@ -31,19 +31,38 @@ def main() -> None:
     from ridepool_sumo.sim.simulation import RunConfig, day_type_of, execute_run
 
     inputs = load_inputs(args.data_dir, day_type_of(args.date))
-    config = RunConfig(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy, link_times=args.link_times, data_dir=args.data_dir)
+    config = RunConfig(
+        date=args.date,
+        start=args.start,
+        end=args.end,
+        fleet=args.fleet,
+        policy=args.policy,
+        link_times=args.link_times,
+        data_dir=args.data_dir,
+    )
     # warm-up: compile the kernels on a 5-minute window so the day measures steady-state speed
     with tempfile.TemporaryDirectory() as tmp:
-        execute_run(RunConfig(date=args.date, start="08:00", end="08:05", fleet=50), Path(tmp) / "warm", progress=False, inputs=inputs)
+        execute_run(
+            RunConfig(date=args.date, start="08:00", end="08:05", fleet=50),
+            Path(tmp) / "warm",
+            progress=False,
+            inputs=inputs,
+        )
         t0 = time.perf_counter()
         _, summary = execute_run(config, Path(tmp) / "run", progress=True, inputs=inputs)
         wall = time.perf_counter() - t0
     tm = summary["timings"]
-    print(f"\n{args.date} {args.start}-{args.end}, fleet {args.fleet}, policy {args.policy}, link times {args.link_times}")
+    print(
+        f"\n{args.date} {args.start}-{args.end}, fleet {args.fleet}, policy {args.policy}, link times {args.link_times}"
+    )
     print(f"requests: {summary['requests']:,}  wall (incl. demand, events, writing): {wall:.1f} s")
     print(f"requests/s: {summary['requests'] / wall:,.0f}")
-    print(f"per 30 s step: mean {1000 * tm['step_mean_s']:.2f} ms, p99 {1000 * tm['step_p99_s']:.2f} ms over {tm['steps']} steps")
-    print(f"split: matching {tm['matching_s']:.1f} s, vehicle movement {tm['backend_s']:.1f} s, recording {tm['recording_s']:.1f} s")
+    print(
+        f"per 30 s step: mean {1000 * tm['step_mean_s']:.2f} ms, p99 {1000 * tm['step_p99_s']:.2f} ms over {tm['steps']} steps"
+    )
+    print(
+        f"split: matching {tm['matching_s']:.1f} s, vehicle movement {tm['backend_s']:.1f} s, recording {tm['recording_s']:.1f} s"
+    )
     print(f"peak memory (max RSS): {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     print()
     print(kpi_table({f"{args.policy}/{args.fleet}": summary}))

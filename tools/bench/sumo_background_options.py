@@ -20,7 +20,12 @@ import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-DEFAULT_SETS = ("as run", "A* routing=--routing-algorithm astar", "action step 2 s=--default.action-step-length 2", "mesoscopic=--mesosim")
+DEFAULT_SETS = (
+    "as run",
+    "A* routing=--routing-algorithm astar",
+    "action step 2 s=--default.action-step-length 2",
+    "mesoscopic=--mesosim",
+)
 
 
 def main() -> None:
@@ -28,7 +33,9 @@ def main() -> None:
     parser.add_argument("--scenario", default="manhattan-background-stall-peak")
     parser.add_argument("--hour", type=int, default=17, help="the clock hour simulated (its calibrated volume)")
     parser.add_argument("--volume", type=float, default=None, help="trips per hour instead of the calibrated volume")
-    parser.add_argument("--sets", nargs="+", default=list(DEFAULT_SETS), help='option sets, each "NAME" or "NAME=SUMO OPTIONS"')
+    parser.add_argument(
+        "--sets", nargs="+", default=list(DEFAULT_SETS), help='option sets, each "NAME" or "NAME=SUMO OPTIONS"'
+    )
     args = parser.parse_args()
 
     import numpy as np
@@ -42,14 +49,20 @@ def main() -> None:
 
     scenario, settings, hours = build_scenario(args.scenario), VolumeSettings(), range(args.hour, args.hour + 1)
     volumes = np.zeros(24)
-    volumes[args.hour] = args.volume if args.volume is not None else calibrated_volumes(scenario, [args.hour], settings)[args.hour]
+    volumes[args.hour] = (
+        args.volume if args.volume is not None else calibrated_volumes(scenario, [args.hour], settings)[args.hour]
+    )
     world = BackgroundWorld.of(scenario)
     speeds = ensure_calibration(scenario, hourly=True).speeds_for(free_flow_hour(scenario))
     routes = route_sets(scenario, hours, settings)[args.hour]
     target, free_flow = scenario.network.hourly_time_s(args.hour), free_flow_times(scenario)
     simulated_h = (len(hours) * 3600.0 + settings.warmup_s) / 3600.0
-    print(f"{args.scenario}, {args.hour:02d}:00, {volumes[args.hour]:,.0f} trips/h, {settings.warmup_s / 60:.0f} min warm-up; {simulated_h:.1f} h simulated per set")
-    print(f"{'option set':<24} {'wall s':>7} {'min/h':>6} {'UPS':>8}  {'routes p10/med/p90':<18}  {'edges p10/med/p90':<18}  {'finished':>8} {'mean trip s':>11}")
+    print(
+        f"{args.scenario}, {args.hour:02d}:00, {volumes[args.hour]:,.0f} trips/h, {settings.warmup_s / 60:.0f} min warm-up; {simulated_h:.1f} h simulated per set"
+    )
+    print(
+        f"{'option set':<24} {'wall s':>7} {'min/h':>6} {'UPS':>8}  {'routes p10/med/p90':<18}  {'edges p10/med/p90':<18}  {'finished':>8} {'mean trip s':>11}"
+    )
     for spec in args.sets:
         name, _, options = spec.partition("=")
         with tempfile.TemporaryDirectory() as tmp:
@@ -57,14 +70,25 @@ def main() -> None:
             stats = folder / "statistics.xml"
             trips = folder / "tripinfo.xml"
             t0 = time.perf_counter()
-            realised, entered = simulate_hours(world, volumes, hours, speeds, settings, 0.0, folder,
-                                               ("--statistic-output", str(stats), "--tripinfo-output", str(trips), *shlex.split(options)))[args.hour]  # fmt: skip
+            realised, entered = simulate_hours(
+                world,
+                volumes,
+                hours,
+                speeds,
+                settings,
+                0.0,
+                folder,
+                ("--statistic-output", str(stats), "--tripinfo-output", str(trips), *shlex.split(options)),
+            )[args.hour]
             wall = time.perf_counter() - t0
             m = match_of(realised, entered, target, free_flow, routes)
             ups = float(ET.parse(stats).getroot().find("performance").get("vehicleUpdatesPerSecond"))
             durations = [float(t.get("duration")) for t in ET.parse(trips).getroot().iter("tripinfo")]
         q = lambda x: "/".join(f"{v:.2f}" for v in x)  # noqa: E731
-        print(f"{name.strip():<24} {wall:7.0f} {wall / 60 / simulated_h:6.2f} {ups:8.0f}  {q(m.routes):<18}  {q(m.edges):<18}  {len(durations):8d} {np.mean(durations):11.1f}", flush=True)
+        print(
+            f"{name.strip():<24} {wall:7.0f} {wall / 60 / simulated_h:6.2f} {ups:8.0f}  {q(m.routes):<18}  {q(m.edges):<18}  {len(durations):8d} {np.mean(durations):11.1f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -25,7 +25,9 @@ def main() -> None:
     parser.add_argument("--end", default="18:00")
     parser.add_argument("--policy", default="myopic")
     parser.add_argument("--tt", default="sumo", choices=("sumo", "static"))
-    parser.add_argument("--scenario", default="manhattan", help="the SUMO scenario (e.g. manhattan-background: calibrated hours only)")
+    parser.add_argument(
+        "--scenario", default="manhattan", help="the SUMO scenario (e.g. manhattan-background: calibrated hours only)"
+    )
     parser.add_argument("--keep", type=Path, default=None, help="keep the two run folders under this directory")
     args = parser.parse_args()
 
@@ -33,24 +35,36 @@ def main() -> None:
     from ridepool_sumo.inputs import load_inputs
     from ridepool_sumo.metrics import kpi_table
     from ridepool_sumo.sim.simulation import RunConfig, execute_run
-    from ridepool_sumo.sim.sumo_backend import BACKGROUND_WARMUP_S
+    from ridepool_sumo.sim.sumo.session import BACKGROUND_WARMUP_S
 
     inputs = load_inputs()
     common = dict(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy)
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
-        _, static = execute_run(RunConfig(**common, backend="static"), root / "static", overwrite=True, progress=False, inputs=inputs)
+        _, static = execute_run(
+            RunConfig(**common, backend="static"), root / "static", overwrite=True, progress=False, inputs=inputs
+        )
         t0 = time.perf_counter()
-        _, sumo = execute_run(RunConfig(**common, backend="sumo", plan_times=args.tt, scenario=args.scenario), root / "sumo", overwrite=True, progress=True, inputs=inputs)
+        _, sumo = execute_run(
+            RunConfig(**common, backend="sumo", plan_times=args.tt, scenario=args.scenario),
+            root / "sumo",
+            overwrite=True,
+            progress=True,
+            inputs=inputs,
+        )
         wall = time.perf_counter() - t0
     tm, sm = sumo["timings"], sumo["timings"]["sumo"]
     controller = tm["matching_s"]
     overhead = controller + sm["dispatch_s"] + sm["refresh_s"] + sm["sync_s"]
     simulated_h = tm["steps"] * ServiceParams().step_s / 3600.0  # the window and the drain
     warmup_h = BACKGROUND_WARMUP_S / 3600.0 if "sumo_traffic" in sumo and "background" in sumo["sumo_traffic"] else 0.0
-    print(f"\nSUMO {args.scenario} {args.date} {args.start}-{args.end}, {args.fleet} taxis, {args.policy}, planning with {args.tt} times")
+    print(
+        f"\nSUMO {args.scenario} {args.date} {args.start}-{args.end}, {args.fleet} taxis, {args.policy}, planning with {args.tt} times"
+    )
     print(f"wall time {wall:.1f} s (incl. drain after the window and writing)")
-    print(f"simulated {simulated_h:.2f} h (window and drain) + {warmup_h:.1f} h warm-up: {wall / 60.0 / (simulated_h + warmup_h):.1f} min wall per simulated hour")
+    print(
+        f"simulated {simulated_h:.2f} h (window and drain) + {warmup_h:.1f} h warm-up: {wall / 60.0 / (simulated_h + warmup_h):.1f} min wall per simulated hour"
+    )
     print(f"  SUMO stepping        {sm['stepping_s']:8.1f} s")
     print(f"  state sync           {sm['sync_s']:8.1f} s")
     print(f"  controller planning  {controller:8.1f} s")
@@ -58,7 +72,9 @@ def main() -> None:
     print(f"  travel-time refresh  {sm['refresh_s']:8.1f} s (all-pairs in a worker process)")
     print(f"  adding persons       {sm['persons_s']:8.1f} s")
     print(f"  writing/other        {wall - tm['backend_s'] - tm['matching_s'] - tm['dispatch_s']:8.1f} s")
-    print(f"(controller + dispatch + refresh + sync) / SUMO stepping = {overhead / sm['stepping_s']:.1%} (target <= 35 %)")
+    print(
+        f"(controller + dispatch + refresh + sync) / SUMO stepping = {overhead / sm['stepping_s']:.1%} (target <= 35 %)"
+    )
     print()
     print(kpi_table({"static": static, "sumo": sumo}))
 

@@ -52,8 +52,12 @@ def main() -> None:
     edge_ratio = res.edge_sum_s[driven] / res.edge_count[driven] / net.time_s[driven]
     route_ratio = res.route_time_s[: len(od)] / np.array([net.time_s[r[1:-1]].sum() for r in od])
     q = lambda x: " / ".join(f"{v:.3f}" for v in np.nanpercentile(x, [10, 50, 90]))  # noqa: E731
-    print(f"vType {scenario.vtype_file}, speeds {args.speeds}; {len(routes)} probes in {time.perf_counter() - t0:.1f} s")
-    print(f"realised / target, p10 / median / p90: links {q(edge_ratio)} ({driven.sum()} driven); {len(od)} OD routes {q(route_ratio)}")
+    print(
+        f"vType {scenario.vtype_file}, speeds {args.speeds}; {len(routes)} probes in {time.perf_counter() - t0:.1f} s"
+    )
+    print(
+        f"realised / target, p10 / median / p90: links {q(edge_ratio)} ({driven.sum()} driven); {len(od)} OD routes {q(route_ratio)}"
+    )
 
 
 if __name__ == "__main__":

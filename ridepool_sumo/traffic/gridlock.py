@@ -117,7 +117,11 @@ def blocked_ahead(traci, vid: str, space_m: float) -> str | None:
 def remove_entry_car(traci, edge: str, gone: set[str] | None = None) -> str | None:
     """Take the background car nearest the entry of ``edge`` off the network and return its id;
     None if none is on it. ``gone``: cars removed this step (the edge's list is the last step's)."""
-    background = [x for x in traci.edge.getLastStepVehicleIDs(edge) if x.startswith(BACKGROUND_PREFIX) and not (gone and x in gone)]
+    background = [
+        x
+        for x in traci.edge.getLastStepVehicleIDs(edge)
+        if x.startswith(BACKGROUND_PREFIX) and not (gone and x in gone)
+    ]
     if not background:
         return None
     x = min(background, key=lambda x: traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x))
@@ -159,7 +163,9 @@ class BackgroundStalls:
 
 def entry_free(traci, edge: str, space_m: float) -> bool:
     """Whether the first ``space_m`` of ``edge`` are free of vehicles."""
-    tails = [traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x) for x in traci.edge.getLastStepVehicleIDs(edge)]
+    tails = [
+        traci.vehicle.getLanePosition(x) - traci.vehicle.getLength(x) for x in traci.edge.getLastStepVehicleIDs(edge)
+    ]
     return not tails or min(tails) >= space_m
 
 
@@ -214,7 +220,11 @@ def clear_for_drain(traci) -> tuple[int, int]:
     ``DRAIN_STANDING_S`` off the network (a car at a stop does not count as standing); returns how
     many of each. SUMO's trip output marks the removed ones ``vaporized="traci"``."""
     unstarted = [x for x in traci.simulation.getPendingVehicles() if x.startswith(BACKGROUND_PREFIX)]
-    standing = [x for x in traci.vehicle.getIDList() if x.startswith(BACKGROUND_PREFIX) and traci.vehicle.getWaitingTime(x) >= DRAIN_STANDING_S]
+    standing = [
+        x
+        for x in traci.vehicle.getIDList()
+        if x.startswith(BACKGROUND_PREFIX) and traci.vehicle.getWaitingTime(x) >= DRAIN_STANDING_S
+    ]
     for x in unstarted + standing:
         traci.vehicle.remove(x, REMOVE_VAPORIZED)
     return len(unstarted), len(standing)

@@ -1,0 +1,512 @@
+"""The SUMO backend: the controller's plans driven by libsumo taxis in a microscopic simulation.
+
+How the taxi device is driven, and the decisions SUMO forced, are in ``docs/sumo.md``. In short:
+a vehicle is a SUMO taxi ``v<index>`` (taxi device, dispatch algorithm ``traci``); a request is a
+person ``p<request_id>`` with a taxi ride between the *stop links* of its origin and destination
+nodes, added one controller step ahead; a new stop list becomes ``dispatchTaxi(taxi, reservations
+in stop order)``; after each step the fleet state is rebuilt from SUMO (a pickup is done when SUMO
+reports the reservation picked up, a drop-off when the reservation is gone), each act booked at the
+arrival of the SUMO stop that performed it, every odometer metre in a leg
+(:mod:`ridepool_sumo.audit` checks both). The link times are :mod:`.planning_times`', the jam rules
+:mod:`.jams`', the set-up :mod:`.session`'s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import libsumo
+import numpy as np
+import pandas as pd
+from traci import constants as tc
+
+from ridepool_sumo.audit import DIST_TOL_M, ODOMETER_FILE
+from ridepool_sumo.calibration.store import Calibration, ensure_calibration
+from ridepool_sumo.core.params import ServiceParams
+from ridepool_sumo.core.state import DROPOFF, PICKUP, REJECTED, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.core.stops import StopModel
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.scenario import SumoScenario
+from ridepool_sumo.sim.backend import RunInfo, StepReport
+from ridepool_sumo.sim.sumo.books import LastAct, LegRecord, StopRecord, act_stop, booking_order, step_report
+from ridepool_sumo.sim.sumo.jams import JamRelief
+from ridepool_sumo.sim.sumo.planning_times import PlanningTimes
+from ridepool_sumo.sim.sumo.session import TaxiInsertion, begin_of, close_edges, run_command, write_background
+from ridepool_sumo.sim.sumo.statistics import traffic_statistics
+from ridepool_sumo.sim.sumo.taxi_state import (
+    RESERVATION_PICKED_UP,
+    STOPPED,
+    at_stop,
+    describe_taxi,
+    is_stale,
+    planned_persons,
+)
+from ridepool_sumo.sumo_io.outputs import fcd_to_parquet
+from ridepool_sumo.traffic.gridlock import MERGE_S, StallWatch
+from ridepool_sumo.traffic.world import free_flow_hour
+
+SUBSCRIBED = (
+    tc.VAR_ROAD_ID,
+    tc.VAR_LANEPOSITION,
+    tc.VAR_STOPSTATE,
+    tc.VAR_ROUTE_INDEX,
+    tc.VAR_WAITING_TIME,
+    tc.VAR_DISTANCE,
+)
+"""What the state sync reads of every taxi every step, in one call."""
+
+
+class SumoBackend:
+    name = "sumo"
+
+    def __init__(
+        self,
+        scenario: SumoScenario,
+        travel_times: TravelTimes,
+        params: ServiceParams,
+        output_dir: Path,
+        plan_times: str = "sumo",
+        refresh_s: float = 300.0,
+        seed: int = 0,
+        hourly_speeds: bool = False,
+        calibration: Calibration | None = None,
+        background_volumes: np.ndarray | None = None,
+    ):
+        if plan_times not in ("sumo", "static"):
+            raise ValueError(f"plan_times must be 'sumo' or 'static', got {plan_times!r}")
+        self.scenario, self.travel_times, self.params = scenario, travel_times, params
+        self.output_dir = Path(output_dir)
+        self.plan_times, self.refresh_s, self.seed, self.hourly_speeds = plan_times, refresh_s, seed, hourly_speeds
+        self.background = scenario.traffic == "background"
+        ff_hour = free_flow_hour(scenario) if self.background else None
+        self.calibration = calibration or ensure_calibration(scenario, hourly=hourly_speeds or ff_hour is not None)
+        self.background_volumes = background_volumes
+        self.background_base: list[float] | None = (
+            None  # the 24 base volumes a background run drove (before the factors)
+        )
+        self.background_trips = 0
+        self.traffic_stats: dict = {}
+        self.traci = libsumo
+        net = scenario.planning_network
+        self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
+        self.stop_model = StopModel.on_stop_links(net, net.time_s, self.calibration.leg_overhead_s)
+        self._stop_edge = self.stop_model.stop_edge
+        self.times = PlanningTimes(
+            self.traci,
+            scenario,
+            travel_times,
+            self.stop_model,
+            self.calibration,
+            plan_times,
+            refresh_s,
+            hourly_speeds,
+            self.background,
+            ff_hour,
+        )
+        self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
+        self.dispatch_errors = 0
+        self.out_of_order_stops = 0
+        self.stale_stops_released = 0
+        self.idle_drives = 0
+        self.stops_resumed = 0
+
+    # -- life cycle -------------------------------------------------------------------------------
+    def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
+        traci, sc = self.traci, self.scenario
+        self.fleet, self.book, self.rows = fleet, book, rows
+        self._window = (t0, t_end)
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        begin = begin_of(sc, t0)
+        routes = None
+        if self.background:
+            trips = write_background(sc, self.background_volumes, begin, t0, t_end, self.output_dir, self.seed)
+            self.background_base, self.background_trips, routes = trips.base_volumes, trips.count, trips.path
+        traci.start(run_command(sc, self.output_dir, begin, t0, self.seed, routes))
+        close_edges(traci, sc)
+        seats = traci.vehicletype.getPersonCapacity("taxi")
+        if seats != self.params.capacity:
+            traci.close()
+            raise ValueError(
+                f"{sc.vtype_file}: the taxi vType seats {seats} persons, the service capacity is "
+                f"{self.params.capacity}; make them equal"
+            )
+        self.times.start(t0, t_end)
+        TaxiInsertion(traci, sc).insert_fleet(fleet.pos_node)
+        self.jams = JamRelief(
+            traci, self.background, sc.background.jam_relief == "stall" if self.background else False, t_end
+        )
+        self._next_person = 0
+        self.reservation: dict[int, str] = {}  # request row -> SUMO reservation id
+        self._person_row: dict[str, int] = {}
+        n = fleet.n_vehicles
+        self._leg_t = np.full(n, np.nan)
+        self._leg_from = np.full(n, -1, dtype=np.int32)
+        self._leg_odo = np.zeros(n)
+        self._stalls = StallWatch(n)
+        self._idle_since = np.full(n, t0)
+        self._last_act: dict[int, LastAct] = {}
+        self._waiting: set[int] = set()  # rows of persons added to SUMO and not yet delivered
+        self._relocating: dict[int, bool] = {}
+        self._cut_legs: list[LegRecord] = []
+        self._served_now: set[int] = set()
+        self._add_persons_until(t0 + self.params.step_s)
+        traci.simulationStep(t0)
+        inserted = sum(1 for vid in traci.vehicle.getIDList() if vid.startswith("v"))
+        if inserted != n:
+            raise RuntimeError(f"SUMO inserted {inserted} of {n} taxis by t={t0:.0f} s")
+        for v in range(n):
+            traci.vehicle.subscribe(f"v{v}", SUBSCRIBED)
+        self._sync(t0)
+        self._odometer_start = self._odometers()
+        self._leg_odo[:] = self._odometer_start
+
+    def _odometers(self) -> np.ndarray:
+        return np.array([self.traci.vehicle.getDistance(f"v{v}") for v in range(self.fleet.n_vehicles)])
+
+    def _add_persons_until(self, horizon: float) -> None:
+        """Register the requests submitted up to ``horizon`` as SUMO persons with a taxi ride."""
+        t0 = time.perf_counter()
+        traci, book, sc = self.traci, self.book, self.scenario
+        now = traci.simulation.getTime()
+        while self._next_person < len(self.rows) and book.t_submit[self.rows[self._next_person]] <= horizon:
+            r = int(self.rows[self._next_person])
+            self._next_person += 1
+            o, d = int(book.origin[r]), int(book.dest[r])
+            pid = f"p{book.request_id[r]}"
+            depart = max(now + sc.step_length, math.floor(book.t_submit[r]) - 1.0)
+            traci.person.add(pid, sc.sumo_edge_ids[self._stop_edge[o]], self._stop_pos(o), depart=depart)
+            ride = traci.TraCIStage(
+                tc.STAGE_DRIVING, "", "taxi", "", [sc.sumo_edge_ids[self._stop_edge[d]]], arrivalPos=self._stop_pos(d)
+            )
+            traci.person.appendStage(pid, ride)
+            self._person_row[pid] = r
+            self._waiting.add(r)
+        self.timings["persons_s"] += time.perf_counter() - t0
+
+    def _stop_pos(self, node: int) -> float:
+        return float(self.stop_model.stop_pos_m[node])
+
+    def advance_to(self, t: float) -> StepReport:
+        self._add_persons_until(t + self.params.step_s)
+        t0 = time.perf_counter()
+        self.traci.simulationStep(t)
+        t1 = time.perf_counter()
+        self.timings["stepping_s"] += t1 - t0
+        self.times.set_speeds(t)
+        report = self._sync(t)
+        self.jams.after_step(t, self._unmerged, self._gridlocked)
+        t2 = time.perf_counter()
+        self.timings["sync_s"] += t2 - t1
+        self.times.refresh(t)
+        self.timings["refresh_s"] += time.perf_counter() - t2
+        return report
+
+    def dispatch(self, vehicles: np.ndarray, t: float) -> None:
+        t0 = time.perf_counter()
+        f = self.fleet
+        for v in vehicles.tolist():
+            self.times.forget_drive(v)  # a new plan is a new SUMO route
+            if self._relocating.pop(v, False) and not (f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE):
+                # a match cut the relocation short: book its drive so far
+                odo = self.traci.vehicle.getDistance(f"v{v}")
+                drove = odo - self._leg_odo[v]
+                self._cut_legs.append(
+                    LegRecord(v, self._leg_t[v], t, self._leg_from[v], int(f.pos_node[v]), int(f.load[v]), drove, True)
+                )
+                self._leg_t[v], self._leg_from[v], self._leg_odo[v] = t, f.pos_node[v], odo
+            if np.isnan(self._leg_t[v]):  # an idle taxi sets off now
+                self._book_idle_drive(v, t)
+                self._leg_t[v], self._leg_from[v] = t, f.pos_node[v]
+            self._waiting.update(int(r) for r in f.stop_req[v, : f.n_stops[v]].tolist() if r >= 0)
+            self._send_plan(v, t)
+        self.timings["dispatch_s"] += time.perf_counter() - t0
+
+    def _book_idle_drive(self, v: int, t: float) -> None:
+        """Driving an idle taxi did since its last stop (none is expected: idle taxis stay parked at
+        their last stop) is booked as a leg, so that every metre is in the books."""
+        odo = self.traci.vehicle.getDistance(f"v{v}")
+        if odo - self._leg_odo[v] > DIST_TOL_M:
+            f, drove = self.fleet, odo - self._leg_odo[v]
+            self._cut_legs.append(
+                LegRecord(
+                    v, self._idle_since[v], t, self._leg_from[v], int(f.pos_node[v]), int(f.load[v]), drove, False
+                )
+            )
+            self.idle_drives += 1
+        self._leg_odo[v] = odo
+
+    def _send_plan(self, v: int, t: float) -> None:
+        f = self.fleet
+        if f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE:
+            self._relocate(v, int(f.stop_node[v, 0]))
+            self._relocating[v] = True
+            return
+        traci, vid = self.traci, f"v{v}"
+        sequence = [self.reservation[int(r)] for r in f.stop_req[v, : f.n_stops[v]].tolist()]
+        current = traci.vehicle.getStops(vid, 1) if at_stop(traci, vid) else ()
+        try:
+            traci.vehicle.dispatchTaxi(vid, sequence)
+        except traci.TraCIException as exc:
+            self.dispatch_errors += 1
+            raise RuntimeError(f"SUMO refused the plan of taxi v{v} at t={t}: {sequence}: {exc}") from exc
+        if current and self._release_if_done(v, traci.vehicle.getStops(vid, 1)):
+            return
+        if current and current[0].arrival >= 0 and current[0].actType.startswith(("pickup", "dropOff")):
+            # SUMO re-dispatch aborts every stop, the one the taxi stands at too, and starts it anew
+            # at the same place: keep its end where it was, as planned (else the dwell restarts)
+            new = traci.vehicle.getStops(vid, 1)
+            if new and new[0].lane == current[0].lane and abs(new[0].endPos - current[0].endPos) < 0.5:
+                # a reached stop's duration is what remains of it
+                traci.vehicle.setStopParameter(vid, 0, "duration", f"{max(current[0].duration, 0.0):.1f}")
+                self.stops_resumed += 1
+
+    def _relocate(self, v: int, node: int) -> None:
+        """Send an idle taxi to a node's stop link: a parking stop of 0 s that it then idles at.
+
+        (``changeTarget`` alone does not move an idling taxi: its idling stop is renewed in place.)
+        """
+        traci, vid = self.traci, f"v{v}"
+        self.times.forget_drive(v)
+        args = (self.scenario.sumo_edge_ids[self._stop_edge[node]], self._stop_pos(node), 0, 0.0)
+        if at_stop(traci, vid):
+            traci.vehicle.insertStop(vid, 1, *args, flags=tc.STOP_PARKING)
+            traci.vehicle.resume(vid)
+        else:
+            traci.vehicle.insertStop(vid, 0, *args, flags=tc.STOP_PARKING)
+
+    def describe(self, v: int) -> str:
+        requests = [
+            int(self.book.request_id[r]) for r in self.fleet.stop_req[v, : self.fleet.n_stops[v]].tolist() if r >= 0
+        ]
+        return describe_taxi(self.traci, v, int(self.fleet.n_stops[v]), requests, self._stalls)
+
+    def close(self) -> None:
+        self.times.close()
+        # a taxi's last drop-off stop turns into its idling stop and would never reach the stop
+        # output: end every open stop so SUMO writes it
+        traci = self.traci
+        odometers = {
+            "vehicle": np.arange(self.fleet.n_vehicles),
+            "start_m": self._odometer_start,
+            "end_m": self._odometers(),
+        }
+        pd.DataFrame(odometers).to_csv(self.output_dir / ODOMETER_FILE, index=False)
+        for vid in traci.vehicle.getIDList():
+            if at_stop(traci, vid):
+                traci.vehicle.resume(vid)
+        traci.simulationStep(traci.simulation.getTime() + self.scenario.step_length)
+        traci.close()
+        relief = {f"gridlock_{k}": n for k, n in dataclasses.asdict(self.jams.counts).items()}
+        self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), **relief}
+        if self.background:
+            self.traffic_stats["background_dropped"] = dataclasses.asdict(self.jams.drained)
+        fcd = self.output_dir / "fcd.xml"
+        if fcd.is_file():
+            fcd_to_parquet(fcd, self.output_dir / "fcd.parquet")
+            fcd.unlink()
+
+    def run_info(self) -> RunInfo:
+        sc = self.scenario
+        manifest = {
+            "net_file": str(sc.net_file),
+            "version": str(libsumo.getVersion()),
+            "dispatch_errors": self.dispatch_errors,
+            "out_of_order_stops": self.out_of_order_stops,
+            "stale_stops_released": self.stale_stops_released,
+            "idle_drives": self.idle_drives,
+            "stops_resumed_after_redispatch": self.stops_resumed,
+            "calibration": self.calibration.key,
+            "leg_overhead_calibrated_s": self.calibration.leg_overhead_s,
+            "leg_overhead_final_s": self.stop_model.leg_overhead_s,
+            "scenario": sc.name,
+            "traffic": sc.traffic,
+            "mesosim": sc.mesosim,
+            "background_trips": self.background_trips,
+            "background_volumes": self.background_base,
+            "background_factors": sc.background.hour_factors() if sc.background else None,
+            "closed_edges": [int(sc.network.edge_id[e]) for e in sc.closed_edges],
+        }
+        return RunInfo(manifest, dict(self.timings), dict(self.traffic_stats))
+
+    # -- state synchronisation ----------------------------------------------------------------------
+    def _sync(self, t: float) -> StepReport:
+        traci, f, book = self.traci, self.fleet, self.book
+        state: dict[str, int] = {}
+        for res in traci.person.getTaxiReservations(0):
+            pid = res.persons[0]
+            state[pid] = res.state
+            row = self._person_row.get(pid)
+            if row is not None and row not in self.reservation:
+                self.reservation[row] = res.id
+        self._remove_rejected()
+        stops: list[StopRecord] = []
+        legs: list[LegRecord] = []
+        for v in np.flatnonzero(f.n_stops).tolist():
+            if f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE:
+                self._check_relocation(v, t, stops, legs)
+                continue
+            done = []
+            for k in range(int(f.n_stops[v])):
+                r, kind = int(f.stop_req[v, k]), int(f.stop_kind[v, k])
+                st = state.get(f"p{book.request_id[r]}")
+                gone = st is None and r in self.reservation  # delivered: SUMO forgets the reservation
+                if gone or (kind == PICKUP and st == RESERVATION_PICKED_UP):
+                    done.append(k)
+            if done:
+                self._book_served(v, done, t, stops, legs)
+        self._update_positions(t)
+        legs, self._cut_legs = self._cut_legs + legs, []
+        return step_report(stops, legs)
+
+    def _check_relocation(self, v: int, t: float, stops: list[StopRecord], legs: list[LegRecord]) -> None:
+        """A relocation is done once the taxi stands on the target node's stop link."""
+        traci, f, vid = self.traci, self.fleet, f"v{v}"
+        node = int(f.stop_node[v, 0])
+        if traci.vehicle.getRoadID(vid) != self.scenario.sumo_edge_ids[self._stop_edge[node]] or not at_stop(
+            traci, vid
+        ):
+            return
+        current = traci.vehicle.getStops(vid, 1)
+        arrival = current[0].arrival if current and current[0].arrival >= 0 else t
+        odo = traci.vehicle.getDistance(vid)
+        legs.append(
+            LegRecord(v, self._leg_t[v], arrival, self._leg_from[v], node, int(f.load[v]), odo - self._leg_odo[v], True)
+        )
+        stops.append(StopRecord(v, -1, RELOCATE, arrival, node, int(f.load[v]), False))
+        f.stop_node[v, 0], f.stop_kind[v, 0], f.stop_req[v, 0] = -1, -1, -1
+        f.n_stops[v] = 0
+        self._leg_t[v], self._leg_from[v], self._leg_odo[v], self._idle_since[v] = math.nan, node, odo, arrival
+        self._last_act.pop(v, None)
+        self._relocating.pop(v, None)
+        self._served_now.add(v)
+
+    def _remove_rejected(self) -> None:
+        """Persons of rejected requests leave SUMO (else they would wait there forever)."""
+        rejected = [r for r in self._waiting if self.book.state[r] == REJECTED]
+        for r in rejected:
+            self.traci.person.remove(f"p{self.book.request_id[r]}")
+            self._waiting.discard(r)
+
+    def _book_served(self, v: int, done: list[int], t: float, stops: list[StopRecord], legs: list[LegRecord]) -> None:
+        """Take the served plan positions ``done`` off taxi v's plan, with SUMO's stop times.
+
+        An act is booked at the arrival of the SUMO stop that performed it: the latest stop with
+        that act (SUMO ends a stop when a re-dispatch reaches it mid-dwell and starts another at the
+        same place, and a taxi may pass a stop's position once without serving it). SUMO lets a
+        waiting passenger board early when their taxi stops on the link where they wait (for
+        another passenger); such stops are served out of plan order: they are booked with the
+        arrival of that earlier stop, flagged, and the taxi is re-dispatched without the stale stop.
+        The acts are booked in time order (:func:`booking_order`). A leg ends at every stop the
+        taxi drove to (consecutive acts of one SUMO stop share it) and began when the previous stop
+        ended.
+        """
+        traci, f, book = self.traci, self.fleet, self.book
+        vid = f"v{v}"
+        history = list(traci.vehicle.getStops(vid, -(len(done) + 6))) + list(traci.vehicle.getStops(vid, 1))
+        self._served_now.add(v)
+        odo = traci.vehicle.getDistance(vid)
+        out_of_order = done != list(range(len(done)))
+        acts = []
+        for rank, k in enumerate(done):
+            r, kind, node = int(f.stop_req[v, k]), int(f.stop_kind[v, k]), int(f.stop_node[v, k])
+            key = ("pickup" if kind == PICKUP else "dropOff", f"p{book.request_id[r]}")
+            edge = self.scenario.sumo_edge_ids[self._stop_edge[node]]
+            acts.append((rank, k, r, kind, node, key, edge, act_stop(history, key, edge, t)[0]))
+        order = booking_order([a[7] for a in acts], [a[3] for a in acts], [a[2] for a in acts])
+        for rank, k, r, kind, node, key, edge, arrival in (acts[i] for i in order):
+            prev = self._last_act.get(v)
+            drove = odo - self._leg_odo[v]
+            prev_end = act_stop(history, prev.key, prev.edge, math.nan)[1] if prev else math.nan
+            same_place = (
+                prev is not None
+                and prev.edge == edge
+                and (arrival == prev.arrival_s or arrival <= prev_end + self.scenario.step_length)
+            )
+            if not same_place and (drove > DIST_TOL_M or node != self._leg_from[v]):
+                # drove to another SUMO stop (not: a second act of one stop, or of the stop SUMO restarted there)
+                start = min(self._leg_t[v] if math.isnan(prev_end) else prev_end, arrival)
+                legs.append(LegRecord(v, start, arrival, self._leg_from[v], node, int(f.load[v]), drove, False))
+                self.times.observe_leg(start, arrival, int(self._leg_from[v]), node)
+                self._leg_odo[v] = odo
+            f.load[v] += 1 if kind == PICKUP else -1
+            stops.append(
+                StopRecord(v, r, kind, arrival, node, int(f.load[v]), k != rank)
+            )  # a stop planned earlier is still open
+            self._leg_t[v], self._last_act[v], self._leg_from[v] = arrival, LastAct(key, edge, arrival), node
+            if kind == DROPOFF:
+                self._waiting.discard(r)
+        n = int(f.n_stops[v])
+        keep = [k for k in range(n) if k not in set(done)]
+        for arr in (f.stop_node, f.stop_kind, f.stop_req):
+            arr[v, : len(keep)] = arr[v, keep]
+            arr[v, len(keep) : n] = -1
+        f.n_stops[v] = len(keep)
+        if f.n_stops[v] == 0:
+            self._leg_t[v], self._idle_since[v] = math.nan, t
+            self._last_act.pop(v, None)
+        if out_of_order:
+            self.out_of_order_stops += len(done)
+            self._send_plan(v, t)
+
+    def _update_positions(self, t: float) -> None:
+        """Positions of all taxis from one subscription read (road, lane position, stop state, route
+        index), nodes by :meth:`StopModel.position_nodes` for the whole fleet at once."""
+        traci, f, net = self.traci, self.fleet, self.scenario.network
+        results = traci.vehicle.getAllSubscriptionResults()
+        vids = [f"v{v}" for v in range(f.n_vehicles)]
+        rows = [results.get(vid) for vid in vids]
+        edge = np.array([self.edge_index.get(r[tc.VAR_ROAD_ID], -1) if r else -1 for r in rows], dtype=np.int64)
+        lane_pos = np.array([r[tc.VAR_LANEPOSITION] if r else 0.0 for r in rows])
+        stopped = np.array([bool(r[tc.VAR_STOPSTATE] & STOPPED) if r else False for r in rows])
+        on_net = edge >= 0  # not yet inserted, or between edges (cannot happen without internal links)
+        node = np.full(f.n_vehicles, -1, dtype=np.int64)
+        node[on_net] = self.stop_model.position_nodes(net, edge[on_net], lane_pos[on_net])
+        e = np.maximum(edge, 0)
+        at_stop_link = on_net & (node == net.edge_from[e])
+        rest = np.where(on_net, np.maximum(0.0, 1.0 - lane_pos / net.length_m[e]) * self.times.edge_time[e], 0.0)
+        waiting = np.array([r[tc.VAR_WAITING_TIME] if r else 0.0 for r in rows])
+        odometer = np.array([r[tc.VAR_DISTANCE] if r else 0.0 for r in rows])
+        self._gridlocked = self._stalls.stalled(on_net & ~stopped, odometer, t)
+        self._unmerged = np.flatnonzero(
+            on_net & stopped & (waiting >= MERGE_S)
+        )  # a parked taxi waits only once its stop has ended
+        moving = np.flatnonzero(on_net & ~stopped)
+        f.pos_node[moving], f.dwell_node[moving] = node[moving], -1
+        f.pos_time[moving] = np.where(at_stop_link[moving], t, t + rest[moving])
+        for v in np.flatnonzero(on_net & stopped).tolist():
+            self.times.forget_drive(v)
+            remaining = 0.0  # an idle taxi parked at its last stop can leave now
+            if f.n_stops[v]:
+                nxt = traci.vehicle.getStops(vids[v], 1)
+                if self._release_if_done(v, nxt):
+                    nxt = traci.vehicle.getStops(vids[v], 1)
+                remaining = (
+                    max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0
+                )  # a reached stop reports what remains
+            f.pos_node[v] = node[v]
+            if at_stop_link[v]:  # standing at the stop of its node
+                f.pos_time[v], f.dwell_node[v] = t + remaining, node[v]
+            else:
+                f.pos_time[v], f.dwell_node[v] = t + remaining + rest[v], -1
+        if self.times.live:
+            for v in moving.tolist():
+                route_index = int(rows[v][tc.VAR_ROUTE_INDEX])
+                self.times.observe_drive(
+                    v, vids[v], int(edge[v]), float(lane_pos[v]), route_index, t, v in self._served_now
+                )
+        self._served_now.clear()
+
+    def _release_if_done(self, v: int, current) -> bool:
+        """End taxi v's ``current`` stop (``getStops(v, 1)``) if its time is up and none of its
+        persons is in v's plan (:func:`~.taxi_state.is_stale`)."""
+        if not (current and current[0].arrival >= 0 and current[0].duration <= 0):
+            return False
+        f = self.fleet
+        if not is_stale(current[0].actType, planned_persons(self.book.request_id, f.stop_req[v, : f.n_stops[v]])):
+            return False
+        self.traci.vehicle.resume(f"v{v}")
+        self.stale_stops_released += 1
+        return True

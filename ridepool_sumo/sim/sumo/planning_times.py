@@ -1,0 +1,236 @@
+"""The link times of a SUMO run: the calibrated speeds SUMO drives with, and the times the planner
+plans with and SUMO routes with, measured from what taxis realise.
+
+Congestion-aware planning (``plan_times="sumo"``): every controller step, each taxi that drove the
+whole step (no stop at either end, none served) adds what it realised to the edges it covered: the
+step's seconds, shared among them by their planned times, against those planned times. Every
+``refresh_s`` an edge's time becomes the mean realised time per traversal, with one prior
+traversal at the calibrated target, so an edge nobody drove gets its target (what a lone taxi
+realises), and the per-leg term becomes the mean extra time of the period's legs (prior: the
+calibrated value); an edge keeps its time unless that moved it by more than 5 %, and only when some
+edge moved does the all-pairs rebuild run, in a worker process while SUMO keeps stepping, swapped
+in one refresh period later, with the targets of the hour it is swapped in.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import os
+import tempfile
+from typing import NamedTuple
+
+import numpy as np
+
+from ridepool_sumo.calibration.store import Calibration
+from ridepool_sumo.core.stops import StopModel
+from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.network.travel_times import all_pairs_times_to_file
+from ridepool_sumo.scenario import SumoScenario
+
+log = logging.getLogger(__name__)
+MAX_CONGESTION_FACTOR = 10.0
+MIN_CONGESTION_FACTOR = 0.8
+LEG_PRIOR = 20
+"""Legs' worth of weight of the calibrated per-leg term when it is re-estimated from the last period."""
+REFRESH_DEADBAND = 0.05
+"""Edge times that moved less than this (relative) are kept: no all-pairs rebuild for noise."""
+_RAM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
+
+
+class Drive(NamedTuple):
+    """Where a driving taxi was at the last step: its route (edge indices), route index, lane position, time."""
+
+    route: np.ndarray
+    index: int
+    lane_pos_m: float
+    t_s: float
+
+
+class PlanningTimes:
+    """The speeds set in SUMO and the edge times shared by the planner (stop model, all-pairs
+    table) and SUMO's router, refreshed from the taxis' drives when ``plan_times == "sumo"``."""
+
+    def __init__(
+        self,
+        traci,
+        scenario: SumoScenario,
+        travel_times: TravelTimes,
+        stop_model: StopModel,
+        calibration: Calibration,
+        plan_times: str,
+        refresh_s: float,
+        hourly_speeds: bool,
+        background: bool,
+        free_flow_hour: int | None,
+    ) -> None:
+        self.traci, self.scenario, self.travel_times = traci, scenario, travel_times
+        self.stop_model, self.calibration = stop_model, calibration
+        self.plan_times, self.refresh_s = plan_times, refresh_s
+        self.hourly_speeds, self.background, self.free_flow_hour = hourly_speeds, background, free_flow_hour
+        self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
+
+    @property
+    def live(self) -> bool:
+        """Whether the planning times follow what taxis realise."""
+        return self._pool is not None
+
+    def start(self, t0: float, t_end: float) -> None:
+        """Speeds and planning times of time ``t0``, sent to SUMO; the measurement starts."""
+        self._speeds_of: tuple | None = None  # (clock hour or None,) of the speeds set in SUMO
+        self._routing_times: np.ndarray | None = None  # edge times SUMO routes with
+        self.set_speeds(t0)
+        self.edge_time = self._targets_at(t0).copy()
+        self._set_planning_times(self.edge_time)
+        if (self.hourly_speeds or self.background) and self.plan_times == "sumo":
+            self.travel_times.refresh(self.edge_time)
+        n_edges = self.scenario.network.n_edges
+        self._seen_real, self._seen_planned = np.zeros(n_edges), np.zeros(n_edges)
+        self._leg_extra_s, self._legs_seen = 0.0, 0
+        self._drive: dict[int, Drive] = {}
+        self._pending_refresh: concurrent.futures.Future | None = None
+        self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1) if self.plan_times == "sumo" else None
+        self._next_refresh = t0 + self.refresh_s
+        self._planning_until = t_end
+
+    def close(self) -> None:
+        if self._pool is not None:
+            if self._pending_refresh is not None and not self._pending_refresh.cancel():
+                os.remove(self._pending_refresh.result())  # a rebuild nobody will use
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+    # -- measurement ------------------------------------------------------------------------------
+    def forget_drive(self, v: int) -> None:
+        """Taxi v's next step is not a continued drive (a new plan, a stop)."""
+        self._drive.pop(v, None)
+
+    def observe_drive(self, v: int, vid: str, e: int, lane_pos: float, index: int, t: float, served: bool) -> None:
+        """Book what taxi v realised since the last step on the edges it covered (see the module
+        docstring); a step with a stop at either end or a stop served in between is not driving."""
+        length, planned = self.scenario.network.length_m, self.edge_time
+        prev = self._drive.get(v)
+        if prev is None or served or index < prev.index:
+            route = np.array([self.edge_index[x] for x in self.traci.vehicle.getRoute(vid)], dtype=np.int64)
+            self._drive[v] = Drive(route, index, lane_pos, t)
+            return
+        route, i0, pos0, t0 = prev
+        if index >= len(route) or route[index] != e:  # the route changed (a gridlock relief, SUMO's taxi device)
+            self._drive.pop(v)
+            return
+        covered = route[i0 : index + 1]
+        share = planned[covered].copy()
+        share[0] *= 1.0 - pos0 / length[covered[0]]
+        share[-1] -= (1.0 - lane_pos / length[e]) * planned[e]
+        share = np.maximum(share, 0.0)
+        total = share.sum()
+        if total > 0:
+            self._seen_real[covered] += (t - t0) * share / total
+            self._seen_planned[covered] += share
+        else:  # no progress at all: the whole step was spent on this edge
+            self._seen_real[e] += t - t0
+        self._drive[v] = Drive(route, index, lane_pos, t)
+
+    def observe_leg(self, start: float, arrival: float, a: int, b: int) -> None:
+        """What a driven leg took beyond its planned time without the per-leg term (clipped to
+        [-30, 60] s: a leg that waited out a jam says nothing about braking and pulling out)."""
+        sm = self.stop_model
+        planned = float(sm.leg_times(self.travel_times, start, a, True, b)) - sm.leg_overhead_s
+        self._leg_extra_s += min(max(arrival - start - planned, -30.0), 60.0)
+        self._legs_seen += 1
+
+    def _update_leg_overhead(self) -> None:
+        """The per-leg term becomes the mean extra of the period's legs, with LEG_PRIOR legs at the
+        calibrated (probe) value: taxis among taxis lose a little more than a lone probe."""
+        prior = self.calibration.leg_overhead_s
+        self.stop_model.leg_overhead_s = (self._leg_extra_s + LEG_PRIOR * prior) / (self._legs_seen + LEG_PRIOR)
+        self._leg_extra_s, self._legs_seen = 0.0, 0
+
+    def _measured_edge_times(self, target_s: np.ndarray) -> np.ndarray:
+        """Edge times of the last period (:func:`realised_edge_times`); the accumulators start over."""
+        times = realised_edge_times(self._seen_real, self._seen_planned, self.edge_time, target_s)
+        self._seen_real[:] = 0.0
+        self._seen_planned[:] = 0.0
+        return times
+
+    # -- refresh ----------------------------------------------------------------------------------
+    def refresh(self, t: float) -> None:
+        """Measure edge times every ``refresh_s``; the rebuild runs in a worker process while SUMO
+        steps on, and is swapped in exactly one period later, when the next measurement is taken
+        (waiting for it if it is not done), so runs stay reproducible whatever the machine's speed
+        and the rebuild overlaps a whole period of SUMO stepping. After the window nothing is
+        planned any more, so nothing is refreshed."""
+        if self._pool is None:
+            return
+        if self._pending_refresh is not None and t >= self._swap_at - 1e-9:
+            path = self._pending_refresh.result()
+            self.travel_times.replace_times(np.load(path), self._pending_edge_times)
+            os.remove(path)
+            self.edge_time = self._pending_edge_times
+            self._set_planning_times(self.edge_time)
+            self._pending_refresh = None
+            log.debug("t=%.0f: SUMO travel times swapped in", t)
+        if t >= self._next_refresh and self._pending_refresh is None and t < self._planning_until:
+            self._next_refresh = t + self.refresh_s
+            self._swap_at = t + self.refresh_s
+            self._update_leg_overhead()
+            measured = self._measured_edge_times(self._targets_at(self._swap_at))
+            # an edge keeps its time unless the measurement moved it by more than REFRESH_DEADBAND;
+            # when none moved, there is nothing to rebuild (fleet-only traffic: most periods)
+            moved = np.abs(measured / self.edge_time - 1.0) > REFRESH_DEADBAND
+            if not moved.any():
+                return
+            self._pending_edge_times = np.where(moved, measured, self.edge_time)
+            net = self.scenario.planning_network
+            path = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}.npy")
+            self._pending_refresh = self._pool.submit(
+                all_pairs_times_to_file, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times, path
+            )
+
+    def _set_planning_times(self, edge_times_s: np.ndarray) -> None:
+        """Plan and route with the same edge times: the stop model's link times and SUMO's routing
+        weights (only those that changed are sent)."""
+        self.stop_model.set_edge_times(self.scenario.planning_network, edge_times_s)
+        if self._routing_times is not None:
+            changed = np.flatnonzero(edge_times_s != self._routing_times)
+        else:
+            changed = np.arange(len(edge_times_s))
+        ids = self.scenario.sumo_edge_ids
+        for e in changed.tolist():
+            self.traci.edge.adaptTraveltime(ids[e], float(edge_times_s[e]))
+        self._routing_times = edge_times_s.copy()
+
+    def _targets_at(self, t: float) -> np.ndarray:
+        """The planner's prior for a link nobody drove lately: what a lone taxi realises at time t
+        (the daily-mean link times, or the clock hour's); with background traffic, the clock
+        hour's data times, which the background volumes are calibrated to. Closed links: closed."""
+        net = self.scenario.planning_network
+        hourly = self.hourly_speeds or self.free_flow_hour is not None
+        return net.hourly_time_s(int(t // 3600) % 24) if hourly else net.time_s
+
+    def set_speeds(self, t: float) -> None:
+        """The calibrated speeds of the daily targets, or of the clock hour (changed on the hour);
+        with background traffic, the free-flow hour's at all times."""
+        if self.background:
+            hour = self.free_flow_hour
+        else:
+            hour = int(t // 3600) % 24 if self.hourly_speeds else None
+        if self._speeds_of == (hour,):
+            return
+        speeds = self.calibration.speeds_for(hour)
+        for e, v in zip(self.scenario.sumo_edge_ids, speeds.tolist()):
+            self.traci.edge.setMaxSpeed(e, v)
+        self._speeds_of = (hour,)
+
+
+def realised_edge_times(
+    real_s: np.ndarray, planned_s: np.ndarray, planning_s: np.ndarray, target_s: np.ndarray
+) -> np.ndarray:
+    """Mean realised time per traversal, with one prior traversal at the target.
+
+    ``real_s`` and ``planned_s`` are the seconds taxis spent on each edge and what the planning
+    times of the period (``planning_s``) said those covered parts take, so ``planned_s / planning_s``
+    counts traversals. An edge nobody drove gets its target; clipped to [0.8, 10] x target.
+    """
+    traversals = planned_s / planning_s
+    estimate = (real_s + target_s) / (traversals + 1.0)
+    return np.clip(estimate, MIN_CONGESTION_FACTOR * target_s, MAX_CONGESTION_FACTOR * target_s)

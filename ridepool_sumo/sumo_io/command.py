@@ -1,0 +1,42 @@
+"""The SUMO command line, built in one place for runs, calibrations and probes."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from ridepool_sumo.sumo_io.binaries import sumo_binary
+
+NO_TELEPORT = ("--time-to-teleport", "-1")
+"""No global gridlock teleport: background cars jump by their vType's rule, taxis never."""
+NO_JUMPS = (*NO_TELEPORT, "--time-to-teleport.ride", "-1", "--collision.action", "warn")
+"""Runs with taxis also keep collisions from jumping: a collision (TraCI's holds and removals can
+cause one) is counted, not acted on; SUMO's default teleports the colliding vehicle ahead, which
+skips a taxi's stops or, past its route's end, takes it off the network."""
+QUIET = ("--no-step-log", "true", "--no-warnings", "true")
+
+
+def sumo_command(
+    net_file: Path | str,
+    additional: Sequence[Path | str],
+    *,
+    begin: float,
+    seed: int,
+    step_length: float = 1.0,
+    end: float | None = None,
+    routes: Path | str | None = None,
+    mesosim: bool = False,
+    options: Sequence[str] = NO_TELEPORT,
+) -> list[str]:
+    """``sumo`` on ``net_file`` with its additional files, quiet, deterministic by ``seed``;
+    ``options``: the run's own outputs and rules (default: no global teleport)."""
+    cmd = [sumo_binary("sumo"), "-n", str(net_file), "-a", ",".join(map(str, additional))]
+    if routes is not None:
+        cmd += ["-r", str(routes)]
+    cmd += ["--begin", str(begin), "--step-length", str(step_length), "--seed", str(seed)]
+    if end is not None:
+        cmd += ["--end", str(end)]
+    cmd += [*options, *QUIET]
+    if mesosim:
+        cmd.append("--mesosim")
+    return cmd
