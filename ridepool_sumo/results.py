@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ridepool_sumo.code_digest import engine_digest
 from ridepool_sumo.errors import DataError
 from ridepool_sumo.paths import PROJECT_ROOT, SCENARIOS_DIR, atomic_folder, sha256_of
 from ridepool_sumo.scenario.spec import scenario_files
@@ -62,41 +63,16 @@ def git_commit() -> str | None:
     return res.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-NOT_ON_RUN_PATH = (
-    "study",
-    "plot.py",
-    "compare.py",
-    "check.py",
-    "learn.py",
-    "estimate_lambda.py",
-    "traffic/calibrate.py",
-    "scenario/__main__.py",
-)
-"""Package parts (folders or files) a run never executes: editing them must not invalidate a
-study's runs (a test checks that no module on the run path imports one)."""
-
-
-def on_run_path(relative: Path) -> bool:
-    """Whether a file of the package (its path inside it) is one a run may execute."""
-    path = relative.as_posix()
-    return not any(path == part or path.startswith(part + "/") for part in NOT_ON_RUN_PATH)
-
-
-def run_path_files() -> list[Path]:
-    """The package's Python files a run may execute."""
-    package = PROJECT_ROOT / "ridepool_sumo"
-    return sorted(p for p in package.rglob("*.py") if on_run_path(p.relative_to(package)))
-
-
-def code_digest(scenario: str) -> str:
-    """Content hash of the code a run executes and of its scenario's files (the study reuses a run
-    only while this is unchanged; unlike the git commit, it ignores edits elsewhere in the checkout,
-    other scenarios included)."""
-    h = hashlib.sha256()
-    for p in sorted(run_path_files()) + scenario_files(scenario, SCENARIOS_DIR):
-        name = p.relative_to(PROJECT_ROOT) if p.is_relative_to(PROJECT_ROOT) else p
-        h.update(str(name).encode() + b"\0" + p.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
+def code_digest(scenario: str, backend: str) -> str:
+    """Digest of the code a run of ``backend`` executes (:mod:`ridepool_sumo.code_digest`) and, for
+    SUMO, of its scenario's files (those of the scenarios it extends included): the study reuses a
+    run only while this is unchanged; unlike the git commit, it ignores edits elsewhere in the
+    checkout, docstrings, comments and formatting."""
+    files = {}
+    if backend == "sumo":
+        for p in scenario_files(scenario, SCENARIOS_DIR):
+            files[str(p.relative_to(PROJECT_ROOT) if p.is_relative_to(PROJECT_ROOT) else p)] = p
+    return engine_digest(backend, PROJECT_ROOT, files)
 
 
 def data_checksums(paths: list[Path], root: Path) -> dict[str, str]:

@@ -11,6 +11,7 @@ import subprocess  # noqa: E402
 
 from ridepool_sumo.inputs import ManhattanInputs, load_inputs  # noqa: E402
 from ridepool_sumo.scenario import PROJECT_ROOT, SumoScenario, scenario_from_net  # noqa: E402
+from ridepool_sumo.sumo_io.binaries import sumo_binary  # noqa: E402
 
 VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "vtypes.add.xml"
 
@@ -46,7 +47,7 @@ def grid(tmp_path_factory) -> SumoScenario:
     net = tmp_path_factory.mktemp("grid") / "grid.net.xml"
     subprocess.run(
         [
-            "netgenerate",
+            sumo_binary("netgenerate"),
             "--grid",
             "--grid.number",
             "6",
@@ -66,3 +67,14 @@ def grid(tmp_path_factory) -> SumoScenario:
         capture_output=True,
     )
     return scenario_from_net(net, VTYPES)
+
+
+SUMO_MODULES = {"test_sumo_backend", "test_background", "test_gridlock", "test_calibration", "test_replay"}
+SUMO_FIXTURES = {"grid", "pooled_run"}
+
+
+def pytest_collection_modifyitems(items):
+    """``sumo``: the test runs SUMO (``-m "not sumo"`` is the fast suite without it)."""
+    for item in items:
+        if item.module.__name__ in SUMO_MODULES or SUMO_FIXTURES & set(item.fixturenames):
+            item.add_marker(pytest.mark.sumo)

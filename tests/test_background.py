@@ -13,9 +13,27 @@ import libsumo
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import straight_pair  # noqa: I001
-from test_sumo_backend import dense_demand
+from helpers import (
+    BACKGROUND_VTYPES,
+    dense_demand,
+    straight_pair,  # noqa: I001
+)
 
+from ridepool_sumo.apps.calibrate.measures import simulate_hours
+from ridepool_sumo.apps.calibrate.report import write_report
+from ridepool_sumo.apps.calibrate.rounds import _rounds, calibrate_volumes, calibrate_with_fleet
+from ridepool_sumo.apps.calibrate.search import (
+    WINDOW_MAX_STEP,
+    StartingPoints,
+    elasticity_of,
+    in_context,
+    next_volume,
+    starting_points,
+    step_window,
+    unsettled,
+)
+from ridepool_sumo.apps.calibrate.store import HourResult, adopt, volumes_from
+from ridepool_sumo.apps.study.collect import realised_vs_data
 from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.calibration.routes import random_od_routes
 from ridepool_sumo.calibration.store import ensure_calibration
@@ -31,27 +49,8 @@ from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, Closur
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
-from ridepool_sumo.study.collect import realised_vs_data
 from ridepool_sumo.sumo_io.binaries import sumo_binary
 from ridepool_sumo.sumo_io.outputs import read_edgedata
-from ridepool_sumo.traffic.calibrate import (
-    WINDOW_MAX_STEP,
-    HourResult,
-    StartingPoints,
-    _rounds,
-    adopt,
-    calibrate_volumes,
-    calibrate_with_fleet,
-    elasticity_of,
-    in_context,
-    next_volume,
-    simulate_hours,
-    starting_points,
-    step_window,
-    unsettled,
-    volumes_from,
-    write_report,
-)
 from ridepool_sumo.traffic.match import weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
 from ridepool_sumo.traffic.trips import BACKGROUND_PREFIX, Trips, sample_trips
@@ -64,7 +63,6 @@ from ridepool_sumo.traffic.volumes import (
 )
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_times
 
-BACKGROUND_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background" / "background.add.xml"
 REROUTING_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background-rerouting" / "background.add.xml"
 
 
@@ -148,7 +146,7 @@ def test_a_run_depends_on_its_own_scenario_files_only(tmp_path):
     whatif, peak = "manhattan-background-stall-peak-120", "manhattan-background-stall-peak"
     assert SCENARIOS_DIR / whatif / "scenario.toml" not in scenario_files(peak, SCENARIOS_DIR)
     assert set(scenario_files(peak, SCENARIOS_DIR)) < set(scenario_files(whatif, SCENARIOS_DIR))
-    assert code_digest(peak) != code_digest(whatif)
+    assert code_digest(peak, "sumo") != code_digest(whatif, "sumo")
 
 
 @pytest.mark.parametrize(
@@ -323,7 +321,7 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
     ],
 )
 def test_calibrate_refuses_bad_requests_before_any_sumo_run(manhattan, capsys, argv, message):
-    from ridepool_sumo.scenario.__main__ import main
+    from ridepool_sumo.apps.scenario import main
 
     assert main(["calibrate", *argv, "--data-dir", str(manhattan.data_dir)]) == 2
     err = capsys.readouterr().err.strip()
@@ -577,7 +575,7 @@ def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
     data = {h: sc.network.hourly_time_s(h) for h in (8, 9)}
     volumes = np.full(24, 1000.0)
     start = StartingPoints(volumes, {8: 0.5, 9: 0.5}, {8: [], 9: []}, {8: [], 9: []})
-    with caplog.at_level("WARNING", logger="ridepool_sumo.traffic.calibrate"):
+    with caplog.at_level("WARNING", logger="ridepool_sumo.apps.calibrate"):
         results = _rounds(
             sc,
             range(8, 10),
@@ -671,7 +669,7 @@ def test_hours_calibrate_on_their_own_in_parallel(grid):
 def grid_fleet_run(
     grid, sc, fleet: CalibrationFleet, settings: VolumeSettings, hours: range, calls: list | None = None
 ):
-    """A :data:`~ridepool_sumo.traffic.calibrate.FleetRun` of ``fleet`` myopic taxis on the grid
+    """A :data:`~ridepool_sumo.apps.calibrate.measures.FleetRun` of ``fleet`` myopic taxis on the grid
     serving 900 requests an hour over ``hours`` (no drain, as calibrate's runs); ``calls`` collects
     each run's (volumes, the hours it ran before calibrate stopped it)."""
     params = ServiceParams()

@@ -16,8 +16,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ridepool_sumo.apps.run import main
 from ridepool_sumo.paths import DATA_ENV, resolve_data_dir
-from ridepool_sumo.run import main
 
 WINDOW = ["--date", "2024-02-22", "--start", "17:00", "--end", "17:05", "--fleet", "20", "--no-progress"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sumo_backend import dense_demand, run
+from helpers import dense_demand, run
 
 from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.calibration.store import ensure_calibration, load_calibration

@@ -5,37 +5,21 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pandas as pd
 import pytest
-from helpers import random_network
+from helpers import line_network, random_network, requests_frame
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from invariants import check_run_invariants
 
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import RELOCATE, FleetState
-from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET, RoadNetwork
+from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
 from ridepool_sumo.metrics import plan_end_errors
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
-
-
-def requests_frame(t_submit, origins, dests) -> pd.DataFrame:
-    n = len(t_submit)
-    return pd.DataFrame(
-        {
-            "request_id": np.arange(n),
-            "t_submit_s": np.asarray(t_submit, float),
-            "origin_node": np.asarray(origins),
-            "dest_node": np.asarray(dests),
-            "origin_zone": np.zeros(n, int),
-            "dest_zone": np.zeros(n, int),
-            "date": ["2024-02-22"] * n,
-        }
-    )
 
 
 def run_static(travel, requests, initial, start, end, params=ServiceParams(), policy="myopic", hourly=False):
@@ -72,29 +56,6 @@ def test_invariants_on_random_cases(graph_seed, n_nodes, fleet, capacity, n_requ
     legs = tables["legs"]
     shortest = travel.time_s[legs["from_node"], legs["to_node"]]
     assert (legs["t_arrive_s"] - legs["t_depart_s"] >= shortest - 1e-3).all()
-
-
-def line_network(hop_s: float, n: int = 4, hourly_hop_s: dict[int, float] | None = None) -> RoadNetwork:
-    """Nodes 0..n-1 on a line, links both ways, ``hop_s`` per link (per clock hour if given)."""
-    pairs = [(i, i + 1) for i in range(n - 1)] + [(i + 1, i) for i in range(n - 1)]
-    e_from = np.array([p[0] for p in pairs], dtype=np.int32)
-    e_to = np.array([p[1] for p in pairs], dtype=np.int32)
-    hourly = np.full((len(pairs), 24), hop_s)
-    for hour, value in (hourly_hop_s or {}).items():
-        hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] = value
-    return RoadNetwork(
-        node_id=np.arange(1, n + 1),
-        lat=np.full(n, 40.75),
-        lon=-73.98 + np.arange(n) * 1e-3,
-        x_m=np.arange(n) * 500.0,
-        y_m=np.zeros(n),
-        edge_id=np.arange(1, len(pairs) + 1),
-        edge_from=e_from,
-        edge_to=e_to,
-        length_m=np.full(len(pairs), 500.0),
-        time_s=np.full(len(pairs), hop_s),
-        hourly_by_column_s=hourly,
-    )
 
 
 def test_single_trip_exact_times():

@@ -8,8 +8,7 @@ from __future__ import annotations
 import libsumo
 import numpy as np
 import pytest
-from helpers import straight_pair
-from test_background import BACKGROUND_VTYPES
+from helpers import BACKGROUND_VTYPES, straight_pair
 
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
 from ridepool_sumo.sumo_io.binaries import sumo_binary

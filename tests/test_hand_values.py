@@ -9,9 +9,7 @@ import datetime as dt
 import numpy as np
 import pandas as pd
 import pytest
-from test_controller import line_network
-from test_learning import candidates, nm_rl_with
-from test_rebalancing import one_node_zones, search_of, value_table
+from helpers import candidates, line_network, nm_rl_with, one_node_zones, search_of, tiny_run_tables, value_table
 
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import PICKUP, REQUEST_STATES, UNSEEN, FleetState, RequestBook
@@ -41,48 +39,6 @@ def test_a_runs_deadlines_follow_the_rule_from_its_direct_times(tmp_path, manhat
     expected = req["t_submit_s"] + 600.0 + d + np.minimum(0.4 * d + 600.0, 900.0)
     np.testing.assert_allclose(req["latest_dropoff_s"], expected, rtol=0, atol=1e-6)
     np.testing.assert_allclose(req["latest_pickup_s"], req["t_submit_s"] + 600.0)
-
-
-def tiny_run_tables() -> dict[str, pd.DataFrame]:
-    """Two vehicles, four requests (see the KPI test)."""
-    nan = np.nan
-    requests = pd.DataFrame(
-        {
-            "request_id": [1, 2, 3, 4],
-            "status": ["served", "served", "rejected", "served"],
-            "t_submit_s": [0.0, 10.0, 20.0, 5.0],
-            "t_assign_s": [30.0, 30.0, nan, 30.0],
-            "t_pickup_s": [100.0, 200.0, nan, 50.0],
-            "t_dropoff_s": [700.0, 500.0, nan, 150.0],
-            "direct_s": [500.0, 250.0, 300.0, 100.0],
-            "latest_pickup_s": [600.0, 610.0, 620.0, 605.0],
-            "latest_dropoff_s": [650.0, 2000.0, 2000.0, 2000.0],
-        }
-    )
-    legs = pd.DataFrame(
-        {
-            "vehicle": [0, 0, 0, 0, 1, 1],
-            "t_depart_s": [0.0, 150.0, 260.0, 560.0, 0.0, 110.0],
-            "t_arrive_s": [100.0, 200.0, 500.0, 700.0, 50.0, 150.0],
-            "load": [0, 1, 2, 1, 0, 1],
-            "dist_m": [1000.0, 500.0, 2000.0, 1000.0, 400.0, 600.0],
-            "relocation": [False] * 6,
-        }
-    )
-    stops = pd.DataFrame(
-        {
-            "vehicle": [1, 0, 1, 0, 0, 0],
-            "t_s": [50.0, 100.0, 150.0, 200.0, 500.0, 700.0],
-            "kind": ["pickup", "pickup", "dropoff", "pickup", "dropoff", "dropoff"],
-            "request_id": [4, 1, 4, 2, 2, 1],
-            "load_after": [1, 1, 0, 2, 1, 0],
-        }
-    )
-    positions = pd.DataFrame(
-        {"t_s": [0.0, 0.0], "vehicle": [0, 1], "node": [0, 0], "zone": [0, 0], "load": [0, 0], "n_stops": [0, 0]}
-    )
-    assignments = pd.DataFrame({"t_s": [], "vehicle": [], "end_node_after": [], "end_time_after_s": []})
-    return {"requests": requests, "legs": legs, "stops": stops, "positions": positions, "assignments": assignments}
 
 
 def test_kpis_of_a_tiny_run_by_hand():

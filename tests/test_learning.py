@@ -8,18 +8,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_controller import line_network, requests_frame
+from helpers import candidates, line_network, nm_rl_with, requests_frame
 
-from ridepool_sumo.core.insertion import Candidates
+from ridepool_sumo.apps.estimate_lambda import lambda_from_assignments
+from ridepool_sumo.apps.learn import DEFAULT_BACKEND, DEFAULT_FLEET, DEFAULT_POLICY, build_parser
+from ridepool_sumo.apps.plot import plot_value_maps
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.estimate_lambda import lambda_from_assignments
-from ridepool_sumo.learn import DEFAULT_BACKEND, DEFAULT_FLEET, DEFAULT_POLICY, build_parser
 from ridepool_sumo.learning.dates import LEARNING_DATES
 from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, episodes_from_fcd
 from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day, n_step_returns
 from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values, save_values
 from ridepool_sumo.network import TravelTimes
-from ridepool_sumo.plot import plot_value_maps
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
@@ -176,28 +175,6 @@ def test_sumo_fcd_and_events_give_the_same_episodes(grid, tmp_path):
     fcd_zone = node_zone[fcd_nodes(grid, fcd)]
     merged = pos.merge(fcd.assign(fcd_zone=fcd_zone)[["t_s", "vehicle", "fcd_zone"]], on=["t_s", "vehicle"])
     assert len(merged) >= 0.9 * len(pos) and (merged["zone"] == merged["fcd_zone"]).all()
-
-
-def candidates(**cols) -> Candidates:
-    n = len(next(iter(cols.values())))
-    base = dict(
-        vehicle=np.arange(n, dtype=np.int32),
-        pickup_pos=np.zeros(n, np.int32),
-        dropoff_pos=np.zeros(n, np.int32),
-        cost_before=np.zeros(n),
-        cost_after=np.full(n, 100.0),
-        end_node_before=np.zeros(n, np.int32),
-        end_time_before=np.zeros(n),
-        end_node_after=np.zeros(n, np.int32),
-        end_time_after=np.full(n, 600.0),
-    )
-    base.update({k: np.asarray(v) for k, v in cols.items()})
-    return Candidates(**base)
-
-
-def nm_rl_with(values: np.ndarray, node_zone: np.ndarray):
-    table = ValueTable(values, np.ones_like(values, dtype=np.int64), TDConfig())
-    return make_policy("nm-rl", ServiceParams(), values=table, node_zone=node_zone)
 
 
 def test_nm_rl_prefers_the_higher_value_end_state_when_costs_tie():

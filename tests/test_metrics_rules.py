@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from test_hand_values import tiny_run_tables
+from helpers import tiny_run_tables
 
 from ridepool_sumo.metrics import kpi_table, kpis_by_hour, plan_end_errors, summarize
 

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ridepool_sumo.plot import FLEET_STATES, fleet_states, hourly_requests, main
+from ridepool_sumo.apps.plot import FLEET_STATES, fleet_states, hourly_requests, main
 from ridepool_sumo.results import read_tables
 from ridepool_sumo.sim.simulation import RunConfig, execute_run
 

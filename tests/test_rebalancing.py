@@ -6,16 +6,14 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import random_network
+from helpers import line_network, one_node_zones, random_network, requests_frame, search_of, value_table
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from invariants import check_run_invariants
-from test_controller import line_network, requests_frame
 
 from ridepool_sumo.core.insertion import Candidates, CostWeights, InsertionSearch, commit_insertion
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import PICKUP, RELOCATE, FleetState, RequestBook
-from ridepool_sumo.learning.td import TDConfig, ValueTable
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.policies.base import MatchingPolicy
@@ -25,18 +23,6 @@ from ridepool_sumo.sim.static_backend import StaticBackend
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 
 PARAMS = ServiceParams()
-
-
-def one_node_zones(n: int) -> SimpleNamespace:
-    """Zone z = node z: every draw inside a zone is that node, so outcomes are exact."""
-    return SimpleNamespace(
-        n_zones=n, node_zone=np.arange(n, dtype=np.int32), zone_nodes=[np.array([z]) for z in range(n)]
-    )
-
-
-def value_table(row: list[float]) -> ValueTable:
-    values = np.tile(np.asarray(row, float), (288, 1))
-    return ValueTable(values, np.ones_like(values, dtype=np.int64), TDConfig())
 
 
 def test_algorithm_2_on_a_hand_made_case():
@@ -70,10 +56,6 @@ def test_algorithm_2_with_nm_rl_matching_uses_the_values():
         0.0, fleet, None, [], search_of(travel)
     )
     assert [(o.vehicle, o.node) for o in orders] == [(1, 1)]
-
-
-def search_of(travel) -> InsertionSearch:
-    return InsertionSearch(travel, PARAMS.dwell_base_s, PARAMS.dwell_per_passenger_s)
 
 
 def book_of(origins, dests, t_submit, time_s) -> RequestBook:

@@ -9,7 +9,7 @@ import xml.etree.ElementTree as ET
 
 import pandas as pd
 
-from ridepool_sumo.replay import main as replay_main
+from ridepool_sumo.apps.replay import main as replay_main
 from ridepool_sumo.results import read_tables
 from ridepool_sumo.sim.simulation import RunConfig, execute_run
 from ridepool_sumo.sumo_io.binaries import sumo_binary

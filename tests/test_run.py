@@ -8,10 +8,10 @@ import pytest
 from helpers import parse_stopinfo
 from invariants import check_run_invariants
 
+from ridepool_sumo.apps.run import main
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run, table_digest
-from ridepool_sumo.run import main
 from ridepool_sumo.sim.recorder import EVENT_TABLES
 from ridepool_sumo.sim.simulation import RunConfig, RunFailed, execute_run, failed_run_folder
 

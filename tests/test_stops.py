@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from test_controller import line_network
+from helpers import line_network
 
 from ridepool_sumo.core.stops import StopModel, stop_links
 from ridepool_sumo.network import TravelTimes

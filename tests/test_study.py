@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import json
 import os
 import shutil
@@ -17,17 +16,17 @@ import pandas as pd
 import pytest
 from helpers import write_tripinfo
 
-from ridepool_sumo.results import NOT_ON_RUN_PATH, read_run, run_path_files
+from ridepool_sumo.apps.study.__main__ import main as study_main
+from ridepool_sumo.apps.study.__main__ import run_study
+from ridepool_sumo.apps.study.collect import collect, current_committed_rows, record_of
+from ridepool_sumo.apps.study.executors import LocalExecutor, RayExecutor, RunFailure, RunTask, run_packed, unpack_run
+from ridepool_sumo.apps.study.fleet_for import bisect_fleet
+from ridepool_sumo.apps.study.grid import StudyError, config_identity, load_study, run_name
+from ridepool_sumo.apps.study.report import write_report
+from ridepool_sumo.apps.study.runner import RunRecord, is_reusable, run_configs
+from ridepool_sumo.results import read_run
 from ridepool_sumo.scenario import PROJECT_ROOT
 from ridepool_sumo.sim.simulation import RunConfig
-from ridepool_sumo.study.__main__ import main as study_main
-from ridepool_sumo.study.__main__ import run_study
-from ridepool_sumo.study.collect import collect, current_committed_rows, record_of
-from ridepool_sumo.study.executors import LocalExecutor, RayExecutor, RunFailure, RunTask, run_packed, unpack_run
-from ridepool_sumo.study.fleet_for import bisect_fleet
-from ridepool_sumo.study.grid import StudyError, config_identity, load_study, run_name
-from ridepool_sumo.study.report import write_report
-from ridepool_sumo.study.runner import RunRecord, is_reusable, run_configs
 
 TINY = """
 [study]
@@ -257,7 +256,7 @@ def test_the_study_table_pairs_each_background_run_with_its_run_without_the_flee
 
 CHILD_WITH_POOL = """
 import os, time
-from ridepool_sumo.study.executors import local_pool
+from ridepool_sumo.apps.study.executors import local_pool
 pool = local_pool(1, poll_s=0.1)
 print(pool.submit(os.getpid).result(), flush=True)
 pool.submit(time.sleep, 120)
@@ -290,7 +289,7 @@ def test_local_workers_end_when_the_study_is_killed():
 CHILD_WITH_STUDY = """
 import sys
 from ridepool_sumo.sim.simulation import RunConfig
-from ridepool_sumo.study.executors import LocalExecutor, RunTask
+from ridepool_sumo.apps.study.executors import LocalExecutor, RunTask
 tasks = [RunTask(RunConfig(date="2024-02-22", fleet=2000, seed=s), f"{sys.argv[1]}/run{s}") for s in (0, 1)]
 print("started", flush=True)
 for _ in LocalExecutor(2).run(tasks):
@@ -599,39 +598,6 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
 
 def cells(line: str) -> list[str]:
     return [c.strip() for c in line.strip().strip("|").split("|")]
-
-
-def imported_files(source: Path) -> set[Path]:
-    """The package's files that ``source`` imports, at its top or inside a function."""
-    root = PROJECT_ROOT
-    out = set()
-    for node in ast.walk(ast.parse(source.read_text())):
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
-        else:
-            continue
-        for name in (n for n in names if n.startswith("ridepool_sumo")):
-            stem = root / name.replace(".", "/")
-            out |= {f for f in (stem.with_suffix(".py"), stem / "__init__.py") if f.is_file()}
-    return out
-
-
-def test_no_module_a_run_executes_imports_one_the_code_digest_leaves_out():
-    """The code digest leaves out what a run never executes (``NOT_ON_RUN_PATH``), so that a study
-    reuses its runs across edits there; that holds only while no module on the run path imports
-    one of those. The background calibration's rounds are left out; what a run reads of its store
-    is not."""
-    on_path = set(run_path_files())
-    package = PROJECT_ROOT / "ridepool_sumo"
-    assert package / "traffic" / "volumes.py" in on_path and package / "traffic" / "calibrate.py" not in on_path
-    assert package / "sim" / "sumo_backend.py" in on_path and not set((package / "study").glob("*.py")) & on_path
-    for source in sorted(on_path):
-        outside = sorted(str(f.relative_to(package)) for f in imported_files(source) - on_path)
-        assert not outside, (
-            f"{source.relative_to(package)} imports {outside}, which the code digest leaves out ({NOT_ON_RUN_PATH})"
-        )
 
 
 def test_every_shipped_study_loads_and_its_runs_are_valid():

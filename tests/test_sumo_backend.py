@@ -8,38 +8,16 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import with_seats
-from helpers import parse_stopinfo
+from helpers import dense_demand, parse_stopinfo, requests_frame, run
 from invariants import check_plan_order
-from test_controller import requests_frame
 
 from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP
 from ridepool_sumo.network import TravelTimes
-from ridepool_sumo.policies import make_policy
-from ridepool_sumo.sim.controller import Controller
-from ridepool_sumo.sim.static_backend import StaticBackend
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 from ridepool_sumo.sim.sumo.books import booking_order
 from ridepool_sumo.sim.sumo.planning_times import realised_edge_times
-
-
-def run(grid, backend_name, requests, initial, end, out_dir, params=ServiceParams()):
-    tt = TravelTimes(grid.network, use_cache=False)
-    if backend_name == "static":
-        backend = StaticBackend(tt, params)
-    else:
-        backend = SumoBackend(grid, tt, params, out_dir, plan_times="sumo", refresh_s=300.0)
-    ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
-    return ctl.run(requests, np.asarray(initial), 0.0, end, progress=False).tables
-
-
-def dense_demand(grid, n=45, horizon=900.0, seed=3):
-    rng = np.random.default_rng(seed)
-    n_nodes = grid.network.n_nodes
-    o = rng.integers(0, n_nodes, n)
-    d = (o + rng.integers(1, n_nodes, n)) % n_nodes
-    return requests_frame(np.sort(rng.uniform(0, horizon, n)), o, d), rng.integers(0, n_nodes, 3)
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import importlib.util
 import pytest
 from helpers import write_tripinfo
 
+from ridepool_sumo.apps.study.paired_trips import finished_trips, paired_by_hour
 from ridepool_sumo.scenario import PROJECT_ROOT
-from ridepool_sumo.study.paired_trips import finished_trips, paired_by_hour
 
 
 def load_tool(name: str):

@@ -38,7 +38,7 @@ STORE = ROOT / ".cache" / "mutation"
 # group -> (modules mutated, tests run, fresh numba cache per mutant)
 GROUPS: dict[str, tuple[list[str], list[str], bool]] = {
     "kernel": (
-        ["ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"],
+        ["ridepool_sumo/core/insertion_kernel.py", "ridepool_sumo/core/insertion.py", "ridepool_sumo/core/stops.py"],
         ["tests/test_insertion.py", "tests/test_stops.py", "tests/test_controller.py"],
         True,
     ),

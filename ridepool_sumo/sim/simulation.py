@@ -237,7 +237,7 @@ def execute_run(
         manifest = run_manifest(config, inputs, run.policy, params, requests, run.demand_files, backend, summary)
         extra = None
         if config.backend == "sumo":  # a replay sumo-gui opens (moved out of staging first), and SUMO's outputs
-            from ridepool_sumo.replay import REPLAY_DIR, write_replay
+            from ridepool_sumo.sim.replay_config import REPLAY_DIR, write_replay
 
             extra = {
                 REPLAY_DIR: write_replay(result.tables, backend.scenario, staging / REPLAY_DIR).parent,
@@ -355,7 +355,7 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
         "demand": requests.attrs.get("provenance", {}),
         "versions": package_versions(),
         "git_commit": git_commit(),
-        "code_digest": code_digest(config.scenario),
+        "code_digest": code_digest(config.scenario, config.backend),
         "data_dir": str(inputs.data_dir),
         "data_checksums": data_checksums(input_files + demand_files, inputs.data_dir),
         "travel_time_key": inputs.travel_times.key,

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ridepool_sumo.core.insertion import _after_node, _dwell
+from ridepool_sumo.core.insertion_kernel import _after_node, _dwell
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel, layer_of

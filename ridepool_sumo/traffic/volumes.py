@@ -1,5 +1,5 @@
 """What a run reads of the background calibration: the store's place and key, and the calibrated
-volumes. Apart from :mod:`~ridepool_sumo.traffic.calibrate`, which finds them, so that editing how
+volumes. Apart from :mod:`ridepool_sumo.apps.calibrate`, which finds them, so that editing how
 they are found does not touch a run's code (:func:`ridepool_sumo.results.code_digest`)."""
 
 from __future__ import annotations

@@ -40,9 +40,9 @@ def main() -> None:
 
     import numpy as np
 
+    from ridepool_sumo.apps.calibrate.measures import route_sets, simulate_hours
     from ridepool_sumo.calibration.store import ensure_calibration
     from ridepool_sumo.scenario import build_scenario
-    from ridepool_sumo.traffic.calibrate import route_sets, simulate_hours
     from ridepool_sumo.traffic.match import match_of
     from ridepool_sumo.traffic.volumes import VolumeSettings, calibrated_volumes
     from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_hour, free_flow_times

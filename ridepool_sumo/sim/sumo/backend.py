@@ -26,26 +26,23 @@ from traci import constants as tc
 from ridepool_sumo.audit import DIST_TOL_M, ODOMETER_FILE
 from ridepool_sumo.calibration.store import Calibration, ensure_calibration
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.core.state import DROPOFF, PICKUP, REJECTED, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import RunInfo, StepReport
-from ridepool_sumo.sim.sumo.books import LastAct, LegRecord, StopRecord, act_stop, booking_order, step_report
+from ridepool_sumo.sim.sumo.books import LastAct, LegRecord
 from ridepool_sumo.sim.sumo.jams import JamRelief
 from ridepool_sumo.sim.sumo.planning_times import PlanningTimes
 from ridepool_sumo.sim.sumo.session import TaxiInsertion, begin_of, close_edges, run_command, write_background
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
+from ridepool_sumo.sim.sumo.sync import StateSync
 from ridepool_sumo.sim.sumo.taxi_state import (
-    RESERVATION_PICKED_UP,
-    STOPPED,
     at_stop,
     describe_taxi,
-    is_stale,
-    planned_persons,
 )
 from ridepool_sumo.sumo_io.outputs import fcd_to_parquet
-from ridepool_sumo.traffic.gridlock import MERGE_S, StallWatch
+from ridepool_sumo.traffic.gridlock import StallWatch
 from ridepool_sumo.traffic.world import free_flow_hour
 
 SUBSCRIBED = (
@@ -59,7 +56,7 @@ SUBSCRIBED = (
 """What the state sync reads of every taxi every step, in one call."""
 
 
-class SumoBackend:
+class SumoBackend(StateSync):
     name = "sumo"
 
     def __init__(
@@ -330,183 +327,3 @@ class SumoBackend:
             "closed_edges": [int(sc.network.edge_id[e]) for e in sc.closed_edges],
         }
         return RunInfo(manifest, dict(self.timings), dict(self.traffic_stats))
-
-    # -- state synchronisation ----------------------------------------------------------------------
-    def _sync(self, t: float) -> StepReport:
-        traci, f, book = self.traci, self.fleet, self.book
-        state: dict[str, int] = {}
-        for res in traci.person.getTaxiReservations(0):
-            pid = res.persons[0]
-            state[pid] = res.state
-            row = self._person_row.get(pid)
-            if row is not None and row not in self.reservation:
-                self.reservation[row] = res.id
-        self._remove_rejected()
-        stops: list[StopRecord] = []
-        legs: list[LegRecord] = []
-        for v in np.flatnonzero(f.n_stops).tolist():
-            if f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE:
-                self._check_relocation(v, t, stops, legs)
-                continue
-            done = []
-            for k in range(int(f.n_stops[v])):
-                r, kind = int(f.stop_req[v, k]), int(f.stop_kind[v, k])
-                st = state.get(f"p{book.request_id[r]}")
-                gone = st is None and r in self.reservation  # delivered: SUMO forgets the reservation
-                if gone or (kind == PICKUP and st == RESERVATION_PICKED_UP):
-                    done.append(k)
-            if done:
-                self._book_served(v, done, t, stops, legs)
-        self._update_positions(t)
-        legs, self._cut_legs = self._cut_legs + legs, []
-        return step_report(stops, legs)
-
-    def _check_relocation(self, v: int, t: float, stops: list[StopRecord], legs: list[LegRecord]) -> None:
-        """A relocation is done once the taxi stands on the target node's stop link."""
-        traci, f, vid = self.traci, self.fleet, f"v{v}"
-        node = int(f.stop_node[v, 0])
-        if traci.vehicle.getRoadID(vid) != self.scenario.sumo_edge_ids[self._stop_edge[node]] or not at_stop(
-            traci, vid
-        ):
-            return
-        current = traci.vehicle.getStops(vid, 1)
-        arrival = current[0].arrival if current and current[0].arrival >= 0 else t
-        odo = traci.vehicle.getDistance(vid)
-        legs.append(
-            LegRecord(v, self._leg_t[v], arrival, self._leg_from[v], node, int(f.load[v]), odo - self._leg_odo[v], True)
-        )
-        stops.append(StopRecord(v, -1, RELOCATE, arrival, node, int(f.load[v]), False))
-        f.stop_node[v, 0], f.stop_kind[v, 0], f.stop_req[v, 0] = -1, -1, -1
-        f.n_stops[v] = 0
-        self._leg_t[v], self._leg_from[v], self._leg_odo[v], self._idle_since[v] = math.nan, node, odo, arrival
-        self._last_act.pop(v, None)
-        self._relocating.pop(v, None)
-        self._served_now.add(v)
-
-    def _remove_rejected(self) -> None:
-        """Persons of rejected requests leave SUMO (else they would wait there forever)."""
-        rejected = [r for r in self._waiting if self.book.state[r] == REJECTED]
-        for r in rejected:
-            self.traci.person.remove(f"p{self.book.request_id[r]}")
-            self._waiting.discard(r)
-
-    def _book_served(self, v: int, done: list[int], t: float, stops: list[StopRecord], legs: list[LegRecord]) -> None:
-        """Take the served plan positions ``done`` off taxi v's plan, with SUMO's stop times.
-
-        An act is booked at the arrival of the SUMO stop that performed it: the latest stop with
-        that act (SUMO ends a stop when a re-dispatch reaches it mid-dwell and starts another at the
-        same place, and a taxi may pass a stop's position once without serving it). SUMO lets a
-        waiting passenger board early when their taxi stops on the link where they wait (for
-        another passenger); such stops are served out of plan order: they are booked with the
-        arrival of that earlier stop, flagged, and the taxi is re-dispatched without the stale stop.
-        The acts are booked in time order (:func:`booking_order`). A leg ends at every stop the
-        taxi drove to (consecutive acts of one SUMO stop share it) and began when the previous stop
-        ended.
-        """
-        traci, f, book = self.traci, self.fleet, self.book
-        vid = f"v{v}"
-        history = list(traci.vehicle.getStops(vid, -(len(done) + 6))) + list(traci.vehicle.getStops(vid, 1))
-        self._served_now.add(v)
-        odo = traci.vehicle.getDistance(vid)
-        out_of_order = done != list(range(len(done)))
-        acts = []
-        for rank, k in enumerate(done):
-            r, kind, node = int(f.stop_req[v, k]), int(f.stop_kind[v, k]), int(f.stop_node[v, k])
-            key = ("pickup" if kind == PICKUP else "dropOff", f"p{book.request_id[r]}")
-            edge = self.scenario.sumo_edge_ids[self._stop_edge[node]]
-            acts.append((rank, k, r, kind, node, key, edge, act_stop(history, key, edge, t)[0]))
-        order = booking_order([a[7] for a in acts], [a[3] for a in acts], [a[2] for a in acts])
-        for rank, k, r, kind, node, key, edge, arrival in (acts[i] for i in order):
-            prev = self._last_act.get(v)
-            drove = odo - self._leg_odo[v]
-            prev_end = act_stop(history, prev.key, prev.edge, math.nan)[1] if prev else math.nan
-            same_place = (
-                prev is not None
-                and prev.edge == edge
-                and (arrival == prev.arrival_s or arrival <= prev_end + self.scenario.step_length)
-            )
-            if not same_place and (drove > DIST_TOL_M or node != self._leg_from[v]):
-                # drove to another SUMO stop (not: a second act of one stop, or of the stop SUMO restarted there)
-                start = min(self._leg_t[v] if math.isnan(prev_end) else prev_end, arrival)
-                legs.append(LegRecord(v, start, arrival, self._leg_from[v], node, int(f.load[v]), drove, False))
-                self.times.observe_leg(start, arrival, int(self._leg_from[v]), node)
-                self._leg_odo[v] = odo
-            f.load[v] += 1 if kind == PICKUP else -1
-            stops.append(
-                StopRecord(v, r, kind, arrival, node, int(f.load[v]), k != rank)
-            )  # a stop planned earlier is still open
-            self._leg_t[v], self._last_act[v], self._leg_from[v] = arrival, LastAct(key, edge, arrival), node
-            if kind == DROPOFF:
-                self._waiting.discard(r)
-        n = int(f.n_stops[v])
-        keep = [k for k in range(n) if k not in set(done)]
-        for arr in (f.stop_node, f.stop_kind, f.stop_req):
-            arr[v, : len(keep)] = arr[v, keep]
-            arr[v, len(keep) : n] = -1
-        f.n_stops[v] = len(keep)
-        if f.n_stops[v] == 0:
-            self._leg_t[v], self._idle_since[v] = math.nan, t
-            self._last_act.pop(v, None)
-        if out_of_order:
-            self.out_of_order_stops += len(done)
-            self._send_plan(v, t)
-
-    def _update_positions(self, t: float) -> None:
-        """Positions of all taxis from one subscription read (road, lane position, stop state, route
-        index), nodes by :meth:`StopModel.position_nodes` for the whole fleet at once."""
-        traci, f, net = self.traci, self.fleet, self.scenario.network
-        results = traci.vehicle.getAllSubscriptionResults()
-        vids = [f"v{v}" for v in range(f.n_vehicles)]
-        rows = [results.get(vid) for vid in vids]
-        edge = np.array([self.edge_index.get(r[tc.VAR_ROAD_ID], -1) if r else -1 for r in rows], dtype=np.int64)
-        lane_pos = np.array([r[tc.VAR_LANEPOSITION] if r else 0.0 for r in rows])
-        stopped = np.array([bool(r[tc.VAR_STOPSTATE] & STOPPED) if r else False for r in rows])
-        on_net = edge >= 0  # not yet inserted, or between edges (cannot happen without internal links)
-        node = np.full(f.n_vehicles, -1, dtype=np.int64)
-        node[on_net] = self.stop_model.position_nodes(net, edge[on_net], lane_pos[on_net])
-        e = np.maximum(edge, 0)
-        at_stop_link = on_net & (node == net.edge_from[e])
-        rest = np.where(on_net, np.maximum(0.0, 1.0 - lane_pos / net.length_m[e]) * self.times.edge_time[e], 0.0)
-        waiting = np.array([r[tc.VAR_WAITING_TIME] if r else 0.0 for r in rows])
-        odometer = np.array([r[tc.VAR_DISTANCE] if r else 0.0 for r in rows])
-        self._gridlocked = self._stalls.stalled(on_net & ~stopped, odometer, t)
-        self._unmerged = np.flatnonzero(
-            on_net & stopped & (waiting >= MERGE_S)
-        )  # a parked taxi waits only once its stop has ended
-        moving = np.flatnonzero(on_net & ~stopped)
-        f.pos_node[moving], f.dwell_node[moving] = node[moving], -1
-        f.pos_time[moving] = np.where(at_stop_link[moving], t, t + rest[moving])
-        for v in np.flatnonzero(on_net & stopped).tolist():
-            self.times.forget_drive(v)
-            remaining = 0.0  # an idle taxi parked at its last stop can leave now
-            if f.n_stops[v]:
-                nxt = traci.vehicle.getStops(vids[v], 1)
-                if self._release_if_done(v, nxt):
-                    nxt = traci.vehicle.getStops(vids[v], 1)
-                remaining = (
-                    max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0
-                )  # a reached stop reports what remains
-            f.pos_node[v] = node[v]
-            if at_stop_link[v]:  # standing at the stop of its node
-                f.pos_time[v], f.dwell_node[v] = t + remaining, node[v]
-            else:
-                f.pos_time[v], f.dwell_node[v] = t + remaining + rest[v], -1
-        if self.times.live:
-            for v in moving.tolist():
-                route_index = int(rows[v][tc.VAR_ROUTE_INDEX])
-                self.times.observe_drive(
-                    v, vids[v], int(edge[v]), float(lane_pos[v]), route_index, t, v in self._served_now
-                )
-        self._served_now.clear()
-
-    def _release_if_done(self, v: int, current) -> bool:
-        """End taxi v's ``current`` stop (``getStops(v, 1)``) if its time is up and none of its
-        persons is in v's plan (:func:`~.taxi_state.is_stale`)."""
-        if not (current and current[0].arrival >= 0 and current[0].duration <= 0):
-            return False
-        f = self.fleet
-        if not is_stale(current[0].actType, planned_persons(self.book.request_id, f.stop_req[v, : f.n_stops[v]])):
-            return False
-        self.traci.vehicle.resume(f"v{v}")
-        self.stale_stops_released += 1
-        return True

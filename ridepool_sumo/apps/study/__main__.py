@@ -17,14 +17,14 @@ import sys
 import time
 from pathlib import Path
 
-from ridepool_sumo.cli import add_data_dir_option, add_debug_option, guarded, positive_int, setup_logging
+from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, positive_int, setup_logging
+from ridepool_sumo.apps.study.collect import collect, current_committed_rows
+from ridepool_sumo.apps.study.executors import make_executor
+from ridepool_sumo.apps.study.fleet_for import find_fleet, fleet_configs, mean_service
+from ridepool_sumo.apps.study.grid import EXECUTORS, STUDY_FILE, Study, load_study
+from ridepool_sumo.apps.study.report import write_report
+from ridepool_sumo.apps.study.runner import run_configs
 from ridepool_sumo.errors import UsageError
-from ridepool_sumo.study.collect import collect, current_committed_rows
-from ridepool_sumo.study.executors import make_executor
-from ridepool_sumo.study.fleet_for import find_fleet, fleet_configs, mean_service
-from ridepool_sumo.study.grid import EXECUTORS, STUDY_FILE, Study, load_study
-from ridepool_sumo.study.report import write_report
-from ridepool_sumo.study.runner import run_configs
 
 log = logging.getLogger("ridepool_sumo.study")
 

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ridepool_sumo.apps.study.executors import RunFailure, RunTask
+from ridepool_sumo.apps.study.grid import config_identity
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.sim.simulation import RunConfig
-from ridepool_sumo.study.executors import RunFailure, RunTask
-from ridepool_sumo.study.grid import config_identity
 from ridepool_sumo.traffic.trips import window_hours
 
 log = logging.getLogger(__name__)
@@ -110,11 +110,12 @@ def run_configs(
     what it did."""
     runs_dir = Path(runs_dir)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    digests = {scenario: code_digest(scenario) for scenario in sorted({c.scenario for c in configs.values()})}
+    keys = sorted({(c.scenario, c.backend) for c in configs.values()})
+    digests = {key: code_digest(*key) for key in keys}
     done = Progress()
     todo: list[tuple[str, RunTask]] = []
     for name, config in configs.items():
-        folder, digest = runs_dir / name, digests[config.scenario]
+        folder, digest = runs_dir / name, digests[config.scenario, config.backend]
         if is_reusable(folder, config, digest):
             done.reused.append(name)
         elif not folder.exists() and name in committed:
@@ -144,7 +145,9 @@ def run_configs(
         for i, outcome in executor.run([task for _, task in todo]):
             name, task = todo[i]
             if isinstance(outcome, RunFailure):
-                done.failed[name] = record_failure(runs_dir, name, task.config, outcome, digests[task.config.scenario])
+                done.failed[name] = record_failure(
+                    runs_dir, name, task.config, outcome, digests[task.config.scenario, task.config.backend]
+                )
                 log.error("run %s failed: %s", name, done.failed[name])
             else:
                 failure_file(runs_dir, name).unlink(missing_ok=True)

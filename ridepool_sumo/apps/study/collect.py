@@ -5,7 +5,7 @@ or, with ``recompute=True``, :func:`ridepool_sumo.metrics.summarize` of its even
 KPI code changed after the runs. The table holds everything the report says of a run, so that a
 run whose folder is not on this machine (run folders are not committed) keeps its row from the
 committed ``comparison.csv`` while that row is current (same code digest and background volumes,
-:class:`~ridepool_sumo.study.runner.RunRecord`); its ``source`` says so. Failed and missing runs
+:class:`~ridepool_sumo.apps.study.runner.RunRecord`); its ``source`` says so. Failed and missing runs
 appear as rows with their status.
 """
 
@@ -21,15 +21,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from ridepool_sumo.apps.study.fleet_for import fleet_configs
+from ridepool_sumo.apps.study.grid import Study, variant_of
+from ridepool_sumo.apps.study.paired_trips import TRIPINFO, paired_record
+from ridepool_sumo.apps.study.runner import RunRecord, failure_file
 from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import code_digest, read_run
 from ridepool_sumo.sim.simulation import RunConfig, clock_to_seconds
-from ridepool_sumo.study.fleet_for import fleet_configs
-from ridepool_sumo.study.grid import Study, variant_of
-from ridepool_sumo.study.paired_trips import TRIPINFO, paired_record
-from ridepool_sumo.study.runner import RunRecord, failure_file
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import EDGEDATA_FILE, match_of
 
@@ -134,7 +134,7 @@ def _trips_key(config: RunConfig) -> tuple:
 
 def _paired_with_no_fleet(runs_dir: Path, name: str, config: RunConfig, base: str | None) -> str | None:
     """The run's background trips paired with the study's run of the same trips without the fleet
-    (:func:`~ridepool_sumo.study.paired_trips.paired_record`), when both folders are here."""
+    (:func:`~ridepool_sumo.apps.study.paired_trips.paired_record`), when both folders are here."""
     if (
         base is None
         or config.fleet == NO_FLEET
@@ -152,12 +152,12 @@ def current_committed_rows(study: Study) -> dict[str, dict]:
     background volumes a run of their config would have now): a run without its folder here keeps
     its row, and ``study run`` does not run it again."""
     configs, _ = study_runs(study)
-    digests: dict[str, str] = {}
+    digests: dict[tuple[str, str], str] = {}
     current = {}
     for name, row in committed_rows(study.folder).items():
         config = configs.get(name)
         if config is not None and record_of(row).is_current(
-            config, digests.setdefault(config.scenario, code_digest(config.scenario))
+            config, digests.setdefault((config.scenario, config.backend), code_digest(config.scenario, config.backend))
         ):
             current[name] = row
     return current

@@ -12,9 +12,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ridepool_sumo.apps.study.grid import make_config, run_name
+from ridepool_sumo.apps.study.runner import run_configs
 from ridepool_sumo.sim.simulation import RunConfig
-from ridepool_sumo.study.grid import make_config, run_name
-from ridepool_sumo.study.runner import run_configs
 
 
 @dataclass

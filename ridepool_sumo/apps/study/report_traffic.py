@@ -1,0 +1,317 @@
+"""The traffic sections: KPIs by world, the background by hour, paired trips, the volumes driven, SUMO against the data."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ridepool_sumo.apps.study.collect import NO_FLEET  # noqa: E402
+from ridepool_sumo.apps.study.report_parts import change_pct, in_block, label, mean_sd, stats_table, trip_change  # noqa: E402
+from ridepool_sumo.errors import UsageError  # noqa: E402
+from ridepool_sumo.sim.simulation import clock_to_seconds  # noqa: E402
+
+
+class TrafficSections:
+    """Sections of :class:`~ridepool_sumo.apps.study.report.Report` (``self.add``, ``self.figure``, ``self.table``, ``self.study``)."""
+
+    def traffic(self, rows: pd.DataFrame) -> None:
+        """The fleet on each scenario; its promises; SUMO's realised link times against the data;
+        what the fleet does to background traffic; SUMO's wall time."""
+        fleet_rows = in_block(rows, "traffic")
+        stats = mean_sd(fleet_rows, ["scenario", "variant", "fleet"])
+        windows = sorted(set(zip(rows["start"], rows["end"])))
+        hours = (clock_to_seconds(windows[0][1]) - clock_to_seconds(windows[0][0])) / 3600.0
+        self.add(
+            "## The fleet in traffic: scenarios",
+            "",
+            f"Day {', '.join(sorted(rows['date'].unique()))}; window {', '.join(f'{a}–{b}' for a, b in windows)}; seed {rows['seed'].min()}.",
+            "",
+        )
+        self.add(stats_table(stats, ["scenario", "variant", "fleet"]), "")
+        counts = ["served", "late_pickups", "late_dropoffs"]  # float in a table that has missing runs
+        promises = (
+            fleet_rows[["scenario", "variant", *counts, "plan_end_error_p50_s"]]
+            .astype({c: "Int64" for c in counts})
+            .assign(variant=fleet_rows["variant"].map(label))
+        )
+        self.add(
+            "Promises under each scenario's traffic (late = after the latest pickup / drop-off the planner promised; plan end: realised − planned end of completed plans, median):",
+            "",
+        )
+        self.add(
+            promises.rename(columns={"plan_end_error_p50_s": "plan end error p50 [s]"}).to_markdown(
+                index=False, floatfmt=".1f"
+            ),
+            "",
+        )
+        self.realised_vs_data(rows[rows["background_trips"].notna()])
+        bg = rows[rows["background_trips"].notna()].copy()
+        if len(bg):
+            cols = {
+                "background_trips": "background trips",
+                "background_finished": "finished",
+                "background_removed": "removed",
+                "background_never_entered": "never entered",
+                "background_mean_duration_s": "mean trip [s]",
+                "background_median_duration_s": "median trip [s]",
+                "background_mean_time_loss_s": "mean time loss [s]",
+                "teleports": "teleports",
+                "gridlock_stopped_short": "stops served short",
+                "gridlock_removed": "removed for taxis",
+                "gridlock_removed_for_background": "removed for cars",
+                "gridlock_rerouted": "taxis rerouted",
+                "gridlock_let_in": "let in",
+            }
+            table = bg.assign(fleet=[f"{label(v)}, {f:,}" for v, f in zip(bg["variant"], bg["fleet"])])[
+                ["scenario", "fleet", *cols]
+            ]
+            for c in (
+                "background_trips",
+                "background_finished",
+                "background_removed",
+                "background_never_entered",
+                "teleports",
+                "gridlock_stopped_short",
+                "gridlock_removed",
+                "gridlock_removed_for_background",
+                "gridlock_rerouted",
+                "gridlock_let_in",
+            ):
+                table[c] = table[c].astype("Int64")
+            self.add(
+                'Background traffic (trips departing in the window, the finished ones timed; a fleet of 1 taxi is the run without the fleet; removed: taken off the network before their end, for a taxi in a gridlock, after the window for standing 60 s in the drain, or by a SUMO teleport that found no place to land; never entered: trips due in the window still waiting to enter at its end, dropped; teleports: background cars that stood 300 s at a junction and jumped ahead; stops served short: taxis stuck (less than 10 m in 300 s) queued short of a stop on their link that served it where they stood; removed for taxis: background cars taken out of a gridlock that held a taxi so, as their teleport would have; removed for cars: the same for background cars held so, with `jam_relief = "stall"`; taxis rerouted: taxis stuck so before a link full of taxis that took another way; let in: controller steps in which a car held still so that a taxi that had waited 60 s to pull out of its ended stop could):',
+                "",
+            )
+            self.add(
+                table.rename(columns=cols).sort_values(["scenario", "fleet"]).to_markdown(index=False, floatfmt=".1f"),
+                "",
+            )
+            for scenario, g in bg.groupby("scenario"):
+                alone = g[g["fleet"] == NO_FLEET]
+                for _, r in g[g["fleet"] > NO_FLEET].iterrows():
+                    if len(alone):
+                        said = [
+                            f"the {what} background trip {trip_change(r[column], alone[column].mean())}"
+                            for what, column in (
+                                ("median", "background_median_duration_s"),
+                                ("mean", "background_mean_duration_s"),
+                            )
+                            if pd.notna(r.get(column)) and alone[column].notna().all()
+                        ]
+                        self.add(
+                            f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes {' and '.join(said)} than without the fleet."
+                        )
+            self.add("")
+            self.background_by_hour(bg)
+            self.background_paired(bg)
+            self.background_volumes(bg)
+        sumo = rows[rows["backend"] == "sumo"]
+        per_hour = pd.DataFrame(
+            {
+                "scenario": sumo["scenario"],
+                "policy": sumo["variant"].map(label),
+                "fleet": sumo["fleet"],
+                "wall min per window hour": sumo["wall_time_s"] / 60 / hours,
+                "SUMO stepping share": sumo["sumo_stepping_s"] / sumo["wall_time_s"],
+            }
+        )
+        self.add(
+            "Wall time per window hour (background runs also simulate a 30 min warm-up) and SUMO's share of it (the rest is the controller: matching, state sync, dispatch, planning-time refresh):",
+            "",
+        )
+        self.add(per_hour.sort_values(["scenario", "fleet", "policy"]).to_markdown(index=False, floatfmt=".2f"), "")
+
+    def background_by_hour(self, bg: pd.DataFrame) -> None:
+        """Background trips by departure hour, each run against the same scenario's run without the
+        fleet: the fleet's effect hour by hour, below and past the hour where the network tips into gridlock."""
+        bg = bg[bg["background_by_hour"].apply(lambda x: isinstance(x, str))]
+        if bg.empty:
+            return
+        out = []
+        for _, r in bg.iterrows():
+            for hour, h in json.loads(r["background_by_hour"]).items():
+                out.append(
+                    {
+                        "scenario": r["scenario"],
+                        "fleet": r["fleet"],
+                        "run": f"{label(r['variant'])}, {r['fleet']:,}",
+                        "hour": hour,
+                        "departed": h["trips_departed"],
+                        "finished": h["trips_finished"],
+                        "removed": h.get("trips_removed"),
+                        "median trip [s]": h.get("median_duration_s"),
+                        "mean trip [s]": h["mean_duration_s"],
+                    }
+                )
+        hours = pd.DataFrame(out)
+        alone = hours[hours["fleet"] == NO_FLEET].set_index(["scenario", "hour"])["mean trip [s]"]
+        base = [alone.get((sc, h), np.nan) for sc, h in zip(hours["scenario"], hours["hour"])]
+        hours["vs no fleet [%]"] = [
+            "" if f == NO_FLEET or b != b else f"{change_pct(v, b):.1f}"
+            for f, v, b in zip(hours["fleet"], hours["mean trip [s]"], base)
+        ]
+        self.add(
+            "Background trips by departure hour (finished ones timed; vs no fleet: the mean trip against the same scenario's run with a fleet of 1):",
+            "",
+        )
+        self.add(
+            hours.drop(columns="fleet")
+            .sort_values(["scenario", "run", "hour"])
+            .to_markdown(index=False, floatfmt=".1f"),
+            "",
+        )
+        fig, ax = plt.subplots(figsize=(7, 5))
+        for (scenario, run, fleet), g in hours.groupby(["scenario", "run", "fleet"]):
+            g = g.sort_values("hour")
+            no_fleet = fleet == NO_FLEET
+            ax.plot(
+                g["hour"].astype(int),
+                g["mean trip [s]"] / 60,
+                marker="o",
+                ls="--" if no_fleet else "-",
+                label=f"{scenario}: {'no fleet (1 taxi)' if no_fleet else run}",
+            )
+        ax.set_xticks(sorted(hours["hour"].astype(int).unique()))
+        ax.set_xlabel("departure hour")
+        ax.set_ylabel("mean background trip [min]")
+        ax.set_title("Background trips by departure hour (dashed: without the fleet)")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)  # below the axes: no line hidden
+        fig.tight_layout()
+        path = self.figures / "background_by_hour.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        self.figure(path, "mean background trip by departure hour")
+
+    def background_paired(self, bg: pd.DataFrame) -> None:
+        """Each run's background trips against the same trips without the fleet (``paired_trips``):
+        the fleet's own effect, apart from the gridlock tail and the trips taken off the network."""
+        if "background_paired" not in bg:
+            return
+        out = []
+        for _, r in bg[bg["background_paired"].apply(lambda x: isinstance(x, str))].iterrows():
+            for hour, p in json.loads(r["background_paired"]).items():
+                out.append(
+                    {
+                        "scenario": r["scenario"],
+                        "run": f"{label(r['variant'])}, {r['fleet']:,}",
+                        "hour": hour,
+                        "finished in both": int(p["both"]),
+                        "median change [s]": p["median change [s]"],
+                        "mean change [s]": p["mean change [s]"],
+                        "mean change, both within 1 h [s]": p["mean change, both within 1 h [s]"],
+                        "finished without the fleet only": int(p["base only"]),
+                        "finished with it only": int(p["run only"]),
+                    }
+                )
+        if not out:
+            return
+        self.add(
+            "The same background trips with and without the fleet, paired trip by trip (the runs share their trips file; by departure hour; change: "
+            "the trip's duration with the fleet minus without it, over the trips that finished in both runs; the trips that finished in one run only, "
+            "taken off the network or unfinished in the other, are counted, not timed):",
+            "",
+        )
+        self.add(
+            pd.DataFrame(out).sort_values(["scenario", "run", "hour"]).to_markdown(index=False, floatfmt=".0f"), ""
+        )
+
+    def background_volumes(self, bg: pd.DataFrame) -> None:
+        """The background volumes each scenario's runs drove (from their manifests), and beside the
+        report a copy of the calibration store they came from, so that another machine can start
+        its calibration there (``calibrate --start-from``) and anyone can see how they were found."""
+        from ridepool_sumo.scenario import build_scenario
+        from ridepool_sumo.traffic.trips import window_hours
+        from ridepool_sumo.traffic.volumes import background_dir, calibrated_volumes
+
+        if "background_volumes" not in bg:
+            return
+        out = []
+        for name, g in bg.groupby("scenario"):
+            r = g.iloc[0]
+            hours = window_hours(clock_to_seconds(r["start"]), clock_to_seconds(r["end"]))
+            drove = {
+                tuple(np.round(np.multiply(json.loads(v), json.loads(f))[hours], 1))
+                for v, f in zip(g["background_volumes"], g["background_factors"])
+                if isinstance(v, str) and isinstance(f, str)
+            }
+            if not drove:
+                continue
+            scenario = build_scenario(name)
+            store = background_dir(scenario)
+            try:
+                now = calibrated_volumes(scenario, hours)[hours] * np.asarray(scenario.background.hour_factors())[hours]
+            except UsageError:
+                now = None
+            if len(drove) == 1 and now is not None and np.allclose(now, next(iter(drove))):
+                copy = self.study.folder / "calibration" / store.name
+                copy.mkdir(parents=True, exist_ok=True)
+                for f in ("volumes.json", "report.md", "hourly_match.png"):
+                    if (store / f).is_file():
+                        shutil.copyfile(store / f, copy / f)
+                where = f"`calibration/{store.name}/`"
+            else:
+                where = (
+                    "not copied: its runs drove different volumes"
+                    if len(drove) > 1
+                    else "not copied: no calibration of these hours stored here"
+                    if now is None
+                    else "not copied: the store holds other volumes now"
+                )
+            out += [
+                {"scenario": name, **{f"{h:02d} h": f"{v:,.0f}" for h, v in zip(hours, volumes)}, "calibration": where}
+                for volumes in sorted(drove)
+            ]
+        if not out:
+            return
+        self.add(
+            "Background trips an hour the runs drove (their manifests: the calibrated volume times the scenario's factor), and the copy of the calibration they came from "
+            "(on another machine, `python -m ridepool_sumo.scenario calibrate NAME --start-from FILE` starts rounds at its `volumes.json`, "
+            "`--adopt FILE` stores it as it is where its key matches):",
+            "",
+        )
+        table = pd.DataFrame(out)
+        self.add(
+            table[["scenario", *sorted(c for c in table if c.endswith(" h")), "calibration"]]
+            .fillna("")
+            .to_markdown(index=False, disable_numparse=True),
+            "",
+        )
+
+    def realised_vs_data(self, rows: pd.DataFrame) -> None:
+        """SUMO's own edgeData of each background run against the data's link times of its hour
+        (computed into the table: ``collect.realised_vs_data``)."""
+        if "realised_vs_data" not in rows:
+            return
+        out = []
+        for _, r in (
+            rows[rows["realised_vs_data"].apply(lambda x: isinstance(x, str))]
+            .sort_values(["scenario", "fleet"])
+            .iterrows()
+        ):
+            for hour, q in json.loads(r["realised_vs_data"]).items():
+                out.append(
+                    [
+                        r["scenario"],
+                        f"{label(r['variant'])}, {r['fleet']:,}",
+                        hour,
+                        *(f"{a:.2f} / **{b:.2f}** / {c:.2f}" for a, b, c in (q[:3], q[3:])),
+                    ]
+                )
+        if out:
+            self.add(
+                "SUMO's realised link times in each background run (its edgeData) over the data's times of the hour, p10 / median / p90: over 1,000 random routes (the calibration target) and over edges weighted by the vehicles that entered them:",
+                "",
+            )
+            self.add(
+                pd.DataFrame(out, columns=["scenario", "fleet", "hour", "routes", "edges (flow-weighted)"]).to_markdown(
+                    index=False, disable_numparse=True
+                ),
+                "",
+            )
