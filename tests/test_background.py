@@ -48,6 +48,7 @@ from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
 from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec, scenario_files
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo.backend import SumoBackend
+from ridepool_sumo.sim.sumo.planning_times import Drive
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
 from ridepool_sumo.sumo_io.binaries import sumo_binary
 from ridepool_sumo.sumo_io.outputs import read_edgedata
@@ -934,7 +935,7 @@ def test_event_checks_hold_with_background_traffic(closed_background_run):
         for e in ET.parse(out / "tripinfo.xml").getroot().iter("tripinfo")
         if e.get("id").startswith(BACKGROUND_PREFIX)
     )
-    relief = backend.gridlock_relief
+    relief = dataclasses.asdict(backend.jams.counts)
     assert (
         removed
         == backend.traffic_stats["background_dropped"]["standing"]
@@ -1109,14 +1110,15 @@ def test_a_drive_observed_on_a_route_that_changed_starts_over(closed_background_
     (a run at 20,000 background trips an hour failed so in its drain). Nothing is booked, and the
     drive starts over."""
     sc, *_, backend = closed_background_run
+    times = backend.times
     route = np.array([0, 1, 2])
-    backend._drive[0] = (route, 1, 10.0, 100.0)
-    seen = backend._seen_real.copy()
-    backend._observe_drive(0, "v0", 5, 20.0, len(route), 130.0)  # index past the booked route's end
-    assert 0 not in backend._drive and np.array_equal(backend._seen_real, seen)
-    backend._drive[0] = (route, 1, 10.0, 100.0)
-    backend._observe_drive(0, "v0", 5, 20.0, 2, 130.0)  # on another edge than the booked route's
-    assert 0 not in backend._drive and np.array_equal(backend._seen_real, seen)
+    times._drive[0] = Drive(route, 1, 10.0, 100.0)
+    seen = times._seen_real.copy()
+    times.observe_drive(0, "v0", 5, 20.0, len(route), 130.0, False)  # index past the booked route's end
+    assert 0 not in times._drive and np.array_equal(times._seen_real, seen)
+    times._drive[0] = Drive(route, 1, 10.0, 100.0)
+    times.observe_drive(0, "v0", 5, 20.0, 2, 130.0, False)  # on another edge than the booked route's
+    assert 0 not in times._drive and np.array_equal(times._seen_real, seen)
 
 
 def test_stopping_taxis_pull_over(closed_background_run):

@@ -8,6 +8,7 @@ learned on either world). Every number except the paper's comes from the table.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib
@@ -21,7 +22,6 @@ from ridepool_sumo.apps.study.report_paper import PaperSections
 from ridepool_sumo.apps.study.report_parts import committed_note, in_block  # noqa: E402
 from ridepool_sumo.apps.study.report_traffic import TrafficSections
 from ridepool_sumo.apps.study.report_twin import TwinSections
-
 
 FINDINGS_FILE = "findings.md"
 
@@ -84,6 +84,15 @@ class Report(PaperSections, TwinSections, TrafficSections):
             f"(sum of run wall times); code digest{'s' if len(digests) > 1 else ''} {', '.join(f'`{d}`' for d in digests)}.",
             "",
         )
+        verified = self.study.folder / "verification.json"
+        for backend, v in (json.loads(verified.read_text()) if verified.is_file() else {}).items():
+            same = sum(r["identical"] for r in v["re_run"])
+            self.add(
+                f"The {v['rows']} committed {backend} rows were re-stamped on {v['date']} from code digest "
+                f"{', '.join(v['old_digests'])} to {', '.join(v['new_digest'])}: {same} of {len(v['re_run'])} runs "
+                f"re-run then gave every KPI identical (`tools/verify_committed.py`; {', '.join(r['run'] for r in v['re_run'])}).",
+                "",
+            )
         bad = ok[ok["checks_failed"].fillna("") != ""]
         if len(bad):
             self.add(f"**Book checks failed in {len(bad)} runs:** " + ", ".join(f"`{r}`" for r in bad["run"]), "")

@@ -1,0 +1,90 @@
+"""Re-run a sample of a study's committed runs; where every KPI agrees with its committed row to
+the last digit, re-stamp that backend's committed rows with today's code digest, so that a change
+that moved code without changing a result does not cost the study's compute again.
+
+    python tools/verify_committed.py results/paper --backend static --sample 3
+
+The evidence (which runs, which digests, when) goes to ``results/<study>/verification.json``, and
+the study report's header cites it. Rows whose re-run differs are left as they are (stale: the
+next ``study run`` redoes them), and the tool exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from ridepool_sumo.apps.study.collect import KPIS, _run_columns, committed_rows, study_runs
+from ridepool_sumo.apps.study.grid import load_study
+from ridepool_sumo.results import code_digest
+from ridepool_sumo.sim.simulation import execute_run
+
+COMPARED = (*KPIS, "rejections_by_hour", "requests_digest")
+VERIFICATION_FILE = "verification.json"
+
+
+def same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (a != a and b != b)
+    return a == b or (str(a) == str(b))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("study", type=Path)
+    p.add_argument("--backend", choices=("static", "sumo"), default="static")
+    p.add_argument("--sample", type=int, default=3, help="runs to re-run, spread over the committed ones")
+    args = p.parse_args(argv)
+    study = load_study(args.study)
+    configs, _ = study_runs(study)
+    rows = {n: r for n, r in committed_rows(study.folder).items() if r.get("backend") == args.backend and n in configs}
+    names = sorted(rows)
+    if not names:
+        print(f"{args.study}: no committed {args.backend} rows")
+        return 1
+    step = max(1, len(names) // args.sample)
+    sample = names[::step][: args.sample]
+    evidence = []
+    with tempfile.TemporaryDirectory(prefix="ridepool-verify-") as tmp:
+        for name in sample:
+            execute_run(configs[name], Path(tmp) / name, overwrite=True, progress=False)
+            new = _run_columns(Path(tmp), name, configs[name], recompute=False)
+            diff = [k for k in COMPARED if k in rows[name] and not same(json_or(new.get(k)), json_or(rows[name][k]))]
+            evidence.append({"run": name, "identical": not diff, "differs_in": diff})
+            print(f"{name}: {'identical' if not diff else 'DIFFERS in ' + ', '.join(diff)}")
+    if not all(e["identical"] for e in evidence):
+        return 1
+    table = pd.read_csv(study.folder / "comparison.csv", dtype={"run": str, "code_digest": str, "requests_digest": str})
+    old = sorted(table.loc[table["run"].isin(names), "code_digest"].dropna().unique())
+    for name in names:
+        table.loc[table["run"] == name, "code_digest"] = code_digest(configs[name].scenario, args.backend)
+    table.to_csv(study.folder / "comparison.csv", index=False)
+    path = study.folder / VERIFICATION_FILE
+    doc = json.loads(path.read_text()) if path.is_file() else {}
+    doc[args.backend] = {
+        "date": dt.date.today().isoformat(),
+        "rows": len(names),
+        "old_digests": old,
+        "new_digest": sorted({code_digest(configs[n].scenario, args.backend) for n in names}),
+        "re_run": evidence,
+    }
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"{len(names)} {args.backend} rows re-stamped; evidence in {path}")
+    return 0
+
+
+def json_or(value):
+    """A JSON cell (a list written by the table) as its value, for comparison."""
+    if isinstance(value, str) and value[:1] in "[{":
+        return json.loads(value)
+    return value
+
+
+if __name__ == "__main__":
+    sys.exit(main())
