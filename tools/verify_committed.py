@@ -61,9 +61,11 @@ def main(argv: list[str] | None = None) -> int:
     if not all(e["identical"] for e in evidence):
         return 1
     table = pd.read_csv(study.folder / "comparison.csv", dtype={"run": str, "code_digest": str, "requests_digest": str})
-    old = sorted(table.loc[table["run"].isin(names), "code_digest"].dropna().unique())
-    for name in names:
-        table.loc[table["run"] == name, "code_digest"] = code_digest(configs[name].scenario, args.backend)
+    mine = (table["backend"] == args.backend) & (table["status"] == "ok")  # the fleet-for bisection's rows too
+    old = sorted(table.loc[mine, "code_digest"].dropna().unique())
+    digests = {s: code_digest(s, args.backend) for s in table.loc[mine, "scenario"].unique()}
+    table.loc[mine, "code_digest"] = table.loc[mine, "scenario"].map(digests)
+    names = list(table.loc[mine, "run"])
     table.to_csv(study.folder / "comparison.csv", index=False)
     path = study.folder / VERIFICATION_FILE
     doc = json.loads(path.read_text()) if path.is_file() else {}
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         "date": dt.date.today().isoformat(),
         "rows": len(names),
         "old_digests": old,
-        "new_digest": sorted({code_digest(configs[n].scenario, args.backend) for n in names}),
+        "new_digest": sorted(set(digests.values())),
         "re_run": evidence,
     }
     path.write_text(json.dumps(doc, indent=2) + "\n")

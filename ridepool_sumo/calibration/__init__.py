@@ -1,1 +1,1 @@
-"""Calibrating the SUMO world to the data's link times (DESIGN.md, "Two worlds")."""
+"""Calibrating the SUMO world to the data's link times (docs/design.md, "Two worlds")."""

@@ -1,4 +1,4 @@
-"""The fixed-period dispatch loop shared by every backend (DESIGN.md, "Controller").
+"""The fixed-period dispatch loop shared by every backend (docs/design.md, "The controller loop").
 
 Every Δt: advance the backend to now and book its pickups and drop-offs; add the requests submitted
 since the last step to the pending queue; match pending requests one by one in submission order
