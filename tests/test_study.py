@@ -18,9 +18,9 @@ from helpers import write_tripinfo
 
 from ridepool_sumo.apps.study.__main__ import main as study_main
 from ridepool_sumo.apps.study.__main__ import run_study
-from ridepool_sumo.apps.study.collect import collect, current_committed_rows, record_of
+from ridepool_sumo.apps.study.collect import collect, current_committed_rows, record_of, study_runs
 from ridepool_sumo.apps.study.executors import LocalExecutor, RayExecutor, RunFailure, RunTask, run_packed, unpack_run
-from ridepool_sumo.apps.study.fleet_for import bisect_fleet
+from ridepool_sumo.apps.study.fleet_for import bisect_fleet, fleet_configs
 from ridepool_sumo.apps.study.grid import StudyError, config_identity, load_study, run_name
 from ridepool_sumo.apps.study.report import write_report
 from ridepool_sumo.apps.study.runner import RunRecord, is_reusable, run_configs
@@ -150,6 +150,24 @@ def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(
     assert study_main(["report", str(study.folder)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "comparison.csv: not a study table" in err
+
+
+def test_the_bisection_s_committed_rows_are_runs_of_the_study_without_their_folders(tmp_path):
+    """The fleets a bisection probed are known only from its runs: on a machine without the run
+    folders they come from the committed table, so that a report rebuilt there keeps them."""
+    study = load_study(
+        write_study(
+            tmp_path / "s",
+            TINY + '\n[fleet_for]\npolicy = "nm-rl"\nreference = "myopic"\nreference_fleet = 60\n'
+            'dates = ["2024-02-22"]\nlow = 40\nhigh = 60\nstep = 10\n',
+        )
+    )
+    probed = next(iter(fleet_configs(study.defaults, "nm-rl", ["2024-02-22"], 50)))
+    assert probed not in study_runs(study)[0]
+    row = {"run": probed, "status": "ok", "backend": "static", "code_digest": "abc", "fleet": 50}
+    pd.DataFrame([row]).to_csv(study.folder / "comparison.csv", index=False)
+    configs, blocks = study_runs(study)
+    assert configs[probed].fleet == 50 and "fleet-for" in blocks[probed]
 
 
 def test_a_background_run_is_stale_once_its_volumes_are_recalibrated(tmp_path):

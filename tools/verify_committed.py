@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}: {'identical' if not diff else 'DIFFERS in ' + ', '.join(diff)}")
     if not all(e["identical"] for e in evidence):
         return 1
-    table = pd.read_csv(study.folder / "comparison.csv", dtype={"run": str, "code_digest": str, "requests_digest": str})
+    table = pd.read_csv(study.folder / "comparison.csv", dtype=str, keep_default_na=False)  # written back as read
     mine = (table["backend"] == args.backend) & (table["status"] == "ok")  # the fleet-for bisection's rows too
     old = sorted(table.loc[mine, "code_digest"].dropna().unique())
     digests = {s: code_digest(s, args.backend) for s in table.loc[mine, "scenario"].unique()}

@@ -62,15 +62,17 @@ NO_FLEET = 1
 
 
 def study_runs(study: Study) -> tuple[dict[str, RunConfig], dict[str, list[str]]]:
-    """The grid's runs plus the bisection's runs found in ``runs/`` (the fleets it probes are not
-    known before the search), each with its blocks."""
+    """The grid's runs plus the bisection's runs found in ``runs/`` or in the committed table (the
+    fleets it probes are not known before the search), each with its blocks."""
     configs, blocks = dict(study.runs), {k: list(v) for k, v in study.blocks.items()}
     spec = study.fleet_for
     if spec is None:
         return configs, blocks
-    for fleet in sorted(_fleets_in(study.runs_dir)):
+    committed = committed_rows(study.folder)  # a fresh clone has the bisection's rows, not its folders
+    fleets = _fleets_in(study.runs_dir) | {int(r["fleet"]) for r in committed.values() if r.get("fleet") is not None}
+    for fleet in sorted(fleets):
         for name, config in fleet_configs(study.defaults, spec.policy, list(spec.dates), fleet).items():
-            if (study.runs_dir / name).is_dir():
+            if (study.runs_dir / name).is_dir() or name in committed:
                 configs.setdefault(name, config)
                 blocks.setdefault(name, [])
     for name, config in configs.items():
