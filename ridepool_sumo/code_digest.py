@@ -4,7 +4,8 @@ exactly while nothing it ran has changed.
 *Which code*: the modules of the package reachable by imports (module- or function-level) from the
 run's entry (:data:`ENTRY`), except the other backends' packages (:data:`BACKEND_PACKAGES`): a
 static run never loads the SUMO backend, so editing it keeps a study's static runs; the
-applications (``ridepool_sumo/apps``) are not reachable from the entry at all. *Of what*: each
+applications (``ridepool_sumo/apps``) are not reachable from the entry at all, and this module is
+left out too (how digests are computed is not what a run computes). *Of what*: each
 module's syntax tree without docstrings (comments never reach it), so a doc edit or a reformat
 keeps the digest and any change to what runs changes it. Python's ``ast`` may differ between
 Python versions; the manifest records the version.
@@ -59,14 +60,20 @@ def run_modules(backend: str, root: Path) -> dict[str, Path]:
     todo, seen = [ENTRY, BACKEND_PACKAGES[backend]], {}
     while todo:
         name = todo.pop()
-        if name in seen or any(name == o or name.startswith(o + ".") for o in others):
+        if name in seen or name == __name__ or any(name == o or name.startswith(o + ".") for o in others):
             continue
         path = module_file(name, root)
         if path is None:  # a name imported from a module, not a module
             continue
         seen[name] = path
-        todo.extend(_imported(ast.parse(path.read_text(encoding="utf-8")), name, path.name == "__init__.py"))
+        todo.extend(_imports_of(path, path.stat().st_mtime_ns, name))
     return seen
+
+
+@lru_cache(maxsize=512)
+def _imports_of(path: Path, mtime_ns: int, name: str) -> frozenset[str]:
+    """:func:`_imported` of a file, parsed once while it is unchanged (a study asks for every run)."""
+    return frozenset(_imported(ast.parse(path.read_text(encoding="utf-8")), name, path.name == "__init__.py"))
 
 
 class _StripStrings(ast.NodeTransformer):

@@ -7,11 +7,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-import subprocess  # noqa: E402
 
 from ridepool_sumo.inputs import ManhattanInputs, load_inputs  # noqa: E402
 from ridepool_sumo.scenario import PROJECT_ROOT, SumoScenario, scenario_from_net  # noqa: E402
-from ridepool_sumo.sumo_io.binaries import sumo_binary  # noqa: E402
+from ridepool_sumo.sumo_io.command import grid_net  # noqa: E402
 
 VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "vtypes.add.xml"
 
@@ -44,28 +43,7 @@ def with_seats(scenario: SumoScenario, seats: int, folder: Path) -> SumoScenario
 @pytest.fixture(scope="session")
 def grid(tmp_path_factory) -> SumoScenario:
     """A 6x6 SUMO grid (150 m links, 50 km/h) made by netgenerate, as a scenario."""
-    net = tmp_path_factory.mktemp("grid") / "grid.net.xml"
-    subprocess.run(
-        [
-            sumo_binary("netgenerate"),
-            "--grid",
-            "--grid.number",
-            "6",
-            "--grid.length",
-            "150",
-            "--default.lanenumber",
-            "1",
-            "--default.speed",
-            "13.89",
-            "--no-internal-links",
-            "--default-junction-type",
-            "priority",
-            "-o",
-            str(net),
-        ],
-        check=True,
-        capture_output=True,
-    )
+    net = grid_net(tmp_path_factory.mktemp("grid") / "grid.net.xml")
     return scenario_from_net(net, VTYPES)
 
 

@@ -92,3 +92,9 @@ def test_a_module_imported_inside_a_function_counts(package_copy):
     assert "ridepool_sumo.core.lazy_helper" in run_modules("static", root)
     edit(root, "core/lazy_helper.py", "X = 1", "X = 2")
     assert digests(root)["static"] not in (changed["static"], before["static"])
+
+
+def test_the_digest_s_own_code_is_not_part_of_it(package_copy):
+    root, before = package_copy
+    edit(root, "code_digest.py", "def module_file(", "def _spare():\n    return 0\n\n\ndef module_file(")
+    assert digests(root) == before and "ridepool_sumo.code_digest" not in run_modules("static", root)

@@ -40,32 +40,10 @@ HORIZON_S = 1200
 
 
 def make_grid(folder: Path) -> Path:
-    """A 6x6 grid of one-lane 150 m links (the tests' grid), made by netgenerate."""
-    from ridepool_sumo.sumo_io.binaries import sumo_binary
+    """A 6x6 grid of one-lane 150 m links (the tests' grid)."""
+    from ridepool_sumo.sumo_io.command import grid_net
 
-    net = folder / "grid.net.xml"
-    subprocess.run(
-        [
-            sumo_binary("netgenerate"),
-            "--grid",
-            "--grid.number",
-            "6",
-            "--grid.length",
-            "150",
-            "--default.lanenumber",
-            "1",
-            "--default.speed",
-            "13.89",
-            "--no-internal-links",
-            "--default-junction-type",
-            "priority",
-            "-o",
-            str(net),
-        ],
-        check=True,
-        capture_output=True,
-    )
-    return net
+    return grid_net(folder / "grid.net.xml")
 
 
 def run_case(model: str, case: str, net: Path) -> str:

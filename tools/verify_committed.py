@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ridepool_sumo.apps.study.collect import KPIS, _run_columns, committed_rows, study_runs
+from ridepool_sumo.apps.study.collect import KPIS, committed_rows, run_columns, study_runs
 from ridepool_sumo.apps.study.grid import load_study
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.sim.simulation import execute_run
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="ridepool-verify-") as tmp:
         for name in sample:
             execute_run(configs[name], Path(tmp) / name, overwrite=True, progress=False)
-            new = _run_columns(Path(tmp), name, configs[name], recompute=False)
+            new = run_columns(Path(tmp), name, configs[name], recompute=False)
             diff = [k for k in COMPARED if k in rows[name] and not same(json_or(new.get(k)), json_or(rows[name][k]))]
             evidence.append({"run": name, "identical": not diff, "differs_in": diff})
             print(f"{name}: {'identical' if not diff else 'DIFFERS in ' + ', '.join(diff)}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -40,3 +41,30 @@ def sumo_command(
     if mesosim:
         cmd.append("--mesosim")
     return cmd
+
+
+def grid_net(path: Path, number: int = 6, length_m: float = 150.0, speed_mps: float = 13.89) -> Path:
+    """A ``number`` x ``number`` grid of one-lane links made by netgenerate (priority junctions, no
+    internal links): the small network of the tests and probes."""
+    subprocess.run(
+        [
+            sumo_binary("netgenerate"),
+            "--grid",
+            "--grid.number",
+            str(number),
+            "--grid.length",
+            f"{length_m:g}",
+            "--default.lanenumber",
+            "1",
+            "--default.speed",
+            f"{speed_mps:g}",
+            "--no-internal-links",
+            "--default-junction-type",
+            "priority",
+            "-o",
+            str(path),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    return path

@@ -115,7 +115,7 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "rebalance_every_s": config.rebalance_every_s,
             "values": Path(config.values).name if config.values else "shipped",
         }
-        columns = _run_columns(study.runs_dir, name, config, recompute)
+        columns = run_columns(study.runs_dir, name, config, recompute)
         if columns.get("traffic") == "background":
             columns["background_paired"] = _paired_with_no_fleet(
                 study.runs_dir, name, config, no_fleet.get(_trips_key(config))
@@ -222,7 +222,8 @@ def traffic_columns(summary: dict) -> dict:
     }
 
 
-def _run_columns(runs_dir: Path, name: str, config: RunConfig, recompute: bool) -> dict:
+def run_columns(runs_dir: Path, name: str, config: RunConfig, recompute: bool) -> dict:
+    """A run folder's columns of the study table (its KPIs, checks, traffic, digests); or its failure."""
     folder = runs_dir / name
     if (folder / "manifest.json").is_file():
         tables, summary, manifest = (

@@ -11,15 +11,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import matplotlib
+import pandas as pd
 
-matplotlib.use("Agg")
-import pandas as pd  # noqa: E402
-
-from ridepool_sumo.apps.study.collect import TABLE_FILE  # noqa: E402
-from ridepool_sumo.apps.study.grid import Study  # noqa: E402
+from ridepool_sumo.apps.study.collect import TABLE_FILE
+from ridepool_sumo.apps.study.grid import Study
 from ridepool_sumo.apps.study.report_paper import PaperSections
-from ridepool_sumo.apps.study.report_parts import committed_note, in_block  # noqa: E402
+from ridepool_sumo.apps.study.report_parts import committed_note, in_block
 from ridepool_sumo.apps.study.report_traffic import TrafficSections
 from ridepool_sumo.apps.study.report_twin import TwinSections
 

@@ -4,17 +4,14 @@ from __future__ import annotations
 
 import json
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from ridepool_sumo.apps.study import paper_values as paper  # noqa: E402
-from ridepool_sumo.apps.study.collect import FLEET_FOR_BLOCK  # noqa: E402
-from ridepool_sumo.apps.study.fleet_for import FleetAnswer  # noqa: E402
-from ridepool_sumo.apps.study.report_parts import (  # noqa: E402
+from ridepool_sumo.apps.study import paper_values as paper
+from ridepool_sumo.apps.study.collect import FLEET_FOR_BLOCK
+from ridepool_sumo.apps.study.fleet_for import FleetAnswer
+from ridepool_sumo.apps.study.report_parts import (
     MATCHING,
     PANELS,
     REBALANCING,

@@ -5,17 +5,14 @@ from __future__ import annotations
 import json
 import shutil
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from ridepool_sumo.apps.study.collect import NO_FLEET  # noqa: E402
-from ridepool_sumo.apps.study.report_parts import change_pct, in_block, label, mean_sd, stats_table, trip_change  # noqa: E402
-from ridepool_sumo.errors import UsageError  # noqa: E402
-from ridepool_sumo.sim.simulation import clock_to_seconds  # noqa: E402
+from ridepool_sumo.apps.study.collect import NO_FLEET
+from ridepool_sumo.apps.study.report_parts import change_pct, in_block, label, mean_sd, stats_table, trip_change
+from ridepool_sumo.errors import UsageError
+from ridepool_sumo.sim.simulation import clock_to_seconds
 
 
 class TrafficSections:
