@@ -250,3 +250,48 @@ def dense_demand(grid, n=45, horizon=900.0, seed=3):
     o = rng.integers(0, n_nodes, n)
     d = (o + rng.integers(1, n_nodes, n)) % n_nodes
     return requests_frame(np.sort(rng.uniform(0, horizon, n)), o, d), rng.integers(0, n_nodes, 3)
+
+
+def png_content(path: Path) -> tuple[int, int, int, int]:
+    """A PNG as (height, width, coloured pixels, distinct colours among them): frames,
+    ticks and text are grey, the data matplotlib draws is coloured."""
+    import matplotlib.image
+
+    image = matplotlib.image.imread(path)[..., :3]
+    pixels = image.reshape(-1, 3)
+    coloured = pixels[np.ptp(pixels, axis=1) > 0.15]
+    colours, counts = np.unique(np.round(coloured, 1), axis=0, return_counts=True)
+    return image.shape[0], image.shape[1], len(coloured), int((counts >= 20).sum())
+
+
+def assert_drawn_png(path: Path, min_colours: int = 2) -> None:
+    """The figure decodes, and data is drawn on it in colour (not blank, not empty axes)."""
+    h, w, coloured, colours = png_content(path)
+    assert h >= 200 and w >= 200, (path, h, w)
+    assert coloured >= 100 and colours >= min_colours, (path, coloured, colours)  # a marker is ~130 pixels
+
+
+SVG = "{http://www.w3.org/2000/svg}"
+DATA_ARTISTS = (
+    "line2d",
+    "PathCollection",
+    "PatchCollection",
+    "PolyCollection",
+    "LineCollection",
+    "QuadMesh",
+    "FillBetween",
+    "image",
+)
+
+
+def svg_data_artists(path: Path) -> list[int]:
+    """Per axes of a matplotlib SVG, how many data artists it draws: lines, collections, images,
+    and the patches between the axes' background (its first) and its four spines (its last)."""
+    counts = []
+    for axes in ET.parse(path).getroot().iter(f"{SVG}g"):
+        if not axes.get("id", "").startswith("axes_"):
+            continue
+        children = [c.get("id", "") for c in axes if c.tag == f"{SVG}g"]
+        patches = [c for c in children if c.startswith("patch_")]
+        counts.append(sum(c.startswith(DATA_ARTISTS) for c in children) + max(0, len(patches) - 5))
+    return counts

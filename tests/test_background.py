@@ -13,11 +13,7 @@ import libsumo
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import (
-    BACKGROUND_VTYPES,
-    dense_demand,
-    straight_pair,  # noqa: I001
-)
+from helpers import BACKGROUND_VTYPES, assert_drawn_png, dense_demand, straight_pair
 
 from ridepool_sumo.apps.calibrate.measures import simulate_hours
 from ridepool_sumo.apps.calibrate.report import write_report
@@ -613,10 +609,8 @@ def test_calibration_reaches_its_target_and_is_stored(grid):
     assert result.history[0][1] < 0.95  # the first guess was not already there
     assert calibrated_volumes(sc, [8], settings)[8] == result.volume
     report = (background_dir(sc, settings) / "report.md").read_text()
-    assert (
-        f"| 08 | proxy | {result.volume:,.0f} |" in report
-        and (background_dir(sc, settings) / "hourly_match.png").stat().st_size > 10_000
-    )
+    assert f"| 08 | proxy | {result.volume:,.0f} |" in report
+    assert_drawn_png(background_dir(sc, settings) / "hourly_match.png")
     with pytest.raises(UsageError, match="calibrate"):
         calibrated_volumes(sc, [8, 9], settings)
     # adopted on "another machine" (the store gone) from a copy: the same volumes, marked in the report
@@ -789,6 +783,7 @@ def test_a_window_steps_its_earliest_hour_not_settled_by_the_rounds_of_its_conte
     assert strict[16] == pytest.approx(24566.0 * 1.1) and (strict[17:20] == volumes[17:20]).all()
 
 
+@pytest.mark.slow
 def test_calibration_over_a_window_settles_its_hours_in_order(grid):
     """With the fleet's window 8-10 a round is one run from 08:00 that stops at the end of the
     first hour outside the tolerance (read from SUMO's edgeData mid-run) and goes on past an hour
@@ -922,6 +917,7 @@ def closed_background_run(grid, tmp_path_factory, request):
     return sc, tt, tables, out, backend
 
 
+@pytest.mark.slow
 def test_event_checks_hold_with_background_traffic(closed_background_run):
     sc, _, tables, out, backend = closed_background_run
     result = audit_books(tables, ServiceParams().capacity, out)
@@ -1139,6 +1135,7 @@ def test_the_warm_up_drives_at_the_windows_first_hour():
     assert np.array_equal(with_warmup(v, 17 * 3600 + 200, 17 * 3600 + 1200), v)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "volume, same", [(1000.0, True), (7000.0, False)], ids=["below-the-tipping-point", "gridlocked"]
 )

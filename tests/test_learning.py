@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import candidates, line_network, nm_rl_with, requests_frame
+from helpers import assert_drawn_png, candidates, line_network, nm_rl_with, requests_frame
 
 from ridepool_sumo.apps.estimate_lambda import lambda_from_assignments
 from ridepool_sumo.apps.learn import DEFAULT_BACKEND, DEFAULT_FLEET, DEFAULT_POLICY, build_parser
@@ -218,7 +218,8 @@ def test_values_roundtrip_and_heatmaps(tmp_path, zones):
     assert np.array_equal(back.value, table.value) and manifest["fleet"] == 1 and back.days == ["2024-02-01"]
     files = plot_value_maps(back, zones, [8, 18], tmp_path / "plots")
     assert [f.name for f in files] == ["values_08_18.png", "values_0800.png", "values_1800.png"]
-    assert all(f.stat().st_size > 10_000 for f in files)
+    for f in files:
+        assert_drawn_png(f, min_colours=10)  # a heatmap: many shades
 
 
 def test_shipped_table_was_made_by_the_learn_defaults():

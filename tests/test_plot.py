@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import svg_data_artists
 
 from ridepool_sumo.apps.plot import FLEET_STATES, fleet_states, hourly_requests, main
 from ridepool_sumo.results import read_tables
@@ -75,7 +76,9 @@ def test_plot_run_cli_writes_every_figure(rebalanced_run, tmp_path, capsys):
     )
     names = {"hourly.svg", "fleet_state.svg", "occupancy.svg", "map_rejections.svg", "map_idle_vehicles.svg"}
     assert {p.name for p in tmp_path.iterdir()} == names
-    assert all((tmp_path / n).stat().st_size > 5_000 for n in names)
+    for n in names:
+        drawn = svg_data_artists(tmp_path / n)
+        assert drawn and all(drawn), (n, drawn)  # every panel draws data (two runs: overlaid or a row each)
     with pytest.raises(SystemExit) as exit_info:
         main(["run", str(tmp_path)])
     assert exit_info.value.code == 2 and "not a run folder" in capsys.readouterr().err

@@ -8,6 +8,7 @@ import subprocess
 import xml.etree.ElementTree as ET
 
 import pandas as pd
+import pytest
 
 from ridepool_sumo.apps.replay import main as replay_main
 from ridepool_sumo.results import read_tables
@@ -68,6 +69,7 @@ def test_static_run_replays_in_sumo(tmp_path, manhattan, capsys):
     check_replay(run, run / "replay" / "replay.sumocfg", tmp_path, 25)
 
 
+@pytest.mark.slow
 def test_sumo_run_folder_holds_its_replay(tmp_path, manhattan):
     run = tmp_path / "sumo"
     umask = os.umask(0o022)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import write_tripinfo
+from helpers import assert_drawn_png, write_tripinfo
 
 from ridepool_sumo.apps.study.__main__ import main as study_main
 from ridepool_sumo.apps.study.__main__ import run_study
@@ -109,7 +109,7 @@ def test_study_runs_reuses_records_failures_and_reports(tmp_path):
     assert ok.set_index("run")["service_rate"].to_dict() == {n: s["service_rate"] for n, s in summaries.items()}
     report = write_report(study, table).read_text()
     assert "## Main results" in report and broken in report
-    assert (folder / "figures" / "matching_static.png").stat().st_size > 10_000
+    assert_drawn_png(folder / "figures" / "matching_static.png")
     assert pd.read_csv(folder / "comparison.csv").shape[0] == 3
 
 
@@ -360,6 +360,7 @@ def test_a_remote_run_that_fails_ships_back_what_it_did(tmp_path, monkeypatch):
     assert summary["failed"] in outcome.error and len(tables["requests"]) == sum(summary["requests_by_status"].values())
 
 
+@pytest.mark.slow
 def test_ray_executor_gives_the_local_digests(tmp_path):
     pytest.importorskip("ray")
     folder = write_study(tmp_path / "s", TINY)

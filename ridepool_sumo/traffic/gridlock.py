@@ -57,10 +57,20 @@ BLOCKED_LINK_S = 1.0e6
 """The travel time a rerouted taxi's router gives the link it is stuck before."""
 
 
+def move_marks(
+    mark_m: np.ndarray, mark_t: np.ndarray, driving: np.ndarray, odometer_m: np.ndarray, t: float
+) -> np.ndarray:
+    """The stall rule, for taxis and background cars alike: a vehicle's mark (odometer, time) moves
+    on to now whenever it is not driving (at a stop) or has driven ``STALL_M`` past it (a mark of
+    -inf: the first observation); the vehicles driving whose mark is ``GRIDLOCK_S`` old are stalled
+    (the mask). The marks are moved in place."""
+    moved_on = ~driving | (odometer_m - mark_m >= STALL_M)
+    mark_m[moved_on], mark_t[moved_on] = odometer_m[moved_on], t
+    return driving & (t - mark_t >= GRIDLOCK_S)
+
+
 class StallWatch:
-    """Which of n taxis have driven less than ``STALL_M`` in the last ``GRIDLOCK_S`` while on the
-    road (not at a stop): each taxi keeps a mark (odometer, time), moved on whenever it is at a stop
-    or has driven ``STALL_M`` past it."""
+    """Which of n taxis are stalled (:func:`move_marks`), one mark each."""
 
     def __init__(self, n: int) -> None:
         self.mark_m = np.full(n, -np.inf)  # the first observation sets every mark
@@ -68,9 +78,7 @@ class StallWatch:
 
     def stalled(self, driving: np.ndarray, odometer_m: np.ndarray, t: float) -> np.ndarray:
         """The taxis (indices) in a gridlock at time ``t``; ``driving``: on the road and not at a stop."""
-        moved_on = ~driving | (odometer_m - self.mark_m >= STALL_M)
-        self.mark_m[moved_on], self.mark_t[moved_on] = odometer_m[moved_on], t
-        return np.flatnonzero(driving & (t - self.mark_t >= GRIDLOCK_S))
+        return np.flatnonzero(move_marks(self.mark_m, self.mark_t, driving, odometer_m, t))
 
 
 def next_link(traci, vid: str) -> str | None:
@@ -139,24 +147,26 @@ class BackgroundStalls:
         self.marks: dict[str, tuple[float, float]] = {}
 
     def relieve(self, traci, space_m: float) -> int:
-        """Move the marks on to time now; apply the rule to the stalled; returns how many cars left."""
+        """Move the marks on to time now (:func:`move_marks`); apply the rule to the stalled, in
+        SUMO's vehicle order; returns how many cars left."""
         t = traci.simulation.getTime()
-        marks: dict[str, tuple[float, float]] = {}
+        ids = [x for x in traci.vehicle.getIDList() if x.startswith(BACKGROUND_PREFIX)]
+        odometer = np.array([traci.vehicle.getDistance(x) for x in ids])
+        prior = [self.marks.get(x, (-np.inf, 0.0)) for x in ids]
+        mark_m, mark_t = np.array([m for m, _ in prior]), np.array([m for _, m in prior])
+        stalled = move_marks(mark_m, mark_t, np.ones(len(ids), dtype=bool), odometer, t)
+        marks = dict(zip(ids, zip(mark_m.tolist(), mark_t.tolist())))
         gone: set[str] = set()
-        for x in traci.vehicle.getIDList():
-            if not x.startswith(BACKGROUND_PREFIX) or x in gone:
-                continue
-            odometer = traci.vehicle.getDistance(x)
-            mark = self.marks.get(x)
-            marks[x] = mark = (odometer, t) if mark is None or odometer - mark[0] >= STALL_M else mark
-            if t - mark[1] < GRIDLOCK_S:
+        for k in np.flatnonzero(stalled).tolist():
+            x = ids[k]
+            if x in gone:
                 continue
             blocked = blocked_ahead(traci, x, space_m)
             removed = remove_entry_car(traci, blocked, gone) if blocked is not None else None
             if removed is not None:
                 gone.add(removed)
                 marks.pop(removed, None)
-                marks[x] = (odometer, t)  # room made: its clock starts anew
+                marks[x] = (float(odometer[k]), t)  # room made: its clock starts anew
         self.marks = marks
         return len(gone)
 
