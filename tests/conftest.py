@@ -1,5 +1,6 @@
 """Shared fixtures: the real Manhattan inputs, loaded once per test session."""
 
+import inspect
 import sys
 from pathlib import Path
 
@@ -49,10 +50,21 @@ def grid(tmp_path_factory) -> SumoScenario:
 
 SUMO_MODULES = {"test_sumo_backend", "test_background", "test_gridlock", "test_calibration", "test_replay"}
 SUMO_FIXTURES = {"grid", "pooled_run"}
+SUMO_CALLS = ('backend="sumo"', '"--backend", "sumo"', "libsumo", "sumo_binary(", "build_scenario(")
+
+
+def runs_sumo(item) -> bool:
+    if item.module.__name__ in SUMO_MODULES or SUMO_FIXTURES & set(item.fixturenames):
+        return True
+    try:
+        source = inspect.getsource(item.function)
+    except (OSError, TypeError):
+        return False
+    return any(call in source for call in SUMO_CALLS)
 
 
 def pytest_collection_modifyitems(items):
-    """``sumo``: the test runs SUMO (``-m "not sumo"`` is the fast suite without it)."""
+    """``sumo``: the test runs SUMO (``-m "not sumo and not slow"`` is the fast suite)."""
     for item in items:
-        if item.module.__name__ in SUMO_MODULES or SUMO_FIXTURES & set(item.fixturenames):
+        if runs_sumo(item):
             item.add_marker(pytest.mark.sumo)
