@@ -118,7 +118,7 @@ def test_empty_demand_files(write, message, tmp_path, capsys):
         (["--scenario", "atlantis", "--backend", "sumo"], "--scenario: no scenario 'atlantis'"),
         (
             ["--scenario", "manhattan-background"],
-            "--scenario manhattan-background: scenarios are SUMO worlds; use it with --backend sumo",
+            "--scenario applies to --backend sumo only",
         ),
     ],
 )

@@ -18,7 +18,8 @@ from ridepool_sumo.metrics import summarize
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.policies.rebalancing import ValueRebalancer
-from ridepool_sumo.sim.simulation import RunConfig, execute_run
+from ridepool_sumo.run_config import RunConfig
+from ridepool_sumo.sim.simulation import execute_run
 
 
 def test_latest_dropoff_is_the_papers_rule():

@@ -9,7 +9,8 @@ from helpers import svg_data_artists
 
 from ridepool_sumo.apps.plot import FLEET_STATES, fleet_states, hourly_requests, main
 from ridepool_sumo.results import read_tables
-from ridepool_sumo.sim.simulation import RunConfig, execute_run
+from ridepool_sumo.run_config import RunConfig
+from ridepool_sumo.sim.simulation import execute_run
 
 
 @pytest.fixture(scope="module")

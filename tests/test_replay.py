@@ -12,7 +12,8 @@ import pytest
 
 from ridepool_sumo.apps.replay import main as replay_main
 from ridepool_sumo.results import read_tables
-from ridepool_sumo.sim.simulation import RunConfig, execute_run
+from ridepool_sumo.run_config import RunConfig
+from ridepool_sumo.sim.simulation import execute_run
 from ridepool_sumo.sumo_io.binaries import sumo_binary
 
 

@@ -12,8 +12,9 @@ from ridepool_sumo.apps.run import main
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import read_run, table_digest
+from ridepool_sumo.run_config import RunConfig
 from ridepool_sumo.sim.recorder import EVENT_TABLES
-from ridepool_sumo.sim.simulation import RunConfig, RunFailed, execute_run, failed_run_folder
+from ridepool_sumo.sim.simulation import RunFailed, execute_run, failed_run_folder
 
 WINDOW = {"date": "2024-02-22", "start": "17:00", "end": "17:20", "fleet": 500}
 
@@ -124,16 +125,23 @@ def test_a_failed_run_keeps_its_events_and_sumo_outputs_until_the_next_attempt(t
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--fleet", "0"], "argument --fleet: must be positive, got 0"),
-        (["--fleet", "-5"], "argument --fleet: must be positive, got -5"),
+        (["--fleet", "0"], "--fleet: Input should be greater than or equal to 1, got '0'"),
+        (["--fleet", "-5"], "--fleet: Input should be greater than or equal to 1, got '-5'"),
+        (["--fleet", "12.5"], "--fleet:"),
         (["--start", "18:00", "--end", "17:00"], "--end (17:00) must be after --start (18:00)"),
+        (["--start", "25:00"], "--start: clock time out of range"),
         (["--date", "2024-13-40"], "not a date (YYYY-MM-DD): '2024-13-40'"),
+        (["--date", "2024-02-30"], "not a date (YYYY-MM-DD): '2024-02-30'"),
+        (["--policy", "nm-rl", "--lambda", "-1"], "--lambda: Input should be greater than or equal to 0"),
+        (["--beta", "nan"], "--beta: Input should be a finite number"),
+        (["--sumo-hourly-speeds"], "--sumo-hourly-speeds applies to --backend sumo only"),
+        (["--backend", "sumo", "--tt-refresh-min", "0"], "--tt-refresh-min: Input should be greater than 0"),
     ],
 )
 def test_bad_run_options_are_one_line_and_exit_2(args, message, tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main([*args, "--out", str(tmp_path / "run")])
-    assert exit_info.value.code == 2
+    """A value outside its declared domain, or an option that does not apply, is the one error line
+    (no usage text), exit 2, nothing written."""
+    assert main([*args, "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "run").exists()

@@ -25,8 +25,8 @@ from ridepool_sumo.apps.study.grid import StudyError, config_identity, load_stud
 from ridepool_sumo.apps.study.report import write_report
 from ridepool_sumo.apps.study.runner import RunRecord, is_reusable, run_configs
 from ridepool_sumo.results import read_run
+from ridepool_sumo.run_config import RunConfig
 from ridepool_sumo.scenario import PROJECT_ROOT
-from ridepool_sumo.sim.simulation import RunConfig
 
 TINY = """
 [study]
@@ -70,7 +70,10 @@ def test_grid_is_the_product_of_lists_and_shared_runs_carry_every_block(tmp_path
     "extra, message",
     [
         ("colour = 3\n", "unknown field 'colour'"),
-        ('fleet = "many"\n', "field 'fleet' must be int"),
+        ('fleet = "many"\n', "field 'fleet': Input should be a valid integer"),
+        ("fleet = 12.5\n", "field 'fleet': not a whole number"),
+        ("lam = -1\n", "field 'lam': Input should be greater than or equal to 0"),
+        ('link_times = "hourly"\nbackend = "sumo"\n', "--link-times applies to --backend static only"),
         ('start = "18:00"\n', "must be after --start"),
         ("fleet = []\n", "field 'fleet' is an empty list"),
     ],
@@ -306,7 +309,7 @@ def test_local_workers_end_when_the_study_is_killed():
 
 CHILD_WITH_STUDY = """
 import sys
-from ridepool_sumo.sim.simulation import RunConfig
+from ridepool_sumo.run_config import RunConfig
 from ridepool_sumo.apps.study.executors import LocalExecutor, RunTask
 tasks = [RunTask(RunConfig(date="2024-02-22", fleet=2000, seed=s), f"{sys.argv[1]}/run{s}") for s in (0, 1)]
 print("started", flush=True)

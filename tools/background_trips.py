@@ -23,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from ridepool_sumo.apps.study.paired_trips import finished_trips, paired_by_hour
-from ridepool_sumo.sim.simulation import clock_to_seconds
+from ridepool_sumo.run_config import clock_to_seconds
 
 
 def by_hour(trips: pd.DataFrame, start_s: float, end_s: float) -> pd.DataFrame:

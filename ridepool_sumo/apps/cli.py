@@ -90,3 +90,32 @@ def setup_logging(verbose: bool = False) -> None:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         datefmt="%H:%M:%S",
     )
+
+
+def add_config_options(parser: argparse.ArgumentParser, defaults: dict | None = None) -> None:
+    """One option per :class:`~ridepool_sumo.run_config.RunConfig` field, from its declaration
+    (option, help, default, choices). Values are checked by the config itself, so that a bad one is
+    one line naming the option; ``defaults`` overrides the command's defaults."""
+    import typing
+
+    from ridepool_sumo.run_config import RunConfig, option_of
+
+    defaults = defaults or {}
+    for name, info in RunConfig.model_fields.items():
+        default = defaults.get(name, info.default)
+        shown = "" if default is None or default is ... else f" (default {default})"
+        choices = typing.get_args(info.annotation) if typing.get_origin(info.annotation) is typing.Literal else ()
+        kwargs = {"dest": name, "default": None, "help": (info.description or "") + shown}
+        if info.annotation is bool:
+            kwargs.update(action="store_const", const=True)
+        else:
+            kwargs["metavar"] = "{" + ",".join(choices) + "}" if choices else name.upper()
+        parser.add_argument(option_of(name), **kwargs)
+
+
+def config_values(args: argparse.Namespace, defaults: dict | None = None) -> dict:
+    """The RunConfig fields given on the command line, over the command's ``defaults``."""
+    from ridepool_sumo.run_config import RunConfig
+
+    given = {k: v for k, v in vars(args).items() if k in RunConfig.model_fields and v is not None}
+    return {**(defaults or {}), **given}

@@ -20,7 +20,8 @@ from pathlib import Path
 import pandas as pd
 
 from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
-from ridepool_sumo.sim.simulation import RunConfig, execute_run
+from ridepool_sumo.run_config import make_run_config
+from ridepool_sumo.sim.simulation import execute_run
 
 
 def lambda_from_assignments(assignments: pd.DataFrame) -> tuple[float, float, float, int]:
@@ -67,15 +68,17 @@ def main(argv: list[str] | None = None) -> int:
     lam = args.lam
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(max(1, args.iterate)):
-            config = RunConfig(
-                date=args.date,
-                start=args.start,
-                end=args.end,
-                fleet=args.fleet,
-                policy="nm-rl",
-                values=args.values,
-                lam=lam,
-                data_dir=args.data_dir,
+            config = make_run_config(
+                {
+                    "date": args.date,
+                    "start": args.start,
+                    "end": args.end,
+                    "fleet": args.fleet,
+                    "policy": "nm-rl",
+                    "values": args.values,
+                    "lam": lam,
+                    "data_dir": args.data_dir,
+                }
             )
             run, _ = execute_run(config, args.out or Path(tmp) / f"nm-rl-{i}", overwrite=True)
             used = lam

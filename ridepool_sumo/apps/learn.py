@@ -30,7 +30,7 @@ from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, epis
 from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day
 from ridepool_sumo.learning.values_io import save_values
 from ridepool_sumo.results import git_commit, package_versions, read_tables
-from ridepool_sumo.sim.simulation import RunConfig
+from ridepool_sumo.run_config import RunConfig, make_run_config
 
 log = logging.getLogger(__name__)
 DEFAULT_FLEET = 7000
@@ -145,6 +145,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def learning_configs(args: argparse.Namespace, interval_s: float) -> dict[str, RunConfig]:
+    """The learning runs, one per ``--dates`` date, by run name (each checked: a bad date is one line)."""
+    dates = [d.strip() for d in args.dates.split(",") if d.strip()]
+    common = {"start": args.start, "end": args.end, "fleet": args.fleet, "policy": args.policy, "backend": args.backend}
+    made = (
+        make_run_config(
+            {"date": d, **common, "seed": args.seed, "positions_period_s": interval_s, "data_dir": args.data_dir}
+        )
+        for d in dates
+    )
+    return {run_name(c): c for c in made}
+
+
 @guarded(
     "python -m ridepool_sumo.learn",
     on_interrupt="no value table written (finished learning runs are kept with --runs-dir)",
@@ -153,31 +166,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging()
     config = TDConfig(n=args.n, gamma=args.gamma)
+    configs = {} if args.from_runs else learning_configs(args, config.interval_s)  # checked before anything runs
     inputs = load_inputs(args.data_dir)
     with tempfile.TemporaryDirectory(prefix="learning-runs-") as tmp:
         if args.from_runs:
             run_dirs = list(args.from_runs)
             simulated = None
         else:
-            dates = [d.strip() for d in args.dates.split(",") if d.strip()]
             root = args.runs_dir or Path(tmp)
-            configs = {
-                run_name(c): c
-                for c in (
-                    RunConfig(
-                        date=d,
-                        start=args.start,
-                        end=args.end,
-                        fleet=args.fleet,
-                        policy=args.policy,
-                        backend=args.backend,
-                        seed=args.seed,
-                        positions_period_s=config.interval_s,
-                        data_dir=args.data_dir,
-                    )
-                    for d in dates
-                )
-            }
             t0 = time.perf_counter()
             done = run_configs(configs, root, LocalExecutor(args.workers), desc="learning runs")
             if done.failed:

@@ -10,8 +10,6 @@ for the traffic alone (the rounds of ``calibrate --with-fleet``).
 
 from __future__ import annotations
 
-import dataclasses
-import datetime as dt
 import logging
 import shutil
 import tempfile
@@ -37,17 +35,17 @@ from ridepool_sumo.metrics import summarize
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.paths import data_file, sha256_of, usual_mode
-from ridepool_sumo.policies import POLICIES, make_policy
+from ridepool_sumo.policies import make_policy
 from ridepool_sumo.policies.base import MatchingPolicy
-from ridepool_sumo.policies.rebalancing import REBALANCERS, Rebalancer, make_rebalancer
+from ridepool_sumo.policies.rebalancing import Rebalancer, make_rebalancer
 from ridepool_sumo.results import code_digest, data_checksums, git_commit, package_versions, write_run
+from ridepool_sumo.run_config import RunConfig, parse_date
 from ridepool_sumo.scenario.build import SCENARIOS_DIR
 from ridepool_sumo.scenario.spec import read_spec
 from ridepool_sumo.sim.controller import Controller, RunAborted
 from ridepool_sumo.sim.static_backend import StaticBackend
 
 log = logging.getLogger(__name__)
-BACKENDS = ("static", "sumo")
 FAILED_RUN_SUFFIX = ".failed"
 
 
@@ -65,58 +63,8 @@ def failed_run_folder(out: Path) -> Path:
     return Path(f"{out}{FAILED_RUN_SUFFIX}")
 
 
-@dataclass(frozen=True)
-class RunConfig:
-    date: str
-    start: str = "00:00"
-    end: str = "24:00"
-    fleet: int = 1000
-    policy: str = "myopic"
-    backend: str = "static"
-    seed: int = 0
-    beta: float | None = None
-    link_times: str = "daily"
-    scenario: str = "manhattan"
-    plan_times: str = "sumo"
-    tt_refresh_min: float = 5.0
-    sumo_hourly_speeds: bool = False
-    rebalancing: str = "none"
-    rebalance_every_s: float = 30.0
-    values: str | None = None
-    lam: float | None = None
-    positions_period_s: float = 30.0
-    demand_file: str | None = None
-    tlc_file: str | None = None
-    initial_positions: str | None = None
-    data_dir: str | None = None
-
-    def window_s(self) -> tuple[float, float]:
-        start, end = clock_to_seconds(self.start), clock_to_seconds(self.end)
-        if end <= start:
-            raise UsageError(f"--end ({self.end}) must be after --start ({self.start})")
-        return start, end
-
-
-def clock_to_seconds(text: str) -> float:
-    try:
-        hh, mm = text.split(":")
-        h, m = int(hh), int(mm)
-    except ValueError:
-        raise UsageError(f"not a clock time HH:MM: {text!r}") from None
-    if not (0 <= h <= 24 and 0 <= m < 60) or (h == 24 and m):
-        raise UsageError(f"clock time out of range: {text!r}")
-    return float(h * 3600 + m * 60)
-
-
-def service_date(text: str) -> dt.date:
-    try:
-        return dt.date.fromisoformat(text)
-    except ValueError:
-        raise UsageError(f"--date: not a date (YYYY-MM-DD): {text!r}") from None
-
-
 def day_type_of(date: str) -> str:
-    weekday = service_date(date).weekday()
+    weekday = parse_date(date).weekday()
     return "sat" if weekday == 5 else "sun" if weekday == 6 else "week"
 
 
@@ -143,7 +91,7 @@ def load_demand(config: RunConfig, inputs: ManhattanInputs) -> tuple[pd.DataFram
     if config.demand_file:
         path = Path(config.demand_file)
         return load_requests(path, inputs.network.n_nodes, inputs.zones.n_zones), [path]
-    date = service_date(config.date)
+    date = parse_date(config.date)
     if config.tlc_file:
         return demand_for_day(inputs, date, config.seed, Path(config.tlc_file)), [Path(config.tlc_file)]
     files = [data_file(inputs.data_dir, f) for f in (SAMPLE_FILE, DAILY_FILE, HOURLY_FILE, TOP_ZONES_FILE)]
@@ -292,31 +240,10 @@ def fleet_traffic(
 
 
 def validate(config: RunConfig) -> None:
-    """Every option checked before anything is loaded or simulated."""
-    choices = {
-        "backend": (config.backend, BACKENDS),
-        "policy": (config.policy, tuple(sorted(POLICIES))),
-        "rebalancing": (config.rebalancing, REBALANCERS),
-        "link-times": (config.link_times, ("daily", "hourly")),
-    }
-    for option, (value, allowed) in choices.items():
-        if value not in allowed:
-            raise UsageError(f"--{option}: {value!r} is not one of {', '.join(allowed)}")
-    if not isinstance(config.fleet, int) or config.fleet <= 0:
-        raise UsageError(f"--fleet must be a positive whole number, got {config.fleet!r}")
-    for option, value in (
-        ("--rebalance-every", config.rebalance_every_s),
-        ("--positions-period", config.positions_period_s),
-        ("--tt-refresh-min", config.tt_refresh_min),
-    ):
-        if not value > 0:
-            raise UsageError(f"{option} must be positive, got {value!r}")
-    service_date(config.date)
-    config.window_s()
+    """What the config's own checks cannot see: a SUMO run's scenario file (one line now, not after
+    loading the inputs)."""
     if config.backend == "sumo":
-        read_spec(config.scenario, SCENARIOS_DIR)  # an unknown or bad scenario file: one line now, not after loading
-    elif config.scenario != RunConfig.scenario:
-        raise UsageError(f"--scenario {config.scenario}: scenarios are SUMO worlds; use it with --backend sumo")
+        read_spec(config.scenario, SCENARIOS_DIR)
 
 
 def run_summary(result, backend, wall0: float) -> dict:
@@ -347,7 +274,7 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
         for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[inputs.network.day_type], ZONES_FILE)
     ]
     manifest = {
-        "config": dataclasses.asdict(config),
+        "config": config.model_dump(),
         "seed": config.seed,
         "backend": config.backend,
         "policy": policy.describe(),
@@ -433,10 +360,4 @@ def make_backend(
 
 
 def default_out(config: RunConfig) -> Path:
-    window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
-    rebalancing = "" if config.rebalancing == "none" else f"+{config.rebalancing}"
-    scenario = f"_{config.scenario}" if config.backend == "sumo" and config.scenario != RunConfig.scenario else ""
-    return (
-        Path("results")
-        / f"{config.date}_{window}_{config.backend}{scenario}_{config.policy}{rebalancing}_f{config.fleet}_s{config.seed}"
-    )
+    return Path("results") / config.folder_name()

@@ -28,7 +28,8 @@ def main() -> None:
 
     from ridepool_sumo.inputs import load_inputs
     from ridepool_sumo.metrics import kpi_table
-    from ridepool_sumo.sim.simulation import RunConfig, day_type_of, execute_run
+    from ridepool_sumo.run_config import RunConfig
+    from ridepool_sumo.sim.simulation import day_type_of, execute_run
 
     inputs = load_inputs(args.data_dir, day_type_of(args.date))
     config = RunConfig(

@@ -34,7 +34,8 @@ def main() -> None:
     from ridepool_sumo.core.params import ServiceParams
     from ridepool_sumo.inputs import load_inputs
     from ridepool_sumo.metrics import kpi_table
-    from ridepool_sumo.sim.simulation import RunConfig, execute_run
+    from ridepool_sumo.run_config import RunConfig
+    from ridepool_sumo.sim.simulation import execute_run
     from ridepool_sumo.sim.sumo.session import BACKGROUND_WARMUP_S
 
     inputs = load_inputs()

@@ -165,7 +165,8 @@ def controller_fleet_run(scenario: SumoScenario, seed: int = 0, data_dir: Path |
     """A :data:`FleetRun` of the scenario's calibration fleet: the controller as ``run --backend
     sumo`` runs it over the hours of the fleet's day, up to the window's end (the hours' traffic
     does not depend on the drain after it, which at gridlock volumes can last for hours)."""
-    from ridepool_sumo.sim.simulation import RunConfig, fleet_traffic
+    from ridepool_sumo.run_config import RunConfig
+    from ridepool_sumo.sim.simulation import fleet_traffic
 
     fleet = scenario.background.calibration_fleet
 

@@ -29,7 +29,7 @@ from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import code_digest, read_run
-from ridepool_sumo.sim.simulation import RunConfig, clock_to_seconds
+from ridepool_sumo.run_config import RunConfig, clock_to_seconds
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import EDGEDATA_FILE, match_of
 

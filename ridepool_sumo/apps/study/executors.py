@@ -28,7 +28,8 @@ from pathlib import Path
 
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.paths import CACHE_ENV, DATA_ENV, atomic_folder
-from ridepool_sumo.sim.simulation import RunConfig, execute_run, failed_run_folder
+from ridepool_sumo.run_config import RunConfig
+from ridepool_sumo.sim.simulation import execute_run, failed_run_folder
 
 
 @dataclass(frozen=True)

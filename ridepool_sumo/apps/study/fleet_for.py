@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ridepool_sumo.apps.study.grid import make_config, run_name
 from ridepool_sumo.apps.study.runner import run_configs
-from ridepool_sumo.sim.simulation import RunConfig
+from ridepool_sumo.run_config import RunConfig
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """A study's grid: ``study.toml`` read into the run configs it asks for.
 
-``[defaults]`` holds settings of every run (any :class:`~ridepool_sumo.sim.simulation.RunConfig` field);
+``[defaults]`` holds settings of every run (any :class:`~ridepool_sumo.run_config.RunConfig` field);
 each ``[[runs]]`` block is named and spans the product of its list-valued fields (scalars apply to
 the whole block). ``policy = "nm-rl+rl"`` names a matching policy with its rebalancer. A run asked
 for by several blocks is run once and carries every block's name (the report selects by block).
@@ -8,22 +8,18 @@ for by several blocks is run once and carries every block's name (the report sel
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import itertools
 import json
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ridepool_sumo.errors import UsageError
-from ridepool_sumo.sim.simulation import RunConfig
+from ridepool_sumo.run_config import DEFAULT_SCENARIO, RunConfig, make_run_config
 
 STUDY_FILE = "study.toml"
 EXECUTORS = ("local", "ray")
-_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
-_TYPES = typing.get_type_hints(RunConfig)
 # where the run's data come from is the machine's business, not the run's identity
 _NOT_IDENTITY = ("data_dir",)
 
@@ -68,21 +64,20 @@ def split_variant(variant: str) -> tuple[str, str]:
 
 
 def variant_of(config: RunConfig) -> str:
-    return config.policy if config.rebalancing == "none" else f"{config.policy}+{config.rebalancing}"
+    return config.variant
 
 
 def config_identity(config: RunConfig) -> dict:
     """The config as JSON values, without machine-specific fields: equal for equal runs."""
-    d = {k: v for k, v in dataclasses.asdict(config).items() if k not in _NOT_IDENTITY}
+    d = {k: v for k, v in config.model_dump().items() if k not in _NOT_IDENTITY}
     return json.loads(json.dumps(d, sort_keys=True))
 
 
 def run_name(config: RunConfig) -> str:
     """Readable folder name; a short hash is added when fields beyond the readable ones differ
     from their defaults, so that two different runs never share a folder."""
-    window = f"{config.start.replace(':', '')}-{config.end.replace(':', '')}"
-    scenario = f"_{config.scenario}" if config.backend == "sumo" and config.scenario != RunConfig.scenario else ""
-    base = f"{config.date}_{window}_{config.backend}{scenario}_{variant_of(config)}_f{config.fleet}_s{config.seed}"
+    base = config.folder_name()
+    scenario = config.backend == "sumo" and config.scenario != DEFAULT_SCENARIO
     shown = {
         "date",
         "start",
@@ -102,35 +97,16 @@ def run_name(config: RunConfig) -> str:
 
 
 def make_config(settings: dict, where: str) -> RunConfig:
-    """A RunConfig from TOML values, each checked against the field's type."""
-    values = {}
-    for key, value in settings.items():
-        if key == "policy":
-            values["policy"], reb = split_variant(str(value))
-            if reb != "none":
-                values["rebalancing"] = reb
-            continue
-        if key not in _FIELDS:
-            raise StudyError(f"{where}: unknown field {key!r}; known: {', '.join(sorted(_FIELDS))}")
-        values[key] = _coerce(value, _TYPES[key], f"{where}: field {key!r}")
+    """A RunConfig from TOML values, checked by its declared fields (one line naming the field)."""
+    values = dict(settings)
+    if "policy" in values:
+        values["policy"], rebalancing = split_variant(str(values["policy"]))
+        if rebalancing != "none":
+            values["rebalancing"] = rebalancing
     try:
-        config = RunConfig(**values)
-        config.window_s()
-    except (TypeError, ValueError) as exc:
-        raise StudyError(f"{where}: {exc}") from None
-    return config
-
-
-def _coerce(value, hint, where: str):
-    """TOML gives ints where a float is meant (``rebalance_every_s = 120``); anything else must match."""
-    allowed = typing.get_args(hint) or (hint,)
-    if value is None and type(None) in allowed:
-        return None
-    if float in allowed and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if not isinstance(value, tuple(a for a in allowed if a is not type(None))):
-        raise StudyError(f"{where} must be {' or '.join(a.__name__ for a in allowed)}, got {value!r}")
-    return value
+        return make_run_config(values, where)
+    except UsageError as exc:
+        raise StudyError(str(exc)) from None
 
 
 def expand_block(defaults: dict, block: dict, where: str) -> list[RunConfig]:

@@ -12,7 +12,7 @@ import pandas as pd
 from ridepool_sumo.apps.study.collect import NO_FLEET
 from ridepool_sumo.apps.study.report_parts import change_pct, in_block, label, mean_sd, stats_table, trip_change
 from ridepool_sumo.errors import UsageError
-from ridepool_sumo.sim.simulation import clock_to_seconds
+from ridepool_sumo.run_config import clock_to_seconds
 
 
 class TrafficSections:

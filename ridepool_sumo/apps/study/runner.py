@@ -25,7 +25,7 @@ from ridepool_sumo.apps.study.executors import RunFailure, RunTask
 from ridepool_sumo.apps.study.grid import config_identity
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.results import code_digest
-from ridepool_sumo.sim.simulation import RunConfig
+from ridepool_sumo.run_config import RunConfig
 from ridepool_sumo.traffic.trips import window_hours
 
 log = logging.getLogger(__name__)
