@@ -260,7 +260,7 @@ def test_the_study_table_pairs_each_background_run_with_its_run_without_the_flee
         write_tripinfo(folder, trips[config.fleet, config.seed])
         names[config.fleet, config.seed] = name
     table = collect(study).set_index("run")
-    paired = json.loads(table.loc[names[2000, 0], "background_paired"])
+    paired = table.loc[names[2000, 0], "background_paired"]
     assert list(paired) == ["16"]
     assert paired["16"] == pytest.approx(
         {
@@ -539,7 +539,7 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
                 "late_pickups": 0,
                 "late_dropoffs": 0,
                 "plan_end_error_p50_s": 0.0,
-                "rejections_by_hour": json.dumps([0] * 24),
+                "rejections_by_hour": [0] * 24,
                 "checks_failed": "",
                 "wall_time_s": 60.0,
                 "code_digest": "x",
@@ -550,7 +550,7 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
                 "background_mean_duration_s": mean,
                 "background_median_duration_s": median,
                 "background_mean_time_loss_s": 0.0,
-                "background_by_hour": json.dumps(hours),
+                "background_by_hour": hours,
                 "teleports": 0,
                 "gridlock_stopped_short": 0,
                 "gridlock_removed": 0,
@@ -559,22 +559,20 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
                 "gridlock_let_in": 0,
                 "sumo_stepping_s": 30.0,
                 "traffic": "background",
-                "background_volumes": json.dumps(base.tolist()),
-                "background_factors": json.dumps(factors),
+                "background_volumes": base.tolist(),
+                "background_factors": factors,
                 "background_paired": None
                 if fleet == 1
-                else json.dumps(
-                    {
-                        "16": {
-                            "both": 85,
-                            "mean change [s]": 30.4,
-                            "median change [s]": 12.0,
-                            "mean change, both within 1 h [s]": 8.0,
-                            "base only": 5,
-                            "run only": 2,
-                        }
+                else {
+                    "16": {
+                        "both": 85,
+                        "mean change [s]": 30.4,
+                        "median change [s]": 12.0,
+                        "mean change, both within 1 h [s]": 8.0,
+                        "base only": 5,
+                        "run only": 2,
                     }
-                ),
+                },
             }
         )
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()

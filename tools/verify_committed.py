@@ -18,10 +18,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-import pandas as pd
-
-from ridepool_sumo.apps.study.collect import KPIS, committed_rows, run_columns, study_runs
+from ridepool_sumo.apps.study.collect import KPIS, as_json_values, committed_rows, run_columns, study_runs
 from ridepool_sumo.apps.study.grid import load_study
+from ridepool_sumo.apps.study.table import read_table, write_table
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.sim.simulation import execute_run
 
@@ -54,19 +53,19 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="ridepool-verify-") as tmp:
         for name in sample:
             execute_run(configs[name], Path(tmp) / name, overwrite=True, progress=False)
-            new = run_columns(Path(tmp), name, configs[name], recompute=False)
-            diff = [k for k in COMPARED if k in rows[name] and not same(json_or(new.get(k)), json_or(rows[name][k]))]
+            new = as_json_values(run_columns(Path(tmp), name, configs[name], recompute=False))
+            diff = [k for k in COMPARED if k in rows[name] and not same(new.get(k), rows[name][k])]
             evidence.append({"run": name, "identical": not diff, "differs_in": diff})
             print(f"{name}: {'identical' if not diff else 'DIFFERS in ' + ', '.join(diff)}")
     if not all(e["identical"] for e in evidence):
         return 1
-    table = pd.read_csv(study.folder / "comparison.csv", dtype=str, keep_default_na=False)  # written back as read
+    table = read_table(study.folder)
     mine = (table["backend"] == args.backend) & (table["status"] == "ok")  # the fleet-for bisection's rows too
     old = sorted(table.loc[mine, "code_digest"].dropna().unique())
     digests = {s: code_digest(s, args.backend) for s in table.loc[mine, "scenario"].unique()}
     table.loc[mine, "code_digest"] = table.loc[mine, "scenario"].map(digests)
     names = list(table.loc[mine, "run"])
-    table.to_csv(study.folder / "comparison.csv", index=False)
+    write_table(study.folder, table)
     path = study.folder / VERIFICATION_FILE
     doc = json.loads(path.read_text()) if path.is_file() else {}
     doc[args.backend] = {
@@ -79,13 +78,6 @@ def main(argv: list[str] | None = None) -> int:
     path.write_text(json.dumps(doc, indent=2) + "\n")
     print(f"{len(names)} {args.backend} rows re-stamped; evidence in {path}")
     return 0
-
-
-def json_or(value):
-    """A JSON cell (a list written by the table) as its value, for comparison."""
-    if isinstance(value, str) and value[:1] in "[{":
-        return json.loads(value)
-    return value
 
 
 if __name__ == "__main__":

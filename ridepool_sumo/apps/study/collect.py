@@ -25,8 +25,8 @@ from ridepool_sumo.apps.study.fleet_for import fleet_configs
 from ridepool_sumo.apps.study.grid import Study, variant_of
 from ridepool_sumo.apps.study.paired_trips import TRIPINFO, paired_record
 from ridepool_sumo.apps.study.runner import RunRecord, failure_file
+from ridepool_sumo.apps.study.table import STRUCTURED, read_table
 from ridepool_sumo.audit import failed_checks
-from ridepool_sumo.errors import UsageError
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.results import code_digest, read_run
 from ridepool_sumo.run_config import RunConfig, clock_to_seconds
@@ -55,7 +55,6 @@ KPIS = (
     "plan_end_error_p50_s",
 )
 FLEET_FOR_BLOCK = "fleet-for"
-TABLE_FILE = "comparison.csv"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
 NO_FLEET = 1
 """The fleet of a study's run without the fleet (one taxi: a run needs one), its traffic's baseline."""
@@ -122,11 +121,17 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             )
         if columns["status"] == "missing" and name in carried:
             columns = {k: v for k, v in carried[name].items() if k not in row} | {"source": COMMITTED_TABLE}
-        rows.append({**row, **columns})
+        rows.append({**row, **as_json_values(columns)})
     table = pd.DataFrame(rows)
     return table.sort_values(
         ["blocks", "backend", "variant", "fleet", "date", "seed", "run"], kind="stable"
     ).reset_index(drop=True)
+
+
+def as_json_values(columns: dict) -> dict:
+    """Structured values as the committed table gives them back (JSON's types: string keys, lists),
+    so that a fresh row and a committed one read alike."""
+    return {k: json.loads(json.dumps(v)) if k in STRUCTURED and v is not None else v for k, v in columns.items()}
 
 
 def _trips_key(config: RunConfig) -> tuple:
@@ -144,9 +149,7 @@ def _paired_with_no_fleet(runs_dir: Path, name: str, config: RunConfig, base: st
         or not (runs_dir / base / TRIPINFO).is_file()
     ):
         return None
-    return json.dumps(
-        paired_record(runs_dir / name, runs_dir / base, clock_to_seconds(config.start), clock_to_seconds(config.end))
-    )
+    return paired_record(runs_dir / name, runs_dir / base, clock_to_seconds(config.start), clock_to_seconds(config.end))
 
 
 def current_committed_rows(study: Study) -> dict[str, dict]:
@@ -166,36 +169,18 @@ def current_committed_rows(study: Study) -> dict[str, dict]:
 
 
 def committed_rows(folder: Path) -> dict[str, dict]:
-    """The finished runs' rows of the study's ``comparison.csv`` as it stands (none without one)."""
-    path = Path(folder) / TABLE_FILE
-    if not path.is_file():
+    """The finished runs' rows of the study's committed table as it stands (none without one)."""
+    table = read_table(folder)
+    if table is None:
         return {}
-    try:
-        table = pd.read_csv(path, dtype={"run": str, "code_digest": str, "requests_digest": str})
-    except (ValueError, pd.errors.ParserError) as exc:
-        raise UsageError(
-            f"{path}: not a readable table ({exc}); delete it and `study report` rebuilds it from runs/"
-        ) from None
-    missing = {"run", "status", "backend", "code_digest"} - set(table.columns)
-    if missing:
-        raise UsageError(
-            f"{path}: not a study table (no column {', '.join(sorted(missing))}); delete it and `study report` rebuilds it from runs/"
-        )
-    table = table[table["status"] == "ok"].astype(object)
-    return {
-        r["run"]: {k: None if isinstance(v, float) and v != v else v for k, v in r.items()}
-        for r in table.to_dict("records")
-    }
+    return {r["run"]: r for r in table[table["status"] == "ok"].to_dict("records")}
 
 
 def record_of(row: dict) -> RunRecord:
     """A committed row's record; a row written before the table held the traffic mode has none."""
     if "traffic" not in row and row.get("backend") == "sumo":
         return RunRecord(None, None, None)
-    volumes = row.get("background_volumes")
-    return RunRecord(
-        row.get("code_digest"), row.get("traffic"), json.loads(volumes) if isinstance(volumes, str) else None
-    )
+    return RunRecord(row.get("code_digest"), row.get("traffic"), row.get("background_volumes"))
 
 
 def traffic_columns(summary: dict) -> dict:
@@ -211,7 +196,7 @@ def traffic_columns(summary: dict) -> dict:
         "background_mean_duration_s": background.get("mean_duration_s"),
         "background_median_duration_s": background.get("median_duration_s"),
         "background_mean_time_loss_s": background.get("mean_time_loss_s"),
-        "background_by_hour": json.dumps(background["by_depart_hour"]) if "by_depart_hour" in background else None,
+        "background_by_hour": background.get("by_depart_hour"),
         "teleports": traffic.get("teleports"),
         "gridlock_stopped_short": traffic.get("gridlock_stopped_short"),
         "gridlock_removed": traffic.get("gridlock_removed"),
@@ -236,14 +221,14 @@ def run_columns(runs_dir: Path, name: str, config: RunConfig, recompute: bool) -
             "status": "ok",
             "source": RUN_FOLDER,
             **{k: summary.get(k) for k in KPIS},
-            "rejections_by_hour": json.dumps(summary.get("rejections_by_hour")),
+            "rejections_by_hour": summary.get("rejections_by_hour"),
             "checks_failed": ";".join(failed_checks(summary["checks"])) if "checks" in summary else "not checked",
             "wall_time_s": summary.get("wall_time_s"),
             **traffic_columns(summary),
             "traffic": sumo.get("traffic"),
-            "background_volumes": json.dumps(sumo["background_volumes"]) if sumo.get("background_volumes") else None,
-            "background_factors": json.dumps(sumo["background_factors"]) if sumo.get("background_factors") else None,
-            "realised_vs_data": json.dumps(
+            "background_volumes": sumo.get("background_volumes") or None,
+            "background_factors": sumo.get("background_factors") or None,
+            "realised_vs_data": (
                 realised_vs_data(edgedata, _scenario(config.scenario), functools.partial(_routes, config.scenario))
             )
             if edgedata.is_file()

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from ridepool_sumo.apps.study.collect import TABLE_FILE
 from ridepool_sumo.apps.study.grid import Study
 from ridepool_sumo.apps.study.report_paper import PaperSections
 from ridepool_sumo.apps.study.report_parts import committed_note, in_block
 from ridepool_sumo.apps.study.report_traffic import TrafficSections
 from ridepool_sumo.apps.study.report_twin import TwinSections
+from ridepool_sumo.apps.study.table import write_table
 
 FINDINGS_FILE = "findings.md"
 
@@ -108,8 +108,6 @@ class Report(PaperSections, TwinSections, TrafficSections):
 
 
 def write_report(study: Study, table: pd.DataFrame) -> Path:
-    """Write ``comparison.csv``, ``figures/`` and ``report.md`` into the study folder."""
-    csv = study.folder / TABLE_FILE
-    table.to_csv(csv.with_suffix(".csv.tmp"), index=False)
-    csv.with_suffix(".csv.tmp").replace(csv)
+    """Write the committed table (``comparison.csv``, ``runs.json``), ``figures/`` and ``report.md``."""
+    write_table(study.folder, table)
     return Report(study, table).write()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
@@ -170,7 +168,7 @@ class PaperSections:
         fig, ax = plt.subplots(figsize=(9, 4.5))
         curves = {}
         for variant, g in at.groupby("variant"):
-            curves[variant] = np.mean([json.loads(x) for x in g["rejections_by_hour"]], axis=0)
+            curves[variant] = np.mean(list(g["rejections_by_hour"]), axis=0)
             ax.plot(range(24), curves[variant], marker=".", label=label(variant))
         ax.set_xlabel("hour of submission")
         ax.set_ylabel("rejections per hour (mean over days)")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 
 import matplotlib.pyplot as plt
@@ -128,12 +127,12 @@ class TrafficSections:
     def background_by_hour(self, bg: pd.DataFrame) -> None:
         """Background trips by departure hour, each run against the same scenario's run without the
         fleet: the fleet's effect hour by hour, below and past the hour where the network tips into gridlock."""
-        bg = bg[bg["background_by_hour"].apply(lambda x: isinstance(x, str))]
+        bg = bg[bg["background_by_hour"].apply(lambda x: isinstance(x, dict))]
         if bg.empty:
             return
         out = []
         for _, r in bg.iterrows():
-            for hour, h in json.loads(r["background_by_hour"]).items():
+            for hour, h in r["background_by_hour"].items():
                 out.append(
                     {
                         "scenario": r["scenario"],
@@ -192,8 +191,8 @@ class TrafficSections:
         if "background_paired" not in bg:
             return
         out = []
-        for _, r in bg[bg["background_paired"].apply(lambda x: isinstance(x, str))].iterrows():
-            for hour, p in json.loads(r["background_paired"]).items():
+        for _, r in bg[bg["background_paired"].apply(lambda x: isinstance(x, dict))].iterrows():
+            for hour, p in r["background_paired"].items():
                 out.append(
                     {
                         "scenario": r["scenario"],
@@ -234,9 +233,9 @@ class TrafficSections:
             r = g.iloc[0]
             hours = window_hours(clock_to_seconds(r["start"]), clock_to_seconds(r["end"]))
             drove = {
-                tuple(np.round(np.multiply(json.loads(v), json.loads(f))[hours], 1))
+                tuple(np.round(np.multiply(v, f)[hours], 1))
                 for v, f in zip(g["background_volumes"], g["background_factors"])
-                if isinstance(v, str) and isinstance(f, str)
+                if isinstance(v, list) and isinstance(f, list)
             }
             if not drove:
                 continue
@@ -288,11 +287,11 @@ class TrafficSections:
             return
         out = []
         for _, r in (
-            rows[rows["realised_vs_data"].apply(lambda x: isinstance(x, str))]
+            rows[rows["realised_vs_data"].apply(lambda x: isinstance(x, dict))]
             .sort_values(["scenario", "fleet"])
             .iterrows()
         ):
-            for hour, q in json.loads(r["realised_vs_data"]).items():
+            for hour, q in r["realised_vs_data"].items():
                 out.append(
                     [
                         r["scenario"],
