@@ -161,13 +161,13 @@ def test_a_run_depends_on_its_own_scenario_files_only(tmp_path):
             BASE
             + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\nfactor_by_hour = {"25" = 1.1}\n'
             % BACKGROUND_VTYPES,
-            "not a clock hour",
+            "factor_by_hour.25: Input should be less than or equal to 23",
         ),
         (
             BASE
             + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\njam_relief = "vanish"\n'
             % BACKGROUND_VTYPES,
-            "[background] jam_relief must be one of teleport, stall",
+            "[background] jam_relief: Input should be 'teleport' or 'stall'",
         ),
         (
             BASE
@@ -180,7 +180,7 @@ def test_a_run_depends_on_its_own_scenario_files_only(tmp_path):
             BASE
             + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\ncalibration_fleet = { size = 2000, policy = "myopic" }\n'
             % BACKGROUND_VTYPES,
-            "calibration_fleet must be a table",
+            "calibration_fleet.date: Field required",
         ),
         (
             BASE

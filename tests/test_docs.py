@@ -5,13 +5,13 @@ from __future__ import annotations
 import re
 
 from ridepool_sumo.paths import PROJECT_ROOT
-from ridepool_sumo.scenario.spec import _FIELDS
+from ridepool_sumo.scenario.tables import FIELDS
 
 
 def test_every_scenario_field_is_documented_and_nothing_else():
     text = (PROJECT_ROOT / "docs" / "scenarios.md").read_text()
     documented = set(re.findall(r"^\| `(\w+)\.(\w+)` \|", text, re.M))
-    declared = {(table, name) for table, names in _FIELDS.items() for name in names}
+    declared = {(table, name) for table, names in FIELDS.items() for name in names}
     assert documented == declared, (sorted(declared - documented), sorted(documented - declared))
 
 

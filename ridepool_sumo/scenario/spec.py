@@ -1,66 +1,24 @@
 """The scenario file (``sumo_scenarios/<name>/scenario.toml``): read, derived, checked.
 
-Tables and fields (every field is checked; a bad one is one line naming the file and the field):
-
-- ``[scenario]`` ``description``, ``rationale`` (why a what-if looks as it does) and ``extends``:
-  the name of a scenario this one derives from. A derived file lists only what it changes: each
-  table's fields replace the parent's field by field (``[closures]`` and ``[scenario]`` are never
-  inherited: a closure is the what-if of the file that states it).
-- ``[network]`` ``source`` (``data:manhattan``), ``day_type`` (week / sat / sun);
-  ``[netconvert]`` ``options``; ``[sumo]`` ``vtypes`` (a file beside the scenario file),
-  ``step_length`` (s), ``mesosim`` (SUMO's mesoscopic model instead of the microscopic one).
-- ``[traffic]`` ``mode``: ``imposed`` (link speeds reproduce the data's link times, the fleet is
-  the only traffic) or ``background`` (free-flow speeds plus background vehicles).
-- ``[background]`` (mode ``background``): ``vtypes`` (a file with the vType ``background``),
-  ``tau_s`` and ``portal_share`` of the OD model (:mod:`ridepool_sumo.traffic.od`),
-  ``fleet_proxy`` (vehicles standing in for a typical fleet while the volume is calibrated),
-  ``calibration_fleet`` (``{ size, policy, date }``: the real fleet that ``calibrate --with-fleet``
-  puts on the road instead of the proxy; with ``window = [16, 20]`` its rounds run those clock
-  hours in one run, so that each hour starts from the queues the hour before left),
-  ``factor`` (x every hour's calibrated volume) and ``factor_by_hour`` (``{"17" = 1.3}``, x that
-  clock hour on top), ``jam_relief`` (how a background jam ends: ``teleport``, SUMO's own rule, or
-  ``stall``, the taxis' rule for background cars too: :class:`~ridepool_sumo.traffic.gridlock.BackgroundStalls`).
-- ``[closures]`` closed links: ``edges`` (network edge ids), ``zones`` (TLC LocationIDs: every link
-  with both ends in one of them), ``polygon`` (``[[lon, lat], ...]``: every link with both ends
-  inside), ``rationale``.
-
-A scenario whose network build (``[network]``, ``[netconvert]``, ``[sumo] vtypes``) equals its
-parent's shares the parent's build folder, so its SUMO net and speed calibration are computed once.
+A scenario may ``extend`` another: each table's fields replace the parent's field by field
+(``[closures]`` and ``[scenario]`` are never inherited: a closure is the what-if of the file that
+states it). The merged tables are checked by their declarations (:mod:`.tables`; every field is
+described in ``docs/scenarios.md``). A scenario whose network build (``[network]``,
+``[netconvert]``, ``[sumo] vtypes``) equals its parent's shares the parent's build folder, so its
+SUMO net and speed calibration are computed once.
 """
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ridepool_sumo.data.roads import DAY_TYPES
 from ridepool_sumo.errors import UsageError
+from ridepool_sumo.scenario.tables import FIELDS, FILE_FIELDS, TABLES, BackgroundTable, checked
 
-TRAFFIC_MODES = ("imposed", "background")
 _INHERITED = ("network", "netconvert", "sumo", "traffic", "background")
-_FIELDS = {
-    "scenario": {"name", "description", "rationale", "extends"},
-    "network": {"source", "day_type"},
-    "netconvert": {"options"},
-    "sumo": {"vtypes", "step_length", "mesosim"},
-    "traffic": {"mode"},
-    "background": {
-        "vtypes",
-        "tau_s",
-        "portal_share",
-        "fleet_proxy",
-        "calibration_fleet",
-        "factor",
-        "factor_by_hour",
-        "jam_relief",
-    },
-    "closures": {"edges", "zones", "polygon", "rationale"},
-}
-_FILE_FIELDS = {("sumo", "vtypes"), ("background", "vtypes")}
-JAM_RELIEFS = ("teleport", "stall")
 
 
 @dataclass(frozen=True)
@@ -166,7 +124,7 @@ def scenario_files(name: str, scenarios_dir: Path) -> list[Path]:
         files.update(p for p in folder.rglob("*") if p.is_file() and "build" not in p.relative_to(folder).parts)
         files.update(
             Path(raw[table][key])
-            for table, key in _FILE_FIELDS
+            for table, key in FILE_FIELDS
             if key in raw.get(table, {}) and Path(raw[table][key]).is_file()
         )
     return sorted(files)
@@ -204,12 +162,12 @@ def _load(file: Path) -> dict:
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{file}: not valid TOML: {exc}") from None
     for table, values in raw.items():
-        if table not in _FIELDS or not isinstance(values, dict):
-            raise UsageError(f"{file}: unknown table [{table}]; known: {', '.join(_FIELDS)}")
-        for key in values:
-            if key not in _FIELDS[table]:
-                raise UsageError(f"{file}: [{table}] unknown field {key!r}; known: {', '.join(sorted(_FIELDS[table]))}")
-        for t, key in _FILE_FIELDS:  # files are relative to the scenario file that names them
+        if table not in TABLES or not isinstance(values, dict):
+            raise UsageError(f"{file}: unknown table [{table}]; known: {', '.join(TABLES)}")
+        for key in values:  # named in the file that writes it, not in the one that extends it
+            if key not in FIELDS[table]:
+                raise UsageError(f"{file}: [{table}] unknown field {key!r}; known: {', '.join(sorted(FIELDS[table]))}")
+        for t, key in FILE_FIELDS:  # files are relative to the scenario file that names them
             if t == table and key in values:
                 values[key] = str((file.parent / str(values[key])).resolve())
     return raw
@@ -229,145 +187,43 @@ def _net_identity(merged: dict[str, dict]) -> str:
     )
 
 
-def _number(
-    where: str, table: str, key: str, value, positive: bool = True, low: float | None = None, high: float | None = None
-) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and (value > 0 if positive else True)
-    ok = ok and (low is None or value >= low) and (high is None or value <= high)
-    if not ok:
-        bounds = f" within [{low}, {high}]" if low is not None else ""
-        raise UsageError(
-            f"{where}: [{table}] {key} must be a {'positive ' if positive else ''}number{bounds}, got {value!r}"
-        )
-    return float(value)
-
-
-def _file(where: str, table: str, key: str, value) -> Path:
-    path = Path(value)
-    if not path.is_file():
-        raise UsageError(f"{where}: [{table}] {key}: file {path} not found")
-    return path
-
-
 def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: dict, owner: str) -> ScenarioSpec:
-    network, sumo, traffic = merged.get("network", {}), merged.get("sumo", {}), merged.get("traffic", {})
-    if network.get("source") != "data:manhattan":
-        raise UsageError(f'{where}: [network] source must be "data:manhattan", got {network.get("source")!r}')
-    day_type = network.get("day_type", "week")
-    if day_type not in DAY_TYPES:
-        raise UsageError(f"{where}: [network] day_type must be one of {', '.join(DAY_TYPES)}, got {day_type!r}")
-    options = merged.get("netconvert", {}).get("options", [])
-    if not isinstance(options, list) or not all(isinstance(o, str) for o in options):
-        raise UsageError(f"{where}: [netconvert] options must be a list of strings")
-    if "vtypes" not in sumo:
-        raise UsageError(f"{where}: [sumo] vtypes is required")
-    mesosim = sumo.get("mesosim", False)
-    if not isinstance(mesosim, bool):
-        raise UsageError(f"{where}: [sumo] mesosim must be true or false, got {mesosim!r}")
-    mode = traffic.get("mode", "imposed")
-    if mode not in TRAFFIC_MODES:
-        raise UsageError(f"{where}: [traffic] mode must be one of {', '.join(TRAFFIC_MODES)}, got {mode!r}")
+    head = checked(where, "scenario", own.get("scenario", {}))
+    network = checked(where, "network", merged.get("network", {}))
+    netconvert = checked(where, "netconvert", merged.get("netconvert", {}))
+    sumo = checked(where, "sumo", merged.get("sumo", {}))
+    traffic = checked(where, "traffic", merged.get("traffic", {}))
+    background = checked(where, "background", merged.get("background", {})) if traffic.mode == "background" else None
+    closures = checked(where, "closures", own.get("closures", {}))
     return ScenarioSpec(
         name=name,
         file=file,
-        description=str(own.get("scenario", {}).get("description", "")),
-        source=network["source"],
-        day_type=day_type,
-        netconvert_options=tuple(options),
-        vtype_file=_file(where, "sumo", "vtypes", sumo["vtypes"]),
-        step_length=_number(where, "sumo", "step_length", sumo.get("step_length", 1.0)),
-        mesosim=mesosim,
-        traffic=mode,
-        background=_background(where, merged.get("background", {})) if mode == "background" else None,
-        closures=_closures(where, own.get("closures", {})),
+        description=head.description,
+        source=network.source,
+        day_type=network.day_type,
+        netconvert_options=tuple(netconvert.options),
+        vtype_file=Path(sumo.vtypes),
+        step_length=float(sumo.step_length),
+        mesosim=sumo.mesosim,
+        traffic=traffic.mode,
+        background=None if background is None else _background(background),
+        closures=ClosureSpec(tuple(closures.edges), tuple(closures.zones), tuple(closures.polygon), closures.rationale),
         build_owner=owner,
-        rationale=str(own.get("scenario", {}).get("rationale", "")),
+        rationale=head.rationale,
     )
 
 
-def _background(where: str, bg: dict) -> BackgroundSpec:
-    if "vtypes" not in bg:
-        raise UsageError(f'{where}: [background] vtypes is required with [traffic] mode = "background"')
-    by_hour = bg.get("factor_by_hour", {})
-    if not isinstance(by_hour, dict):
-        raise UsageError(f"{where}: [background] factor_by_hour must be a table of clock hour = factor")
-    factors = {}
-    for hour, value in by_hour.items():
-        if not (hour.isdigit() and 0 <= int(hour) <= 23):
-            raise UsageError(f"{where}: [background] factor_by_hour: {hour!r} is not a clock hour 0..23")
-        factors[int(hour)] = _number(where, "background", f"factor_by_hour.{hour}", value)
-    fleet_proxy = bg.get("fleet_proxy", 2000)
-    if not isinstance(fleet_proxy, int) or isinstance(fleet_proxy, bool) or fleet_proxy < 0:
-        raise UsageError(f"{where}: [background] fleet_proxy must be a whole number >= 0, got {fleet_proxy!r}")
-    jam_relief = bg.get("jam_relief", "teleport")
-    if jam_relief not in JAM_RELIEFS:
-        raise UsageError(
-            f"{where}: [background] jam_relief must be one of {', '.join(JAM_RELIEFS)}, got {jam_relief!r}"
-        )
-    vtype_file = _file(where, "background", "vtypes", bg["vtypes"])
-    if 'id="background"' not in vtype_file.read_text():
-        raise UsageError(f'{where}: [background] vtypes: {vtype_file} defines no vType id="background"')
+def _background(bg: BackgroundTable) -> BackgroundSpec:
+    fleet = bg.calibration_fleet
     return BackgroundSpec(
-        vtype_file=vtype_file,
-        tau_s=_number(where, "background", "tau_s", bg.get("tau_s", 900.0)),
-        portal_share=_number(
-            where, "background", "portal_share", bg.get("portal_share", 0.25), positive=False, low=0.0, high=1.0
-        ),
-        fleet_proxy=fleet_proxy,
-        factor=_number(where, "background", "factor", bg.get("factor", 1.0)),
-        factor_by_hour=factors,
-        calibration_fleet=_calibration_fleet(where, bg["calibration_fleet"]) if "calibration_fleet" in bg else None,
-        jam_relief=jam_relief,
-    )
-
-
-def _calibration_fleet(where: str, fleet) -> CalibrationFleet:
-    from ridepool_sumo.policies import POLICIES
-
-    field_ = f"{where}: [background] calibration_fleet"
-    if not isinstance(fleet, dict) or not {"size", "policy", "date"} <= set(fleet) <= {
-        "size",
-        "policy",
-        "date",
-        "window",
-    }:
-        raise UsageError(
-            f'{field_} must be a table {{ size = 2000, policy = "myopic", date = "2024-02-22" }} (optionally window = [16, 20]), got {fleet!r}'
-        )
-    size, policy, date, window = fleet["size"], fleet["policy"], fleet["date"], fleet.get("window")
-    if not isinstance(size, int) or isinstance(size, bool) or size < 1:
-        raise UsageError(f"{field_}.size must be a whole number >= 1, got {size!r}")
-    if policy not in POLICIES:
-        raise UsageError(f"{field_}.policy must be one of {', '.join(sorted(POLICIES))}, got {policy!r}")
-    try:
-        dt.date.fromisoformat(str(date))
-    except ValueError:
-        raise UsageError(f"{field_}.date must be a date YYYY-MM-DD, got {date!r}") from None
-    hours_ok = (
-        isinstance(window, list)
-        and len(window) == 2
-        and all(isinstance(h, int) and not isinstance(h, bool) for h in window)
-    )
-    if window is not None and not (hours_ok and 0 <= window[0] < window[1] <= 24):
-        raise UsageError(
-            f"{field_}.window must be [START, END] clock hours with 0 <= START < END <= 24, got {window!r}"
-        )
-    return CalibrationFleet(size, policy, str(date), None if window is None else (window[0], window[1]))
-
-
-def _closures(where: str, closures: dict) -> ClosureSpec:
-    def ids(key: str) -> tuple[int, ...]:
-        values = closures.get(key, [])
-        if not isinstance(values, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
-            raise UsageError(f"{where}: [closures] {key} must be a list of whole numbers")
-        return tuple(values)
-
-    polygon = closures.get("polygon", [])
-    ok = isinstance(polygon, list) and all(
-        isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) for c in p) for p in polygon
-    )
-    if not ok or (polygon and len(polygon) < 3):
-        raise UsageError(f"{where}: [closures] polygon must be a list of at least 3 [lon, lat] points")
-    return ClosureSpec(
-        ids("edges"), ids("zones"), tuple((float(a), float(b)) for a, b in polygon), str(closures.get("rationale", ""))
+        vtype_file=Path(bg.vtypes),
+        tau_s=float(bg.tau_s),
+        portal_share=float(bg.portal_share),
+        fleet_proxy=bg.fleet_proxy,
+        factor=float(bg.factor),
+        factor_by_hour={int(h): float(f) for h, f in bg.factor_by_hour.items()},
+        calibration_fleet=None
+        if fleet is None
+        else CalibrationFleet(fleet.size, fleet.policy, fleet.date, fleet.window),
+        jam_relief=bg.jam_relief,
     )
