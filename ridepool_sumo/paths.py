@@ -163,3 +163,22 @@ def sha256_of(path: Path, chunk: int = 1 << 20) -> str:
         while block := fh.read(chunk):
             digest.update(block)
     return digest.hexdigest()
+
+
+def check_output(path: os.PathLike[str] | str, option: str, data_dir: str | os.PathLike[str] | None = None) -> Path:
+    """An output path checked before anything runs: not inside the data directory, and creatable
+    and writable (its nearest existing ancestor is a writable folder). One :class:`UsageError` line."""
+    from ridepool_sumo.errors import UsageError
+
+    target = Path(path).expanduser().resolve()
+    data = resolve_data_dir(data_dir).resolve()
+    if target == data or data in target.parents:
+        raise UsageError(f"{option} {path}: inside the data directory {data}; write results elsewhere")
+    ancestor = target
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if ancestor != target and not ancestor.is_dir():
+        raise UsageError(f"{option} {path}: cannot be created, {ancestor} is a file")
+    if not os.access(ancestor if ancestor.is_dir() else ancestor.parent, os.W_OK):
+        raise UsageError(f"{option} {path}: cannot be written, {ancestor} is not writable")
+    return target

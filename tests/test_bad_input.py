@@ -51,19 +51,28 @@ CSV_CASES = {
     "missing column": (demand().drop(columns="dest_zone"), "missing column(s) ['dest_zone']"),
     "NaN node": (
         demand(origin_node=[10, np.nan, 12]),
-        "row 3, column 'origin_node': node index must be in 0..4090, got nan",
+        "row 3, column 'origin_node': a node index must be a whole number in [0, 4091), got nan",
     ),
     "unknown node": (
         demand(dest_node=[10, 11, 99_999]),
-        "row 4, column 'dest_node': node index must be in 0..4090, got 99999",
+        "row 4, column 'dest_node': a node index must be a whole number in [0, 4091), got 99999",
     ),
+    "fractional node": (
+        demand(origin_node=[10, 12.5, 12]),
+        "row 3, column 'origin_node': a node index must be a whole number in [0, 4091), got 12.5",
+    ),
+    "fractional request id": (
+        demand(request_id=[1, 2.5, 3]),
+        "row 3, column 'request_id': a request id must be a whole number",
+    ),
+    "text request id": (demand(request_id=["a", "b", "c"]), "row 2, column 'request_id': a request id must be"),
     "negative time": (
         demand(t_submit_s=[61200.0, -5.0, 61300.0]),
-        "row 3, column 't_submit_s': submission time must be seconds after midnight",
+        "row 3, column 't_submit_s': the submission time in seconds after midnight must be a finite number in [0, 86400)",
     ),
     "after the day": (
         demand(t_submit_s=[61200.0, 61300.0, 90_000.0]),
-        "row 4, column 't_submit_s': submission time must be seconds after midnight, 0 <= t < 86,400",
+        "row 4, column 't_submit_s': the submission time in seconds after midnight must be a finite number in [0, 86400)",
     ),
     "duplicate id": (demand(request_id=[5, 6, 5]), "row 4, column 'request_id': duplicate request_id 5"),
 }
@@ -269,3 +278,24 @@ def test_written_files_get_the_usual_permissions(tmp_path, manhattan):
     finally:
         os.umask(umask)
     assert (tmp_path / "d.parquet").stat().st_mode & 0o777 == 0o644
+
+
+def test_output_paths_are_checked_before_anything_runs(tmp_path, capsys, monkeypatch):
+    """An --out that cannot be created, or that lies in the data directory, is one line before any
+    input is loaded; nothing is written."""
+    from ridepool_sumo.apps.demand import main as demand_main
+    from ridepool_sumo.paths import resolve_data_dir
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    code, line = outcome(capsys, [*WINDOW, "--out", str(blocker / "run")])
+    assert code == 2 and "--out" in line and "cannot be created" in line and str(blocker) in line
+    data = resolve_data_dir()
+    code, line = outcome(capsys, [*WINDOW, "--out", str(data / "manhattan" / "run")])
+    assert code == 2 and "inside the data directory" in line
+    assert demand_main(["--date", "2024-02-22", "--out", str(data / "demand.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert "inside the data directory" in err and len(err.strip().splitlines()) == 1
+    assert not (data / "demand.parquet").exists() and not (data / "manhattan" / "run").exists()
+    assert demand_main(["--date", "2024-02-30", "--out", str(tmp_path / "d.parquet")]) == 2
+    assert "not a date" in capsys.readouterr().err and not (tmp_path / "d.parquet").exists()

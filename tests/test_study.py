@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -275,13 +277,13 @@ def test_the_study_table_pairs_each_background_run_with_its_run_without_the_flee
     assert table.loc[[names[1, 0], names[2000, 1]], "background_paired"].isna().all()
 
 
-CHILD_WITH_POOL = """
-import os, time
-from ridepool_sumo.apps.study.executors import local_pool
-pool = local_pool(1, poll_s=0.1)
-print(pool.submit(os.getpid).result(), flush=True)
-pool.submit(time.sleep, 120)
-time.sleep(120)
+CHILD_WITH_RUN = """
+import sys
+from ridepool_sumo.run_config import RunConfig
+from ridepool_sumo.apps.study.executors import RunTask, start_run_process
+process, _ = start_run_process(RunTask(RunConfig(date="2024-02-22", fleet=2000), sys.argv[1] + "/run"), sys.argv[1] + "/run.log", 0.1)
+print(process.pid, flush=True)
+process.join()
 """
 
 
@@ -292,11 +294,11 @@ def alive(pid: int) -> bool:
         return False
 
 
-def test_local_workers_end_when_the_study_is_killed():
-    """SIGKILL the process that owns the pool (SIGTERM without Ctrl-C's process group): its worker,
-    busy with a two-minute task, is gone within seconds instead of finishing it."""
+def test_local_workers_end_when_the_study_is_killed(tmp_path):
+    """SIGKILL the process that started a run (SIGTERM without Ctrl-C's process group): the run's
+    process, busy with a full day, is gone within seconds instead of finishing it."""
     child = subprocess.Popen(
-        [sys.executable, "-c", CHILD_WITH_POOL], stdout=subprocess.PIPE, text=True, cwd=PROJECT_ROOT
+        [sys.executable, "-c", CHILD_WITH_RUN, str(tmp_path)], stdout=subprocess.PIPE, text=True, cwd=PROJECT_ROOT
     )
     worker = int(child.stdout.readline())
     child.kill()
@@ -305,6 +307,40 @@ def test_local_workers_end_when_the_study_is_killed():
     while alive(worker) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive(worker)
+
+
+def test_a_run_whose_process_dies_is_one_failed_run_and_the_others_go_on(tmp_path):
+    """The first run's process is killed (SIGKILL, as an OOM kill) while it runs: that run is a
+    failure naming the signal and its last log lines, the other two finish."""
+
+    tasks = [
+        RunTask(RunConfig(date="2024-02-22", start="17:00", end="17:05", fleet=20, seed=s), str(tmp_path / f"run{s}"))
+        for s in range(3)
+    ]
+    victim: list[int] = []
+    log = tmp_path / "run0.log"
+
+    def kill_the_first_run() -> None:
+        """Once the first run has logged (it is under way), SIGKILL its process (the only one)."""
+        deadline = time.monotonic() + 60.0
+        while not victim and time.monotonic() < deadline:
+            children = multiprocessing.active_children()
+            if children and log.exists() and log.stat().st_size > 0:
+                victim.append(children[0].pid)
+                os.kill(children[0].pid, signal.SIGKILL)
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_the_first_run)
+    killer.start()
+    outcomes = dict(LocalExecutor(workers=1, poll_s=0.1).run(tasks))
+    killer.join()
+    assert victim
+    failed = outcomes[0]
+    assert isinstance(failed, RunFailure) and failed.error == "worker died: signal SIGKILL", failed
+    assert "last log lines" in failed.traceback and (tmp_path / "run0.log").is_file()
+    for i in (1, 2):
+        folder, summary = outcomes[i]
+        assert Path(folder).is_dir() and summary["checks"]["passed"] and not Path(f"{folder}.log").exists()
 
 
 CHILD_WITH_STUDY = """
@@ -632,3 +668,23 @@ def test_every_shipped_study_loads_and_its_runs_are_valid():
         assert study.runs, folder
         for config in study.runs.values():
             validate(config)
+
+
+def test_a_study_whose_runs_all_fail_writes_its_report_and_exits_1(tmp_path, capsys):
+    """Every run failing is a report of failures and exit 1, not a traceback; a quick study with a
+    value outside its domain is one line and writes nothing."""
+    folder = write_study(
+        tmp_path / "s",
+        TINY.replace('policy = ["myopic", "nm-rl+rl"]', 'policy = "myopic"\ninitial_positions = "/nonexistent.csv"'),
+    )
+    assert study_main(["run", str(folder), "--workers", "1", "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    report = (folder / "report.md").read_text()
+    assert "1 failed" in report and "/nonexistent.csv" in report
+    assert study_main(["run", str(folder), "--workers", "1", "--no-progress"]) == 1  # the table it wrote reads back
+    quick = tmp_path / "q"
+    assert study_main(["quick", str(quick), "--policies", "myopic", "--fleets", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{quick / 'study.toml'}: [[runs]] 'main': field 'fleet'" in err[0]
+    assert not quick.exists()

@@ -5,7 +5,6 @@ traceback; a bug always does)."""
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import functools
 import logging
 import os
@@ -64,13 +63,6 @@ def add_data_dir_option(parser: argparse.ArgumentParser) -> None:
         default=None,
         help=f"input data directory (default: ${DATA_ENV}, else ../shared/data beside the checkout)",
     )
-
-
-def parse_date(text: str) -> dt.date:
-    try:
-        return dt.date.fromisoformat(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"not a date (YYYY-MM-DD): {text!r}") from exc
 
 
 def positive_int(text: str) -> int:

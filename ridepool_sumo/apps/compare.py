@@ -17,6 +17,7 @@ import pandas as pd
 from ridepool_sumo.apps.cli import add_debug_option, guarded
 from ridepool_sumo.errors import DataError
 from ridepool_sumo.metrics import KPI_ROWS, kpi_table, kpis_by_hour
+from ridepool_sumo.paths import check_output
 from ridepool_sumo.results import read_tables
 
 SAME_KEYS = ("date", "start", "end", "fleet", "seed", "policy", "backend", "plan_times", "demand_file", "tlc_file")
@@ -55,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--by-hour", action="store_true", help="also KPIs per clock hour of submission, run beside run")
     add_debug_option(parser)
     args = parser.parse_args(argv)
+    if args.csv is not None:
+        check_output(args.csv, "--csv")
     summaries, configs = load_summaries(args.runs)
     labels = short_labels(list(summaries))
     if labels != list(summaries):

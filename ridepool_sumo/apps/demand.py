@@ -10,10 +10,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, parse_date, setup_logging
+from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
 from ridepool_sumo.data.day import demand_for_day, hourly_counts
 from ridepool_sumo.data.requests import save_requests
 from ridepool_sumo.inputs import load_inputs
+from ridepool_sumo.paths import check_output
+from ridepool_sumo.run_config import parse_date
 
 
 def describe(requests: pd.DataFrame) -> str:
@@ -35,7 +37,7 @@ def describe(requests: pd.DataFrame) -> str:
 @guarded("python -m ridepool_sumo.demand")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ridepool_sumo.demand", description=__doc__.splitlines()[0])
-    parser.add_argument("--date", type=parse_date, required=True, help="local date, YYYY-MM-DD")
+    parser.add_argument("--date", required=True, help="local date, YYYY-MM-DD")
     parser.add_argument("--out", type=Path, required=True, help="output parquet file")
     parser.add_argument(
         "--tlc", type=Path, default=None, help="TLC trip-record file (parquet/CSV); default: calibrated generator"
@@ -44,9 +46,11 @@ def main(argv: list[str] | None = None) -> int:
     add_data_dir_option(parser)
     add_debug_option(parser)
     args = parser.parse_args(argv)
+    check_output(args.out, "--out", args.data_dir)
+    date = parse_date(args.date, "--date")
     setup_logging()
     inputs = load_inputs(args.data_dir)
-    requests = demand_for_day(inputs, args.date, args.seed, args.tlc)
+    requests = demand_for_day(inputs, date, args.seed, args.tlc)
     save_requests(requests, args.out)
     print(describe(requests))
     print(f"written: {args.out}")

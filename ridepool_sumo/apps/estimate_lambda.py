@@ -20,6 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
+from ridepool_sumo.paths import check_output
 from ridepool_sumo.run_config import make_run_config
 from ridepool_sumo.sim.simulation import execute_run
 
@@ -61,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     add_data_dir_option(parser)
     add_debug_option(parser)
     args = parser.parse_args(argv)
+    if args.out is not None:
+        check_output(args.out, "--out", args.data_dir)
     setup_logging()
     if args.from_run is not None:
         report(*lambda_from_assignments(pd.read_parquet(args.from_run / "events" / "assignments.parquet")))

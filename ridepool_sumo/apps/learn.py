@@ -29,6 +29,7 @@ from ridepool_sumo.learning.dates import LEARNING_DATES
 from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, episodes_from_fcd
 from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day
 from ridepool_sumo.learning.values_io import save_values
+from ridepool_sumo.paths import check_output
 from ridepool_sumo.results import git_commit, package_versions, read_tables
 from ridepool_sumo.run_config import RunConfig, make_run_config
 
@@ -164,6 +165,7 @@ def learning_configs(args: argparse.Namespace, interval_s: float) -> dict[str, R
 )
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    check_output(args.out, "--out", args.data_dir)
     setup_logging()
     config = TDConfig(n=args.n, gamma=args.gamma)
     configs = {} if args.from_runs else learning_configs(args, config.interval_s)  # checked before anything runs

@@ -30,7 +30,10 @@ from ridepool_sumo.data.roads import load_road_network  # noqa: E402
 from ridepool_sumo.data.zones import ZoneMap, build_zone_map  # noqa: E402
 from ridepool_sumo.learning.td import ValueTable  # noqa: E402
 from ridepool_sumo.learning.values_io import load_values  # noqa: E402
-from ridepool_sumo.paths import resolve_data_dir  # noqa: E402
+from ridepool_sumo.paths import (
+    check_output,
+    resolve_data_dir,  # noqa: E402
+)
 from ridepool_sumo.results import read_tables  # noqa: E402
 
 
@@ -271,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     for sp in sub.choices.values():
         add_debug_option(sp)
     args = parser.parse_args(argv)
+    if getattr(args, "out", None) is not None:
+        check_output(args.out, "--out")
     setup_logging()
     root = resolve_data_dir(args.data_dir)
     zones = build_zone_map(load_road_network(root), root)

@@ -13,6 +13,7 @@ from pathlib import Path
 from ridepool_sumo.apps.cli import add_config_options, add_debug_option, config_values, guarded, setup_logging
 from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.metrics import kpi_table
+from ridepool_sumo.paths import check_output
 from ridepool_sumo.run_config import make_run_config
 from ridepool_sumo.sim.simulation import default_out, execute_run, validate
 
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging()
     config = make_run_config(config_values(args, RUN_DEFAULTS))
     validate(config)
-    out = args.out or default_out(config)
+    out = check_output(args.out or default_out(config), "--out", config.data_dir)
     folder, summary = execute_run(config, out, overwrite=args.overwrite, progress=not args.no_progress)
     print()
     print(kpi_table({f"{config.backend}/{config.policy}/{config.fleet}": summary}))

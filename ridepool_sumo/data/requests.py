@@ -55,6 +55,18 @@ def make_requests(columns: dict[str, np.ndarray], provenance: dict) -> pd.DataFr
     return df
 
 
+def column_domains(n_nodes: int, n_zones: int) -> dict[str, tuple[bool, float, float, str]]:
+    """Each numeric column's domain, declared once: (whole numbers only, low, high exclusive, meaning)."""
+    return {
+        "request_id": (True, -(2.0**53), 2.0**53, "a request id"),
+        "t_submit_s": (False, 0.0, DAY_S, "the submission time in seconds after midnight"),
+        "origin_node": (True, 0.0, float(n_nodes), "a node index"),
+        "dest_node": (True, 0.0, float(n_nodes), "a node index"),
+        "origin_zone": (True, 0.0, float(n_zones), "a zone index"),
+        "dest_zone": (True, 0.0, float(n_zones), "a zone index"),
+    }
+
+
 def validate_requests(
     df: pd.DataFrame, n_nodes: int, n_zones: int, source: str | Path = "requests", first_row: int = 1
 ) -> pd.DataFrame:
@@ -65,25 +77,20 @@ def validate_requests(
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:
         raise DataError(source, f"missing column(s) {missing}; a Requests table has {list(COLUMNS)}")
-    checks = [
-        (
-            "t_submit_s",
-            lambda s: np.isfinite(s) & (s >= 0) & (s < DAY_S),
-            f"submission time must be seconds after midnight, 0 <= t < {DAY_S:,.0f}",
-        ),
-        ("origin_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
-        ("dest_node", lambda s: (s >= 0) & (s < n_nodes), f"node index must be in 0..{n_nodes - 1}"),
-        ("origin_zone", lambda s: (s >= 0) & (s < n_zones), f"zone index must be in 0..{n_zones - 1}"),
-        ("dest_zone", lambda s: (s >= 0) & (s < n_zones), f"zone index must be in 0..{n_zones - 1}"),
-    ]
-    for col, ok, message in checks:
+    for col, (whole, low, high, meaning) in column_domains(n_nodes, n_zones).items():
         values = pd.to_numeric(df[col], errors="coerce").to_numpy(dtype=float)
-        good = ok(np.nan_to_num(values, nan=-1.0)) & ~np.isnan(values)
+        good = np.isfinite(values) & (values >= low) & (values < high)
+        if whole:
+            good &= np.mod(np.where(good, values, 0.0), 1.0) == 0.0
         if not good.all():
             i = int(np.flatnonzero(~good)[0])
             bad = df[col].iloc[i]
+            kind = "a whole number" if whole else "a finite number"
             raise DataError(
-                source, f"{message}, got {bad.item() if hasattr(bad, 'item') else bad!r}", row=i + first_row, column=col
+                source,
+                f"{meaning} must be {kind} in [{low:g}, {high:g}), got {bad.item() if hasattr(bad, 'item') else bad!r}",
+                row=i + first_row,
+                column=col,
             )
     dup = df["request_id"].duplicated()
     if dup.any():

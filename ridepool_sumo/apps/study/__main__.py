@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from ridepool_sumo.apps.study.grid import EXECUTORS, STUDY_FILE, Study, load_stu
 from ridepool_sumo.apps.study.report import write_report
 from ridepool_sumo.apps.study.runner import run_configs
 from ridepool_sumo.errors import UsageError
+from ridepool_sumo.paths import check_output
 
 log = logging.getLogger("ridepool_sumo.study")
 
@@ -186,8 +188,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging()
     if args.command == "quick":
+        check_output(args.out, "OUT")
+        text = quick_study_text(args)
+        with tempfile.TemporaryDirectory() as tmp:  # checked before anything is written
+            (Path(tmp) / STUDY_FILE).write_text(text, encoding="utf-8")
+            try:
+                load_study(Path(tmp))
+            except UsageError as exc:  # named as the file it would have been
+                raise UsageError(str(exc).replace(tmp, str(args.out))) from None
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / STUDY_FILE).write_text(quick_study_text(args), encoding="utf-8")
+        (args.out / STUDY_FILE).write_text(text, encoding="utf-8")
         args.study = args.out
     if args.command == "fleet-for":
         return fleet_for_command(args)

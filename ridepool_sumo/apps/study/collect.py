@@ -123,6 +123,9 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             columns = {k: v for k, v in carried[name].items() if k not in row} | {"source": COMMITTED_TABLE}
         rows.append({**row, **as_json_values(columns)})
     table = pd.DataFrame(rows)
+    for column in ("code_digest", "wall_time_s", "checks_failed", "source"):  # a study whose runs all failed has none
+        if column not in table.columns:
+            table[column] = None
     return table.sort_values(
         ["blocks", "backend", "variant", "fleet", "date", "seed", "run"], kind="stable"
     ).reset_index(drop=True)

@@ -12,11 +12,13 @@ cluster needs no shared file system.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import io
+import logging
 import multiprocessing
+import multiprocessing.connection
 import os
+import signal
 import tarfile
 import tempfile
 import threading
@@ -61,22 +63,33 @@ def execute_task(task: RunTask) -> tuple[str, dict] | RunFailure:
 
 
 def lost(exc: BaseException) -> RunFailure:
-    """A worker that died (crash, killed) rather than failed."""
+    """A remote worker that died (crash, killed) rather than failed."""
     return RunFailure(
         f"worker lost: {type(exc).__name__}: {exc}".splitlines()[0], "".join(traceback.format_exception(exc))
     )
 
 
+def died(exitcode: int, log: Path) -> RunFailure:
+    """A local run whose process ended without an outcome: its signal (SIGSEGV, SIGKILL: an OOM
+    kill or ``kill -9``) or exit code, and the last lines it logged."""
+    cause = f"signal {signal.Signals(-exitcode).name}" if exitcode < 0 else f"exit code {exitcode}"
+    tail = log.read_text(errors="replace").splitlines()[-LOG_TAIL:] if log.is_file() else []
+    return RunFailure(f"worker died: {cause}", "last log lines:\n" + "\n".join(tail))
+
+
+LOG_TAIL = 20
+
+
 def kill_children() -> None:
-    """End at once the processes this one started (a pool's workers, a worker's own)."""
+    """End at once the processes this one started (the runs' processes, a run's own)."""
     for child in multiprocessing.active_children():
         child.kill()
 
 
 def _die_with_parent(parent: int, poll_s: float) -> None:
-    """Pool initializer: end this worker, and the processes it started, once ``parent`` is gone.
+    """End this process, and the processes it started, once ``parent`` is gone.
 
-    A pool's workers outlive a study killed by SIGTERM (only Ctrl-C reaches the whole process
+    Run processes outlive a study killed by SIGTERM (only Ctrl-C reaches the whole process
     group): they finished their runs 15 min later and would have replaced the newer study's run
     folders with older code's."""
 
@@ -89,39 +102,64 @@ def _die_with_parent(parent: int, poll_s: float) -> None:
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
-def local_pool(workers: int, poll_s: float = 1.0) -> concurrent.futures.ProcessPoolExecutor:
-    """Fresh processes (spawned: no state inherited from the caller) that end with this one."""
-    return concurrent.futures.ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=_die_with_parent,
-        initargs=(os.getpid(), poll_s),
-    )
+def _run_in_child(task: RunTask, conn, log: str, parent: int, poll_s: float) -> None:
+    """A run's own process: its output (SUMO's included) to its log; the outcome back through ``conn``."""
+    _die_with_parent(parent, poll_s)
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", force=True)
+    conn.send(execute_task(task))
+    conn.close()
+
+
+def start_run_process(task: RunTask, log: Path, poll_s: float = 1.0):
+    """A fresh (spawned) process for one run that ends with this one; returns (process, connection)."""
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    process = ctx.Process(target=_run_in_child, args=(task, send, str(log), os.getpid(), poll_s), daemon=False)
+    process.start()
+    send.close()
+    return process, receive
 
 
 class LocalExecutor:
-    """A pool of fresh processes on this machine that dies with the study."""
+    """Each run in a fresh process of its own, ``workers`` at a time, all ending with the study:
+    a run whose process dies (a libsumo crash, an OOM kill, ``kill -9``) is that run's failure, with
+    its signal and last log lines (``<run>.log``), and the other runs go on."""
 
-    def __init__(self, workers: int | None = None):
+    def __init__(self, workers: int | None = None, poll_s: float = 1.0):
         self.workers = max(1, workers or (os.cpu_count() or 1))
+        self.poll_s = poll_s
 
     def run(self, tasks: list[RunTask]) -> Iterator[tuple[int, Outcome]]:
-        if self.workers == 1:
-            for i, task in enumerate(tasks):
-                yield i, execute_task(task)
-            return
-        with local_pool(min(self.workers, len(tasks)) or 1) as pool:
-            try:
-                futures = {pool.submit(execute_task, task): i for i, task in enumerate(tasks)}
-                for future in concurrent.futures.as_completed(futures):
-                    exc = future.exception()
-                    yield futures[future], lost(exc) if exc is not None else future.result()
-            except BaseException:
-                # SIGINT to this process alone (not Ctrl-C's process group) leaves the workers
-                # running, and leaving the pool would wait for their runs, 45 min at the evening peak
-                kill_children()
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
+        pending = list(enumerate(tasks))
+        running: dict[int, tuple] = {}  # index -> (process, connection, log)
+        try:
+            while pending or running:
+                while pending and len(running) < self.workers:
+                    i, task = pending.pop(0)
+                    log = Path(f"{task.out}.log")
+                    log.parent.mkdir(parents=True, exist_ok=True)
+                    running[i] = (*start_run_process(task, log, self.poll_s), log)
+                ready = multiprocessing.connection.wait(
+                    [c for _, c, _ in running.values()] + [p.sentinel for p, _, _ in running.values()]
+                )
+                for i in [i for i, (p, c, _) in running.items() if c in ready or p.sentinel in ready]:
+                    process, conn, log = running.pop(i)
+                    outcome = conn.recv() if conn.poll() else None
+                    process.join()
+                    conn.close()
+                    if outcome is None:
+                        yield i, died(process.exitcode, log)
+                        continue
+                    log.unlink(missing_ok=True)
+                    yield i, outcome
+        except BaseException:
+            # SIGINT to this process alone (not Ctrl-C's process group) leaves the runs going,
+            # 45 min at the evening peak: they end with the study
+            kill_children()
+            raise
 
     def close(self) -> None:
         """Nothing outlives :meth:`run` here."""
