@@ -688,3 +688,31 @@ def test_a_study_whose_runs_all_fail_writes_its_report_and_exits_1(tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{quick / 'study.toml'}: [[runs]] 'main': field 'fleet'" in err[0]
     assert not quick.exists()
+
+
+THREE_RUNS = TINY.replace('policy = ["myopic", "nm-rl+rl"]', 'policy = "myopic"\nseed = [0, 1, 2]')
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kill_after_s", [3.0, 7.0, 11.0], ids=["early", "mid", "late"])
+def test_a_study_killed_at_any_moment_loses_and_repeats_nothing_that_finished(tmp_path, kill_after_s):
+    """``study run`` SIGKILLed (with its run processes) at a moment inside its three runs, then run
+    again: every run that had finished is kept as it was (same manifest, not run again) and the
+    others are run, so the study ends whole. (Slow: three kill points, each a study and a rerun.)"""
+    folder = write_study(tmp_path / "s", THREE_RUNS)
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    cmd = [sys.executable, "-m", "ridepool_sumo.study", "run", str(folder), "--workers", "1", "--no-progress"]
+    child = subprocess.Popen(
+        cmd, cwd=PROJECT_ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    time.sleep(kill_after_s)
+    os.killpg(child.pid, signal.SIGKILL)
+    child.wait()
+    runs = folder / "runs"
+    finished = {p.name: (p / "manifest.json").read_text() for p in runs.glob("*") if (p / "manifest.json").is_file()}
+    again = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"{3 - len(finished)} ran, {len(finished)} reused" in again.stderr, again.stderr[-2000:]
+    for name, manifest in finished.items():
+        assert (runs / name / "manifest.json").read_text() == manifest
+    assert len([p for p in runs.glob("*") if (p / "manifest.json").is_file()]) == 3

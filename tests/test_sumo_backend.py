@@ -15,6 +15,8 @@ from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import DROPOFF, PICKUP
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.policies import make_policy
+from ridepool_sumo.sim.controller import Controller, RunAborted
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 from ridepool_sumo.sim.sumo.books import booking_order
 from ridepool_sumo.sim.sumo.planning_times import realised_edge_times
@@ -193,3 +195,27 @@ def test_booking_order_by_hand():
     assert booking_order([160.0, 100.0, 100.0], [DROPOFF, PICKUP, DROPOFF], [4, 5, 9]) == [2, 1, 0]
     assert booking_order([100.0, 100.0, 100.0], [PICKUP, DROPOFF, DROPOFF], [3, 3, 9]) == [2, 0, 1]
     assert booking_order([100.0, 100.0, 130.0], [DROPOFF, DROPOFF, PICKUP], [1, 2, 6]) == [0, 1, 2]
+
+
+class LosingBackend(SumoBackend):
+    """Takes the first taxi with a plan off the network once (as a relief or SUMO might)."""
+
+    lost: int | None = None
+
+    def advance_to(self, t: float):
+        if self.lost is None and self.fleet.n_stops.any():  # gone during the step, as SUMO would take it
+            self.lost = int(np.flatnonzero(self.fleet.n_stops)[0])
+            self.traci.vehicle.remove(f"v{self.lost}")
+        return super().advance_to(t)
+
+
+def test_a_taxi_that_leaves_the_network_with_a_plan_fails_the_run_naming_it(grid, tmp_path):
+    requests, initial = dense_demand(grid)
+    tt = TravelTimes(grid.network, use_cache=False)
+    params = ServiceParams()
+    backend = LosingBackend(grid, tt, params, tmp_path / "sumo", plan_times="sumo", refresh_s=300.0)
+    ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
+    with pytest.raises(RunAborted, match=r"taxi v\d+ left the SUMO network at t=\d+ s with \d+ planned stops") as err:
+        ctl.run(requests, np.asarray(initial), 0.0, 900.0, progress=False)
+    assert f"taxi v{backend.lost} left" in str(err.value) and "of request" in str(err.value)
+    assert len(err.value.output.tables["requests"]) == len(requests)  # the events until then are kept

@@ -161,7 +161,18 @@ class SumoBackend(StateSync):
         self._leg_odo[:] = self._odometer_start
 
     def _odometers(self) -> np.ndarray:
-        return np.array([self.traci.vehicle.getDistance(f"v{v}") for v in range(self.fleet.n_vehicles)])
+        """Each taxi's odometer (NaN for one no longer in SUMO: a run that fails on it keeps its books)."""
+        present = set(self.traci.vehicle.getIDList())
+        return np.array(
+            [
+                self.traci.vehicle.getDistance(f"v{v}") if f"v{v}" in present else np.nan
+                for v in range(self.fleet.n_vehicles)
+            ]
+        )
+
+    def _gone_taxis(self) -> list[int]:
+        present = set(self.traci.vehicle.getIDList())
+        return [v for v in range(self.fleet.n_vehicles) if f"v{v}" not in present]
 
     def _add_persons_until(self, horizon: float) -> None:
         """Register the requests submitted up to ``horizon`` as SUMO persons with a taxi ride."""
@@ -189,7 +200,13 @@ class SumoBackend(StateSync):
     def advance_to(self, t: float) -> StepReport:
         self._add_persons_until(t + self.params.step_s)
         t0 = time.perf_counter()
-        self.traci.simulationStep(t)
+        try:
+            self.traci.simulationStep(t)
+        except self.traci.TraCIException:
+            gone = self._gone_taxis()
+            if gone:  # SUMO's taxi device trips over a taxi that left: name it instead
+                self._lost_taxi(gone[0], t)
+            raise
         t1 = time.perf_counter()
         self.timings["stepping_s"] += t1 - t0
         self.times.set_speeds(t)
@@ -294,8 +311,13 @@ class SumoBackend(StateSync):
         for vid in traci.vehicle.getIDList():
             if at_stop(traci, vid):
                 traci.vehicle.resume(vid)
-        traci.simulationStep(traci.simulation.getTime() + self.scenario.step_length)
-        traci.close()
+        try:
+            traci.simulationStep(traci.simulation.getTime() + self.scenario.step_length)
+        except traci.TraCIException:
+            if not self._gone_taxis():  # a run failing on a lost taxi still writes what it has
+                raise
+        finally:
+            traci.close()
         relief = {f"gridlock_{k}": n for k, n in dataclasses.asdict(self.jams.counts).items()}
         self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), **relief}
         if self.background:

@@ -153,6 +153,8 @@ class StateSync:
         results = traci.vehicle.getAllSubscriptionResults()
         vids = [f"v{v}" for v in range(f.n_vehicles)]
         rows = [results.get(vid) for vid in vids]
+        if len(results) < f.n_vehicles:  # every taxi was inserted at the start: one is gone
+            self._lost_taxi(self._gone_taxis()[0], t)
         edge = np.array([self.edge_index.get(r[tc.VAR_ROAD_ID], -1) if r else -1 for r in rows], dtype=np.int64)
         lane_pos = np.array([r[tc.VAR_LANEPOSITION] if r else 0.0 for r in rows])
         stopped = np.array([bool(r[tc.VAR_STOPSTATE] & STOPPED) if r else False for r in rows])
@@ -205,3 +207,17 @@ class StateSync:
         self.traci.vehicle.resume(f"v{v}")
         self.stale_stops_released += 1
         return True
+
+    def _lost_taxi(self, v: int, t: float) -> None:
+        """A taxi that left the network (a relief or SUMO took it off): the run cannot keep its
+        plan, so it fails here, naming the taxi, the time and the stop it still had."""
+        f = self.fleet
+        if f.n_stops[v]:
+            kind, r, node = int(f.stop_kind[v, 0]), int(f.stop_req[v, 0]), int(f.stop_node[v, 0])
+            what = "relocation" if kind == RELOCATE else "pickup" if kind == PICKUP else "drop-off"
+            stop = f"with {int(f.n_stops[v])} planned stops, the next the {what}"
+            stop += f" of request {int(self.book.request_id[r])}" if r >= 0 else ""
+            stop += f" at node {node}"
+        else:
+            stop = "idle, with no planned stop"
+        raise RuntimeError(f"taxi v{v} left the SUMO network at t={t:.0f} s {stop}")
