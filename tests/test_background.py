@@ -791,7 +791,7 @@ def test_calibration_over_a_window_settles_its_hours_in_order(grid):
     10 %, once measured outside the tolerance; an hour measured again at the volumes it drove
     repeats its median (its trips are its own); each hour is stored with every round's context;
     a second call continues the stored rounds; the window is the only span it calibrates, and a
-    run reads its volumes only within it and only for the same window."""
+    run reads its volumes only within it and only for the same window. (Slow, ~50 s: the rounds are real controller runs of a two-hour window with background traffic.)"""
     fleet = CalibrationFleet(30, "myopic", "2024-02-22", window=(8, 10))
     sc = with_fleet(background_grid(grid, {8: 1.2, 9: 1.25}), fleet)
     settings = VolumeSettings(rounds=3, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
@@ -919,6 +919,7 @@ def closed_background_run(grid, tmp_path_factory, request):
 
 @pytest.mark.slow
 def test_event_checks_hold_with_background_traffic(closed_background_run):
+    """Slow, ~40 s in its fixture: an hour of background traffic and taxis on the grid, once per jam rule; the other background-run tests share it."""
     sc, _, tables, out, backend = closed_background_run
     result = audit_books(tables, ServiceParams().capacity, out)
     assert result["passed"], failed_checks(result)
@@ -1142,7 +1143,7 @@ def test_the_warm_up_drives_at_the_windows_first_hour():
 def test_the_stall_rule_in_a_calibration_round(grid, tmp_path, volume, same):
     """A round with ``jam_relief = "stall"`` applies the rule every controller step, as a run does:
     where no car stalls, both rules realise the same link times to the digit; in gridlock the
-    stall rule ends jams that SUMO's teleport leaves, so links are left faster."""
+    stall rule ends jams that SUMO's teleport leaves, so links are left faster. (Slow, ~35 s: two SUMO rounds in gridlock, which is what the rule is for.)"""
     teleport = background_grid(grid, {8: 1.2})
     stall = dataclasses.replace(teleport, background=dataclasses.replace(teleport.background, jam_relief="stall"))
     settings = VolumeSettings(warmup_s=900.0, od_routes=50)

@@ -72,6 +72,7 @@ def test_static_run_replays_in_sumo(tmp_path, manhattan, capsys):
 
 @pytest.mark.slow
 def test_sumo_run_folder_holds_its_replay(tmp_path, manhattan):
+    """Slow with an empty cache (up to ~2 min): the Manhattan SUMO build and its speed calibration run first."""
     run = tmp_path / "sumo"
     umask = os.umask(0o022)
     try:

@@ -401,6 +401,7 @@ def test_a_remote_run_that_fails_ships_back_what_it_did(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_ray_executor_gives_the_local_digests(tmp_path):
+    """Slow, ~30 s: a local Ray starts and runs the study."""
     pytest.importorskip("ray")
     folder = write_study(tmp_path / "s", TINY)
     study = load_study(folder)

@@ -120,7 +120,9 @@ def test_same_seed_same_sumo_events(grid, tmp_path):
         pd.testing.assert_frame_equal(first[name], second[name])
 
 
+@pytest.mark.slow
 def test_hourly_link_speeds_are_set_in_sumo(grid, tmp_path):
+    """Slow, ~30 s: the hourly speed calibration of the grid runs first."""
     import dataclasses
 
     import libsumo
