@@ -59,6 +59,8 @@ class InsertionSearch:
         self.stop_model = stop_model or StopModel.at_nodes(travel_times.time_s.shape[0])
         self._buffers: tuple[np.ndarray, ...] = ()
         self._fastest: tuple[np.ndarray, np.ndarray] | None = None  # (layers, their elementwise minimum)
+        self._to: tuple[np.ndarray, np.ndarray] | None = None  # (one layer's times, their transpose)
+        self._none = np.empty(0, dtype=np.float32)
 
     def _fastest_of(self, layers: np.ndarray) -> np.ndarray:
         """Each pair's time at its fastest layer (the pruning bound with hourly layers), once per stack."""
@@ -67,6 +69,17 @@ class InsertionSearch:
         if self._fastest is None or self._fastest[0] is not layers:
             self._fastest = (layers, layers.min(axis=0))
         return self._fastest[1]
+
+    def _columns_to(self, o: int, d: int) -> tuple[np.ndarray, np.ndarray]:
+        """With one layer, its times to ``o`` and to ``d`` as contiguous rows of its transpose
+        (made once per table): the kernel reads them for every vehicle, where a column of the
+        table costs a cache miss each. With a stack of layers, nothing (the kernel looks up by hour)."""
+        time_s = self.travel_times.time_s
+        if self.travel_times.time_layers.shape[0] != 1:
+            return self._none, self._none
+        if self._to is None or self._to[0] is not time_s:
+            self._to = (time_s, np.ascontiguousarray(time_s.T))
+        return self._to[1][o], self._to[1][d]
 
     def _out(self, n: int) -> tuple[np.ndarray, ...]:
         if not self._buffers or len(self._buffers[0]) < n:
@@ -119,6 +132,7 @@ class InsertionSearch:
             book.t_pickup,
             tt.time_layers,
             self._fastest_of(tt.time_layers),
+            *self._columns_to(int(origin), int(dest)),
             float(tt.layer_start_s),
             float(tt.layer_len_s),
             weights.theta,

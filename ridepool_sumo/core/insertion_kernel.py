@@ -32,7 +32,7 @@ import numba
 import numpy as np
 
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE
-from ridepool_sumo.core.stops import layer_of, leg_time
+from ridepool_sumo.core.stops import layer_of, leg_time, leg_to
 
 EPS = 1e-6
 INF = np.inf
@@ -75,6 +75,8 @@ def _insertion_search(
     req_pickup,
     layers,
     fastest,
+    to_o,
+    to_d,
     layer_start,
     layer_len,
     theta,
@@ -129,10 +131,11 @@ def _insertion_search(
             ]
         )
         # through its other stops it may reach o in a faster later hour: prune by the fastest hour's times
-        if (
-            t0 + leg_time(tt0 if one else fastest, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
-            > lp_new + EPS
-        ):
+        if one:  # one layer: the times to o from one contiguous row (the same values)
+            reach = leg_to(to_o, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
+        else:
+            reach = leg_time(fastest, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
+        if t0 + reach > lp_new + EPS:
             continue
         cap = capacity[v]
         pn0 = s0 if at_stop0 else -1
@@ -198,8 +201,11 @@ def _insertion_search(
                 )
             if b_load + 1 > cap:
                 continue
-            tt = tt0 if one or i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
-            a_p = b_t + leg_time(tt, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
+            if one:
+                a_p = b_t + leg_to(to_o, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
+            else:
+                tt = tt0 if i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
+                a_p = b_t + leg_time(tt, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
             if a_p > lp_new + EPS:
                 if one:
                     break  # later pickup positions arrive no earlier (with hourly layers a later departure may arrive earlier)
@@ -209,8 +215,11 @@ def _insertion_search(
             c_prev = o
             c_cum = b_cum + (alpha - 1.0) * a_p - alpha * t_sub_new
             for j in range(i, n + 1):
-                tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
-                a_d = c_dep + leg_time(tt, c_node, True, d, leave_node, leave_s, approach_s, overhead)
+                if one:
+                    a_d = c_dep + leg_to(to_d, c_node, True, d, leave_node, leave_s, approach_s, overhead)
+                else:
+                    tt = layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
+                    a_d = c_dep + leg_time(tt, c_node, True, d, leave_node, leave_s, approach_s, overhead)
                 if a_d > ld_new + EPS:
                     if one:
                         break  # later drop-off positions arrive no earlier (not so with hourly layers)

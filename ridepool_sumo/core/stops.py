@@ -154,6 +154,19 @@ def leg_time(time_s, a, from_stop, b, leave_node, leave_s, approach_s, overhead)
     return time_s[a, b] + approach_s[b] + overhead
 
 
+@numba.njit(cache=True, inline="always")
+def leg_to(col, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
+    """:func:`leg_time` to ``b`` read from ``col``, the times of one layer to ``b`` (``col[x] ==
+    time_s[x, b]``): the same values from one contiguous row instead of a column."""
+    if from_stop:
+        if a == b:
+            return 0.0
+        return leave_s[a] + col[leave_node[a]] + approach_s[b] + overhead
+    if a == b:
+        return approach_s[b]
+    return col[a] + approach_s[b] + overhead
+
+
 @numba.njit(cache=True)
 def _legs(layers, layer_start, layer_len, depart, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
     out = np.empty(len(a))
