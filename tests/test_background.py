@@ -46,7 +46,7 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 from ridepool_sumo.sim.sumo.planning_times import Drive
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
-from ridepool_sumo.sumo_io.binaries import sumo_binary
+from ridepool_sumo.sumo_io.command import NO_TELEPORT, TAXI_DEVICE, sumo_command
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
@@ -1056,25 +1056,7 @@ def test_rerouting_background_drives_around_a_jam_and_taxis_keep_their_route(gri
     e1, e2, e3 = straight_pair(grid)
     k1 = ids.index(e1)
     route = [ids[e] for e in block_loop(net, int(net.edge_from[k1]), ids.index(e2)) * 3] + [e1, e2, e3]
-    libsumo.start(
-        [
-            sumo_binary("sumo"),
-            "-n",
-            str(grid.net_file),
-            "-a",
-            f"{grid.vtype_file},{vtypes}",
-            "--time-to-teleport",
-            "-1",
-            "--device.taxi.dispatch-algorithm",
-            "traci",
-            "--device.taxi.idle-algorithm",
-            "stop",
-            "--no-step-log",
-            "true",
-            "--no-warnings",
-            "true",
-        ]
-    )
+    libsumo.start(sumo_command(grid.net_file, [grid.vtype_file, vtypes], options=[*NO_TELEPORT, *TAXI_DEVICE]))
     try:
         libsumo.route.add("through", [e2, e3])
         libsumo.vehicle.add("blocker", "through", typeID="background")

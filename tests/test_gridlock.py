@@ -11,8 +11,7 @@ import pytest
 from helpers import BACKGROUND_VTYPES, straight_pair
 
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
-from ridepool_sumo.sumo_io.binaries import sumo_binary
-from ridepool_sumo.sumo_io.command import NO_JUMPS
+from ridepool_sumo.sumo_io.command import NO_JUMPS, NO_TELEPORT, TAXI_DEVICE, sumo_command
 from ridepool_sumo.traffic.gridlock import (
     DRAIN_STANDING_S,
     GRIDLOCK_S,
@@ -50,21 +49,7 @@ def test_a_taxi_creeping_in_a_queue_is_stalled_though_sumo_never_sees_it_wait(gr
     waiting time restarts every 80 s and never reaches GRIDLOCK_S, but it has driven less than
     STALL_M in GRIDLOCK_S; a taxi driving freely on another street is never stalled."""
     e1, e2, e3 = straight_pair(grid)
-    libsumo.start(
-        [
-            sumo_binary("sumo"),
-            "-n",
-            str(grid.net_file),
-            "-a",
-            f"{grid.vtype_file},{BACKGROUND_VTYPES}",
-            "--time-to-teleport",
-            "-1",
-            "--no-step-log",
-            "true",
-            "--no-warnings",
-            "true",
-        ]
-    )
+    libsumo.start(sumo_command(grid.net_file, [grid.vtype_file, BACKGROUND_VTYPES], options=NO_TELEPORT))
     try:
         libsumo.route.add("line", [e1, e2, e3])
         libsumo.vehicle.add("creeper", "line", typeID="background")
@@ -99,23 +84,17 @@ def jam(grid, tmp_path):
 
     def start(queue_prefix: str, n_queue: int):
         libsumo.start(
-            [
-                sumo_binary("sumo"),
-                "-n",
-                str(grid.net_file),
-                "-a",
-                f"{grid.vtype_file},{BACKGROUND_VTYPES}",
-                "--time-to-teleport",
-                "-1",
-                "--no-step-log",
-                "true",
-                "--no-warnings",
-                "true",
-                "--tripinfo-output",
-                str(tmp_path / "tripinfo.xml"),
-                "--tripinfo-output.write-unfinished",
-                "true",
-            ]
+            sumo_command(
+                grid.net_file,
+                [grid.vtype_file, BACKGROUND_VTYPES],
+                options=[
+                    *NO_TELEPORT,
+                    "--tripinfo-output",
+                    str(tmp_path / "tripinfo.xml"),
+                    "--tripinfo-output.write-unfinished",
+                    "true",
+                ],
+            )
         )
         libsumo.route.add("through", [e2, e3])
         libsumo.route.add("taxi", [e1, e2, e3])
@@ -210,23 +189,7 @@ def test_nothing_happens_while_the_next_link_has_room(jam):
 
 def start_taxi_sumo(grid) -> None:
     libsumo.start(
-        [
-            sumo_binary("sumo"),
-            "-n",
-            str(grid.net_file),
-            "-a",
-            f"{grid.vtype_file},{BACKGROUND_VTYPES}",
-            "--time-to-teleport",
-            "-1",
-            "--device.taxi.dispatch-algorithm",
-            "traci",
-            "--device.taxi.idle-algorithm",
-            "stop",
-            "--no-step-log",
-            "true",
-            "--no-warnings",
-            "true",
-        ]
+        sumo_command(grid.net_file, [grid.vtype_file, BACKGROUND_VTYPES], options=[*NO_TELEPORT, *TAXI_DEVICE])
     )
 
 
@@ -333,26 +296,18 @@ def test_a_taxi_that_collides_is_not_teleported(grid, tmp_path, jumps):
     e1, e2, e3 = straight_pair(grid)
     options = ["--time-to-teleport", "-1"] if jumps else list(NO_JUMPS)
     libsumo.start(
-        [
-            sumo_binary("sumo"),
-            "-n",
-            str(grid.net_file),
-            "-a",
-            f"{grid.vtype_file},{BACKGROUND_VTYPES}",
-            *options,
-            "--device.taxi.dispatch-algorithm",
-            "traci",
-            "--device.taxi.idle-algorithm",
-            "stop",
-            "--statistic-output",
-            str(tmp_path / "statistics.xml"),
-            "--tripinfo-output",
-            str(tmp_path / "tripinfo.xml"),
-            "--no-step-log",
-            "true",
-            "--no-warnings",
-            "true",
-        ]
+        sumo_command(
+            grid.net_file,
+            [grid.vtype_file, BACKGROUND_VTYPES],
+            options=[
+                *options,
+                *TAXI_DEVICE,
+                "--statistic-output",
+                str(tmp_path / "statistics.xml"),
+                "--tripinfo-output",
+                str(tmp_path / "tripinfo.xml"),
+            ],
+        )
     )
     try:
         libsumo.route.add("line", [e1, e2, e3])

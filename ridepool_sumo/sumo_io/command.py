@@ -15,26 +15,31 @@ NO_JUMPS = (*NO_TELEPORT, "--time-to-teleport.ride", "-1", "--collision.action",
 cause one) is counted, not acted on; SUMO's default teleports the colliding vehicle ahead, which
 skips a taxi's stops or, past its route's end, takes it off the network."""
 QUIET = ("--no-step-log", "true", "--no-warnings", "true")
+TAXI_DEVICE = ("--device.taxi.dispatch-algorithm", "traci", "--device.taxi.idle-algorithm", "stop")
+"""Taxis dispatched by TraCI (the controller), idling at a stop between plans."""
 
 
 def sumo_command(
     net_file: Path | str,
     additional: Sequence[Path | str],
     *,
-    begin: float,
-    seed: int,
-    step_length: float = 1.0,
+    begin: float | None = None,
+    seed: int | None = None,
+    step_length: float | None = None,
     end: float | None = None,
     routes: Path | str | None = None,
     mesosim: bool = False,
     options: Sequence[str] = NO_TELEPORT,
 ) -> list[str]:
-    """``sumo`` on ``net_file`` with its additional files, quiet, deterministic by ``seed``;
-    ``options``: the run's own outputs and rules (default: no global teleport)."""
+    """``sumo`` on ``net_file`` with its additional files, quiet; ``begin``, ``seed`` and
+    ``step_length`` when given (else SUMO's defaults); ``options``: the run's own outputs and rules
+    (default: no global teleport)."""
     cmd = [sumo_binary("sumo"), "-n", str(net_file), "-a", ",".join(map(str, additional))]
     if routes is not None:
         cmd += ["-r", str(routes)]
-    cmd += ["--begin", str(begin), "--step-length", str(step_length), "--seed", str(seed)]
+    for option, value in (("--begin", begin), ("--step-length", step_length), ("--seed", seed)):
+        if value is not None:
+            cmd += [option, str(value)]
     if end is not None:
         cmd += ["--end", str(end)]
     cmd += [*options, *QUIET]

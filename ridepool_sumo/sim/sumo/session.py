@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ridepool_sumo.scenario import SumoScenario
-from ridepool_sumo.sumo_io.command import NO_JUMPS, sumo_command
+from ridepool_sumo.sumo_io.command import NO_JUMPS, TAXI_DEVICE, sumo_command
 from ridepool_sumo.sumo_io.outputs import STATISTICS_FILE, STOPINFO_FILE, TRIPINFO_FILE
 from ridepool_sumo.traffic.match import EDGEDATA_FILE
 from ridepool_sumo.traffic.trips import window_hours, with_warmup, write_trips
@@ -46,10 +46,7 @@ def run_command(
         )
         additional += [scenario.background.vtype_file, edgedata]
     options = [
-        "--device.taxi.dispatch-algorithm",
-        "traci",
-        "--device.taxi.idle-algorithm",
-        "stop",
+        *TAXI_DEVICE,
         *NO_JUMPS,
         "--fcd-output",
         str(out / "fcd.xml"),
