@@ -123,6 +123,14 @@ def start_run_process(task: RunTask, log: Path, poll_s: float = 1.0):
     return process, receive
 
 
+def _received(conn) -> Outcome | None:
+    """What a run's process sent, or None when it died first (its end of the pipe closed unwritten)."""
+    try:
+        return conn.recv() if conn.poll() else None
+    except EOFError:
+        return None
+
+
 class LocalExecutor:
     """Each run in a fresh process of its own, ``workers`` at a time, all ending with the study:
     a run whose process dies (a libsumo crash, an OOM kill, ``kill -9``) is that run's failure, with
@@ -147,7 +155,7 @@ class LocalExecutor:
                 )
                 for i in [i for i, (p, c, _) in running.items() if c in ready or p.sentinel in ready]:
                     process, conn, log = running.pop(i)
-                    outcome = conn.recv() if conn.poll() else None
+                    outcome = _received(conn)
                     process.join()
                     conn.close()
                     if outcome is None:
