@@ -19,6 +19,7 @@ from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
 from ridepool_sumo.sim.sumo.backend import SumoBackend
+from ridepool_sumo.sumo_io.outputs import read_stopinfo
 
 
 def random_network(n_nodes: int, seed: int, extra_edges: int | None = None, extent_m: float = 3000.0) -> RoadNetwork:
@@ -81,20 +82,20 @@ def straight_pair(grid) -> tuple[str, str, str]:
 
 
 def parse_stopinfo(path: Path) -> pd.DataFrame:
-    """SUMO's stop output: one row per act a stop performed (listed, and it (un)loaded someone)."""
+    """SUMO's stop output (read by :func:`~ridepool_sumo.sumo_io.outputs.read_stopinfo`) as the acts
+    it performed: one row per act a stop lists and for which it (un)loaded someone."""
     rows = []
-    for el in ET.parse(path).getroot().iter("stopinfo"):
-        loaded, unloaded = int(el.get("loadedPersons")), int(el.get("unloadedPersons"))
-        for act in el.get("actType", "").split(","):
+    for stop in read_stopinfo(path).itertuples():
+        for act in stop.act_type.split(","):
             parts = act.split()
-            if parts and ((parts[0] == "pickup" and loaded) or (parts[0] == "dropOff" and unloaded)):
+            if parts and ((parts[0] == "pickup" and stop.loaded) or (parts[0] == "dropOff" and stop.unloaded)):
                 rows.append(
                     {
-                        "vehicle": int(el.get("id")[1:]),
+                        "vehicle": int(stop.id[1:]),
                         "kind": "pickup" if parts[0] == "pickup" else "dropoff",
                         "request_id": int(parts[1][1:]),
-                        "started": float(el.get("started")),
-                        "aboard_after": int(el.get("initialPersons")) + loaded - unloaded,
+                        "started": stop.started,
+                        "aboard_after": stop.initial + stop.loaded - stop.unloaded,
                     }
                 )
     return pd.DataFrame(rows)
