@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import re
 import shutil
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import libsumo
 import numpy as np
@@ -1145,3 +1149,54 @@ def test_the_stall_rule_in_a_calibration_round(grid, tmp_path, volume, same):
         assert np.array_equal(t[seen], s[seen]) and seen.sum() > 50
     else:
         assert np.nanmean(s) < 0.95 * np.nanmean(t), (np.nanmean(s), np.nanmean(t))  # 28.5 vs 31.9 s a link here
+
+
+CALIBRATE_IN_A_CHILD = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[2])
+from helpers import BACKGROUND_VTYPES
+from test_background import background_grid
+from conftest import VTYPES
+from ridepool_sumo.apps.calibrate.rounds import calibrate_volumes
+from ridepool_sumo.scenario import scenario_from_net
+from ridepool_sumo.sumo_io.command import grid_net
+from ridepool_sumo.traffic.volumes import VolumeSettings
+folder = Path(sys.argv[1])
+net = folder / "grid.net.xml"
+if not net.exists():
+    grid_net(net)
+sc = background_grid(scenario_from_net(net, VTYPES), {8: 1.2, 10: 1.05})
+settings = VolumeSettings(rounds=4, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0)
+calibrate_volumes(sc, range(8, 11), settings, progress=False, workers=1)
+"""
+
+
+def stored_rounds_in(folder):
+    """Each stored hour's rounds (volume, median) in the one store under ``folder``."""
+    stores = list(folder.rglob("volumes.json"))
+    if not stores:
+        return {}
+    hours = json.loads(stores[0].read_text()).get("hours", {})
+    return {h: [tuple(r) for r in v["history"]] for h, v in hours.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="a second calibrate call measures a stored hour that was within tolerance again, and gives "
+    "every hour --rounds more rounds: resuming a calibration is not yet its continuation",
+)
+def test_calibrating_again_measures_nothing_it_has_measured(tmp_path):
+    """A calibration interrupted anywhere is resumed by calling it again; so a call after a whole
+    calibration (the interruption at its very end) must find every hour done and measure nothing.
+    (Slow, ~30 s: two calibrations of three hours in a child process.)"""
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    cmd = [sys.executable, "-c", CALIBRATE_IN_A_CHILD, str(tmp_path), str(Path(__file__).parent)]
+    first = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    whole = stored_rounds_in(tmp_path)
+    assert sorted(whole) == ["10", "8", "9"]
+    again = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert stored_rounds_in(tmp_path) == whole
