@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from types import SimpleNamespace
@@ -16,6 +17,8 @@ from ridepool_sumo.learning.td import TDConfig, ValueTable
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import PROJECT_ROOT
 from ridepool_sumo.policies import make_policy
+from ridepool_sumo.scenario.closures import closed_edges
+from ridepool_sumo.scenario.spec import BackgroundSpec, ClosureSpec
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
 from ridepool_sumo.sim.sumo.backend import SumoBackend
@@ -296,3 +299,23 @@ def svg_data_artists(path: Path) -> list[int]:
         patches = [c for c in children if c.startswith("patch_")]
         counts.append(sum(c.startswith(DATA_ARTISTS) for c in children) + max(0, len(patches) - 5))
     return counts
+
+
+def background_grid(
+    grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES
+):
+    """The grid with background traffic (vType file ``vtypes``); the data's hour h takes
+    ``slowdowns[h]`` x the free-flow link times (the target the volumes are calibrated to)."""
+    net = grid.network
+    hourly = np.repeat(net.time_s[:, None], 24, axis=1)
+    for hour, slowdown in (slowdowns or {}).items():
+        hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
+    network = dataclasses.replace(net, hourly_by_column_s=hourly)
+    closed_idx = closed_edges(ClosureSpec(edge_ids=closed), network, None, "test") if closed else np.zeros(0, np.int64)
+    return dataclasses.replace(
+        grid,
+        network=network,
+        traffic="background",
+        background=BackgroundSpec(vtype_file=vtypes, fleet_proxy=0),
+        closed_edges=closed_idx,
+    )

@@ -17,7 +17,7 @@ import libsumo
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import BACKGROUND_VTYPES, assert_drawn_png, dense_demand, straight_pair
+from helpers import BACKGROUND_VTYPES, assert_drawn_png, background_grid, dense_demand, straight_pair
 
 from ridepool_sumo.apps.calibrate.measures import simulate_hours
 from ridepool_sumo.apps.calibrate.report import write_report
@@ -45,7 +45,7 @@ from ridepool_sumo.policies import make_policy
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
 from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
-from ridepool_sumo.scenario.spec import BackgroundSpec, CalibrationFleet, ClosureSpec, read_spec, scenario_files
+from ridepool_sumo.scenario.spec import CalibrationFleet, ClosureSpec, read_spec, scenario_files
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 from ridepool_sumo.sim.sumo.planning_times import Drive
@@ -65,26 +65,6 @@ from ridepool_sumo.traffic.volumes import (
 from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_times
 
 REROUTING_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background-rerouting" / "background.add.xml"
-
-
-def background_grid(
-    grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES
-):
-    """The grid with background traffic (vType file ``vtypes``); the data's hour h takes
-    ``slowdowns[h]`` x the free-flow link times (the target the volumes are calibrated to)."""
-    net = grid.network
-    hourly = np.repeat(net.time_s[:, None], 24, axis=1)
-    for hour, slowdown in (slowdowns or {}).items():
-        hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
-    network = dataclasses.replace(net, hourly_by_column_s=hourly)
-    closed_idx = closed_edges(ClosureSpec(edge_ids=closed), network, None, "test") if closed else np.zeros(0, np.int64)
-    return dataclasses.replace(
-        grid,
-        network=network,
-        traffic="background",
-        background=BackgroundSpec(vtype_file=vtypes, fleet_proxy=0),
-        closed_edges=closed_idx,
-    )
 
 
 # -- the scenario files -------------------------------------------------------------------------------
@@ -1155,8 +1135,7 @@ CALIBRATE_IN_A_CHILD = """
 import sys
 from pathlib import Path
 sys.path.insert(0, sys.argv[2])
-from helpers import BACKGROUND_VTYPES
-from test_background import background_grid
+from helpers import BACKGROUND_VTYPES, background_grid
 from conftest import VTYPES
 from ridepool_sumo.apps.calibrate.rounds import calibrate_volumes
 from ridepool_sumo.scenario import scenario_from_net
