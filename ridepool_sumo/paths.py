@@ -182,3 +182,9 @@ def check_output(path: os.PathLike[str] | str, option: str, data_dir: str | os.P
     if not os.access(ancestor if ancestor.is_dir() else ancestor.parent, os.W_OK):
         raise UsageError(f"{option} {path}: cannot be written, {ancestor} is not writable")
     return target
+
+
+def shown_path(path: Path) -> str:
+    """A path as a message shows it: relative to the checkout when inside it."""
+    path = Path(path).resolve()
+    return str(path.relative_to(PROJECT_ROOT)) if path.is_relative_to(PROJECT_ROOT) else str(path)

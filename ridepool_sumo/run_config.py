@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as dt
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
@@ -64,9 +65,23 @@ def _whole(value: Any) -> Any:
     return value
 
 
+def _hour_factors(value: Any) -> Any:
+    """``17=1.3,18=1.2`` (the command line's form) as {17: 1.3, 18: 1.2}; a mapping as it is."""
+    if not isinstance(value, str):
+        return value
+    try:
+        pairs = [part.split("=") for part in value.split(",") if part.strip()]
+        return {int(h): float(f) for h, f in pairs}
+    except ValueError:
+        raise ValueError(f"not HOUR=FACTOR[,HOUR=FACTOR...] (e.g. 17=1.3,18=1.2): {value!r}") from None
+
+
 ClockTime = Annotated[str, BeforeValidator(_clock)]
 ServiceDate = Annotated[str, BeforeValidator(_date)]
 WholeNumber = Annotated[int, BeforeValidator(_whole)]
+HourFactors = Annotated[
+    dict[Annotated[int, Field(ge=0, le=23)], Annotated[float, Field(gt=0)]], BeforeValidator(_hour_factors)
+]
 
 
 def _field(default: Any, help: str, option: str | None = None, applies: str | None = None, **domain) -> Any:
@@ -96,6 +111,20 @@ class RunConfig(BaseModel):
     )
     tt_refresh_min: float = _field(5.0, "minutes between travel-time refreshes from SUMO", applies="sumo", gt=0)
     sumo_hourly_speeds: bool = _field(False, "set link speeds from the data's hourly times every hour", applies="sumo")
+    traffic_factor: float = _field(
+        1.0,
+        "what-if: background traffic x this at every hour (scenarios with background traffic)",
+        applies="sumo",
+        gt=0,
+    )
+    traffic_factor_by_hour: HourFactors = _field(
+        {},
+        "what-if: background traffic of these clock hours x these, e.g. 17=1.3,18=1.2 (times --traffic-factor)",
+        applies="sumo",
+    )
+    closures: str | None = _field(
+        None, "what-if: a TOML file whose [closures] table closes links (edges, zones, polygon)", applies="sumo"
+    )
     rebalancing: Literal[REBALANCERS] = _field("none", "idle-vehicle rebalancing")
     rebalance_every_s: float = _field(
         30.0, "τ: seconds between rebalancing rounds", option="--rebalance-every", applies="rebalancing", gt=0
@@ -136,7 +165,15 @@ class RunConfig(BaseModel):
         """The readable run-folder name: date, window, backend (and scenario), variant, fleet, seed."""
         window = f"{self.start.replace(':', '')}-{self.end.replace(':', '')}"
         scenario = f"_{self.scenario}" if self.backend == "sumo" and self.scenario != DEFAULT_SCENARIO else ""
-        return f"{self.date}_{window}_{self.backend}{scenario}_{self.variant}_f{self.fleet}_s{self.seed}"
+        return f"{self.date}_{window}_{self.backend}{scenario}{self.what_if_name()}_{self.variant}_f{self.fleet}_s{self.seed}"
+
+    def what_if_name(self) -> str:
+        """The what-ifs in a folder name: ``_traffic1.2``, ``_traffic17x1.3``, ``_closed-NAME``."""
+        parts = [f"_traffic{self.traffic_factor:g}"] if self.traffic_factor != 1.0 else []
+        parts += [f"_traffic{h}x{f:g}" for h, f in sorted(self.traffic_factor_by_hour.items())]
+        if self.closures:
+            parts.append(f"_closed-{Path(self.closures).stem}")
+        return "".join(parts)
 
     def replace(self, **changes: Any) -> RunConfig:
         """The same config with ``changes``, checked again."""

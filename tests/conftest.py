@@ -44,8 +44,12 @@ def with_seats(scenario: SumoScenario, seats: int, folder: Path) -> SumoScenario
 @pytest.fixture(scope="session")
 def grid(tmp_path_factory) -> SumoScenario:
     """A 6x6 SUMO grid (150 m links, 50 km/h) made by netgenerate, as a scenario."""
+    from ridepool_sumo.calibration.store import ensure_calibration
+
     net = grid_net(tmp_path_factory.mktemp("grid") / "grid.net.xml")
-    return scenario_from_net(net, VTYPES)
+    scenario = scenario_from_net(net, VTYPES)
+    ensure_calibration(scenario)  # a run never calibrates (calibration.store.require_calibration)
+    return scenario
 
 
 SUMO_MODULES = {"test_sumo_backend", "test_background", "test_gridlock", "test_calibration", "test_replay"}

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 
+from ridepool_sumo.calibration.store import ensure_calibration
 from ridepool_sumo.core.insertion import Candidates, InsertionSearch
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET, RoadNetwork
@@ -301,21 +302,23 @@ def svg_data_artists(path: Path) -> list[int]:
     return counts
 
 
-def background_grid(
-    grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = (), vtypes=BACKGROUND_VTYPES
-):
-    """The grid with background traffic (vType file ``vtypes``); the data's hour h takes
+def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = ()):
+    """The grid with background traffic; the data's hour h takes
     ``slowdowns[h]`` x the free-flow link times (the target the volumes are calibrated to)."""
     net = grid.network
     hourly = np.repeat(net.time_s[:, None], 24, axis=1)
     for hour, slowdown in (slowdowns or {}).items():
         hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
     network = dataclasses.replace(net, hourly_by_column_s=hourly)
-    closed_idx = closed_edges(ClosureSpec(edge_ids=closed), network, None, "test") if closed else np.zeros(0, np.int64)
-    return dataclasses.replace(
+    closed_idx = (
+        closed_edges([(ClosureSpec(edge_ids=closed), "test")], network, None) if closed else np.zeros(0, np.int64)
+    )
+    scenario = dataclasses.replace(
         grid,
         network=network,
         traffic="background",
-        background=BackgroundSpec(vtype_file=vtypes, fleet_proxy=0),
+        background=BackgroundSpec(vtype_file=BACKGROUND_VTYPES, fleet_proxy=0),
         closed_edges=closed_idx,
     )
+    ensure_calibration(scenario, hourly=True)  # the free-flow hour's speeds; a run never calibrates
+    return scenario

@@ -13,13 +13,11 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import libsumo
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import BACKGROUND_VTYPES, assert_drawn_png, background_grid, dense_demand, straight_pair
+from helpers import BACKGROUND_VTYPES, assert_drawn_png, background_grid, dense_demand
 
-from ridepool_sumo.apps.calibrate.measures import simulate_hours
 from ridepool_sumo.apps.calibrate.report import write_report
 from ridepool_sumo.apps.calibrate.rounds import _rounds, calibrate_volumes, calibrate_with_fleet
 from ridepool_sumo.apps.calibrate.search import (
@@ -36,7 +34,6 @@ from ridepool_sumo.apps.calibrate.store import HourResult, adopt, volumes_from
 from ridepool_sumo.apps.study.collect import realised_vs_data
 from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.calibration.routes import random_od_routes
-from ridepool_sumo.calibration.store import ensure_calibration
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
 from ridepool_sumo.errors import UsageError
@@ -50,7 +47,6 @@ from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 from ridepool_sumo.sim.sumo.planning_times import Drive
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
-from ridepool_sumo.sumo_io.command import NO_TELEPORT, TAXI_DEVICE, sumo_command
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import weighted_quantiles
 from ridepool_sumo.traffic.od import ODModel, even_weights
@@ -62,9 +58,7 @@ from ridepool_sumo.traffic.volumes import (
     calibrated_volumes,
     stored_hours,
 )
-from ridepool_sumo.traffic.world import BackgroundWorld, free_flow_times
-
-REROUTING_VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan-background-rerouting" / "background.add.xml"
+from ridepool_sumo.traffic.world import free_flow_times
 
 
 # -- the scenario files -------------------------------------------------------------------------------
@@ -124,10 +118,10 @@ def test_a_run_depends_on_its_own_scenario_files_only(tmp_path):
     )
     assert scenario_files("more", tmp_path) == expected
     assert tmp_path / "more" / "scenario.toml" not in scenario_files("other", tmp_path)
-    whatif, peak = "manhattan-background-stall-peak-120", "manhattan-background-stall-peak"
-    assert SCENARIOS_DIR / whatif / "scenario.toml" not in scenario_files(peak, SCENARIOS_DIR)
-    assert set(scenario_files(peak, SCENARIOS_DIR)) < set(scenario_files(whatif, SCENARIOS_DIR))
-    assert code_digest(peak, "sumo") != code_digest(whatif, "sumo")
+    whatif, base = "manhattan-fifth-avenue-holiday", "manhattan-background"
+    assert SCENARIOS_DIR / whatif / "scenario.toml" not in scenario_files(base, SCENARIOS_DIR)
+    assert set(scenario_files(base, SCENARIOS_DIR)) < set(scenario_files(whatif, SCENARIOS_DIR))
+    assert code_digest(base, "sumo") != code_digest(whatif, "sumo")
 
 
 @pytest.mark.parametrize(
@@ -149,9 +143,8 @@ def test_a_run_depends_on_its_own_scenario_files_only(tmp_path):
         ),
         (
             BASE
-            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\njam_relief = "vanish"\n'
-            % BACKGROUND_VTYPES,
-            "[background] jam_relief: Input should be 'teleport' or 'stall'",
+            + '[traffic]\nmode = "background"\n[background]\nvtypes = "%s"\njam_relief = "stall"\n' % BACKGROUND_VTYPES,
+            "[background] unknown field 'jam_relief'",
         ),
         (
             BASE
@@ -200,45 +193,18 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 
 def test_the_shipped_scenarios_resolve():
-    names = (
-        "manhattan",
-        "manhattan-background",
-        "manhattan-background-120",
-        "manhattan-background-fleet",
-        "manhattan-background-rerouting",
-        "manhattan-background-stall",
-        "manhattan-background-stall-120",
-        "manhattan-background-stall-peak",
-        "manhattan-fifth-avenue-holiday",
-    )
+    names = sorted(p.parent.name for p in SCENARIOS_DIR.glob("*/scenario.toml"))
+    assert names == ["manhattan", "manhattan-background", "manhattan-fifth-avenue-holiday"], "at most four, by design"
     specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
-    assert specs["manhattan-background"].background.calibration_fleet is None
-    assert specs["manhattan-background-fleet"].background.calibration_fleet == CalibrationFleet(
-        2000, "myopic", "2024-02-22"
-    )
-    assert all(
-        specs[n].background.hour_factors() == [1.2] * 24
-        for n in ("manhattan-background-120", "manhattan-background-stall-120")
-    )
-    assert specs["manhattan-background-rerouting"].background.vtype_file == REROUTING_VTYPES
-    assert [specs[n].background.jam_relief for n in ("manhattan-background", "manhattan-background-stall")] == [
-        "teleport",
-        "stall",
-    ]
-    stall, teleport = (
-        specs[n].background.calibration_identity() for n in ("manhattan-background-stall", "manhattan-background")
-    )
-    assert "jam_relief" not in teleport and stall == {**teleport, "jam_relief": "stall"}, (
-        "its own calibration; SUMO's rule keeps the stored one"
-    )
-    assert specs["manhattan-background-stall-120"].background.calibration_identity() == stall, (
-        "the what-if drives the stall rule's calibrated volumes"
-    )
-    peak = specs["manhattan-background-stall-peak"].background
-    assert peak.calibration_identity() == stall and peak.calibration_fleet == CalibrationFleet(
+    assert specs["manhattan-background"].background.calibration_fleet == CalibrationFleet(
         2000, "myopic", "2024-02-22", window=(16, 20)
-    ), "starts from the stall proxy"
+    )
+    bg, closed = (specs[n].background for n in ("manhattan-background", "manhattan-fifth-avenue-holiday"))
+    assert (
+        bg.calibration_identity()["jam_relief"] == "stall"
+        and closed.calibration_identity() == bg.calibration_identity()
+    )
     assert all(s.build_owner == "manhattan" for s in specs.values())
     assert (
         specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
@@ -261,13 +227,8 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["manhattan-background-120"], "what-if on calibrated volumes; calibrate the scenario it extends"),
-        (["manhattan-fifth-avenue-holiday"], "what-if on calibrated volumes"),
+        (["manhattan-fifth-avenue-holiday"], "what-if on calibrated volumes; calibrate the scenario it extends"),
         (["manhattan", "--with-fleet"], "--with-fleet: sumo_scenarios/manhattan/scenario.toml"),
-        (
-            ["manhattan-background", "--with-fleet"],
-            'no [traffic] mode = "background" with a [background] calibration_fleet',
-        ),
         (["manhattan-background", "--rounds", "0"], "--rounds must be at least 1"),
         (["manhattan-background", "--tolerance", "1.5"], "--tolerance must be a fraction between 0 and 1"),
         (["manhattan-background", "--workers", "0"], "--workers must be at least 1"),
@@ -296,8 +257,8 @@ def test_the_fifth_avenue_closure_is_ten_southbound_links(manhattan):
         ),
         (["manhattan", "--adopt", "v.json"], "--adopt: scenario manhattan has no background traffic"),
         (
-            ["manhattan-background-stall-peak", "--with-fleet", "--hours", "17-20"],
-            "--hours 17-20: sumo_scenarios/manhattan-background-stall-peak/scenario.toml (or what it extends) calibrates with its fleet over clock hours 16-20",
+            ["manhattan-background", "--with-fleet", "--hours", "17-20"],
+            "--hours 17-20: sumo_scenarios/manhattan-background/scenario.toml (or what it extends) calibrates with its fleet over clock hours 16-20",
         ),
     ],
 )
@@ -341,7 +302,7 @@ def test_a_closure_that_cuts_nodes_off_is_refused(grid):
     node = int(net.edge_to[0])
     into = tuple(int(net.edge_id[k]) for k in np.flatnonzero(net.edge_to == node))
     with pytest.raises(UsageError, match="cut 1 node"):
-        closed_edges(ClosureSpec(edge_ids=into), net, None, "test.toml")
+        closed_edges([(ClosureSpec(edge_ids=into), "test.toml")], net, None)
 
 
 # -- trips and the match ----------------------------------------------------------------------------
@@ -869,17 +830,12 @@ def test_calibration_over_a_window_settles_its_hours_in_order(grid):
 
 @pytest.fixture(
     scope="module",
-    params=[
-        (BACKGROUND_VTYPES, "teleport", 400.0),
-        (REROUTING_VTYPES, "teleport", 400.0),
-        (BACKGROUND_VTYPES, "stall", 10000.0),
-    ],
-    ids=["routed-once", "rerouting", "stall-rule-in-jams"],
+    params=[400.0, 10000.0],
+    ids=["free-flowing", "jammed"],
 )
 def closed_background_run(grid, tmp_path_factory, request):
-    """20 minutes on the grid with 400 background trips an hour, one street link pair closed; the
-    background routed once at departure, or with SUMO's rerouting device; or 10,000 trips an hour
-    (jams) ended by the stall rule."""
+    """20 minutes on the grid with 400 background trips an hour (no jams), or 10,000 (jams, ended
+    by the stall rule), one street link pair closed."""
     net = grid.network
     interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
     a = int(np.flatnonzero(np.isin(net.edge_from, interior) & np.isin(net.edge_to, interior))[0])
@@ -887,9 +843,8 @@ def closed_background_run(grid, tmp_path_factory, request):
         ((net.edge_from == net.edge_from[a]) & (net.edge_to == net.edge_to[a]))
         | ((net.edge_from == net.edge_to[a]) & (net.edge_to == net.edge_from[a]))
     )
-    vtypes, jam_relief, volume = request.param
-    sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair), vtypes=vtypes)
-    sc = dataclasses.replace(sc, background=dataclasses.replace(sc.background, jam_relief=jam_relief))
+    volume = request.param
+    sc = background_grid(grid, closed=tuple(int(net.edge_id[k]) for k in pair))
     out = tmp_path_factory.mktemp("background_run")
     params = ServiceParams()
     tt = TravelTimes(sc.planning_network, use_cache=False)
@@ -903,11 +858,11 @@ def closed_background_run(grid, tmp_path_factory, request):
 
 @pytest.mark.slow
 def test_event_checks_hold_with_background_traffic(closed_background_run):
-    """Slow, ~40 s in its fixture: an hour of background traffic and taxis on the grid, once per jam rule; the other background-run tests share it."""
+    """Slow, ~40 s in its fixture: an hour of background traffic and taxis on the grid, free-flowing and jammed; the other background-run tests share it."""
     sc, _, tables, out, backend = closed_background_run
     result = audit_books(tables, ServiceParams().capacity, out)
     assert result["passed"], failed_checks(result)
-    assert (tables["requests"]["status"] == "served").sum() >= (20 if sc.background.jam_relief == "teleport" else 10), (
+    assert (tables["requests"]["status"] == "served").sum() >= (20 if backend.background_trips < 1000 else 10), (
         "of 30 (fewer in the jams)"
     )
     assert backend.background_trips > 100 and backend.traffic_stats["background"]["trips_finished"] > 50
@@ -923,7 +878,10 @@ def test_event_checks_hold_with_background_traffic(closed_background_run):
         + relief["removed"]
         + relief["removed_for_background"]
     ), "SUMO's removals are all ours"
-    assert (relief["removed_for_background"] > 0) == (sc.background.jam_relief == "stall"), relief
+    assert (relief["removed_for_background"] > 0) == (backend.background_trips > 1000), (
+        "the stall rule ends the background's jams, and only jams",
+        relief,
+    )
 
 
 def test_background_trip_statistics_by_hand(tmp_path):
@@ -1017,56 +975,6 @@ def test_the_study_table_matches_a_background_run_against_the_data_as_by_hand(cl
     assert e10 <= e50 <= e90 and e50 == pytest.approx(edge_median)
 
 
-def block_loop(net, node: int, avoid: int) -> list[int]:
-    """Four links of the grid around a block from ``node`` back to it, none of them ``avoid``."""
-    for a in np.flatnonzero(net.edge_from == node):
-        for b in np.flatnonzero(net.edge_from == net.edge_to[a]):
-            for c in np.flatnonzero(net.edge_from == net.edge_to[b]):
-                for d in np.flatnonzero((net.edge_from == net.edge_to[c]) & (net.edge_to == node)):
-                    loop = [int(a), int(b), int(c), int(d)]
-                    if avoid not in loop and len({int(net.edge_to[e]) for e in loop}) == 4:
-                        return loop
-    raise AssertionError(f"no block around node {node}")
-
-
-@pytest.mark.parametrize("vtypes", [BACKGROUND_VTYPES, REROUTING_VTYPES], ids=["routed-once", "rerouting"])
-def test_rerouting_background_drives_around_a_jam_and_taxis_keep_their_route(grid, vtypes):
-    """Link e2 jams behind a car standing at its end. A background car and a taxi set off at
-    t=150 on one route: three times around a block, then e1 -> e2 -> e3. Routed once (the shipped
-    background), the car keeps that route into the jam; with the rerouting device it leaves it
-    for a way around e2 by SUMO's current link times. The taxi has no device (SUMO routes taxis by
-    the planner's times only) and keeps its route into the jam either way."""
-    net, ids = grid.network, grid.sumo_edge_ids
-    e1, e2, e3 = straight_pair(grid)
-    k1 = ids.index(e1)
-    route = [ids[e] for e in block_loop(net, int(net.edge_from[k1]), ids.index(e2)) * 3] + [e1, e2, e3]
-    libsumo.start(sumo_command(grid.net_file, [grid.vtype_file, vtypes], options=[*NO_TELEPORT, *TAXI_DEVICE]))
-    try:
-        libsumo.route.add("through", [e2, e3])
-        libsumo.vehicle.add("blocker", "through", typeID="background")
-        libsumo.vehicle.setStop("blocker", e2, pos=libsumo.lane.getLength(f"{e2}_0") - 1.0, duration=100000)
-        for k in range(12):
-            libsumo.vehicle.add(f"queue{k}", "through", typeID="background", depart=str(2 + 3 * k))
-        libsumo.route.add("long", route)
-        libsumo.vehicle.add("car", "long", typeID="background", depart="150")
-        libsumo.vehicle.add("v0", "long", typeID="taxi", depart="150")
-        libsumo.vehicle.setStop("v0", e3, pos=50.0, duration=10)  # its plan's next stop (an idle taxi would stand)
-        roads: dict[str, set[str]] = {"car": set(), "v0": set()}
-        for t in range(151, 700):
-            libsumo.simulationStep(t)
-            for vid, seen in roads.items():
-                if vid in libsumo.vehicle.getIDList():
-                    seen.add(libsumo.vehicle.getRoadID(vid))
-        assert libsumo.vehicle.getParameter("v0", "has.rerouting.device") == "false"
-    finally:
-        libsumo.close()
-    assert e2 in roads["v0"], "the taxi keeps its route"
-    if vtypes == REROUTING_VTYPES:
-        assert e2 not in roads["car"] and e3 in roads["car"], "around the jam to its destination"
-    else:
-        assert e2 in roads["car"], "into the jam"
-
-
 def test_a_drive_observed_on_a_route_that_changed_starts_over(closed_background_run):
     """A taxi's route can change between two steps without the controller (a gridlock relief sends
     it around the block): its route index may then lie beyond the route the drive was booked on
@@ -1102,35 +1010,6 @@ def test_the_warm_up_drives_at_the_windows_first_hour():
     assert np.array_equal(with_warmup(v, 17 * 3600 + 200, 17 * 3600 + 1200), v)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(
-    "volume, same", [(1000.0, True), (7000.0, False)], ids=["below-the-tipping-point", "gridlocked"]
-)
-def test_the_stall_rule_in_a_calibration_round(grid, tmp_path, volume, same):
-    """A round with ``jam_relief = "stall"`` applies the rule every controller step, as a run does:
-    where no car stalls, both rules realise the same link times to the digit; in gridlock the
-    stall rule ends jams that SUMO's teleport leaves, so links are left faster. (Slow, ~35 s: two SUMO rounds in gridlock, which is what the rule is for.)"""
-    teleport = background_grid(grid, {8: 1.2})
-    stall = dataclasses.replace(teleport, background=dataclasses.replace(teleport.background, jam_relief="stall"))
-    settings = VolumeSettings(warmup_s=900.0, od_routes=50)
-    volumes = np.full(24, volume)
-    realised = {}
-    for sc in (teleport, stall):
-        world = BackgroundWorld.of(sc)
-        speeds = ensure_calibration(sc, hourly=False).speeds_for(None)
-        folder = tmp_path / sc.background.jam_relief
-        folder.mkdir()
-        realised[sc.background.jam_relief] = simulate_hours(world, volumes, range(8, 9), speeds, settings, 0.0, folder)[
-            8
-        ][0]
-    t, s = realised["teleport"], realised["stall"]
-    seen = np.isfinite(t) & np.isfinite(s)
-    if same:
-        assert np.array_equal(t[seen], s[seen]) and seen.sum() > 50
-    else:
-        assert np.nanmean(s) < 0.95 * np.nanmean(t), (np.nanmean(s), np.nanmean(t))  # 28.5 vs 31.9 s a link here
-
-
 CALIBRATE_IN_A_CHILD = """
 import sys
 from pathlib import Path
@@ -1161,11 +1040,6 @@ def stored_rounds_in(folder):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="a second calibrate call measures a stored hour that was within tolerance again, and gives "
-    "every hour --rounds more rounds: resuming a calibration is not yet its continuation",
-)
 def test_calibrating_again_measures_nothing_it_has_measured(tmp_path):
     """A calibration interrupted anywhere is resumed by calling it again; so a call after a whole
     calibration (the interruption at its very end) must find every hour done and measure nothing.
@@ -1179,3 +1053,39 @@ def test_calibrating_again_measures_nothing_it_has_measured(tmp_path):
     again = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     assert stored_rounds_in(tmp_path) == whole
+
+
+@pytest.mark.slow
+def test_a_calibration_killed_anywhere_resumes_without_losing_or_repeating_rounds(tmp_path):
+    """``kill -9`` at a random moment (printed on failure), then the same call again: every round
+    stored before the kill is kept as it was, an hour stored within the tolerance is not measured
+    again, and no hour gets more than ``--rounds`` in all. (Slow, ~40 s: a calibration of three
+    hours in a child process, killed and resumed.)"""
+    import random
+    import signal
+    import time
+
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    cmd = [sys.executable, "-c", CALIBRATE_IN_A_CHILD, str(tmp_path), str(Path(__file__).parent)]
+    subprocess.run(  # the grid's speed calibration first, so that the kill falls among the rounds
+        [*cmd[:2], CALIBRATE_IN_A_CHILD.strip().rsplit("\n", 1)[0], *cmd[3:]],  # all but its last line
+        cwd=PROJECT_ROOT,
+        env=env,
+        check=True,
+        timeout=300,
+    )
+    delay = random.uniform(2.0, 12.0)
+    child = subprocess.Popen(cmd, cwd=PROJECT_ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(delay)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    before = stored_rounds_in(tmp_path)
+    again = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    after = stored_rounds_in(tmp_path)
+    assert sorted(after) == ["10", "8", "9"], delay
+    for hour, rounds in before.items():
+        assert after[hour][: len(rounds)] == rounds, (delay, hour, rounds, after[hour])
+        if abs(rounds[-1][1] - 1.0) <= VolumeSettings().tolerance:
+            assert after[hour] == rounds, (delay, hour, "settled before the kill, measured again")
+    assert all(len(r) <= 4 for r in after.values()), (delay, after)

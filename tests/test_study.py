@@ -648,9 +648,7 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
         .splitlines()
         if line.startswith("| manhattan-background")
     ]
-    assert drove == [
-        ["manhattan-background", "16,000", "20,400", "not copied: no calibration of these hours stored here"]
-    ]
+    assert drove == [["manhattan-background", "16,000", "20,400", "other volumes than the committed calibration's"]]
 
 
 def cells(line: str) -> list[str]:
@@ -663,7 +661,7 @@ def test_every_shipped_study_loads_and_its_runs_are_valid():
     from ridepool_sumo.sim.simulation import validate
 
     folders = sorted(p.parent for p in (PROJECT_ROOT / "results").glob("*/study.toml"))
-    assert len(folders) >= 7
+    assert [f.name for f in folders] == ["congestion", "paper", "sumo-twin"], "at most four, by design"
     for folder in folders:
         study = load_study(folder)
         assert study.runs, folder

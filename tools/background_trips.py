@@ -3,8 +3,8 @@ finished ones, and how many took over an hour, read from each run's ``sumo/tripi
 ``--base RUN``, each run's trips paired with the same trips (same id: the runs share their trips
 file) in the base run, the run without the fleet.
 
-A run's summary keeps the mean, median and p90 trip (runs made before the median was added, as
-``results/evening-peak``'s, the mean only), and near the tipping point the mean is the gridlock
+A run's summary keeps the mean, median and p90 trip (runs made before the median was added, the
+mean only), and near the tipping point the mean is the gridlock
 tail's: on the evening peak the median background trip of 16:00 differs by 0.6 % between the
 runs with and without the fleet, the mean by 8 %. This adds the p99 and the trips over an hour,
 from any run's tripinfo. The pairing takes out the

@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         "--rounds",
         type=int,
         default=None,
-        help="background volumes: at most this many SUMO runs of each hour (default 4)",
+        help="background volumes: at most this many SUMO runs of each hour in all, stored ones counted (default 4); calling again resumes",
     )
     c.add_argument(
         "--tolerance",

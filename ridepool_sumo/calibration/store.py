@@ -1,16 +1,17 @@
-"""A scenario's calibration: computed by one command, stored in its build, read by every SUMO run.
+"""A scenario's calibration: computed by one command, committed with the scenario, read by every SUMO run.
 
-``build/calibration-<key>/`` holds ``speeds.parquet`` (per edge: ``daily`` and, with ``--hourly``,
-``h00``..``h23``, in m/s), ``calibration.json`` (the key it was made for, the leg model, the
-statistics of every target) and ``report.md``. The key is the scenario's build key, the
-calibration settings, the target link times and the stop links, so a rebuilt net (other data,
-vType or netconvert) needs a new calibration.
+``sumo_scenarios/<name>/calibration/calibration-<key>/`` holds ``speeds.parquet`` (per edge:
+``daily`` and, with ``--hourly``, ``h00``..``h23``, in m/s), ``calibration.json`` (the inputs it was
+made for, the leg model, the statistics of every target) and ``report.md``. The key is of the
+inputs (:mod:`.keys`): the net's build inputs, the calibration settings, the target link times and
+the stop links, so a rebuilt net (other data, vType, netconvert) needs a new calibration. A run
+never calibrates (hours of SUMO on a fresh machine): without a calibration for its inputs it stops
+with one line naming what changed and the command that recalibrates (:func:`require_calibration`).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
-import hashlib
 import json
 import logging
 import os
@@ -23,13 +24,15 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ridepool_sumo.calibration.keys import closest_change, digest_of, key_of
 from ridepool_sumo.calibration.legs import fit_leg_model
 from ridepool_sumo.calibration.probes import worker_count
 from ridepool_sumo.calibration.routes import covering_routes, random_od_routes
 from ridepool_sumo.calibration.speeds import calibrate_speeds
 from ridepool_sumo.core.stops import stop_links
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.network import TravelTimes
-from ridepool_sumo.paths import usual_mode
+from ridepool_sumo.paths import shown_path, usual_mode
 from ridepool_sumo.scenario import SumoScenario
 
 log = logging.getLogger(__name__)
@@ -72,17 +75,24 @@ class Calibration:
         return hour_column(0) in self.speeds
 
 
-def calibration_key(scenario: SumoScenario, settings: CalibrationSettings) -> str:
+def calibration_inputs(scenario: SumoScenario, settings: CalibrationSettings) -> dict[str, str]:
     """The build, the settings, the target link times and where stops sit (the leg model depends on them)."""
-    h = hashlib.sha256(f"{_FORMAT}:{scenario.build_key}:{json.dumps(asdict(settings), sort_keys=True)}".encode())
     net = scenario.network
-    for arr in (net.length_m, net.time_s, net.hourly_by_column_s, *stop_links(net)):
-        h.update(np.ascontiguousarray(arr).tobytes())
-    return h.hexdigest()[:16]
+    return {
+        "format": _FORMAT,
+        **scenario.build_inputs,
+        "calibration settings": json.dumps(asdict(settings), sort_keys=True),
+        "link times": digest_of(net.length_m, net.time_s, net.hourly_by_column_s),
+        "stop links": digest_of(*stop_links(net)),
+    }
+
+
+def calibration_key(scenario: SumoScenario, settings: CalibrationSettings) -> str:
+    return key_of(calibration_inputs(scenario, settings))
 
 
 def calibration_dir(scenario: SumoScenario, settings: CalibrationSettings = CalibrationSettings()) -> Path:
-    return scenario.build_dir / f"calibration-{calibration_key(scenario, settings)}"
+    return scenario.calibration_home / f"calibration-{calibration_key(scenario, settings)}"
 
 
 def load_calibration(
@@ -100,13 +110,36 @@ def load_calibration(
     return Calibration(info["key"], speeds, float(info["leg_model"]["overhead_s"]), info)
 
 
+def require_calibration(
+    scenario: SumoScenario, hourly: bool = False, settings: CalibrationSettings = CalibrationSettings()
+) -> Calibration:
+    """The stored calibration a run needs, else one :class:`UsageError` line: what changed, and the command."""
+    cal = load_calibration(scenario, settings)
+    command = f"python -m ridepool_sumo.scenario calibrate {scenario.name}" + (" --hourly" if hourly else "")
+    cost = "about 30 min on 2 cores for a Manhattan-sized net" if hourly else "a few minutes"
+    if cal is None:
+        change = closest_change(scenario.calibration_home, "calibration", calibration_inputs(scenario, settings))
+        where = shown_path(scenario.calibration_home)
+        why = f"{where}/{change}" if change else f"{where} holds none"
+        raise UsageError(
+            f"scenario {scenario.name}: no SUMO speed calibration for its inputs ({why}); calibrate ({cost}): {command}"
+        )
+    if hourly and not cal.hourly:
+        raise UsageError(
+            f"scenario {scenario.name}: its speed calibration has the daily link times only; hourly speeds "
+            f"(--sumo-hourly-speeds, background traffic) need every clock hour's ({cost}): {command}"
+        )
+    return cal
+
+
 def ensure_calibration(
     scenario: SumoScenario,
     hourly: bool = False,
     settings: CalibrationSettings = CalibrationSettings(),
     workers: int | None = None,
 ) -> Calibration:
-    """The stored calibration, computed first when missing or stale (or without hourly speeds)."""
+    """The stored calibration, computed first when missing or stale (or without hourly speeds): for the
+    ``calibrate`` command and its rounds, never for a run."""
     cal = load_calibration(scenario, settings)
     if cal is None or (hourly and not cal.hourly):
         log.info(
@@ -165,6 +198,7 @@ def calibrate_scenario(
         )
     info = {
         "key": calibration_key(scenario, settings),
+        "inputs": calibration_inputs(scenario, settings),
         "scenario": scenario.name,
         "build_key": scenario.build_key,
         "settings": asdict(settings),

@@ -4,13 +4,16 @@
 road network (UTM 18N metres; one lane; length = the network's link length; speed = length /
 daily-mean link time), runs netconvert, and writes a ``.sumocfg`` that opens in sumo-gui. The
 build is keyed by a hash of its inputs (scenario files, network data, netconvert options and
-version) and is redone only when they change. SUMO edge ids are the network's edge ids, so a link
-is the same object in both simulators. A derived scenario that keeps its parent's network build
-uses the parent's build folder (net, speed calibration, background calibration).
+version, the taxi vType, the step) and is redone only when they change; the key is of what the
+files say, not of their text, so that editing a comment or a description keeps every calibration
+made for the build. SUMO edge ids are the network's edge ids, so a link is the same object in both
+simulators. A derived scenario that keeps its parent's network build uses the parent's build folder
+and the parent's committed calibrations (``sumo_scenarios/<parent>/calibration/``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -24,7 +27,7 @@ import numpy as np
 from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
 from ridepool_sumo.paths import SCENARIOS_DIR, data_file, resolve_data_dir, sha256_of
 from ridepool_sumo.scenario.closures import closed_edges, with_closures
-from ridepool_sumo.scenario.spec import BackgroundSpec, read_spec
+from ridepool_sumo.scenario.spec import BackgroundSpec, ClosureSpec, read_closures, read_spec
 from ridepool_sumo.sumo_io.binaries import sumo_binary
 
 log = logging.getLogger(__name__)
@@ -42,6 +45,7 @@ class SumoScenario:
     sumo_edge_ids: list[str]  # aligned with network edges
     step_length: float = 1.0
     build_key: str = ""  # hash of everything the net was built from (calibrations are keyed on it)
+    build_inputs: dict[str, str] = field(default_factory=dict)  # what the key is of, by name (to say what changed)
     traffic: str = "imposed"
     background: BackgroundSpec | None = None
     closed_edges: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -49,9 +53,16 @@ class SumoScenario:
     zone_of_node: np.ndarray | None = None  # TLC LocationID per node (the background OD model's zones)
     data_dir: Path | None = None  # the data directory it was built from
 
+    calibration_root: Path | None = None  # where its calibrations are kept (committed for a shipped scenario)
+
     @property
     def build_dir(self) -> Path:
         return self.net_file.parent
+
+    @property
+    def calibration_home(self) -> Path:
+        """``sumo_scenarios/<owner>/calibration/`` for a shipped scenario, else beside its net."""
+        return self.calibration_root or self.build_dir
 
     @cached_property
     def planning_network(self) -> RoadNetwork:
@@ -97,6 +108,17 @@ class SumoScenario:
         }
 
 
+def with_traffic_factors(scenario: SumoScenario, factor: float, by_hour: dict[int, float]) -> SumoScenario:
+    """The scenario with its background volumes scaled by a run's what-if factors (on top of its own)."""
+    if factor == 1.0 and not by_hour:
+        return scenario
+    bg = scenario.background
+    hours = {h: bg.factor_by_hour.get(h, 1.0) * by_hour.get(h, 1.0) for h in set(bg.factor_by_hour) | set(by_hour)}
+    return dataclasses.replace(
+        scenario, background=dataclasses.replace(bg, factor=bg.factor * factor, factor_by_hour=hours)
+    )
+
+
 def _netconvert_version() -> str:
     res = subprocess.run([sumo_binary("netconvert"), "--version"], capture_output=True, text=True)
     return res.stdout.splitlines()[0] if res.stdout else "unknown"
@@ -119,23 +141,28 @@ def write_plain_xml(network: RoadNetwork, nodes_file: Path, edges_file: Path) ->
         fh.write("</edges>\n")
 
 
-def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = False) -> SumoScenario:
-    """Build (or reuse) the scenario's build folder and return the scenario."""
+def build_scenario(
+    name: str, data_dir: str | Path | None = None, force: bool = False, closures: Path | None = None
+) -> SumoScenario:
+    """Build (or reuse) the scenario's build folder and return the scenario; ``closures``: a run's
+    what-if closure file (``--closures``), closed on top of the scenario's own."""
     spec = read_spec(name, SCENARIOS_DIR)
+    extra = read_closures(closures, "--closures") if closures is not None else ClosureSpec()
     owner = SCENARIOS_DIR / spec.build_owner
     root = resolve_data_dir(data_dir)
     inputs = [data_file(root, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[spec.day_type])]
     options = list(spec.netconvert_options)
-    digest = hashlib.sha256(_BUILD_FORMAT.encode())
-    for part in [
-        sha256_of(owner / "scenario.toml"),
-        sha256_of(spec.vtype_file),
-        *map(sha256_of, inputs),
-        json.dumps(options),
-        _netconvert_version(),
-    ]:
-        digest.update(part.encode())
-    key = digest.hexdigest()[:16]
+    build_inputs = {
+        "build format": _BUILD_FORMAT,
+        **{f"data file {f.relative_to(root)}": sha256_of(f)[:16] for f in inputs},
+        "day type": spec.day_type,
+        "netconvert options": json.dumps(options),
+        "netconvert": _netconvert_version(),
+        "taxi vTypes file": sha256_of(spec.vtype_file)[:16],
+        "step length": str(spec.step_length),
+        "mesosim": str(spec.mesosim),
+    }
+    key = hashlib.sha256(json.dumps(build_inputs, sort_keys=True).encode()).hexdigest()[:16]
     build = owner / "build"
     stamp = build / "build.json"
     net_file = build / f"{spec.build_owner}.net.xml"
@@ -168,7 +195,7 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
             json.dumps({"key": key, "netconvert": _netconvert_version(), "options": options}, indent=2) + "\n"
         )
     zone_of_node = None
-    if spec.closures.zone_ids or spec.traffic == "background":
+    if spec.closures.zone_ids or extra.zone_ids or spec.traffic == "background":
         from ridepool_sumo.data.zones import build_zone_map
 
         zones = build_zone_map(network, root)
@@ -181,9 +208,13 @@ def build_scenario(name: str, data_dir: str | Path | None = None, force: bool = 
         sumo_edge_ids=[str(e) for e in network.edge_id],
         step_length=spec.step_length,
         build_key=key,
+        build_inputs=build_inputs,
+        calibration_root=owner / "calibration",
         traffic=spec.traffic,
         background=spec.background,
-        closed_edges=closed_edges(spec.closures, network, zone_of_node, str(spec.file)),
+        closed_edges=closed_edges(
+            [(spec.closures, str(spec.file)), (extra, f"--closures {closures}")], network, zone_of_node
+        ),
         mesosim=spec.mesosim,
         zone_of_node=zone_of_node,
         data_dir=root,
@@ -222,7 +253,18 @@ def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0
         time_s=length / np.array([e.getSpeed() for e in edges]),
         hourly_by_column_s=np.repeat((length / np.array([e.getSpeed() for e in edges]))[:, None], 24, axis=1),
     )
-    key = hashlib.sha256((sha256_of(Path(net_file)) + sha256_of(Path(vtype_file))).encode()).hexdigest()[:16]
+    build_inputs = {
+        "net file": sha256_of(Path(net_file))[:16],
+        "taxi vTypes file": sha256_of(Path(vtype_file))[:16],
+        "step length": str(step_length),
+    }
     return SumoScenario(
-        Path(net_file).stem, Path(net_file), Path(vtype_file), network, [e.getID() for e in edges], step_length, key
+        Path(net_file).stem,
+        Path(net_file),
+        Path(vtype_file),
+        network,
+        [e.getID() for e in edges],
+        step_length,
+        hashlib.sha256(json.dumps(build_inputs, sort_keys=True).encode()).hexdigest()[:16],
+        build_inputs,
     )

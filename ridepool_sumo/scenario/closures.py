@@ -22,8 +22,19 @@ CLOSED_TIME_S = 1.0e6
 """A closed link's planning time: longer than any detour, finite (the all-pairs needs finite times)."""
 
 
-def closed_edges(spec: ClosureSpec, network: RoadNetwork, node_zone_id: np.ndarray | None, where: str) -> np.ndarray:
-    """Sorted indices of the links ``spec`` closes; ``node_zone_id`` is each node's TLC LocationID."""
+def closed_edges(
+    specs: list[tuple[ClosureSpec, str]], network: RoadNetwork, node_zone_id: np.ndarray | None
+) -> np.ndarray:
+    """Sorted indices of the links the closures close (each with the file it is from: the scenario's
+    own, a run's ``--closures``); ``node_zone_id`` is each node's TLC LocationID."""
+    closed = np.zeros(network.n_edges, dtype=bool)
+    for spec, where in specs:
+        closed |= _closed_by(spec, network, node_zone_id, where)
+    _check_connected(network, closed, " and ".join(where for spec, where in specs if spec))
+    return np.flatnonzero(closed)
+
+
+def _closed_by(spec: ClosureSpec, network: RoadNetwork, node_zone_id: np.ndarray | None, where: str) -> np.ndarray:
     closed = np.zeros(network.n_edges, dtype=bool)
     if spec.edge_ids:
         pos = {int(e): k for k, e in enumerate(network.edge_id)}
@@ -42,8 +53,7 @@ def closed_edges(spec: ClosureSpec, network: RoadNetwork, node_zone_id: np.ndarr
         closed |= inside[network.edge_from] & inside[network.edge_to]
     if spec and not closed.any():
         raise UsageError(f"{where}: [closures] selects no link of the network")
-    _check_connected(network, closed, where)
-    return np.flatnonzero(closed)
+    return closed
 
 
 def _check_connected(network: RoadNetwork, closed: np.ndarray, where: str) -> None:

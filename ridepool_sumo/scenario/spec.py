@@ -4,12 +4,13 @@ A scenario may ``extend`` another: each table's fields replace the parent's fiel
 (``[closures]`` and ``[scenario]`` are never inherited: a closure is the what-if of the file that
 states it). The merged tables are checked by their declarations (:mod:`.tables`; every field is
 described in ``docs/scenarios.md``). A scenario whose network build (``[network]``,
-``[netconvert]``, ``[sumo] vtypes``) equals its parent's shares the parent's build folder, so its
+``[netconvert]``, ``[sumo]``) equals its parent's shares the parent's build folder, so its
 SUMO net and speed calibration are computed once.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import tomllib
 from dataclasses import dataclass, field
@@ -19,6 +20,8 @@ from ridepool_sumo.errors import UsageError
 from ridepool_sumo.scenario.tables import FIELDS, FILE_FIELDS, TABLES, BackgroundTable, checked
 
 _INHERITED = ("network", "netconvert", "sumo", "traffic", "background")
+JAM_RULE = "stall"
+"""How every vehicle's jam ends (:mod:`ridepool_sumo.traffic.gridlock`): keyed into the background calibration."""
 
 
 @dataclass(frozen=True)
@@ -51,22 +54,20 @@ class BackgroundSpec:
     factor: float = 1.0
     factor_by_hour: dict[int, float] = field(default_factory=dict)
     calibration_fleet: CalibrationFleet | None = None
-    jam_relief: str = "teleport"
 
     def hour_factors(self) -> list[float]:
         """The volume factor of each clock hour 0..23."""
         return [self.factor * self.factor_by_hour.get(h, 1.0) for h in range(24)]
 
     def calibration_identity(self) -> dict:
-        """What the calibrated volumes depend on (the factors do not: they scale the result); the
-        jam rule only when it is not SUMO's own, so that volumes calibrated before it existed stay valid."""
-        stall = {"jam_relief": self.jam_relief} if self.jam_relief != "teleport" else {}
+        """What the calibrated volumes depend on (the factors do not: they scale the result), with
+        the jam rule every vehicle follows (:mod:`ridepool_sumo.traffic.gridlock`)."""
         return {
-            "vtypes": self.vtype_file.read_text(),
+            "vtypes": hashlib.sha256(self.vtype_file.read_bytes()).hexdigest()[:16],
             "tau_s": self.tau_s,
             "portal_share": self.portal_share,
             "fleet_proxy": self.fleet_proxy,
-            **stall,
+            "jam_relief": JAM_RULE,
         }
 
 
@@ -114,6 +115,20 @@ def read_spec(name: str, scenarios_dir: Path) -> ScenarioSpec:
     return _checked(own_name, own_file, where, merged, own, owner)
 
 
+def read_closures(file: Path, option: str) -> ClosureSpec:
+    """A what-if closure file (``--closures``): a TOML file with one ``[closures]`` table, checked
+    as a scenario's own (:class:`~.tables.ClosuresTable`)."""
+    where = f"{option} {file}"
+    raw = _load(Path(file), where)
+    extra = sorted(set(raw) - {"closures"})
+    if extra or "closures" not in raw:
+        raise UsageError(
+            f"{where}: expected one [closures] table (edges, zones, polygon, rationale), got {sorted(raw)}"
+        )
+    table = checked(where, "closures", raw["closures"])
+    return ClosureSpec(tuple(table.edges), tuple(table.zones), tuple(table.polygon), table.rationale)
+
+
 def scenario_files(name: str, scenarios_dir: Path) -> list[Path]:
     """The files a scenario is made of: its folder's and its ancestors' (builds aside: they are
     generated and keyed on their inputs) and any file they name outside those folders. A run
@@ -155,18 +170,21 @@ def _chain(name: str, scenarios_dir: Path) -> list[tuple[str, Path, dict]]:
         name = parent
 
 
-def _load(file: Path) -> dict:
+def _load(file: Path, where: str | None = None) -> dict:
+    where = where or str(file)
     try:
         with open(file, "rb") as fh:
             raw = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"{file}: not valid TOML: {exc}") from None
+        raise UsageError(f"{where}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise UsageError(f"{where}: cannot read: {exc.strerror}") from None
     for table, values in raw.items():
         if table not in TABLES or not isinstance(values, dict):
-            raise UsageError(f"{file}: unknown table [{table}]; known: {', '.join(TABLES)}")
+            raise UsageError(f"{where}: unknown table [{table}]; known: {', '.join(TABLES)}")
         for key in values:  # named in the file that writes it, not in the one that extends it
             if key not in FIELDS[table]:
-                raise UsageError(f"{file}: [{table}] unknown field {key!r}; known: {', '.join(sorted(FIELDS[table]))}")
+                raise UsageError(f"{where}: [{table}] unknown field {key!r}; known: {', '.join(sorted(FIELDS[table]))}")
         for t, key in FILE_FIELDS:  # files are relative to the scenario file that names them
             if t == table and key in values:
                 values[key] = str((file.parent / str(values[key])).resolve())
@@ -182,9 +200,7 @@ def _merge(chain: list[tuple[str, Path, dict]]) -> dict[str, dict]:
 
 
 def _net_identity(merged: dict[str, dict]) -> str:
-    return json.dumps(
-        [merged.get("network", {}), merged.get("netconvert", {}), merged.get("sumo", {}).get("vtypes")], sort_keys=True
-    )
+    return json.dumps([merged.get("network", {}), merged.get("netconvert", {}), merged.get("sumo", {})], sort_keys=True)
 
 
 def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: dict, owner: str) -> ScenarioSpec:
@@ -225,5 +241,4 @@ def _background(bg: BackgroundTable) -> BackgroundSpec:
         calibration_fleet=None
         if fleet is None
         else CalibrationFleet(fleet.size, fleet.policy, fleet.date, fleet.window),
-        jam_relief=bg.jam_relief,
     )

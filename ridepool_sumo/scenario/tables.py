@@ -16,7 +16,6 @@ from ridepool_sumo.policies import POLICIES
 from ridepool_sumo.run_config import ServiceDate, WholeNumber
 
 TRAFFIC_MODES = ("imposed", "background")
-JAM_RELIEFS = ("teleport", "stall")
 Positive = Annotated[float, Field(gt=0)]
 
 
@@ -72,7 +71,6 @@ class BackgroundTable(_Table):
     calibration_fleet: CalibrationFleetTable | None = None
     factor: Positive = 1.0
     factor_by_hour: dict[Annotated[int, Field(ge=0, le=23)], Positive] = {}
-    jam_relief: Literal[JAM_RELIEFS] = "teleport"
 
     @field_validator("vtypes")
     @classmethod

@@ -41,7 +41,7 @@ from ridepool_sumo.policies.rebalancing import Rebalancer, make_rebalancer
 from ridepool_sumo.results import code_digest, data_checksums, git_commit, package_versions, write_run
 from ridepool_sumo.run_config import RunConfig, parse_date
 from ridepool_sumo.scenario.build import SCENARIOS_DIR
-from ridepool_sumo.scenario.spec import read_spec
+from ridepool_sumo.scenario.spec import read_closures, read_spec
 from ridepool_sumo.sim.controller import Controller, RunAborted
 from ridepool_sumo.sim.static_backend import StaticBackend
 
@@ -243,7 +243,15 @@ def validate(config: RunConfig) -> None:
     """What the config's own checks cannot see: a SUMO run's scenario file (one line now, not after
     loading the inputs)."""
     if config.backend == "sumo":
-        read_spec(config.scenario, SCENARIOS_DIR)
+        spec = read_spec(config.scenario, SCENARIOS_DIR)
+        factors = config.traffic_factor != 1.0 or config.traffic_factor_by_hour
+        if factors and spec.traffic != "background":
+            raise UsageError(
+                f"--traffic-factor/--traffic-factor-by-hour scale background traffic; scenario {config.scenario} has none "
+                "(its link times are imposed): choose a scenario with background traffic, e.g. manhattan-background"
+            )
+        if config.closures is not None:
+            read_closures(Path(config.closures), "--closures")
 
 
 def run_summary(result, backend, wall0: float) -> dict:
@@ -284,7 +292,9 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
         "git_commit": git_commit(),
         "code_digest": code_digest(config.scenario, config.backend),
         "data_dir": str(inputs.data_dir),
-        "data_checksums": data_checksums(input_files + demand_files, inputs.data_dir),
+        "data_checksums": data_checksums(
+            input_files + demand_files + ([Path(config.closures)] if config.closures else []), inputs.data_dir
+        ),
         "travel_time_key": inputs.travel_times.key,
         "values": values_provenance(config),
         "wall_time_s": summary["wall_time_s"],
@@ -341,10 +351,14 @@ def make_backend(
     if config.backend == "static":
         times = HourlyTravelTimes(inputs.network, start_s) if config.link_times == "hourly" else inputs.travel_times
         return StaticBackend(times, params)
-    from ridepool_sumo.scenario import build_scenario
+    from ridepool_sumo.scenario import build_scenario, with_traffic_factors
     from ridepool_sumo.sim.sumo.backend import SumoBackend
 
-    scenario = build_scenario(config.scenario, inputs.data_dir)
+    scenario = with_traffic_factors(
+        build_scenario(config.scenario, inputs.data_dir, closures=config.closures and Path(config.closures)),
+        config.traffic_factor,
+        config.traffic_factor_by_hour,
+    )
     travel_times = TravelTimes(scenario.planning_network) if len(scenario.closed_edges) else inputs.travel_times
     return SumoBackend(
         scenario,

@@ -26,8 +26,10 @@ rules, applied from the side of such a taxi:
     waiting to U-turn onto the other direction, where its stop is: at +20 % traffic such a ring
     held 64 taxis for good).
 
-With ``[background] jam_relief = "stall"`` a background car gets the same room as a taxi
-(:class:`BackgroundStalls`), so that runs with and without the fleet end their jams by one rule.
+A background car gets the same room as a taxi (:class:`BackgroundStalls`): one jam rule for every
+vehicle, so that runs with and without the fleet end their jams alike. (SUMO's own rule alone,
+teleporting the front car after 300 s, was the first one tried: a run with the fleet then ended
+its jams by two rules and one without it by one; ``results/congestion/report.md``.)
 
 After the window the background's jams are ended outright (:func:`clear_for_drain`): the drain
 is there to finish the fleet's plans.

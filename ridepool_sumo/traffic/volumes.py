@@ -4,15 +4,16 @@ they are found does not touch a run's code (:func:`ridepool_sumo.results.code_di
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ridepool_sumo.calibration.keys import closest_change, digest_of, key_of
 from ridepool_sumo.calibration.store import calibration_dir
 from ridepool_sumo.errors import UsageError
+from ridepool_sumo.paths import shown_path
 from ridepool_sumo.scenario import SumoScenario
 
 _FORMAT = "background-v2"
@@ -33,25 +34,28 @@ class VolumeSettings:
     seed: int = 0
 
 
-def background_key(scenario: SumoScenario, settings: VolumeSettings) -> str:
+def background_inputs(scenario: SumoScenario, settings: VolumeSettings) -> dict[str, str]:
+    """The speed calibration (and so the build), the OD and jam model, SUMO's model and step, the
+    keyed settings and the hourly link times (by name, so that a refusal can say which changed)."""
     if scenario.background is None:
         raise UsageError(f'scenario {scenario.name}: [traffic] mode is not "background"; nothing to calibrate')
-    parts = [
-        _FORMAT,
-        scenario.build_key,
-        calibration_dir(scenario).name,
-        json.dumps(scenario.background.calibration_identity(), sort_keys=True),
-        str(scenario.mesosim),
-        str(scenario.step_length),
-        json.dumps({k: v for k, v in asdict(settings).items() if k in _KEYED}, sort_keys=True),
-    ]
-    h = hashlib.sha256(":".join(parts).encode())
-    h.update(np.ascontiguousarray(scenario.network.hourly_by_column_s).tobytes())
-    return h.hexdigest()[:16]
+    return {
+        "format": _FORMAT,
+        "speed calibration": calibration_dir(scenario).name,
+        **{f"background {k}": str(v) for k, v in scenario.background.calibration_identity().items()},
+        "mesosim": str(scenario.mesosim),
+        "step length": str(scenario.step_length),
+        "volume settings": json.dumps({k: v for k, v in asdict(settings).items() if k in _KEYED}, sort_keys=True),
+        "hourly link times": digest_of(scenario.network.hourly_by_column_s),
+    }
+
+
+def background_key(scenario: SumoScenario, settings: VolumeSettings) -> str:
+    return key_of(background_inputs(scenario, settings))
 
 
 def background_dir(scenario: SumoScenario, settings: VolumeSettings = VolumeSettings()) -> Path:
-    return scenario.build_dir / f"background-{background_key(scenario, settings)}"
+    return scenario.calibration_home / f"background-{background_key(scenario, settings)}"
 
 
 def stored_hours(scenario: SumoScenario, settings: VolumeSettings = VolumeSettings()) -> dict[int, dict]:
@@ -64,6 +68,15 @@ def calibrated_volumes(
 ) -> np.ndarray:
     """The 24 base volumes (trips per hour) for a run over ``hours``; every one must be calibrated:
     the proxy's volume, or for a scenario with a ``calibration_fleet`` the volume found with it."""
+    if not background_dir(scenario, settings).is_dir():
+        now = background_inputs(scenario, settings)
+        change = closest_change(scenario.calibration_home, "background", now)
+        raise UsageError(
+            f"scenario {scenario.name}: no background volumes calibrated for its inputs"
+            f" ({shown_path(scenario.calibration_home)}/{change or ' holds none'}); calibrate (hours of SUMO a clock hour): "
+            f"python -m ridepool_sumo.scenario calibrate {scenario.name} --hours {min(hours)}-{max(hours) + 1}"
+            + (" --with-fleet" if scenario.background.calibration_fleet else "")
+        )
     stored = stored_hours(scenario, settings)
     fleet = scenario.background.calibration_fleet
     wanted = fleet.as_dict() if fleet else None

@@ -28,7 +28,7 @@ from ridepool_sumo.traffic.world import BackgroundWorld
 
 log = logging.getLogger(__package__)
 STEP_S = ServiceParams().step_s
-"""With ``jam_relief = "stall"`` the rounds apply the rule at the controller's step, as a run does."""
+"""The rounds apply the jam rule at the controller's step, as a run does."""
 
 
 FleetRun = Callable[[np.ndarray, range, Path, Callable[[float], bool]], None]
@@ -101,14 +101,11 @@ def simulate_hours(
     try:
         for e, v in zip(sc.sumo_edge_ids, speeds.tolist()):
             libsumo.edge.setMaxSpeed(e, v)
-        if sc.background.jam_relief == "stall":
-            stalls, t = BackgroundStalls(), t_begin
-            while t < t_end:
-                t = min(t + STEP_S, t_end)
-                libsumo.simulationStep(t)
-                stalls.relieve(libsumo, TAXI_SPACE_M)
-        else:
-            libsumo.simulationStep(t_end)
+        stalls, t = BackgroundStalls(), t_begin
+        while t < t_end:
+            t = min(t + STEP_S, t_end)
+            libsumo.simulationStep(t)
+            stalls.relieve(libsumo, TAXI_SPACE_M)
     finally:
         libsumo.close()
     data = read_edgedata(folder / EDGEDATA_FILE, sc.sumo_edge_ids)

@@ -239,10 +239,24 @@ def _rounds(
     walls = {h: list(start.walls[h]) for h in hours}
     contexts = {h: list(start.contexts.get(h, [])) for h in hours}
     matches: dict[int, Match] = {}
-    pending = unsettled(volumes, history, contexts, hours, settings.tolerance) if window else list(hours)
+
+    def open_hours() -> list[int]:
+        """Hours with rounds left to do: a stored hour within the tolerance is done, and the
+        rounds stored count toward ``settings.rounds`` (so calling again resumes, and repeats nothing)."""
+        if window:
+            return unsettled(volumes, history, contexts, hours, settings.tolerance)
+        return [
+            h
+            for h in hours
+            if len(history[h]) < settings.rounds
+            and not (history[h] and abs(history[h][-1][1] - 1.0) <= settings.tolerance)
+        ]
+
+    pending = open_hours()
     results: dict[int, HourResult] = {}
+    done_rounds = max(len(history[h]) for h in hours) if window else 0  # a window's rounds run every hour
     bar = tqdm(
-        range(settings.rounds),
+        range(done_rounds, max(settings.rounds, done_rounds)),
         desc=f"calibrating background volumes {hours.start:02d}-{hours.stop:02d} h {what}",
         unit="round",
         disable=not progress,
@@ -291,11 +305,10 @@ def _rounds(
             time.perf_counter() - wall0,
             " ".join(f"{h:02d}h {matches[h].routes[1]:.2f}" for h in sorted(measured)),
         )
+        pending = open_hours()
         if window:
-            pending = unsettled(volumes, history, contexts, hours, settings.tolerance)
             step_window(volumes, history, contexts, hours, pending, elasticity, max_step)
         else:
-            pending = [h for h in hours if abs(matches[h].routes[1] - 1.0) > settings.tolerance]
             for h in pending:
                 volumes[h] = next_volume(history[h], elasticity[h], max_step)
         bar.set_postfix(hours_left=len(pending))

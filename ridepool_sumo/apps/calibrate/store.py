@@ -14,7 +14,14 @@ from ridepool_sumo.errors import UsageError
 from ridepool_sumo.paths import atomic_folder
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.traffic.match import Match
-from ridepool_sumo.traffic.volumes import VolumeSettings, background_dir, background_key, proxy_result, stored_hours
+from ridepool_sumo.traffic.volumes import (
+    VolumeSettings,
+    background_dir,
+    background_inputs,
+    background_key,
+    proxy_result,
+    stored_hours,
+)
 
 log = logging.getLogger(__package__)
 
@@ -52,7 +59,7 @@ def read_stored(path: Path, where: str) -> dict:
         volumes = {h: (float(r["volume"]), float(proxy_result(r)["volume"])) for h, r in records.items()}
     except FileNotFoundError:
         raise UsageError(
-            f"{where}: no such file (a calibration's volumes.json, e.g. sumo_scenarios/NAME/build/background-KEY/volumes.json)"
+            f"{where}: no such file (a calibration's volumes.json, e.g. sumo_scenarios/NAME/calibration/background-KEY/volumes.json)"
         ) from None
     except json.JSONDecodeError as exc:
         raise UsageError(f"{where}: not JSON ({exc.msg}, line {exc.lineno})") from None
@@ -86,7 +93,7 @@ def adopt(scenario: SumoScenario, path: Path, settings: VolumeSettings = VolumeS
     where = f"--adopt {path}"
     doc = read_stored(path, where)
     key = background_key(scenario, settings)
-    if doc.get("scenario") != scenario.name or doc.get("key") != key:
+    if doc.get("key") != key:
         raise UsageError(
             f"{where}: found for scenario {doc.get('scenario')} with key {doc.get('key')}, not {scenario.name}'s key {key} here "
             "(its build, speed calibration, data or settings differ): use --start-from to calibrate from its volumes instead"
@@ -123,6 +130,7 @@ def store(
         proxy_volume = json.loads((folder / "volumes.json").read_text())["fleet_proxy_trips_per_hour"]
     doc = {
         "key": background_key(scenario, settings),
+        "inputs": background_inputs(scenario, settings),
         "scenario": scenario.name,
         "settings": asdict(settings),
         "fleet_proxy_trips_per_hour": proxy_volume,

@@ -108,6 +108,7 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "end": config.end,
             "backend": config.backend,
             "scenario": config.scenario,
+            "world": config.scenario + config.what_if_name() if config.backend == "sumo" else "static",
             "variant": variant_of(config),
             "fleet": config.fleet,
             "seed": config.seed,
@@ -139,7 +140,7 @@ def as_json_values(columns: dict) -> dict:
 
 def _trips_key(config: RunConfig) -> tuple:
     """What a run's background trips file depends on: runs alike in it drove the same trips."""
-    return config.scenario, config.date, config.start, config.end, config.seed
+    return config.scenario + config.what_if_name(), config.date, config.start, config.end, config.seed
 
 
 def _paired_with_no_fleet(runs_dir: Path, name: str, config: RunConfig, base: str | None) -> str | None:

@@ -87,7 +87,7 @@ def run_name(config: RunConfig) -> str:
         "rebalancing",
         "fleet",
         "seed",
-        *(["scenario"] if scenario else []),
+        *(["scenario", "traffic_factor", "traffic_factor_by_hour", "closures"] if scenario else []),
     }
     default = config_identity(RunConfig(date=config.date))
     extra = {k: v for k, v in config_identity(config).items() if k not in shown and v != default[k]}

@@ -27,6 +27,8 @@ class Report(PaperSections, TwinSections, TrafficSections):
     """Collects markdown sections and figures for one study."""
 
     def __init__(self, study: Study, table: pd.DataFrame):
+        if "world" not in table and "scenario" in table:  # rows committed before what-ifs were options
+            table = table.assign(world=table["scenario"].where(table["backend"] == "sumo", "static"))
         self.study, self.table = study, table
         self.figures = study.folder / "figures"
         self.parts: list[str] = []

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
-
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
@@ -21,7 +19,7 @@ class TrafficSections:
         """The fleet on each scenario; its promises; SUMO's realised link times against the data;
         what the fleet does to background traffic; SUMO's wall time."""
         fleet_rows = in_block(rows, "traffic")
-        stats = mean_sd(fleet_rows, ["scenario", "variant", "fleet"])
+        stats = mean_sd(fleet_rows, ["world", "variant", "fleet"])
         windows = sorted(set(zip(rows["start"], rows["end"])))
         hours = (clock_to_seconds(windows[0][1]) - clock_to_seconds(windows[0][0])) / 3600.0
         self.add(
@@ -30,10 +28,10 @@ class TrafficSections:
             f"Day {', '.join(sorted(rows['date'].unique()))}; window {', '.join(f'{a}–{b}' for a, b in windows)}; seed {rows['seed'].min()}.",
             "",
         )
-        self.add(stats_table(stats, ["scenario", "variant", "fleet"]), "")
+        self.add(stats_table(stats, ["world", "variant", "fleet"]), "")
         counts = ["served", "late_pickups", "late_dropoffs"]  # float in a table that has missing runs
         promises = (
-            fleet_rows[["scenario", "variant", *counts, "plan_end_error_p50_s"]]
+            fleet_rows[["world", "variant", *counts, "plan_end_error_p50_s"]]
             .astype({c: "Int64" for c in counts})
             .assign(variant=fleet_rows["variant"].map(label))
         )
@@ -66,7 +64,7 @@ class TrafficSections:
                 "gridlock_let_in": "let in",
             }
             table = bg.assign(fleet=[f"{label(v)}, {f:,}" for v, f in zip(bg["variant"], bg["fleet"])])[
-                ["scenario", "fleet", *cols]
+                ["world", "fleet", *cols]
             ]
             for c in (
                 "background_trips",
@@ -86,10 +84,10 @@ class TrafficSections:
                 "",
             )
             self.add(
-                table.rename(columns=cols).sort_values(["scenario", "fleet"]).to_markdown(index=False, floatfmt=".1f"),
+                table.rename(columns=cols).sort_values(["world", "fleet"]).to_markdown(index=False, floatfmt=".1f"),
                 "",
             )
-            for scenario, g in bg.groupby("scenario"):
+            for scenario, g in bg.groupby("world"):
                 alone = g[g["fleet"] == NO_FLEET]
                 for _, r in g[g["fleet"] > NO_FLEET].iterrows():
                     if len(alone):
@@ -111,7 +109,7 @@ class TrafficSections:
         sumo = rows[rows["backend"] == "sumo"]
         per_hour = pd.DataFrame(
             {
-                "scenario": sumo["scenario"],
+                "world": sumo["world"],
                 "policy": sumo["variant"].map(label),
                 "fleet": sumo["fleet"],
                 "wall min per window hour": sumo["wall_time_s"] / 60 / hours,
@@ -122,7 +120,7 @@ class TrafficSections:
             "Wall time per window hour (background runs also simulate a 30 min warm-up) and SUMO's share of it (the rest is the controller: matching, state sync, dispatch, planning-time refresh):",
             "",
         )
-        self.add(per_hour.sort_values(["scenario", "fleet", "policy"]).to_markdown(index=False, floatfmt=".2f"), "")
+        self.add(per_hour.sort_values(["world", "fleet", "policy"]).to_markdown(index=False, floatfmt=".2f"), "")
 
     def background_by_hour(self, bg: pd.DataFrame) -> None:
         """Background trips by departure hour, each run against the same scenario's run without the
@@ -135,7 +133,7 @@ class TrafficSections:
             for hour, h in r["background_by_hour"].items():
                 out.append(
                     {
-                        "scenario": r["scenario"],
+                        "world": r["world"],
                         "fleet": r["fleet"],
                         "run": f"{label(r['variant'])}, {r['fleet']:,}",
                         "hour": hour,
@@ -147,8 +145,8 @@ class TrafficSections:
                     }
                 )
         hours = pd.DataFrame(out)
-        alone = hours[hours["fleet"] == NO_FLEET].set_index(["scenario", "hour"])["mean trip [s]"]
-        base = [alone.get((sc, h), np.nan) for sc, h in zip(hours["scenario"], hours["hour"])]
+        alone = hours[hours["fleet"] == NO_FLEET].set_index(["world", "hour"])["mean trip [s]"]
+        base = [alone.get((sc, h), np.nan) for sc, h in zip(hours["world"], hours["hour"])]
         hours["vs no fleet [%]"] = [
             "" if f == NO_FLEET or b != b else f"{change_pct(v, b):.1f}"
             for f, v, b in zip(hours["fleet"], hours["mean trip [s]"], base)
@@ -158,13 +156,11 @@ class TrafficSections:
             "",
         )
         self.add(
-            hours.drop(columns="fleet")
-            .sort_values(["scenario", "run", "hour"])
-            .to_markdown(index=False, floatfmt=".1f"),
+            hours.drop(columns="fleet").sort_values(["world", "run", "hour"]).to_markdown(index=False, floatfmt=".1f"),
             "",
         )
         fig, ax = plt.subplots(figsize=(7, 5))
-        for (scenario, run, fleet), g in hours.groupby(["scenario", "run", "fleet"]):
+        for (scenario, run, fleet), g in hours.groupby(["world", "run", "fleet"]):
             g = g.sort_values("hour")
             no_fleet = fleet == NO_FLEET
             ax.plot(
@@ -195,7 +191,7 @@ class TrafficSections:
             for hour, p in r["background_paired"].items():
                 out.append(
                     {
-                        "scenario": r["scenario"],
+                        "world": r["world"],
                         "run": f"{label(r['variant'])}, {r['fleet']:,}",
                         "hour": hour,
                         "finished in both": int(p["both"]),
@@ -214,14 +210,12 @@ class TrafficSections:
             "taken off the network or unfinished in the other, are counted, not timed):",
             "",
         )
-        self.add(
-            pd.DataFrame(out).sort_values(["scenario", "run", "hour"]).to_markdown(index=False, floatfmt=".0f"), ""
-        )
+        self.add(pd.DataFrame(out).sort_values(["world", "run", "hour"]).to_markdown(index=False, floatfmt=".0f"), "")
 
     def background_volumes(self, bg: pd.DataFrame) -> None:
-        """The background volumes each scenario's runs drove (from their manifests), and beside the
-        report a copy of the calibration store they came from, so that another machine can start
-        its calibration there (``calibrate --start-from``) and anyone can see how they were found."""
+        """The background volumes each world's runs drove (from their manifests), and the committed
+        calibration they came from (``sumo_scenarios/<name>/calibration/``), where it still holds them."""
+        from ridepool_sumo.paths import shown_path
         from ridepool_sumo.scenario import build_scenario
         from ridepool_sumo.traffic.trips import window_hours
         from ridepool_sumo.traffic.volumes import background_dir, calibrated_volumes
@@ -229,7 +223,7 @@ class TrafficSections:
         if "background_volumes" not in bg:
             return
         out = []
-        for name, g in bg.groupby("scenario"):
+        for name, g in bg.groupby("world"):
             r = g.iloc[0]
             hours = window_hours(clock_to_seconds(r["start"]), clock_to_seconds(r["end"]))
             drove = {
@@ -239,42 +233,30 @@ class TrafficSections:
             }
             if not drove:
                 continue
-            scenario = build_scenario(name)
+            scenario = build_scenario(r["scenario"])
             store = background_dir(scenario)
             try:
-                now = calibrated_volumes(scenario, hours)[hours] * np.asarray(scenario.background.hour_factors())[hours]
+                now = calibrated_volumes(scenario, hours)[hours]
             except UsageError:
                 now = None
-            if len(drove) == 1 and now is not None and np.allclose(now, next(iter(drove))):
-                copy = self.study.folder / "calibration" / store.name
-                copy.mkdir(parents=True, exist_ok=True)
-                for f in ("volumes.json", "report.md", "hourly_match.png"):
-                    if (store / f).is_file():
-                        shutil.copyfile(store / f, copy / f)
-                where = f"`calibration/{store.name}/`"
+            base = {tuple(np.round(np.asarray(v)[hours], 1)) for v in g["background_volumes"] if isinstance(v, list)}
+            if now is not None and base == {tuple(np.round(now, 1))}:
+                where = f"`{shown_path(store)}/`"
             else:
-                where = (
-                    "not copied: its runs drove different volumes"
-                    if len(drove) > 1
-                    else "not copied: no calibration of these hours stored here"
-                    if now is None
-                    else "not copied: the store holds other volumes now"
-                )
+                where = "other volumes than the committed calibration's" if now is not None else "no calibration here"
             out += [
-                {"scenario": name, **{f"{h:02d} h": f"{v:,.0f}" for h, v in zip(hours, volumes)}, "calibration": where}
+                {"world": name, **{f"{h:02d} h": f"{v:,.0f}" for h, v in zip(hours, volumes)}, "calibration": where}
                 for volumes in sorted(drove)
             ]
         if not out:
             return
         self.add(
-            "Background trips an hour the runs drove (their manifests: the calibrated volume times the scenario's factor), and the copy of the calibration they came from "
-            "(on another machine, `python -m ridepool_sumo.scenario calibrate NAME --start-from FILE` starts rounds at its `volumes.json`, "
-            "`--adopt FILE` stores it as it is where its key matches):",
+            "Background trips an hour the runs drove (their manifests: the calibrated volume times the what-if factors), and the committed calibration they came from:",
             "",
         )
         table = pd.DataFrame(out)
         self.add(
-            table[["scenario", *sorted(c for c in table if c.endswith(" h")), "calibration"]]
+            table[["world", *sorted(c for c in table if c.endswith(" h")), "calibration"]]
             .fillna("")
             .to_markdown(index=False, disable_numparse=True),
             "",
@@ -288,13 +270,13 @@ class TrafficSections:
         out = []
         for _, r in (
             rows[rows["realised_vs_data"].apply(lambda x: isinstance(x, dict))]
-            .sort_values(["scenario", "fleet"])
+            .sort_values(["world", "fleet"])
             .iterrows()
         ):
             for hour, q in r["realised_vs_data"].items():
                 out.append(
                     [
-                        r["scenario"],
+                        r["world"],
                         f"{label(r['variant'])}, {r['fleet']:,}",
                         hour,
                         *(f"{a:.2f} / **{b:.2f}** / {c:.2f}" for a, b, c in (q[:3], q[3:])),
@@ -306,7 +288,7 @@ class TrafficSections:
                 "",
             )
             self.add(
-                pd.DataFrame(out, columns=["scenario", "fleet", "hour", "routes", "edges (flow-weighted)"]).to_markdown(
+                pd.DataFrame(out, columns=["world", "fleet", "hour", "routes", "edges (flow-weighted)"]).to_markdown(
                     index=False, disable_numparse=True
                 ),
                 "",

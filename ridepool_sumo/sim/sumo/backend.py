@@ -24,11 +24,12 @@ import pandas as pd
 from traci import constants as tc
 
 from ridepool_sumo.audit import DIST_TOL_M, ODOMETER_FILE
-from ridepool_sumo.calibration.store import Calibration, ensure_calibration
+from ridepool_sumo.calibration.store import Calibration, calibration_dir, require_calibration
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.paths import shown_path
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import RunInfo, StepReport
 from ridepool_sumo.sim.sumo.books import LastAct, LegRecord
@@ -43,6 +44,7 @@ from ridepool_sumo.sim.sumo.taxi_state import (
 )
 from ridepool_sumo.sumo_io.outputs import fcd_to_parquet
 from ridepool_sumo.traffic.gridlock import StallWatch
+from ridepool_sumo.traffic.volumes import background_dir
 from ridepool_sumo.traffic.world import free_flow_hour
 
 SUBSCRIBED = (
@@ -79,7 +81,7 @@ class SumoBackend(StateSync):
         self.plan_times, self.refresh_s, self.seed, self.hourly_speeds = plan_times, refresh_s, seed, hourly_speeds
         self.background = scenario.traffic == "background"
         ff_hour = free_flow_hour(scenario) if self.background else None
-        self.calibration = calibration or ensure_calibration(scenario, hourly=hourly_speeds or ff_hour is not None)
+        self.calibration = calibration or require_calibration(scenario, hourly=hourly_speeds or ff_hour is not None)
         self.background_volumes = background_volumes
         self.background_base: list[float] | None = (
             None  # the 24 base volumes a background run drove (before the factors)
@@ -132,9 +134,7 @@ class SumoBackend(StateSync):
             )
         self.times.start(t0, t_end)
         TaxiInsertion(traci, sc).insert_fleet(fleet.pos_node)
-        self.jams = JamRelief(
-            traci, self.background, sc.background.jam_relief == "stall" if self.background else False, t_end
-        )
+        self.jams = JamRelief(traci, self.background, t_end)
         self._next_person = 0
         self.reservation: dict[int, str] = {}  # request row -> SUMO reservation id
         self._person_row: dict[str, int] = {}
@@ -338,6 +338,8 @@ class SumoBackend(StateSync):
             "idle_drives": self.idle_drives,
             "stops_resumed_after_redispatch": self.stops_resumed,
             "calibration": self.calibration.key,
+            "calibration_folder": shown_path(calibration_dir(sc)),
+            "background_calibration_folder": shown_path(background_dir(sc)) if sc.background else None,
             "leg_overhead_calibrated_s": self.calibration.leg_overhead_s,
             "leg_overhead_final_s": self.stop_model.leg_overhead_s,
             "scenario": sc.name,

@@ -30,12 +30,11 @@ class DrainCounts:
 
 @dataclass
 class JamRelief:
-    """Taxis stalled in a gridlock or waiting to pull out get room; with the ``stall`` rule
-    background cars too; after the window the background's jams are ended outright."""
+    """Taxis stalled in a gridlock or waiting to pull out get room, and so do background cars (one
+    jam rule for every vehicle); after the window the background's jams are ended outright."""
 
     traci: object
     background: bool
-    stall_rule: bool
     window_end_s: float
     counts: JamCounts = field(default_factory=JamCounts)
     drained: DrainCounts = field(default_factory=DrainCounts)
@@ -52,7 +51,7 @@ class JamRelief:
             action = relieve_gridlock(traci, f"v{v}", TAXI_SPACE_M)
             if action is not None:
                 setattr(self.counts, action, getattr(self.counts, action) + 1)
-        if self.background and t < self.window_end_s and self.stall_rule:
+        if self.background and t < self.window_end_s:
             self.counts.removed_for_background += self._stalls.relieve(traci, TAXI_SPACE_M)
         if self.background and t >= self.window_end_s:
             unstarted, standing = clear_for_drain(traci)
