@@ -1,11 +1,12 @@
 """Benchmark: how long a fresh clone takes to start simulating each shipped scenario.
 
 Clones this checkout's HEAD into a temporary folder (no build, no cache: what a new user has) and,
-in a fresh process there per scenario, times everything a SUMO run does before its first step:
-loading the inputs and demand, building the SUMO net, reading the committed calibration (speeds,
-leg model, background volumes), building the planner's tables, writing the background trips,
-starting SUMO and inserting the fleet. Prints one line per scenario with the seconds and the
-calibration folders the run used (goal: <= 60 s each; a run never calibrates).
+in a fresh process there per scenario, times everything a SUMO run does before SUMO's first step:
+loading the inputs and demand, building the SUMO net and the planner's tables, reading the
+committed calibration (speeds, leg model, background volumes), writing the background trips and
+starting SUMO. Prints one line per scenario with the seconds and the calibration folders the run
+used (goal: <= 60 s each; a run never calibrates). The first step of a background run simulates its
+30 min warm-up of traffic before the window (about 2 min here at the evening peak).
 
     python tools/bench/fresh_start.py [--fleet 2000] [--start 17:00] [--scenario NAME ...]
 """
@@ -27,22 +28,37 @@ from pathlib import Path
 sys.meta_path = [f for f in sys.meta_path if "editable" not in repr(f).lower()]  # the clone's code, not the install's
 sys.path.insert(0, ".")
 t0 = time.perf_counter()
+import libsumo
 import numpy as np
 import ridepool_sumo
 from ridepool_sumo.core.state import FleetState, RequestBook
 from ridepool_sumo.run_config import make_run_config
 from ridepool_sumo.sim.simulation import make_backend, prepare_run
 assert Path(ridepool_sumo.__file__).resolve().is_relative_to(Path.cwd().resolve()), ridepool_sumo.__file__
+
+
+class Started(Exception):
+    pass
+
+
+def first_step(*args, **kwargs):
+    raise Started  # SUMO is about to simulate (a background run's warm-up, else the window)
+
+
 config = make_run_config(json.loads(sys.argv[1]))
 run = prepare_run(config)
 start, end = config.window_s()
 backend = make_backend(config, run.inputs, run.params, Path(sys.argv[2]), start)
 book = RequestBook.from_requests(run.requests, run.inputs.travel_times.time_s, run.params)
 window = np.flatnonzero((book.t_submit >= start) & (book.t_submit < end))
-backend.start(FleetState.create(run.nodes, run.params.capacity, start), book, start, end, window)
+libsumo.simulationStep = first_step
+try:
+    backend.start(FleetState.create(run.nodes, run.params.capacity, start), book, start, end, window)
+except Started:
+    pass
 started = time.perf_counter() - t0
 manifest = backend.run_info().manifest
-backend.close()
+libsumo.close()
 print(json.dumps({"seconds": started, "calibration": manifest["calibration_folder"],
                   "background": manifest["background_calibration_folder"]}))
 """
@@ -81,7 +97,7 @@ def main() -> None:
                 continue
             out = json.loads(res.stdout.strip().splitlines()[-1])
             used = out["calibration"] + (f" + {out['background']}" if out["background"] else "")
-            print(f"{name:34s} {out['seconds']:6.1f} s to the first step   ({used})")
+            print(f"{name:34s} {out['seconds']:6.1f} s to SUMO's first step   ({used})")
 
 
 if __name__ == "__main__":
