@@ -78,11 +78,15 @@ def main() -> None:
         clone = Path(tmp) / "clone"
         subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
         data = os.environ.get("RIDEPOOL_DATA") or str(ROOT.parent / "shared" / "data")
-        env = {**os.environ, "RIDEPOOL_DATA": data, "RIDEPOOL_CACHE": str(Path(tmp) / "cache")}
-        print(f"fresh clone of {ROOT} at HEAD, empty cache; window {args.start}-{end}, {args.fleet} taxis")
+        print(f"fresh clone of {ROOT} at HEAD, an empty cache each; window {args.start}-{end}, {args.fleet} taxis")
         for name in names:
             config = {"date": args.date, "start": args.start, "end": end, "fleet": args.fleet}
             config.update(backend="sumo", scenario=name)
+            env = {
+                **os.environ,
+                "RIDEPOOL_DATA": data,
+                "RIDEPOOL_CACHE": str(Path(tmp) / f"cache-{name}"),
+            }  # each empty
             res = subprocess.run(
                 [sys.executable, "-c", CHILD, json.dumps(config), str(Path(tmp) / name)],
                 cwd=clone,
