@@ -7,7 +7,7 @@ import pytest
 from helpers import dense_demand, run
 
 from ridepool_sumo.audit import audit_books, failed_checks
-from ridepool_sumo.calibration.store import ensure_calibration, load_calibration
+from ridepool_sumo.calibration.store import Calibration, ensure_calibration, load_calibration
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +40,11 @@ def test_calibration_is_stored_and_reused(grid, calibration):
     again = load_calibration(grid)
     assert again is not None and again.key == calibration.key
     assert np.array_equal(again.speeds_for(None), calibration.speeds_for(None))
+    daily_only = Calibration(
+        again.key, again.speeds[["daily"]], again.leg_overhead_s, again.info
+    )  # other tests may add hours
     with pytest.raises(LookupError, match="--hourly"):
-        again.speeds_for(8)
+        daily_only.speeds_for(8)
 
 
 @pytest.fixture(scope="module")
