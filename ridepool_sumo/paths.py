@@ -139,6 +139,7 @@ def atomic_folder(target: Path, overwrite: bool = True) -> Iterator[Path]:
     """Yield a temporary folder beside ``target``; when the block ends without error it replaces
     ``target`` whole (a reader never sees a half-written folder), else it is removed."""
     target = Path(target)
+    restore_interrupted(target)
     if target.exists() and not overwrite:
         raise FileExistsError(f"{target} exists")
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -155,6 +156,25 @@ def atomic_folder(target: Path, overwrite: bool = True) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def restore_interrupted(target: Path) -> None:
+    """Put back the old ``target`` of a replacement that was killed between its two renames (the
+    old folder moved aside, the new one not yet in place), so that no reader sees it missing for
+    longer than the next look. Called by :func:`atomic_folder` and by readers of stores that are
+    replaced while other processes may die (the background calibration)."""
+    target = Path(target)
+    if target.exists():
+        return
+    for old in sorted(target.parent.glob(target.name + ".old-*/old")):
+        os.replace(old, target)
+        shutil.rmtree(old.parent, ignore_errors=True)
+        return
+
+
+def is_staging(path: Path) -> bool:
+    """A folder :func:`atomic_folder` writes or moves aside (``NAME.tmp-*``, ``NAME.old-*``), not a result."""
+    return ".tmp-" in path.name or ".old-" in path.name
 
 
 def sha256_of(path: Path, chunk: int = 1 << 20) -> str:

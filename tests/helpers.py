@@ -320,5 +320,13 @@ def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tup
         background=BackgroundSpec(vtype_file=BACKGROUND_VTYPES, fleet_proxy=0),
         closed_edges=closed_idx,
     )
-    ensure_calibration(scenario, hourly=True)  # the free-flow hour's speeds; a run never calibrates
+    return scenario
+
+
+def calibrated(scenario):
+    """The scenario with the speeds a background run drives at calibrated (its free-flow hour's), as
+    ``scenario calibrate`` would store them: a run never calibrates."""
+    from ridepool_sumo.traffic.world import free_flow_hour
+
+    ensure_calibration(scenario, hourly=free_flow_hour(scenario) is not None)
     return scenario

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import BACKGROUND_VTYPES, assert_drawn_png, background_grid, dense_demand
+from helpers import BACKGROUND_VTYPES, assert_drawn_png, background_grid, calibrated, dense_demand
 
 from ridepool_sumo.apps.calibrate.report import write_report
 from ridepool_sumo.apps.calibrate.rounds import _rounds, calibrate_volumes, calibrate_with_fleet
@@ -38,6 +38,7 @@ from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.paths import is_staging
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.results import code_digest
 from ridepool_sumo.scenario import PROJECT_ROOT, SCENARIOS_DIR, build_scenario
@@ -627,7 +628,9 @@ def grid_fleet_run(
             return False
 
         tt = TravelTimes(sc.planning_network, use_cache=False)
-        backend = SumoBackend(sc, tt, params, folder, refresh_s=300.0, seed=settings.seed, background_volumes=volumes)
+        backend = SumoBackend(
+            calibrated(sc), tt, params, folder, refresh_s=300.0, seed=settings.seed, background_volumes=volumes
+        )
         ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(grid.network.n_nodes, np.int32))
         in_run = requests[
             (requests["t_submit_s"] >= run_hours.start * 3600.0) & (requests["t_submit_s"] < run_hours.stop * 3600.0)
@@ -848,7 +851,7 @@ def closed_background_run(grid, tmp_path_factory, request):
     out = tmp_path_factory.mktemp("background_run")
     params = ServiceParams()
     tt = TravelTimes(sc.planning_network, use_cache=False)
-    backend = SumoBackend(sc, tt, params, out, refresh_s=300.0, background_volumes=np.full(24, volume))
+    backend = SumoBackend(calibrated(sc), tt, params, out, refresh_s=300.0, background_volumes=np.full(24, volume))
     requests, initial = dense_demand(grid, n=30, horizon=900.0)
     ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(net.n_nodes, np.int32))
     requests = requests.assign(t_submit_s=requests["t_submit_s"] + 3600.0)
@@ -1014,7 +1017,7 @@ CALIBRATE_IN_A_CHILD = """
 import sys
 from pathlib import Path
 sys.path.insert(0, sys.argv[2])
-from helpers import BACKGROUND_VTYPES, background_grid
+from helpers import BACKGROUND_VTYPES, background_grid, calibrated
 from conftest import VTYPES
 from ridepool_sumo.apps.calibrate.rounds import calibrate_volumes
 from ridepool_sumo.scenario import scenario_from_net
@@ -1024,7 +1027,7 @@ folder = Path(sys.argv[1])
 net = folder / "grid.net.xml"
 if not net.exists():
     grid_net(net)
-sc = background_grid(scenario_from_net(net, VTYPES), {8: 1.2, 10: 1.05})
+sc = calibrated(background_grid(scenario_from_net(net, VTYPES), {8: 1.2, 10: 1.05}))
 settings = VolumeSettings(rounds=4, warmup_s=900.0, od_routes=200, peak_trips_per_km=35.0)
 calibrate_volumes(sc, range(8, 11), settings, progress=False, workers=1)
 """
@@ -1032,7 +1035,7 @@ calibrate_volumes(sc, range(8, 11), settings, progress=False, workers=1)
 
 def stored_rounds_in(folder):
     """Each stored hour's rounds (volume, median) in the one store under ``folder``."""
-    stores = list(folder.rglob("volumes.json"))
+    stores = [p for p in folder.rglob("volumes.json") if not any(is_staging(q) for q in p.parents)]
     if not stores:
         return {}
     hours = json.loads(stores[0].read_text()).get("hours", {})
@@ -1067,7 +1070,7 @@ def test_a_calibration_killed_anywhere_resumes_without_losing_or_repeating_round
 
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
     cmd = [sys.executable, "-c", CALIBRATE_IN_A_CHILD, str(tmp_path), str(Path(__file__).parent)]
-    subprocess.run(  # the grid's speed calibration first, so that the kill falls among the rounds
+    subprocess.run(  # the grid's speed calibration first (once per folder), so that the kill falls among the rounds
         [*cmd[:2], CALIBRATE_IN_A_CHILD.strip().rsplit("\n", 1)[0], *cmd[3:]],  # all but its last line
         cwd=PROJECT_ROOT,
         env=env,

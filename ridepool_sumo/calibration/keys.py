@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ridepool_sumo.paths import is_staging
+
 
 def key_of(inputs: dict[str, str]) -> str:
     return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
@@ -31,7 +33,7 @@ def digest_of(*arrays: np.ndarray) -> str:
 def stored_inputs(home: Path, prefix: str) -> list[tuple[Path, dict[str, str]]]:
     """The stored calibrations of one kind (``<prefix>-<key>/``) in ``home`` and their inputs."""
     found = []
-    for folder in sorted(home.glob(f"{prefix}-*")):
+    for folder in sorted(f for f in home.glob(f"{prefix}-*") if not is_staging(f)):
         for name in ("calibration.json", "volumes.json"):
             try:
                 found.append((folder, json.loads((folder / name).read_text())["inputs"]))

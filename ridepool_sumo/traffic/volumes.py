@@ -13,7 +13,7 @@ import numpy as np
 from ridepool_sumo.calibration.keys import closest_change, digest_of, key_of
 from ridepool_sumo.calibration.store import calibration_dir
 from ridepool_sumo.errors import UsageError
-from ridepool_sumo.paths import shown_path
+from ridepool_sumo.paths import restore_interrupted, shown_path
 from ridepool_sumo.scenario import SumoScenario
 
 _FORMAT = "background-v2"
@@ -59,6 +59,7 @@ def background_dir(scenario: SumoScenario, settings: VolumeSettings = VolumeSett
 
 
 def stored_hours(scenario: SumoScenario, settings: VolumeSettings = VolumeSettings()) -> dict[int, dict]:
+    restore_interrupted(background_dir(scenario, settings))  # a calibration killed while it stored
     path = background_dir(scenario, settings) / "volumes.json"
     return {int(h): v for h, v in json.loads(path.read_text())["hours"].items()} if path.is_file() else {}
 
