@@ -126,7 +126,7 @@ def write_trips(trips: Trips, sumo_edge_ids: list[str], path: Path) -> Path:
     """A SUMO route file of ``trips`` (vType ``background``, ids ``bg<k>``). A trip gets SUMO's
     routing device, so SUMO routes each car at departure by its current link times (the moving
     average of the last 180 s), not by free flow; the vType's device parameters can add rerouting
-    on the way (``manhattan-background-rerouting``)."""
+    on the way (tried and retired: ``results/congestion/findings.md``)."""
     with open(path, "w", encoding="utf-8") as fh:
         fh.write("<routes>\n")
         for k, (t, a, b) in enumerate(zip(trips.depart_s.tolist(), trips.from_edge.tolist(), trips.to_edge.tolist())):

@@ -7,7 +7,7 @@ p10/p90 of realised/data over 1,000 random routes and over edges by flow; the fi
 their mean duration). An option set that leaves every figure of the realised traffic equal to the
 first set's keeps the calibration valid; one that changes them needs a calibration of its own.
 
-    python tools/bench/sumo_background_options.py [--scenario manhattan-background-stall-peak] [--hour 17] \\
+    python tools/bench/sumo_background_options.py [--scenario manhattan-background] [--hour 17] \\
         [--sets "as run" "astar=--routing-algorithm astar" "step 2 s=--step-length 2"]
 """
 
@@ -30,7 +30,7 @@ DEFAULT_SETS = (
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="manhattan-background-stall-peak")
+    parser.add_argument("--scenario", default="manhattan-background")
     parser.add_argument("--hour", type=int, default=17, help="the clock hour simulated (its calibrated volume)")
     parser.add_argument("--volume", type=float, default=None, help="trips per hour instead of the calibrated volume")
     parser.add_argument(
