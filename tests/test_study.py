@@ -122,7 +122,8 @@ def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(
     """Run folders are not committed: on another machine a study keeps a run's row of the committed
     comparison.csv (same KPIs, its source said) and does not run it again, until the row is stale
     (another code digest, or a SUMO row from a table too old to say its traffic mode); a table
-    that is not one is one line naming it."""
+    that is not one is one line naming it. A stale row stays in the table (a report rebuilt without
+    its folder keeps it), out of the report's numbers."""
     study = load_study(write_study(tmp_path / "s", TINY))
     assert run_study(study, LocalExecutor(workers=2), progress=False) == 0
     before = pd.read_csv(study.folder / "comparison.csv").set_index("run")
@@ -149,7 +150,13 @@ def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(
     stale = pd.read_csv(study.folder / "comparison.csv", dtype={"code_digest": str})
     stale.loc[stale["run"] == gone, "code_digest"] = "0123456789abcdef"
     stale.to_csv(study.folder / "comparison.csv", index=False)
-    assert collect(study).set_index("run").loc[gone, "status"] == "missing"
+    kept = collect(study).set_index("run").loc[gone]
+    assert kept["status"] == "stale" and kept["served"] == before.loc[gone, "served"], "kept, not dropped"
+    assert gone not in set(current_committed_rows(study)), "run again by the next study run"
+    report = write_report(study, collect(study)).read_text()
+    assert "1 stale (committed rows of older code" in report and "0 missing" in report
+    rewritten = pd.read_csv(study.folder / "comparison.csv", dtype={"code_digest": str}).set_index("run")
+    assert rewritten.loc[gone, "code_digest"] == "0123456789abcdef", "a report keeps the stale row's record"
     assert record_of({"backend": "sumo", "code_digest": "abc"}) == RunRecord(None, None, None)
     (study.folder / "comparison.csv").write_text("run;status\n")
     assert study_main(["report", str(study.folder)]) == 2

@@ -18,7 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ridepool_sumo.apps.study.collect import KPIS, as_json_values, committed_rows, run_columns, study_runs
+from ridepool_sumo.apps.study.collect import KPIS, STALE, as_json_values, committed_rows, run_columns, study_runs
 from ridepool_sumo.apps.study.grid import load_study
 from ridepool_sumo.apps.study.table import read_table, write_table
 from ridepool_sumo.results import code_digest
@@ -60,10 +60,11 @@ def main(argv: list[str] | None = None) -> int:
     if not all(e["identical"] for e in evidence):
         return 1
     table = read_table(study.folder)
-    mine = (table["backend"] == args.backend) & (table["status"] == "ok")  # the fleet-for bisection's rows too
+    mine = (table["backend"] == args.backend) & table["status"].isin(["ok", STALE])  # the bisection's rows too
     old = sorted(table.loc[mine, "code_digest"].dropna().unique())
     digests = {s: code_digest(s, args.backend) for s in table.loc[mine, "scenario"].unique()}
     table.loc[mine, "code_digest"] = table.loc[mine, "scenario"].map(digests)
+    table.loc[mine, "status"] = "ok"
     names = list(table.loc[mine, "run"])
     write_table(study.folder, table)
     path = study.folder / VERIFICATION_FILE

@@ -56,6 +56,9 @@ KPIS = (
 )
 FLEET_FOR_BLOCK = "fleet-for"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
+STALE = "stale"
+"""A committed row of older code whose run folder is not here: kept in the table, left out of the
+report's numbers, run again by ``study run`` (or re-stamped by ``tools/verify_committed.py``)."""
 NO_FLEET = 1
 """The fleet of a study's run without the fleet (one taxi: a run needs one), its traffic's baseline."""
 
@@ -96,7 +99,7 @@ def _fleets_in(runs_dir: Path) -> set[int]:
 
 def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
     configs, blocks = study_runs(study)
-    carried = current_committed_rows(study)
+    carried, measured = current_committed_rows(study), committed_rows(study.folder)
     no_fleet = {_trips_key(c): name for name, c in configs.items() if c.backend == "sumo" and c.fleet == NO_FLEET}
     rows = []
     for name, config in configs.items():
@@ -121,7 +124,15 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
                 study.runs_dir, name, config, no_fleet.get(_trips_key(config))
             )
         if columns["status"] == "missing" and name in carried:
-            columns = {k: v for k, v in carried[name].items() if k not in row} | {"source": COMMITTED_TABLE}
+            columns = {k: v for k, v in carried[name].items() if k not in row} | {
+                "status": "ok",
+                "source": COMMITTED_TABLE,
+            }
+        elif columns["status"] == "missing" and name in measured:  # kept, not reported, until re-run or re-stamped
+            columns = {k: v for k, v in measured[name].items() if k not in row} | {
+                "status": STALE,
+                "source": COMMITTED_TABLE,
+            }
         rows.append({**row, **as_json_values(columns)})
     table = pd.DataFrame(rows)
     for column in ("code_digest", "wall_time_s", "checks_failed", "source"):  # a study whose runs all failed has none
@@ -173,11 +184,13 @@ def current_committed_rows(study: Study) -> dict[str, dict]:
 
 
 def committed_rows(folder: Path) -> dict[str, dict]:
-    """The finished runs' rows of the study's committed table as it stands (none without one)."""
+    """The finished runs' rows of the study's committed table as it stands (none without one),
+    current or stale: a report made without their folders keeps the measurements of older code
+    (status ``stale``) instead of dropping them."""
     table = read_table(folder)
     if table is None:
         return {}
-    return {r["run"]: r for r in table[table["status"] == "ok"].to_dict("records")}
+    return {r["run"]: r for r in table[table["status"].isin(["ok", STALE])].to_dict("records")}
 
 
 def record_of(row: dict) -> RunRecord:

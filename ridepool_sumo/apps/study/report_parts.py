@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ridepool_sumo.apps.study.collect import COMMITTED_TABLE  # noqa: E402
+from ridepool_sumo.apps.study.collect import COMMITTED_TABLE, STALE  # noqa: E402
 
 LABELS = {
     "myopic": "Myopic",
@@ -107,6 +107,12 @@ def plot_panels(stats: pd.DataFrame, variants: tuple[str, ...], path: Path, titl
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def stale_note(table: pd.DataFrame) -> str:
+    """How many committed rows are of older code (kept in the table, not in the numbers)."""
+    n = int((table["status"] == STALE).sum())
+    return f", {n} stale (committed rows of older code, kept in `comparison.csv` until run again)" if n else ""
 
 
 def committed_note(ok: pd.DataFrame) -> str:
