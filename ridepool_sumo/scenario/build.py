@@ -3,8 +3,8 @@
 ``python -m ridepool_sumo.scenario build manhattan`` writes the plain-XML nodes and edges of the
 road network (UTM 18N metres; one lane; length = the network's link length; speed = length /
 daily-mean link time), runs netconvert, and writes a ``.sumocfg`` that opens in sumo-gui. The
-build is keyed by a hash of its inputs (scenario files, network data, netconvert options and
-version, the taxi vType, the step) and is redone only when they change; the key is of what the
+build is keyed by a hash of its inputs (network data, netconvert options and version, the taxi
+vType, the step) and is redone only when they change; the key is of what the
 files say, not of their text, so that editing a comment or a description keeps every calibration
 made for the build. SUMO edge ids are the network's edge ids, so a link is the same object in both
 simulators. A derived scenario that keeps its parent's network build uses the parent's build folder
@@ -14,7 +14,6 @@ and the parent's committed calibrations (``sumo_scenarios/<parent>/calibration/`
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import subprocess
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ridepool_sumo.calibration.keys import key_of
 from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
 from ridepool_sumo.paths import SCENARIOS_DIR, data_file, resolve_data_dir, sha256_of
 from ridepool_sumo.scenario.closures import closed_edges, with_closures
@@ -52,7 +52,6 @@ class SumoScenario:
     mesosim: bool = False
     zone_of_node: np.ndarray | None = None  # TLC LocationID per node (the background OD model's zones)
     data_dir: Path | None = None  # the data directory it was built from
-
     calibration_root: Path | None = None  # where its calibrations are kept (committed for a shipped scenario)
 
     @property
@@ -162,7 +161,7 @@ def build_scenario(
         "step length": str(spec.step_length),
         "mesosim": str(spec.mesosim),
     }
-    key = hashlib.sha256(json.dumps(build_inputs, sort_keys=True).encode()).hexdigest()[:16]
+    key = key_of(build_inputs)
     build = owner / "build"
     stamp = build / "build.json"
     net_file = build / f"{spec.build_owner}.net.xml"
@@ -265,6 +264,6 @@ def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0
         network,
         [e.getID() for e in edges],
         step_length,
-        hashlib.sha256(json.dumps(build_inputs, sort_keys=True).encode()).hexdigest()[:16],
+        key_of(build_inputs),
         build_inputs,
     )
