@@ -48,11 +48,14 @@ class Report(PaperSections, TwinSections, TrafficSections):
             (("tau",), self.tau),
             (("twin", "twin-seeds"), self.twin),
             (("sumo-values",), self.sumo_values),
-            (("traffic", "traffic-no-fleet"), self.traffic),
         )
         for blocks, section in sections:
             if len(in_block(self.table, *blocks)):
                 section(in_block(self.table, *blocks))
+        named = self.table["blocks"].str.split(";").apply(lambda b: any(x.startswith("traffic") for x in b))
+        traffic = self.table[named & (self.table["status"] == "ok")]  # blocks named traffic*: the fleet in traffic
+        if len(traffic):
+            self.traffic(traffic)
         self.failures()
         self.findings()
         path = self.study.folder / "report.md"

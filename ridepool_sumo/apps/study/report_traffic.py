@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.apps.study.collect import NO_FLEET
-from ridepool_sumo.apps.study.report_parts import change_pct, in_block, label, mean_sd, stats_table, trip_change
+from ridepool_sumo.apps.study.report_parts import change_pct, label, mean_sd, stats_table, trip_change
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.run_config import clock_to_seconds
 
@@ -18,7 +18,7 @@ class TrafficSections:
     def traffic(self, rows: pd.DataFrame) -> None:
         """The fleet on each scenario; its promises; SUMO's realised link times against the data;
         what the fleet does to background traffic; SUMO's wall time."""
-        fleet_rows = in_block(rows, "traffic")
+        fleet_rows = rows[rows["fleet"] != NO_FLEET]
         stats = mean_sd(fleet_rows, ["world", "variant", "fleet"])
         windows = sorted(set(zip(rows["start"], rows["end"])))
         hours = (clock_to_seconds(windows[0][1]) - clock_to_seconds(windows[0][0])) / 3600.0
@@ -80,7 +80,7 @@ class TrafficSections:
             ):
                 table[c] = table[c].astype("Int64")
             self.add(
-                'Background traffic (trips departing in the window, the finished ones timed; a fleet of 1 taxi is the run without the fleet; removed: taken off the network before their end, for a taxi in a gridlock, after the window for standing 60 s in the drain, or by a SUMO teleport that found no place to land; never entered: trips due in the window still waiting to enter at its end, dropped; teleports: background cars that stood 300 s at a junction and jumped ahead; stops served short: taxis stuck (less than 10 m in 300 s) queued short of a stop on their link that served it where they stood; removed for taxis: background cars taken out of a gridlock that held a taxi so, as their teleport would have; removed for cars: the same for background cars held so, with `jam_relief = "stall"`; taxis rerouted: taxis stuck so before a link full of taxis that took another way; let in: controller steps in which a car held still so that a taxi that had waited 60 s to pull out of its ended stop could):',
+                "Background traffic (trips departing in the window, the finished ones timed; a fleet of 1 taxi is the run without the fleet; removed: taken off the network before their end, for a taxi in a gridlock, after the window for standing 60 s in the drain, or by a SUMO teleport that found no place to land; never entered: trips due in the window still waiting to enter at its end, dropped; teleports: background cars that stood 300 s at a junction and jumped ahead; stops served short: taxis stuck (less than 10 m in 300 s) queued short of a stop on their link that served it where they stood; removed for taxis: background cars taken out of a gridlock that held a taxi so, as their teleport would have; removed for cars: the same for background cars held so (one jam rule for every vehicle); taxis rerouted: taxis stuck so before a link full of taxis that took another way; let in: controller steps in which a car held still so that a taxi that had waited 60 s to pull out of its ended stop could):",
                 "",
             )
             self.add(
