@@ -657,11 +657,11 @@ def with_fleet(sc, fleet: CalibrationFleet):
 
 
 def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
-    """The proxy of 0 vehicles leaves out the fleet: 30 busy taxis on the road slow the grid, so
+    """The proxy of 0 vehicles leaves out the fleet: 60 busy taxis on the road slow the grid, so
     the fleet's rounds find a smaller volume that still realises the data's 1.2 x free flow, store
     it with the fleet and the proxy result; the scenario without the fleet keeps the proxy's
     volume, and one with another fleet refuses it."""
-    fleet = CalibrationFleet(30, "myopic", "2024-02-22")
+    fleet = CalibrationFleet(60, "myopic", "2024-02-22")
     base = background_grid(grid, {8: 1.2})
     sc = with_fleet(base, fleet)
     settings = VolumeSettings(rounds=6, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
@@ -684,8 +684,8 @@ def test_calibration_with_the_fleet_refines_the_proxys_volume(grid):
         calibrated_volumes(sc, [8], settings)[8] == result.volume
         and calibrated_volumes(base, [8], settings)[8] == proxy.volume
     )
-    assert "| 08 | fleet 30 myopic 2024-02-22 |" in (background_dir(sc, settings) / "report.md").read_text()
-    other = with_fleet(sc, CalibrationFleet(40, "myopic", "2024-02-22"))
+    assert "| 08 | fleet 60 myopic 2024-02-22 |" in (background_dir(sc, settings) / "report.md").read_text()
+    other = with_fleet(sc, CalibrationFleet(70, "myopic", "2024-02-22"))
     with pytest.raises(UsageError, match="calibrated with its calibration_fleet .* --with-fleet"):
         calibrated_volumes(other, [8], settings)
 
@@ -744,7 +744,7 @@ def test_calibration_over_a_window_settles_its_hours_in_order(grid):
     sc = with_fleet(background_grid(grid, {8: 1.2, 9: 1.25}), fleet)
     settings = VolumeSettings(rounds=3, warmup_s=900.0, od_routes=200, peak_trips_per_km=140.0, seed=1, tolerance=0.03)
     calibrate_volumes(sc, range(8, 10), settings, progress=False, workers=2)
-    settings = dataclasses.replace(settings, rounds=2, tolerance=0.02)  # 08 with the fleet at the proxy's volume: 0.973
+    settings = dataclasses.replace(settings, rounds=2, tolerance=0.01)  # 08 with the fleet at the proxy's volume: 0.973
     with pytest.raises(UsageError, match="runs clock hours 8-10 as one window"):
         calibrate_with_fleet(
             sc, range(8, 9), grid_fleet_run(grid, sc, fleet, settings, range(8, 9)), settings, progress=False

@@ -1,7 +1,8 @@
 """A scenario's calibration: computed by one command, committed with the scenario, read by every SUMO run.
 
 ``sumo_scenarios/<name>/calibration/calibration-<key>/`` holds ``speeds.parquet`` (per edge:
-``daily`` and, with ``--hourly``, ``h00``..``h23``, in m/s), ``calibration.json`` (the inputs it was
+``daily`` and, with ``--hourly``, ``h00``..``h23``, whole mm/s: small enough to commit, and far
+finer than a calibration can tell), ``calibration.json`` (the inputs it was
 made for, the leg model, the statistics of every target) and ``report.md``. The key is of the
 inputs (:mod:`.keys`): the net's build inputs, the calibration settings, the target link times and
 the stop links, so a rebuilt net (other data, vType, netconvert) needs a new calibration. A run
@@ -38,6 +39,8 @@ from ridepool_sumo.scenario import SumoScenario
 log = logging.getLogger(__name__)
 _FORMAT = "calibration-v1"
 DAILY = "daily"
+MM_PER_M = 1000.0
+"""Speeds are stored in whole mm/s."""
 
 
 def hour_column(hour: int) -> str:
@@ -102,7 +105,7 @@ def load_calibration(
     folder = calibration_dir(scenario, settings)
     try:
         info = json.loads((folder / "calibration.json").read_text())
-        speeds = pd.read_parquet(folder / "speeds.parquet")
+        speeds = pd.read_parquet(folder / "speeds.parquet") / MM_PER_M
     except (OSError, ValueError):
         return None
     if info.get("key") != calibration_key(scenario, settings) or len(speeds) != scenario.network.n_edges:
@@ -206,7 +209,9 @@ def calibrate_scenario(
         "targets": stats,
         "leg_model": legs.as_dict(),
     }
-    speeds = pd.DataFrame(columns)
+    speeds = (
+        pd.DataFrame(columns).mul(MM_PER_M).round().div(MM_PER_M)
+    )  # as stored: a fresh and a loaded one drive alike
     _write(calibration_dir(scenario, settings), speeds, info)
     return Calibration(info["key"], speeds, legs.overhead_s, info)
 
@@ -215,7 +220,7 @@ def _write(folder: Path, speeds: pd.DataFrame, info: dict) -> None:
     """All files at once: written to a temporary folder, then renamed over the old one."""
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = usual_mode(Path(tempfile.mkdtemp(prefix="calibration.", dir=folder.parent)))
-    speeds.to_parquet(tmp / "speeds.parquet", index=False)
+    speeds.mul(MM_PER_M).round().astype(np.int32).to_parquet(tmp / "speeds.parquet", index=False, compression="zstd")
     (tmp / "calibration.json").write_text(json.dumps(info, indent=2) + "\n")
     (tmp / "report.md").write_text(report_markdown(info))
     if folder.exists():
