@@ -12,7 +12,6 @@ with one line naming what changed and the command that recalibrates (:func:`requ
 
 from __future__ import annotations
 
-import concurrent.futures
 import json
 import logging
 import os
@@ -34,6 +33,7 @@ from ridepool_sumo.core.stops import stop_links
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import shown_path, usual_mode
+from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.scenario import SumoScenario
 
 log = logging.getLogger(__name__)
@@ -170,7 +170,7 @@ def calibrate_scenario(
     n_workers = worker_count(workers)
     targets = [(DAILY, net.time_s)] + ([(hour_column(h), net.hourly_time_s(h)) for h in range(24)] if hourly else [])
     columns, stats = {}, {}
-    with concurrent.futures.ProcessPoolExecutor(n_workers) as pool:
+    with worker_pool(n_workers) as pool:
         for name, target in tqdm(targets, desc="calibrating speeds", unit="target", disable=len(targets) == 1):
             start = None
             if name != DAILY:  # start from the daily loss per edge: length / (target - loss)

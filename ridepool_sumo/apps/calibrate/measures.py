@@ -16,6 +16,7 @@ import numpy as np
 from ridepool_sumo.calibration.routes import random_od_routes
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.sumo.session import TAXI_SPACE_M
 from ridepool_sumo.sumo_io.command import sumo_command
@@ -145,7 +146,7 @@ def proxy_measure(
             for h, job in jobs.items():
                 on_hour(h, _proxy_hour(job))
             return
-        with concurrent.futures.ProcessPoolExecutor(
+        with worker_pool(
             min(workers, len(jobs)),
             mp_context=multiprocessing.get_context("fork"),
             initializer=_set_world,

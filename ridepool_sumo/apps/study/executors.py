@@ -21,8 +21,6 @@ import os
 import signal
 import tarfile
 import tempfile
-import threading
-import time
 import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -30,6 +28,7 @@ from pathlib import Path
 
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.paths import CACHE_ENV, DATA_ENV, atomic_folder
+from ridepool_sumo.processes import die_with_parent, kill_children
 from ridepool_sumo.run_config import RunConfig
 from ridepool_sumo.sim.simulation import execute_run, failed_run_folder
 
@@ -80,31 +79,9 @@ def died(exitcode: int, log: Path) -> RunFailure:
 LOG_TAIL = 20
 
 
-def kill_children() -> None:
-    """End at once the processes this one started (the runs' processes, a run's own)."""
-    for child in multiprocessing.active_children():
-        child.kill()
-
-
-def _die_with_parent(parent: int, poll_s: float) -> None:
-    """End this process, and the processes it started, once ``parent`` is gone.
-
-    Run processes outlive a study killed by SIGTERM (only Ctrl-C reaches the whole process
-    group): they finished their runs 15 min later and would have replaced the newer study's run
-    folders with older code's."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(poll_s)
-        kill_children()
-        os._exit(1)
-
-    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
-
-
 def _run_in_child(task: RunTask, conn, log: str, parent: int, poll_s: float) -> None:
     """A run's own process: its output (SUMO's included) to its log; the outcome back through ``conn``."""
-    _die_with_parent(parent, poll_s)
+    die_with_parent(parent, poll_s)
     fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)

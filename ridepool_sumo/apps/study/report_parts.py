@@ -101,7 +101,8 @@ def plot_panels(stats: pd.DataFrame, variants: tuple[str, ...], path: Path, titl
         ax.set_xlabel("fleet size [vehicles]")
         ax.set_ylabel(heading)
         ax.grid(alpha=0.3)
-    axes.flat[0].legend()
+    if axes.flat[0].get_legend_handles_labels()[0]:  # a study with no finished run has no lines
+        axes.flat[0].legend()
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

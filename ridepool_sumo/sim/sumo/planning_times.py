@@ -26,6 +26,7 @@ from ridepool_sumo.calibration.store import Calibration
 from ridepool_sumo.core.stops import StopModel
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
+from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.scenario import SumoScenario
 
 log = logging.getLogger(__name__)
@@ -89,7 +90,7 @@ class PlanningTimes:
         self._leg_extra_s, self._legs_seen = 0.0, 0
         self._drive: dict[int, Drive] = {}
         self._pending_refresh: concurrent.futures.Future | None = None
-        self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1) if self.plan_times == "sumo" else None
+        self._pool = worker_pool(1) if self.plan_times == "sumo" else None
         self._next_refresh = t0 + self.refresh_s
         self._planning_until = t_end
 
