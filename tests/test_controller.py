@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from invariants import check_run_invariants
 
+from ridepool_sumo.core.insertion import Candidates, InsertionSearch
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import RELOCATE, FleetState
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
@@ -56,6 +57,43 @@ def test_invariants_on_random_cases(graph_seed, n_nodes, fleet, capacity, n_requ
     legs = tables["legs"]
     shortest = travel.time_s[legs["from_node"], legs["to_node"]]
     assert (legs["t_arrive_s"] - legs["t_depart_s"] >= shortest - 1e-3).all()
+
+
+class FreshlyCheckedSearch(InsertionSearch):
+    """Each search compared with the same search by a fresh instance (no old route kept)."""
+
+    searches = 0
+
+    def search(self, now, *args):
+        kept = super().search(now, *args)
+        fresh = InsertionSearch(self.travel_times, self.dwell_base_s, self.dwell_per_passenger_s, self.stop_model)
+        again = fresh.search(now, *args)
+        for f in dataclasses.fields(Candidates):
+            assert np.array_equal(getattr(kept, f.name), getattr(again, f.name)), (now, f.name)
+        FreshlyCheckedSearch.searches += 1
+        return kept
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(graph_seed=st.integers(0, 10_000), hourly=st.booleans(), seed=st.integers(0, 2**32 - 1))
+def test_old_routes_kept_within_a_step_give_the_searches_of_fresh_ones(graph_seed, hourly, seed):
+    """Dense demand (many requests a step, several to one vehicle): the controller's search keeps
+    each vehicle's old route within a step and forgets a vehicle it inserted into; every search
+    equals the exhaustive one from scratch."""
+    travel = TravelTimes(random_network(20, graph_seed, extent_m=2000.0), use_cache=False)
+    rng = np.random.default_rng(seed)
+    n = 120
+    t_submit = np.sort(rng.uniform(0, 900, n))
+    origins = rng.integers(0, 20, n)
+    requests = requests_frame(t_submit, origins, (origins + rng.integers(1, 20, n)) % 20)
+    params = ServiceParams(capacity=4)
+    backend = StaticBackend(HourlyTravelTimes(travel.network, 0.0, use_cache=False) if hourly else travel, params)
+    ctl = Controller(backend, make_policy("myopic", params), backend.travel_times, params, np.zeros(20, np.int32))
+    s = ctl.search
+    ctl.search = FreshlyCheckedSearch(s.travel_times, s.dwell_base_s, s.dwell_per_passenger_s, s.stop_model)
+    before = FreshlyCheckedSearch.searches
+    ctl.run(requests, rng.integers(0, 20, 4).astype(np.int32), 0.0, 900.0, progress=False)
+    assert FreshlyCheckedSearch.searches - before >= n
 
 
 def test_single_trip_exact_times():

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ridepool_sumo.core.insertion_kernel import _insertion_search
-from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE, FleetState, RequestBook
+from ridepool_sumo.core.insertion_kernel import RouteCache, _insert_stops, _insertion_search, route_cache
+from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
 
 
@@ -48,6 +48,11 @@ class InsertionSearch:
     ``travel_times`` is a :class:`~ridepool_sumo.network.TravelTimes` (one layer of times) or an
     :class:`~ridepool_sumo.network.hourly.HourlyTravelTimes` stack; it and the backend's
     ``stop_model`` are read at every search, so refreshed tables are used at once.
+
+    Between :meth:`open_step` and the next step each vehicle's old route is computed once
+    (:class:`~ridepool_sumo.core.insertion_kernel.RouteCache`); whoever changes a vehicle's plan
+    in the step says so with :meth:`forget`. A search at another time than the open step's, or
+    with other weights, recomputes every route.
     """
 
     def __init__(
@@ -61,6 +66,29 @@ class InsertionSearch:
         self._fastest: tuple[np.ndarray, np.ndarray] | None = None  # (layers, their elementwise minimum)
         self._to: tuple[np.ndarray, np.ndarray] | None = None  # (one layer's times, their transpose)
         self._none = np.empty(0, dtype=np.float32)
+        self._cache: RouteCache = route_cache(0, 0)
+        self._cached_for: tuple = ()  # (step time, weights) the valid rows were computed for
+        self._step_s: float | None = None
+
+    def open_step(self, now: float) -> None:
+        """Plans change only through :meth:`forget` until the next step: old routes are kept."""
+        self._step_s = float(now)
+        self._cache.valid[:] = False
+
+    def forget(self, v: int) -> None:
+        """Vehicle ``v``'s plan changed within the step."""
+        self._cache.valid[v] = False
+
+    def _route_cache(self, now: float, fleet: FleetState, weights: CostWeights) -> RouteCache:
+        """The cache, its rows stale unless the search is in the open step with the same weights."""
+        shape = (fleet.n_vehicles, fleet.max_stops)
+        if self._cache.arr.shape != shape:
+            self._cache = route_cache(*shape)
+        key = (now, weights)
+        if now != self._step_s or key != self._cached_for:
+            self._cache.valid[:] = False
+            self._cached_for = key
+        return self._cache
 
     def _fastest_of(self, layers: np.ndarray) -> np.ndarray:
         """Each pair's time at its fastest layer (the pruning bound with hourly layers), once per stack."""
@@ -144,6 +172,7 @@ class InsertionSearch:
             sm.leave_s,
             sm.approach_s,
             sm.leg_overhead_s,
+            self._route_cache(now, fleet, weights),
             *out,
         )
         return Candidates(*(a[:count].copy() for a in out))
@@ -216,11 +245,5 @@ def commit_insertion(fleet: FleetState, v: int, i: int, j: int, r: int, origin: 
         n = 0
     if n + 2 > fleet.max_stops:
         fleet.ensure_room(2)
-    for arr, p_val, d_val in (
-        (fleet.stop_node, origin, dest),
-        (fleet.stop_kind, PICKUP, DROPOFF),
-        (fleet.stop_req, r, r),
-    ):
-        row = arr[v, :n].copy()
-        arr[v, : n + 2] = np.concatenate((row[:i], [p_val], row[i:j], [d_val], row[j:]))
+    _insert_stops(fleet.stop_node, fleet.stop_kind, fleet.stop_req, v, n, i, j, origin, dest, r)
     fleet.n_stops[v] = n + 2

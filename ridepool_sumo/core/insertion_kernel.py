@@ -24,9 +24,17 @@ principle, still make it: the one approximation).
 
 A stop already late in the current plan (possible when SUMO's traffic delays a vehicle) may not be
 delayed further, rather than blocking every insertion.
+
+A vehicle's old route (arrival times, slack, cost sums: :class:`RouteCache`) does not depend on the
+request, and reading it costs a lookup of the large time table per stop, so it is computed once and
+kept until the caller marks it stale (:meth:`~ridepool_sumo.core.insertion.InsertionSearch.open_step`):
+within a step every request after the first reads it from the cache, and the legs between old stops
+come from it too.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -49,6 +57,138 @@ def _dwell(prev_node: int, node: int, kind: int, base: float, per_pax: float) ->
 def _after_node(node: int, kind: int) -> int:
     """The node a vehicle 'stands at' after serving a stop (a relocation is no service)."""
     return -1 if kind == RELOCATE else node
+
+
+class RouteCache(NamedTuple):
+    """Each vehicle's old route as the search reads it (rows ``[v]``); ``valid[v]`` says row ``v``
+    describes the vehicle's present plan."""
+
+    valid: np.ndarray  # bool (V,)
+    arr: np.ndarray  # (V, S) arrival at stop k
+    dep: np.ndarray  # (V, S) departure from stop k
+    leg: np.ndarray  # (V, S) the leg into stop k
+    load_after: np.ndarray  # int64 (V, S)
+    prev_after: np.ndarray  # int64 (V, S) the node the vehicle stands at after stop k (-1: none)
+    cum: np.ndarray  # (V, S) cost contributions of stops 0..k
+    contrib: np.ndarray  # (V, S) stop k's cost contribution
+    weight: np.ndarray  # (V, S) d contribution / d arrival
+    slack: np.ndarray  # (V, S) how much later stop k may be reached
+    suf_slack: np.ndarray  # (V, S+1) min slack of stops k..
+    suf_w: np.ndarray  # (V, S+1)
+    suf_c: np.ndarray  # (V, S+1)
+    cost_old: np.ndarray  # (V,) c(v, ξ)
+    end_node_old: np.ndarray  # int64 (V,)
+    end_time_old: np.ndarray  # (V,)
+    layer0: np.ndarray  # int64 (V,) the layer of the drive from the vehicle's position
+
+
+def route_cache(n_vehicles: int, max_stops: int) -> RouteCache:
+    """An empty cache (nothing valid) for a fleet of this shape."""
+    v, s = n_vehicles, max_stops
+    return RouteCache(
+        np.zeros(v, np.bool_),
+        *(np.empty((v, s)) for _ in range(3)),
+        *(np.empty((v, s), np.int64) for _ in range(2)),
+        *(np.empty((v, s)) for _ in range(4)),
+        *(np.empty((v, s + 1)) for _ in range(3)),
+        np.empty(v),
+        np.empty(v, np.int64),
+        np.empty(v),
+        np.empty(v, np.int64),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _old_route(
+    v,
+    now,
+    t0,
+    at_stop0,
+    n,
+    pos_node,
+    dwell_node,
+    drive_clock,
+    load,
+    stop_node,
+    stop_kind,
+    stop_req,
+    req_submit,
+    req_lp,
+    req_ld,
+    req_pickup,
+    layers,
+    layer_start,
+    layer_len,
+    theta,
+    alpha,
+    beta,
+    dwell_base,
+    dwell_pax,
+    leave_node,
+    leave_s,
+    approach_s,
+    overhead,
+    c,
+):
+    """Row ``v`` of the cache ``c``: vehicle v's old route from its position at ``t0``."""
+    n_layers = layers.shape[0]
+    one = n_layers == 1
+    s0 = pos_node[v]
+    # the drive from s0 keeps the link times of the hour it departed in
+    c.layer0[v] = (
+        0
+        if one
+        else layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)
+    )
+    tt0 = layers[c.layer0[v]]
+    arr, dep, contrib, weight, slack = c.arr[v], c.dep[v], c.contrib[v], c.weight[v], c.slack[v]
+    node, t, prev, ld = s0, t0, s0 if at_stop0 else -1, load[v]
+    for k in range(n):
+        nk, kk, r = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
+        tt = tt0 if one or k == 0 else layers[layer_of(t, layer_start, layer_len, n_layers)]
+        leg = leg_time(tt, node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
+        a = t + leg
+        c.leg[v, k] = leg
+        arr[k] = a
+        dep[k] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
+        if kk == PICKUP:
+            ld += 1
+            weight[k] = alpha - 1.0
+            contrib[k] = (alpha - 1.0) * a - alpha * req_submit[r]
+            slack[k] = max(req_lp[r] - a, 0.0)
+        elif kk == DROPOFF:
+            ld -= 1
+            weight[k] = 1.0
+            p = req_pickup[r]
+            if np.isnan(p):
+                contrib[k] = a
+            else:
+                contrib[k] = a - p + alpha * (p - req_submit[r])
+            slack[k] = max(req_ld[r] - a, 0.0)
+        else:
+            weight[k] = 0.0
+            contrib[k] = 0.0
+            slack[k] = INF
+        c.load_after[v, k] = ld
+        prev = _after_node(nk, kk)
+        c.prev_after[v, k] = prev
+        c.cum[v, k] = contrib[k] + (c.cum[v, k - 1] if k > 0 else 0.0)
+        node, t = nk, dep[k]
+    c.suf_slack[v, n] = INF
+    c.suf_w[v, n] = 0.0
+    c.suf_c[v, n] = 0.0
+    for k in range(n - 1, -1, -1):
+        c.suf_slack[v, k] = min(slack[k], c.suf_slack[v, k + 1])
+        c.suf_w[v, k] = weight[k] + c.suf_w[v, k + 1]
+        c.suf_c[v, k] = contrib[k] + c.suf_c[v, k + 1]
+    if n > 0:
+        t_end_old = arr[n - 1] - now
+        c.cost_old[v] = theta * t_end_old + (1.0 - theta) * c.suf_c[v, 0] + (1.0 - theta) * beta * t_end_old * t_end_old
+        c.end_node_old[v], c.end_time_old[v] = stop_node[v, n - 1], arr[n - 1]
+    else:
+        c.cost_old[v] = 0.0
+        c.end_node_old[v], c.end_time_old[v] = s0, now
+    c.valid[v] = True
 
 
 @numba.njit(cache=True)
@@ -88,6 +228,7 @@ def _insertion_search(
     leave_s,
     approach_s,
     overhead,
+    c,
     out_v,
     out_i,
     out_j,
@@ -99,18 +240,6 @@ def _insertion_search(
     out_eta,
 ):
     n_veh = pos_node.shape[0]
-    max_n = stop_node.shape[1]
-    arr = np.empty(max_n)
-    dep = np.empty(max_n)
-    load_after = np.empty(max_n, dtype=np.int64)
-    prev_after = np.empty(max_n, dtype=np.int64)
-    cum = np.empty(max_n)  # cost contributions of stops 0..k
-    contrib = np.empty(max_n)
-    weight = np.empty(max_n)
-    slack = np.empty(max_n)
-    suf_slack = np.empty(max_n + 1)
-    suf_w = np.empty(max_n + 1)
-    suf_c = np.empty(max_n + 1)
     count = 0
     n_layers = layers.shape[0]
     one = n_layers == 1
@@ -122,14 +251,6 @@ def _insertion_search(
         n = n_stops[v]
         if n == 1 and stop_kind[v, 0] == RELOCATE:
             n = 0  # a relocation is dropped when the vehicle is matched
-        # the drive from s0 keeps the link times of the hour it departed in
-        tt0 = (
-            tt1
-            if one
-            else layers[
-                layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)
-            ]
-        )
         # through its other stops it may reach o in a faster later hour: prune by the fastest hour's times
         if one:  # one layer: the times to o from one contiguous row (the same values)
             reach = leg_to(to_o, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
@@ -137,53 +258,45 @@ def _insertion_search(
             reach = leg_time(fastest, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
         if t0 + reach > lp_new + EPS:
             continue
+        if not c.valid[v]:
+            _old_route(
+                v,
+                now,
+                t0,
+                at_stop0,
+                n,
+                pos_node,
+                dwell_node,
+                drive_clock,
+                load,
+                stop_node,
+                stop_kind,
+                stop_req,
+                req_submit,
+                req_lp,
+                req_ld,
+                req_pickup,
+                layers,
+                layer_start,
+                layer_len,
+                theta,
+                alpha,
+                beta,
+                dwell_base,
+                dwell_pax,
+                leave_node,
+                leave_s,
+                approach_s,
+                overhead,
+                c,
+            )
+        arr, dep, contrib, weight, slack = c.arr[v], c.dep[v], c.contrib[v], c.weight[v], c.slack[v]
+        leg, load_after, prev_after, suf_slack = c.leg[v], c.load_after[v], c.prev_after[v], c.suf_slack[v]
+        suf_w, suf_c = c.suf_w[v], c.suf_c[v]
+        cost_old = c.cost_old[v]
+        tt0 = layers[c.layer0[v]]
         cap = capacity[v]
         pn0 = s0 if at_stop0 else -1
-        # --- the old route ---
-        node, t, prev, ld = s0, t0, pn0, load[v]
-        for k in range(n):
-            nk, kk, r = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
-            tt = tt0 if one or k == 0 else layers[layer_of(t, layer_start, layer_len, n_layers)]
-            a = t + leg_time(tt, node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
-            arr[k] = a
-            dep[k] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
-            if kk == PICKUP:
-                ld += 1
-                weight[k] = alpha - 1.0
-                contrib[k] = (alpha - 1.0) * a - alpha * req_submit[r]
-                slack[k] = max(req_lp[r] - a, 0.0)
-            elif kk == DROPOFF:
-                ld -= 1
-                weight[k] = 1.0
-                p = req_pickup[r]
-                if np.isnan(p):
-                    contrib[k] = a
-                else:
-                    contrib[k] = a - p + alpha * (p - req_submit[r])
-                slack[k] = max(req_ld[r] - a, 0.0)
-            else:
-                weight[k] = 0.0
-                contrib[k] = 0.0
-                slack[k] = INF
-            load_after[k] = ld
-            prev = _after_node(nk, kk)
-            prev_after[k] = prev
-            cum[k] = contrib[k] + (cum[k - 1] if k > 0 else 0.0)
-            node, t = nk, dep[k]
-        suf_slack[n] = INF
-        suf_w[n] = 0.0
-        suf_c[n] = 0.0
-        for k in range(n - 1, -1, -1):
-            suf_slack[k] = min(slack[k], suf_slack[k + 1])
-            suf_w[k] = weight[k] + suf_w[k + 1]
-            suf_c[k] = contrib[k] + suf_c[k + 1]
-        if n > 0:
-            t_end_old = arr[n - 1] - now
-            cost_old = theta * t_end_old + (1.0 - theta) * suf_c[0] + (1.0 - theta) * beta * t_end_old * t_end_old
-            end_node_old, end_time_old = stop_node[v, n - 1], arr[n - 1]
-        else:
-            cost_old = 0.0
-            end_node_old, end_time_old = s0, now
 
         best = INF
         best_i, best_j = -1, -1
@@ -197,7 +310,7 @@ def _insertion_search(
                     dep[i - 1],
                     load_after[i - 1],
                     prev_after[i - 1],
-                    cum[i - 1],
+                    c.cum[v, i - 1],
                 )
             if b_load + 1 > cap:
                 continue
@@ -276,8 +389,11 @@ def _insertion_search(
                 if load_after[j] + 1 > cap:
                     break
                 nj, kj = stop_node[v, j], stop_kind[v, j]
-                tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
-                a = c_dep + leg_time(tt, c_node, True, nj, leave_node, leave_s, approach_s, overhead)
+                if one and j > i:  # from old stop j-1 to old stop j: the old route's leg
+                    a = c_dep + leg[j]
+                else:
+                    tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
+                    a = c_dep + leg_time(tt, c_node, True, nj, leave_node, leave_s, approach_s, overhead)
                 if a - arr[j] > slack[j] + EPS:
                     break
                 c_cum += contrib[j] + weight[j] * (a - arr[j])
@@ -290,9 +406,20 @@ def _insertion_search(
             out_j[count] = best_j
             out_cb[count] = cost_old
             out_ca[count] = cost_old + best
-            out_enb[count] = end_node_old
-            out_etb[count] = end_time_old
+            out_enb[count] = c.end_node_old[v]
+            out_etb[count] = c.end_time_old[v]
             out_ena[count] = best_end_node
             out_eta[count] = best_end_time
             count += 1
     return count
+
+
+@numba.njit(cache=True)
+def _insert_stops(stop_node, stop_kind, stop_req, v, n, i, j, origin, dest, r):
+    """Row ``v``'s first ``n`` stops become old[:i] + P + old[i:j] + D + old[j:] in place."""
+    for k in range(n - 1, j - 1, -1):
+        stop_node[v, k + 2], stop_kind[v, k + 2], stop_req[v, k + 2] = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
+    for k in range(j - 1, i - 1, -1):
+        stop_node[v, k + 1], stop_kind[v, k + 1], stop_req[v, k + 1] = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
+    stop_node[v, i], stop_kind[v, i], stop_req[v, i] = origin, PICKUP, r
+    stop_node[v, j + 1], stop_kind[v, j + 1], stop_req[v, j + 1] = dest, DROPOFF, r

@@ -225,6 +225,7 @@ class Controller:
         changed: set[int] = set()
         rejected: list[int] = []
         weights = self.policy.weights
+        self.search.open_step(t)
         for r in pending:
             cand = self.search.for_request(t, r, fleet, book, weights)
             k = self.policy.choose(cand, t) if len(cand) else -1
@@ -241,6 +242,7 @@ class Controller:
                     int(book.origin[r]),
                     int(book.dest[r]),
                 )
+                self.search.forget(v)
                 book.state[r] = ASSIGNED
                 book.vehicle[r] = v
                 book.t_assign[r] = t
