@@ -82,7 +82,7 @@ class InsertionSearch:
     def _route_cache(self, now: float, fleet: FleetState, weights: CostWeights) -> RouteCache:
         """The cache, its rows stale unless the search is in the open step with the same weights."""
         shape = (fleet.n_vehicles, fleet.max_stops)
-        if self._cache.arr.shape != shape:
+        if self._cache.rec.shape[:2] != (shape[0], shape[1] + 1):
             self._cache = route_cache(*shape)
         key = (now, weights)
         if now != self._step_s or key != self._cached_for:

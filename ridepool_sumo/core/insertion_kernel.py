@@ -48,9 +48,7 @@ INF = np.inf
 
 @numba.njit(cache=True, inline="always")
 def _dwell(prev_node: int, node: int, kind: int, base: float, per_pax: float) -> float:
-    if kind == RELOCATE:
-        return 0.0
-    return per_pax + (0.0 if node == prev_node else base)
+    return 0.0 if kind == RELOCATE else per_pax + (0.0 if node == prev_node else base)
 
 
 @numba.njit(cache=True, inline="always")
@@ -59,42 +57,30 @@ def _after_node(node: int, kind: int) -> int:
     return -1 if kind == RELOCATE else node
 
 
+# fields of a vehicle's cached old route: per stop k (``rec[v, k, field]``, k = 0..S; the suffix
+# sums also at k = n) and per vehicle (``veh[v, field]``); one record per vehicle keeps what a
+# search reads of it on a few cache lines, where an array per field costs a cache miss each
+(_ARR, _DEP, _LEG, _LOAD_AFTER, _PREV_AFTER, _CUM, _CONTRIB, _WEIGHT, _SLACK, _SUF_SLACK, _SUF_W, _SUF_C) = range(12)
+(_COST_OLD, _END_NODE_OLD, _END_TIME_OLD, _LAYER0) = range(4)
+
+
 class RouteCache(NamedTuple):
-    """Each vehicle's old route as the search reads it (rows ``[v]``); ``valid[v]`` says row ``v``
-    describes the vehicle's present plan."""
+    """Each vehicle's old route as the search reads it; ``valid[v]`` says vehicle v's record
+    describes its present plan. Per stop k: arrival, departure, the leg into it, load after it,
+    the node the vehicle stands at after it (-1: none), cost contributions (its own, of stops
+    0..k, its weight d contribution / d arrival), its slack and the suffix minimum and sums; per
+    vehicle: c(v, ξ), the end node and time of the plan, the layer of the drive from its position.
+    Integers are stored as floats (exact)."""
 
     valid: np.ndarray  # bool (V,)
-    arr: np.ndarray  # (V, S) arrival at stop k
-    dep: np.ndarray  # (V, S) departure from stop k
-    leg: np.ndarray  # (V, S) the leg into stop k
-    load_after: np.ndarray  # int64 (V, S)
-    prev_after: np.ndarray  # int64 (V, S) the node the vehicle stands at after stop k (-1: none)
-    cum: np.ndarray  # (V, S) cost contributions of stops 0..k
-    contrib: np.ndarray  # (V, S) stop k's cost contribution
-    weight: np.ndarray  # (V, S) d contribution / d arrival
-    slack: np.ndarray  # (V, S) how much later stop k may be reached
-    suf_slack: np.ndarray  # (V, S+1) min slack of stops k..
-    suf_w: np.ndarray  # (V, S+1)
-    suf_c: np.ndarray  # (V, S+1)
-    cost_old: np.ndarray  # (V,) c(v, ξ)
-    end_node_old: np.ndarray  # int64 (V,)
-    end_time_old: np.ndarray  # (V,)
-    layer0: np.ndarray  # int64 (V,) the layer of the drive from the vehicle's position
+    rec: np.ndarray  # (V, S + 1, 12)
+    veh: np.ndarray  # (V, 4)
 
 
 def route_cache(n_vehicles: int, max_stops: int) -> RouteCache:
     """An empty cache (nothing valid) for a fleet of this shape."""
-    v, s = n_vehicles, max_stops
     return RouteCache(
-        np.zeros(v, np.bool_),
-        *(np.empty((v, s)) for _ in range(3)),
-        *(np.empty((v, s), np.int64) for _ in range(2)),
-        *(np.empty((v, s)) for _ in range(4)),
-        *(np.empty((v, s + 1)) for _ in range(3)),
-        np.empty(v),
-        np.empty(v, np.int64),
-        np.empty(v),
-        np.empty(v, np.int64),
+        np.zeros(n_vehicles, np.bool_), np.empty((n_vehicles, max_stops + 1, 12)), np.empty((n_vehicles, 4))
     )
 
 
@@ -135,59 +121,62 @@ def _old_route(
     one = n_layers == 1
     s0 = pos_node[v]
     # the drive from s0 keeps the link times of the hour it departed in
-    c.layer0[v] = (
+    layer0 = (
         0
         if one
         else layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)
     )
-    tt0 = layers[c.layer0[v]]
-    arr, dep, contrib, weight, slack = c.arr[v], c.dep[v], c.contrib[v], c.weight[v], c.slack[v]
+    c.veh[v, _LAYER0] = layer0
+    tt0 = layers[layer0]
+    rec = c.rec
     node, t, prev, ld = s0, t0, s0 if at_stop0 else -1, load[v]
     for k in range(n):
         nk, kk, r = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
         tt = tt0 if one or k == 0 else layers[layer_of(t, layer_start, layer_len, n_layers)]
         leg = leg_time(tt, node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
         a = t + leg
-        c.leg[v, k] = leg
-        arr[k] = a
-        dep[k] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
+        rec[v, k, _LEG] = leg
+        rec[v, k, _ARR] = a
+        rec[v, k, _DEP] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
         if kk == PICKUP:
             ld += 1
-            weight[k] = alpha - 1.0
-            contrib[k] = (alpha - 1.0) * a - alpha * req_submit[r]
-            slack[k] = max(req_lp[r] - a, 0.0)
+            rec[v, k, _WEIGHT] = alpha - 1.0
+            rec[v, k, _CONTRIB] = (alpha - 1.0) * a - alpha * req_submit[r]
+            rec[v, k, _SLACK] = max(req_lp[r] - a, 0.0)
         elif kk == DROPOFF:
             ld -= 1
-            weight[k] = 1.0
+            rec[v, k, _WEIGHT] = 1.0
             p = req_pickup[r]
             if np.isnan(p):
-                contrib[k] = a
+                rec[v, k, _CONTRIB] = a
             else:
-                contrib[k] = a - p + alpha * (p - req_submit[r])
-            slack[k] = max(req_ld[r] - a, 0.0)
+                rec[v, k, _CONTRIB] = a - p + alpha * (p - req_submit[r])
+            rec[v, k, _SLACK] = max(req_ld[r] - a, 0.0)
         else:
-            weight[k] = 0.0
-            contrib[k] = 0.0
-            slack[k] = INF
-        c.load_after[v, k] = ld
+            rec[v, k, _WEIGHT] = 0.0
+            rec[v, k, _CONTRIB] = 0.0
+            rec[v, k, _SLACK] = INF
+        rec[v, k, _LOAD_AFTER] = ld
         prev = _after_node(nk, kk)
-        c.prev_after[v, k] = prev
-        c.cum[v, k] = contrib[k] + (c.cum[v, k - 1] if k > 0 else 0.0)
-        node, t = nk, dep[k]
-    c.suf_slack[v, n] = INF
-    c.suf_w[v, n] = 0.0
-    c.suf_c[v, n] = 0.0
+        rec[v, k, _PREV_AFTER] = prev
+        rec[v, k, _CUM] = rec[v, k, _CONTRIB] + (rec[v, k - 1, _CUM] if k > 0 else 0.0)
+        node, t = nk, rec[v, k, _DEP]
+    rec[v, n, _SUF_SLACK] = INF
+    rec[v, n, _SUF_W] = 0.0
+    rec[v, n, _SUF_C] = 0.0
     for k in range(n - 1, -1, -1):
-        c.suf_slack[v, k] = min(slack[k], c.suf_slack[v, k + 1])
-        c.suf_w[v, k] = weight[k] + c.suf_w[v, k + 1]
-        c.suf_c[v, k] = contrib[k] + c.suf_c[v, k + 1]
+        rec[v, k, _SUF_SLACK] = min(rec[v, k, _SLACK], rec[v, k + 1, _SUF_SLACK])
+        rec[v, k, _SUF_W] = rec[v, k, _WEIGHT] + rec[v, k + 1, _SUF_W]
+        rec[v, k, _SUF_C] = rec[v, k, _CONTRIB] + rec[v, k + 1, _SUF_C]
     if n > 0:
-        t_end_old = arr[n - 1] - now
-        c.cost_old[v] = theta * t_end_old + (1.0 - theta) * c.suf_c[v, 0] + (1.0 - theta) * beta * t_end_old * t_end_old
-        c.end_node_old[v], c.end_time_old[v] = stop_node[v, n - 1], arr[n - 1]
+        t_end_old = rec[v, n - 1, _ARR] - now
+        c.veh[v, _COST_OLD] = (
+            theta * t_end_old + (1.0 - theta) * rec[v, 0, _SUF_C] + (1.0 - theta) * beta * t_end_old * t_end_old
+        )
+        c.veh[v, _END_NODE_OLD], c.veh[v, _END_TIME_OLD] = stop_node[v, n - 1], rec[v, n - 1, _ARR]
     else:
-        c.cost_old[v] = 0.0
-        c.end_node_old[v], c.end_time_old[v] = s0, now
+        c.veh[v, _COST_OLD] = 0.0
+        c.veh[v, _END_NODE_OLD], c.veh[v, _END_TIME_OLD] = s0, now
     c.valid[v] = True
 
 
@@ -290,11 +279,8 @@ def _insertion_search(
                 overhead,
                 c,
             )
-        arr, dep, contrib, weight, slack = c.arr[v], c.dep[v], c.contrib[v], c.weight[v], c.slack[v]
-        leg, load_after, prev_after, suf_slack = c.leg[v], c.load_after[v], c.prev_after[v], c.suf_slack[v]
-        suf_w, suf_c = c.suf_w[v], c.suf_c[v]
-        cost_old = c.cost_old[v]
-        tt0 = layers[c.layer0[v]]
+        rec = c.rec
+        cost_old = c.veh[v, _COST_OLD]
         cap = capacity[v]
         pn0 = s0 if at_stop0 else -1
 
@@ -307,17 +293,17 @@ def _insertion_search(
             else:
                 b_node, b_t, b_load, b_prev, b_cum = (
                     stop_node[v, i - 1],
-                    dep[i - 1],
-                    load_after[i - 1],
-                    prev_after[i - 1],
-                    c.cum[v, i - 1],
+                    rec[v, i - 1, _DEP],
+                    rec[v, i - 1, _LOAD_AFTER],
+                    rec[v, i - 1, _PREV_AFTER],
+                    rec[v, i - 1, _CUM],
                 )
             if b_load + 1 > cap:
                 continue
             if one:
                 a_p = b_t + leg_to(to_o, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
             else:
-                tt = tt0 if i == 0 else layers[layer_of(b_t, layer_start, layer_len, n_layers)]
+                tt = layers[int(c.veh[v, _LAYER0]) if i == 0 else layer_of(b_t, layer_start, layer_len, n_layers)]
                 a_p = b_t + leg_time(tt, b_node, i > 0 or at_stop0, o, leave_node, leave_s, approach_s, overhead)
             if a_p > lp_new + EPS:
                 if one:
@@ -345,13 +331,18 @@ def _insertion_search(
                     end_node = d
                 elif one:
                     a_j = d_dep + leg_time(tt1, d, True, stop_node[v, j], leave_node, leave_s, approach_s, overhead)
-                    delay = a_j - arr[j]
+                    delay = a_j - rec[v, j, _ARR]
                     dep_j = a_j + _dwell(d, stop_node[v, j], stop_kind[v, j], dwell_base, dwell_pax)
-                    tail_delay = dep_j - dep[j]
-                    if delay > slack[j] + EPS or tail_delay > suf_slack[j + 1] + EPS:
+                    tail_delay = dep_j - rec[v, j, _DEP]
+                    if delay > rec[v, j, _SLACK] + EPS or tail_delay > rec[v, j + 1, _SUF_SLACK] + EPS:
                         feasible = False
-                    total += contrib[j] + weight[j] * delay + suf_c[j + 1] + suf_w[j + 1] * tail_delay
-                    t_end = a_j if j == n - 1 else arr[n - 1] + tail_delay
+                    total += (
+                        rec[v, j, _CONTRIB]
+                        + rec[v, j, _WEIGHT] * delay
+                        + rec[v, j + 1, _SUF_C]
+                        + rec[v, j + 1, _SUF_W] * tail_delay
+                    )
+                    t_end = a_j if j == n - 1 else rec[v, n - 1, _ARR] + tail_delay
                     end_node = stop_node[v, n - 1]
                 else:  # hourly layers: a delayed leg may depart in another hour, so the tail is driven anew
                     k_node, k_dep, k_prev = d, d_dep, d
@@ -367,10 +358,10 @@ def _insertion_search(
                             approach_s,
                             overhead,
                         )
-                        if a_k - arr[k] > slack[k] + EPS:
+                        if a_k - rec[v, k, _ARR] > rec[v, k, _SLACK] + EPS:
                             feasible = False
                             break
-                        total += contrib[k] + weight[k] * (a_k - arr[k])
+                        total += rec[v, k, _CONTRIB] + rec[v, k, _WEIGHT] * (a_k - rec[v, k, _ARR])
                         k_dep = a_k + _dwell(k_prev, nk, kk, dwell_base, dwell_pax)
                         k_prev = _after_node(nk, kk)
                         k_node = nk
@@ -386,17 +377,17 @@ def _insertion_search(
                 if j == n:
                     break
                 # move old stop j in front of the new drop-off (new passenger still on board)
-                if load_after[j] + 1 > cap:
+                if rec[v, j, _LOAD_AFTER] + 1 > cap:
                     break
                 nj, kj = stop_node[v, j], stop_kind[v, j]
                 if one and j > i:  # from old stop j-1 to old stop j: the old route's leg
-                    a = c_dep + leg[j]
+                    a = c_dep + rec[v, j, _LEG]
                 else:
                     tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
                     a = c_dep + leg_time(tt, c_node, True, nj, leave_node, leave_s, approach_s, overhead)
-                if a - arr[j] > slack[j] + EPS:
+                if a - rec[v, j, _ARR] > rec[v, j, _SLACK] + EPS:
                     break
-                c_cum += contrib[j] + weight[j] * (a - arr[j])
+                c_cum += rec[v, j, _CONTRIB] + rec[v, j, _WEIGHT] * (a - rec[v, j, _ARR])
                 c_dep = a + _dwell(c_prev, nj, kj, dwell_base, dwell_pax)
                 c_prev = _after_node(nj, kj)
                 c_node = nj
@@ -406,8 +397,8 @@ def _insertion_search(
             out_j[count] = best_j
             out_cb[count] = cost_old
             out_ca[count] = cost_old + best
-            out_enb[count] = c.end_node_old[v]
-            out_etb[count] = c.end_time_old[v]
+            out_enb[count] = int(c.veh[v, _END_NODE_OLD])
+            out_etb[count] = c.veh[v, _END_TIME_OLD]
             out_ena[count] = best_end_node
             out_eta[count] = best_end_time
             count += 1

@@ -144,13 +144,13 @@ def layer_of(t, layer_start, layer_len, n_layers):
 
 @numba.njit(cache=True, inline="always")
 def leg_time(time_s, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
-    """Planned time of one leg (see the module docstring) on one layer ``time_s``; compiled into the kernels."""
-    if from_stop:
-        if a == b:
-            return 0.0
-        return leave_s[a] + time_s[leave_node[a], b] + approach_s[b] + overhead
+    """Planned time of one leg (see the module docstring) on one layer ``time_s``; compiled into the
+    kernels. (The rare case a == b is tested first: numba compiles this shape into a few times
+    faster code than the same branches nested under ``from_stop``.)"""
     if a == b:
-        return approach_s[b]
+        return 0.0 if from_stop else approach_s[b]
+    if from_stop:
+        return leave_s[a] + time_s[leave_node[a], b] + approach_s[b] + overhead
     return time_s[a, b] + approach_s[b] + overhead
 
 
@@ -158,12 +158,10 @@ def leg_time(time_s, a, from_stop, b, leave_node, leave_s, approach_s, overhead)
 def leg_to(col, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
     """:func:`leg_time` to ``b`` read from ``col``, the times of one layer to ``b`` (``col[x] ==
     time_s[x, b]``): the same values from one contiguous row instead of a column."""
-    if from_stop:
-        if a == b:
-            return 0.0
-        return leave_s[a] + col[leave_node[a]] + approach_s[b] + overhead
     if a == b:
-        return approach_s[b]
+        return 0.0 if from_stop else approach_s[b]
+    if from_stop:
+        return leave_s[a] + col[leave_node[a]] + approach_s[b] + overhead
     return col[a] + approach_s[b] + overhead
 
 
