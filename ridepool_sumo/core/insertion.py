@@ -62,7 +62,8 @@ class InsertionSearch:
         self.dwell_base_s = float(dwell_base_s)
         self.dwell_per_passenger_s = float(dwell_per_passenger_s)
         self.stop_model = stop_model or StopModel.at_nodes(travel_times.time_s.shape[0])
-        self._buffers: tuple[np.ndarray, ...] = ()
+        self._buffers = (np.empty((5, 0), np.int32), np.empty((4, 0)))
+        self._out_rows: tuple[np.ndarray, ...] = ()
         self._fastest: tuple[np.ndarray, np.ndarray] | None = None  # (layers, their elementwise minimum)
         self._to: tuple[np.ndarray, np.ndarray] | None = None  # (one layer's times, their transpose)
         self._none = np.empty(0, dtype=np.float32)
@@ -109,18 +110,12 @@ class InsertionSearch:
             self._to = (time_s, np.ascontiguousarray(time_s.T))
         return self._to[1][o], self._to[1][d]
 
-    def _out(self, n: int) -> tuple[np.ndarray, ...]:
-        if not self._buffers or len(self._buffers[0]) < n:
-            ints = [np.empty(n, dtype=np.int32) for _ in range(3)]
-            self._buffers = (
-                *ints,
-                np.empty(n),
-                np.empty(n),
-                np.empty(n, np.int32),
-                np.empty(n),
-                np.empty(n, np.int32),
-                np.empty(n),
-            )
+    def _out(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's output as two blocks (integers, floats), so that a search's answer is two
+        copies, not nine; their rows in :class:`Candidates` order are ``self._out_rows``."""
+        if self._buffers[0].shape[1] < n:
+            self._buffers = (np.empty((5, n), np.int32), np.empty((4, n)))
+            self._out_rows = _in_field_order(*self._buffers)
         return self._buffers
 
     def search(
@@ -135,7 +130,7 @@ class InsertionSearch:
         book: RequestBook,
         weights: CostWeights,
     ) -> Candidates:
-        out = self._out(fleet.n_vehicles)
+        ints, floats = self._out(fleet.n_vehicles)
         sm, tt = self.stop_model, self.travel_times
         count = _insertion_search(
             float(now),
@@ -173,9 +168,9 @@ class InsertionSearch:
             sm.approach_s,
             sm.leg_overhead_s,
             self._route_cache(now, fleet, weights),
-            *out,
+            *self._out_rows,
         )
-        return Candidates(*(a[:count].copy() for a in out))
+        return Candidates(*_in_field_order(ints[:, :count].copy(), floats[:, :count].copy()))
 
     def direct_times(self, now: float, origin: np.ndarray, dest: np.ndarray) -> np.ndarray:
         """Planned direct rides departing now, stop to stop (a request's direct time at submission)."""
@@ -236,6 +231,23 @@ class InsertionSearch:
             end_node_after=np.full(n, dropoff, dtype=np.int32),
             end_time_after=a_drop,
         )
+
+
+def _in_field_order(ints: np.ndarray, floats: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Rows of the two output blocks in the order of :class:`Candidates`' fields."""
+    vehicle, pickup_pos, dropoff_pos, end_node_before, end_node_after = ints
+    cost_before, cost_after, end_time_before, end_time_after = floats
+    return (
+        vehicle,
+        pickup_pos,
+        dropoff_pos,
+        cost_before,
+        cost_after,
+        end_node_before,
+        end_time_before,
+        end_node_after,
+        end_time_after,
+    )
 
 
 def commit_insertion(fleet: FleetState, v: int, i: int, j: int, r: int, origin: int, dest: int) -> None:
