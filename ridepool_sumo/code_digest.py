@@ -15,8 +15,12 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import os
+import sys
 from functools import lru_cache
 from pathlib import Path
+
+from ridepool_sumo.paths import cache_dir
 
 PACKAGE = "ridepool_sumo"
 ENTRY = "ridepool_sumo.sim.simulation"
@@ -107,12 +111,42 @@ def source_digest(path: Path) -> bytes:
     return _source_digest(path, path.stat().st_mtime_ns)
 
 
+def _code_record(backend: str, root: Path) -> bytes:
+    """What the digest hashes of the package's modules a run of ``backend`` executes: each one's
+    name and :func:`source_digest`, in name order."""
+    return b"".join(
+        name.encode() + b"\0" + source_digest(path) for name, path in sorted(run_modules(backend, root).items())
+    )
+
+
+def _stored_code_record(backend: str, root: Path) -> bytes:
+    """:func:`_code_record`, kept on disk (the cache folder) under the size and modification time
+    of every file of the package and the Python version: parsing them takes a second, which every
+    run process and every command would otherwise spend before its first step."""
+    package = root / PACKAGE
+    stats = sorted((str(p.relative_to(root)), p.stat().st_mtime_ns, p.stat().st_size) for p in package.rglob("*.py"))
+    key = hashlib.sha256(repr((backend, str(root), sys.version, stats)).encode()).hexdigest()[:24]
+    stored = cache_dir() / "code-digest" / f"{key}.bin"
+    try:
+        return stored.read_bytes()
+    except OSError:
+        pass
+    digest = _code_record(backend, root)
+    try:
+        stored.parent.mkdir(parents=True, exist_ok=True)
+        tmp = stored.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(digest)
+        tmp.replace(stored)
+    except OSError:  # a read-only cache: computed every time
+        pass
+    return digest
+
+
 def engine_digest(backend: str, root: Path, files: dict[str, Path] | None = None) -> str:
     """The digest of the code a run of ``backend`` executes, and of ``files`` (name: path; its
     scenario's, as bytes: SUMO reads them)."""
     h = hashlib.sha256()
-    for name, path in sorted(run_modules(backend, root).items()):
-        h.update(name.encode() + b"\0" + source_digest(path))
+    h.update(_stored_code_record(backend, root))
     for name, path in (files or {}).items():
         h.update(b"\0" + name.encode() + b"\0" + path.read_bytes())
     return h.hexdigest()[:16]

@@ -316,6 +316,27 @@ def test_local_workers_end_when_the_study_is_killed(tmp_path):
     assert not alive(worker)
 
 
+def under_way(logs: list[Path], timeout_s: float = 60.0) -> bool:
+    """Whether every run log has content (its run is under way) within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not all(p.exists() and p.stat().st_size > 0 for p in logs):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def writer_of(log: Path) -> int | None:
+    """The child process whose output goes to ``log``."""
+    for child in multiprocessing.active_children():
+        try:
+            if os.readlink(f"/proc/{child.pid}/fd/1") == str(log):
+                return child.pid
+        except OSError:
+            continue
+    return None
+
+
 def test_a_run_whose_process_dies_is_one_failed_run_and_the_others_go_on(tmp_path):
     """The first run's process is killed (SIGKILL, as an OOM kill) while it runs: that run is a
     failure naming the signal and its last log lines, the other two finish."""
@@ -328,18 +349,14 @@ def test_a_run_whose_process_dies_is_one_failed_run_and_the_others_go_on(tmp_pat
     log = tmp_path / "run0.log"
 
     def kill_the_first_run() -> None:
-        """Once the first run has logged (it is under way), SIGKILL its process (the only one)."""
-        deadline = time.monotonic() + 60.0
-        while not victim and time.monotonic() < deadline:
-            children = multiprocessing.active_children()
-            if children and log.exists() and log.stat().st_size > 0:
-                victim.append(children[0].pid)
-                os.kill(children[0].pid, signal.SIGKILL)
-            time.sleep(0.05)
+        """Once the first run has logged (it is under way), SIGKILL the process writing its log."""
+        if under_way([log]) and (pid := writer_of(log)) is not None:
+            victim.append(pid)
+            os.kill(pid, signal.SIGKILL)
 
     killer = threading.Thread(target=kill_the_first_run)
     killer.start()
-    outcomes = dict(LocalExecutor(workers=1, poll_s=0.1).run(tasks))
+    outcomes = dict(LocalExecutor(workers=2, poll_s=0.1).run(tasks))
     killer.join()
     assert victim
     failed = outcomes[0]
@@ -377,7 +394,7 @@ def test_local_workers_end_when_the_study_alone_is_interrupted(tmp_path):
     )
     try:
         assert child.stdout.readline().strip() == "started"
-        time.sleep(8.0)  # the workers are spawned and into their runs
+        assert under_way([tmp_path / "run0.log", tmp_path / "run1.log"]), "the workers are into their runs"
         workers = [int(p) for p in Path(f"/proc/{child.pid}/task/{child.pid}/children").read_text().split()]
         assert len(workers) >= 2, workers
         child.send_signal(signal.SIGINT)

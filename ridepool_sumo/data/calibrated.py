@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import brentq
 
 from ridepool_sumo.data.requests import make_requests
 from ridepool_sumo.data.tlc import draw_nodes
@@ -230,6 +229,8 @@ def fit_gravity(od_counts: np.ndarray, cost: np.ndarray, iterations: int = 200) 
     def mean_cost_gap(beta: float) -> float:
         t = balanced(beta)
         return float((t * cost).sum() / t.sum()) - target_cost
+
+    from scipy.optimize import brentq  # here: scipy.optimize adds 0.45 s to every process's start
 
     beta = brentq(mean_cost_gap, 1e-6, 0.05, xtol=1e-7)
     return balanced(beta)
