@@ -118,40 +118,50 @@ def add_executor_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
 
 
+class DefaultsWhereUnsaid(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default unless its help says it, or it has none to show (None, a flag)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or any(action.default is nothing for nothing in (None, False, argparse.SUPPRESS)):
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m ridepool_sumo.study",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsWhereUnsaid,
     )
     sub = p.add_subparsers(dest="command", required=True)
     run = sub.add_parser(
         "run",
         help="run what a study is missing, then write its report",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsWhereUnsaid,
     )
     run.add_argument("study", type=Path, help=f"study folder (holding {STUDY_FILE})")
     add_executor_options(run)
     report = sub.add_parser(
         "report",
         help="rebuild a study's report from its run folders",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsWhereUnsaid,
     )
     report.add_argument("study", type=Path)
     report.add_argument("--recompute", action="store_true", help="recompute KPIs from the events (not summary.json)")
     ff = sub.add_parser(
         "fleet-for",
         help="fleet a policy needs for a service rate (bisection)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsWhereUnsaid,
     )
     ff.add_argument(
         "--service", type=float, required=True, help="target service rate, a fraction (0.943) or percent (94.3)"
     )
     ff.add_argument("--policy", default="nm-rl", help="policy[+rebalancing] whose fleet is searched")
     ff.add_argument("--dates", default="2024-02-22", help="comma-separated days; the mean service over them counts")
-    ff.add_argument("--start", default="00:00")
-    ff.add_argument("--end", default="24:00")
-    ff.add_argument("--backend", choices=("static", "sumo"), default="static")
+    ff.add_argument("--start", default="00:00", help="window start, HH:MM")
+    ff.add_argument("--end", default="24:00", help="window end, HH:MM")
+    ff.add_argument("--backend", choices=("static", "sumo"), default="static", help="simulator of the probe runs")
     ff.add_argument("--low", type=positive_int, default=500, help="smallest fleet probed")
     ff.add_argument("--high", type=positive_int, default=3000, help="largest fleet probed")
     ff.add_argument("--step", type=positive_int, default=50, help="answer's resolution [vehicles]")
@@ -163,16 +173,16 @@ def build_parser() -> argparse.ArgumentParser:
     quick = sub.add_parser(
         "quick",
         help="a grid from comma-separated lists, as a study folder",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsWhereUnsaid,
     )
     quick.add_argument("out", type=Path, help="study folder to create (study.toml is written into it)")
     quick.add_argument("--policies", default="myopic,nm-rl", help="policy[+rebalancing], e.g. nm-rl+rl")
-    quick.add_argument("--fleets", default="1000")
-    quick.add_argument("--dates", default="2024-02-22")
-    quick.add_argument("--backends", default="static")
-    quick.add_argument("--start", default="17:00")
-    quick.add_argument("--end", default="18:00")
-    quick.add_argument("--seed", type=int, default=0)
+    quick.add_argument("--fleets", default="1000", help="comma-separated fleet sizes")
+    quick.add_argument("--dates", default="2024-02-22", help="comma-separated days")
+    quick.add_argument("--backends", default="static", help="comma-separated: static, sumo")
+    quick.add_argument("--start", default="17:00", help="window start, HH:MM")
+    quick.add_argument("--end", default="18:00", help="window end, HH:MM (24:00 the end of the day)")
+    quick.add_argument("--seed", type=int, default=0, help="random seed of every run")
     add_executor_options(quick)
     for sp in sub.choices.values():
         add_debug_option(sp)
