@@ -68,8 +68,8 @@ class InsertionSearch:
         self._to: tuple[np.ndarray, np.ndarray] | None = None  # (one layer's times, their transpose)
         self._none = np.empty(0, dtype=np.float32)
         self._cache: RouteCache = route_cache(0, 0)
-        self._cached_for: tuple = ()  # (step time, weights) the valid rows were computed for
-        self._step_s: float | None = None
+        self._step_s: float | None = None  # the open step
+        self._weights: CostWeights | None = None  # those the valid records were costed with
 
     def open_step(self, now: float) -> None:
         """Plans change only through :meth:`forget` until the next step: old routes are kept."""
@@ -78,17 +78,17 @@ class InsertionSearch:
 
     def forget(self, v: int) -> None:
         """Vehicle ``v``'s plan changed within the step."""
-        self._cache.valid[v] = False
+        if v < len(self._cache.valid):  # else the cache is made (all stale) at the next search
+            self._cache.valid[v] = False
 
     def _route_cache(self, now: float, fleet: FleetState, weights: CostWeights) -> RouteCache:
         """The cache, its rows stale unless the search is in the open step with the same weights."""
         shape = (fleet.n_vehicles, fleet.max_stops)
         if self._cache.rec.shape[:2] != (shape[0], shape[1] + 1):
             self._cache = route_cache(*shape)
-        key = (now, weights)
-        if now != self._step_s or key != self._cached_for:
+        if now != self._step_s or weights != self._weights:
             self._cache.valid[:] = False
-            self._cached_for = key
+            self._weights = weights
         return self._cache
 
     def _fastest_of(self, layers: np.ndarray) -> np.ndarray:

@@ -268,6 +268,7 @@ class Controller:
             fleet.pos_time[v] = max(fleet.pos_time[v], t)
             fleet.stop_node[v, 0], fleet.stop_kind[v, 0], fleet.stop_req[v, 0] = order.node, RELOCATE, -1
             fleet.n_stops[v] = 1
+            self.search.forget(v)
             recorder.relocation(t, v, int(fleet.pos_node[v]), order.node, order.reason)
             changed.add(v)
         return changed
