@@ -64,8 +64,7 @@ class InsertionSearch:
         self.stop_model = stop_model or StopModel.at_nodes(travel_times.time_s.shape[0])
         self._buffers = (np.empty((5, 0), np.int32), np.empty((4, 0)))
         self._out_rows: tuple[np.ndarray, ...] = ()
-        self._fastest: tuple[np.ndarray, np.ndarray] | None = None  # (layers, their elementwise minimum)
-        self._to: tuple[np.ndarray, np.ndarray] | None = None  # (one layer's times, their transpose)
+        self._to: tuple[np.ndarray, np.ndarray] | None = None  # (the table it is of, a transposed table)
         self._none = np.empty(0, dtype=np.float32)
         self._cache: RouteCache = route_cache(0, 0)
         self._step_s: float | None = None  # the open step
@@ -91,24 +90,18 @@ class InsertionSearch:
             self._weights = weights
         return self._cache
 
-    def _fastest_of(self, layers: np.ndarray) -> np.ndarray:
-        """Each pair's time at its fastest layer (the pruning bound with hourly layers), once per stack."""
-        if layers.shape[0] == 1:
-            return layers[0]
-        if self._fastest is None or self._fastest[0] is not layers:
-            self._fastest = (layers, layers.min(axis=0))
-        return self._fastest[1]
-
     def _columns_to(self, o: int, d: int) -> tuple[np.ndarray, np.ndarray]:
-        """With one layer, its times to ``o`` and to ``d`` as contiguous rows of its transpose
-        (made once per table): the kernel reads them for every vehicle, where a column of the
-        table costs a cache miss each. With a stack of layers, nothing (the kernel looks up by hour)."""
-        time_s = self.travel_times.time_s
-        if self.travel_times.time_layers.shape[0] != 1:
-            return self._none, self._none
-        if self._to is None or self._to[0] is not time_s:
-            self._to = (time_s, np.ascontiguousarray(time_s.T))
-        return self._to[1][o], self._to[1][d]
+        """The times to ``o`` and to ``d`` as contiguous rows of a transposed table (made once per
+        table): the kernel reads them for every vehicle, where a column of the table costs a cache
+        miss each. With one layer, that layer's; with a stack, to ``o`` at each pair's fastest
+        layer (the pruning bound) and nothing to ``d`` (the kernel looks up by hour)."""
+        tt = self.travel_times
+        layers = tt.time_layers
+        one = layers.shape[0] == 1
+        key = tt.time_s if one else layers  # a single table's layer view is made anew at each read
+        if self._to is None or self._to[0] is not key:
+            self._to = (key, np.ascontiguousarray((layers[0] if one else layers.min(axis=0)).T))
+        return self._to[1][o], self._to[1][d] if one else self._none
 
     def _out(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's output as two blocks (integers, floats), so that a search's answer is two
@@ -154,7 +147,6 @@ class InsertionSearch:
             book.latest_dropoff,
             book.t_pickup,
             tt.time_layers,
-            self._fastest_of(tt.time_layers),
             *self._columns_to(int(origin), int(dest)),
             float(tt.layer_start_s),
             float(tt.layer_len_s),

@@ -28,8 +28,8 @@ delayed further, rather than blocking every insertion.
 A vehicle's old route (arrival times, slack, cost sums: :class:`RouteCache`) does not depend on the
 request, and reading it costs a lookup of the large time table per stop, so it is computed once and
 kept until the caller marks it stale (:meth:`~ridepool_sumo.core.insertion.InsertionSearch.open_step`):
-within a step every request after the first reads it from the cache, and the legs between old stops
-come from it too.
+within a step every request after the first reads it from the cache, and so does a leg between two
+old stops that departs in the hour it was planned in.
 """
 
 from __future__ import annotations
@@ -60,7 +60,21 @@ def _after_node(node: int, kind: int) -> int:
 # fields of a vehicle's cached old route: per stop k (``rec[v, k, field]``, k = 0..S; the suffix
 # sums also at k = n) and per vehicle (``veh[v, field]``); one record per vehicle keeps what a
 # search reads of it on a few cache lines, where an array per field costs a cache miss each
-(_ARR, _DEP, _LEG, _LOAD_AFTER, _PREV_AFTER, _CUM, _CONTRIB, _WEIGHT, _SLACK, _SUF_SLACK, _SUF_W, _SUF_C) = range(12)
+(
+    _ARR,
+    _DEP,
+    _LEG,
+    _LEG_LAYER,
+    _LOAD_AFTER,
+    _PREV_AFTER,
+    _CUM,
+    _CONTRIB,
+    _WEIGHT,
+    _SLACK,
+    _SUF_SLACK,
+    _SUF_W,
+    _SUF_C,
+) = range(13)
 (_COST_OLD, _END_NODE_OLD, _END_TIME_OLD, _LAYER0) = range(4)
 
 
@@ -73,14 +87,14 @@ class RouteCache(NamedTuple):
     Integers are stored as floats (exact)."""
 
     valid: np.ndarray  # bool (V,)
-    rec: np.ndarray  # (V, S + 1, 12)
+    rec: np.ndarray  # (V, S + 1, 13)
     veh: np.ndarray  # (V, 4)
 
 
 def route_cache(n_vehicles: int, max_stops: int) -> RouteCache:
     """An empty cache (nothing valid) for a fleet of this shape."""
     return RouteCache(
-        np.zeros(n_vehicles, np.bool_), np.empty((n_vehicles, max_stops + 1, 12)), np.empty((n_vehicles, 4))
+        np.zeros(n_vehicles, np.bool_), np.empty((n_vehicles, max_stops + 1, 13)), np.empty((n_vehicles, 4))
     )
 
 
@@ -127,15 +141,14 @@ def _old_route(
         else layer_of(t0 if np.isnan(drive_clock[v]) or n == 0 else drive_clock[v], layer_start, layer_len, n_layers)
     )
     c.veh[v, _LAYER0] = layer0
-    tt0 = layers[layer0]
     rec = c.rec
     node, t, prev, ld = s0, t0, s0 if at_stop0 else -1, load[v]
     for k in range(n):
         nk, kk, r = stop_node[v, k], stop_kind[v, k], stop_req[v, k]
-        tt = tt0 if one or k == 0 else layers[layer_of(t, layer_start, layer_len, n_layers)]
-        leg = leg_time(tt, node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
+        lk = layer0 if one or k == 0 else layer_of(t, layer_start, layer_len, n_layers)
+        leg = leg_time(layers[lk], node, k > 0 or at_stop0, nk, leave_node, leave_s, approach_s, overhead)
         a = t + leg
-        rec[v, k, _LEG] = leg
+        rec[v, k, _LEG], rec[v, k, _LEG_LAYER] = leg, lk
         rec[v, k, _ARR] = a
         rec[v, k, _DEP] = a + _dwell(prev, nk, kk, dwell_base, dwell_pax)
         if kk == PICKUP:
@@ -203,7 +216,6 @@ def _insertion_search(
     req_ld,
     req_pickup,
     layers,
-    fastest,
     to_o,
     to_d,
     layer_start,
@@ -240,11 +252,8 @@ def _insertion_search(
         n = n_stops[v]
         if n == 1 and stop_kind[v, 0] == RELOCATE:
             n = 0  # a relocation is dropped when the vehicle is matched
-        # through its other stops it may reach o in a faster later hour: prune by the fastest hour's times
-        if one:  # one layer: the times to o from one contiguous row (the same values)
-            reach = leg_to(to_o, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
-        else:
-            reach = leg_time(fastest, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
+        # through its other stops it may reach o in a faster later hour: to_o holds the fastest hour's times
+        reach = leg_to(to_o, s0, at_stop0, o, leave_node, leave_s, approach_s, overhead)
         if t0 + reach > lp_new + EPS:
             continue
         if not c.valid[v]:
@@ -348,16 +357,13 @@ def _insertion_search(
                     k_node, k_dep, k_prev = d, d_dep, d
                     for k in range(j, n):
                         nk, kk = stop_node[v, k], stop_kind[v, k]
-                        a_k = k_dep + leg_time(
-                            layers[layer_of(k_dep, layer_start, layer_len, n_layers)],
-                            k_node,
-                            True,
-                            nk,
-                            leave_node,
-                            leave_s,
-                            approach_s,
-                            overhead,
-                        )
+                        lk = layer_of(k_dep, layer_start, layer_len, n_layers)
+                        if k > j and lk == rec[v, k, _LEG_LAYER]:  # old stop to old stop in the old leg's hour
+                            a_k = k_dep + rec[v, k, _LEG]
+                        else:
+                            a_k = k_dep + leg_time(
+                                layers[lk], k_node, True, nk, leave_node, leave_s, approach_s, overhead
+                            )
                         if a_k - rec[v, k, _ARR] > rec[v, k, _SLACK] + EPS:
                             feasible = False
                             break
@@ -380,11 +386,11 @@ def _insertion_search(
                 if rec[v, j, _LOAD_AFTER] + 1 > cap:
                     break
                 nj, kj = stop_node[v, j], stop_kind[v, j]
-                if one and j > i:  # from old stop j-1 to old stop j: the old route's leg
+                lj = 0 if one else layer_of(c_dep, layer_start, layer_len, n_layers)
+                if j > i and lj == rec[v, j, _LEG_LAYER]:  # old stop j-1 to old stop j in the old leg's hour
                     a = c_dep + rec[v, j, _LEG]
                 else:
-                    tt = tt1 if one else layers[layer_of(c_dep, layer_start, layer_len, n_layers)]
-                    a = c_dep + leg_time(tt, c_node, True, nj, leave_node, leave_s, approach_s, overhead)
+                    a = c_dep + leg_time(layers[lj], c_node, True, nj, leave_node, leave_s, approach_s, overhead)
                 if a - rec[v, j, _ARR] > rec[v, j, _SLACK] + EPS:
                     break
                 c_cum += rec[v, j, _CONTRIB] + rec[v, j, _WEIGHT] * (a - rec[v, j, _ARR])
