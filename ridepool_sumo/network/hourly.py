@@ -28,31 +28,32 @@ class HourlyTravelTimes:
     def __init__(self, network: RoadNetwork, t: float, use_cache: bool = True):
         self.network = network
         self.use_cache = use_cache
-        self._tables: dict[int, TravelTimes] = {}
-        self.base_hour: int | None = None
+        self.hours: range = range(0)
         self.advance(t)
 
-    def _hour_tables(self, hour: int) -> TravelTimes:
-        if hour not in self._tables:
-            self._tables[hour] = TravelTimes(
-                self.network, self.network.hourly_time_s(hour % 24), use_cache=self.use_cache
-            )
-        return self._tables[hour]
-
     def advance(self, t: float) -> None:
-        """Slide the stack to the clock hour of ``t`` (hours count on past midnight: 24 = 00:00 next day)."""
+        """Slide the stack to the clock hour of ``t`` (hours count on past midnight: 24 = 00:00 next
+        day). Only the stacks are kept: an hour still in the stack is copied from it, a new one is
+        read from its :class:`~ridepool_sumo.network.TravelTimes` (cached on disk), which is then
+        dropped with its path lengths, so that a day holds two stacks at most, not four hours'
+        tables beside them."""
         base = int(t // HOUR_S) - HOURS_BEHIND
-        if base == self.base_hour:
-            return
         hours = range(base, base + HOURS_BEHIND + 1 + HOURS_AHEAD)
-        self._tables = {h: self._hour_tables(h) for h in hours}
-        self.time_layers = np.stack([self._tables[h].time_s for h in hours])
-        self.next_hop_layers = np.stack([self._tables[h].next_hop for h in hours])
+        if hours == self.hours:
+            return
+        n = self.network.n_nodes
+        times = np.empty((len(hours), n, n), np.float32)
+        hops = np.empty((len(hours), n, n), np.int32)
+        for k, h in enumerate(hours):
+            if h in self.hours:
+                times[k], hops[k] = self.time_layers[h - self.hours.start], self.next_hop_layers[h - self.hours.start]
+            else:
+                table = TravelTimes(self.network, self.network.hourly_time_s(h % 24), use_cache=self.use_cache)
+                times[k], hops[k] = table.time_s, table.next_hop
+                self.csr_indptr, self.csr_to, self.csr_length_m = table.csr_indptr, table.csr_to, table.csr_length_m
+        self.time_layers, self.next_hop_layers, self.hours = times, hops, hours
         self.layer_start_s = base * HOUR_S
-        self.base_hour = base
-        now = self._tables[base + HOURS_BEHIND]
-        self.time_s, self.next_hop, self.edge_times_s, self.key = now.time_s, now.next_hop, now.edge_times_s, now.key
-        self.csr_indptr, self.csr_to, self.csr_length_m = now.csr_indptr, now.csr_to, now.csr_length_m
+        self.time_s, self.next_hop = times[HOURS_BEHIND], hops[HOURS_BEHIND]  # the clock hour's
 
     @property
     def n_nodes(self) -> int:
