@@ -70,14 +70,15 @@ def run_modules(backend: str, root: Path) -> dict[str, Path]:
         if path is None:  # a name imported from a module, not a module
             continue
         seen[name] = path
-        todo.extend(_imports_of(path, path.stat().st_mtime_ns, name))
+        todo.extend(_imports_in(path.read_bytes(), name, path.name == "__init__.py"))
     return seen
 
 
-@lru_cache(maxsize=512)
-def _imports_of(path: Path, mtime_ns: int, name: str) -> frozenset[str]:
-    """:func:`_imported` of a file, parsed once while it is unchanged (a study asks for every run)."""
-    return frozenset(_imported(ast.parse(path.read_text(encoding="utf-8")), name, path.name == "__init__.py"))
+@lru_cache(maxsize=1024)
+def _imports_in(source: bytes, name: str, is_package: bool) -> frozenset[str]:
+    """:func:`_imported` of a module's source, parsed once per content (a study asks for every
+    run; a copy of the package shares the parse of every file it did not edit)."""
+    return frozenset(_imported(ast.parse(source), name, is_package))
 
 
 class _StripStrings(ast.NodeTransformer):
@@ -100,15 +101,15 @@ def _without_docstrings(tree: ast.AST) -> ast.AST:
     return _StripStrings().visit(tree)
 
 
-@lru_cache(maxsize=512)
-def _source_digest(path: Path, mtime_ns: int) -> bytes:
-    tree = _without_docstrings(ast.parse(path.read_text(encoding="utf-8")))
+@lru_cache(maxsize=1024)
+def _code_digest_of(source: bytes) -> bytes:
+    tree = _without_docstrings(ast.parse(source))
     return hashlib.sha256(ast.dump(tree, include_attributes=False).encode()).digest()
 
 
 def source_digest(path: Path) -> bytes:
-    """Hash of a Python file's code: its syntax tree without docstrings."""
-    return _source_digest(path, path.stat().st_mtime_ns)
+    """Hash of a Python file's code: its syntax tree without docstrings (parsed once per content)."""
+    return _code_digest_of(path.read_bytes())
 
 
 def _code_record(backend: str, root: Path) -> bytes:
