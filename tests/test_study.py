@@ -21,7 +21,15 @@ from helpers import assert_drawn_png, write_tripinfo
 from ridepool_sumo.apps.study.__main__ import main as study_main
 from ridepool_sumo.apps.study.__main__ import run_study
 from ridepool_sumo.apps.study.collect import collect, current_committed_rows, record_of, study_runs
-from ridepool_sumo.apps.study.executors import LocalExecutor, RayExecutor, RunFailure, RunTask, run_packed, unpack_run
+from ridepool_sumo.apps.study.executors import (
+    LocalExecutor,
+    RayExecutor,
+    RunFailure,
+    RunTask,
+    execute_task,
+    run_packed,
+    unpack_run,
+)
 from ridepool_sumo.apps.study.fleet_for import bisect_fleet, fleet_configs
 from ridepool_sumo.apps.study.grid import StudyError, config_identity, load_study, run_name
 from ridepool_sumo.apps.study.report import write_report
@@ -118,6 +126,18 @@ def test_study_runs_reuses_records_failures_and_reports(tmp_path):
     assert pd.read_csv(folder / "comparison.csv").shape[0] == 3
 
 
+class InThisProcess:
+    """An executor that runs each task here, one after the other: for tests of what a study does
+    with finished runs, not of where they run (the local executor's tests spawn processes)."""
+
+    def run(self, tasks: list[RunTask]):
+        for i, task in enumerate(tasks):
+            yield i, execute_task(task)
+
+    def close(self) -> None:
+        """Nothing to end."""
+
+
 def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(tmp_path, capsys):
     """Run folders are not committed: on another machine a study keeps a run's row of the committed
     comparison.csv (same KPIs, its source said) and does not run it again, until the row is stale
@@ -125,7 +145,7 @@ def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(
     that is not one is one line naming it. A stale row stays in the table (a report rebuilt without
     its folder keeps it), out of the report's numbers."""
     study = load_study(write_study(tmp_path / "s", TINY))
-    assert run_study(study, LocalExecutor(workers=2), progress=False) == 0
+    assert run_study(study, InThisProcess(), progress=False) == 0
     before = pd.read_csv(study.folder / "comparison.csv").set_index("run")
     gone = sorted(study.runs)[0]
     shutil.rmtree(study.runs_dir / gone)
