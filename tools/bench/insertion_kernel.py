@@ -1,7 +1,7 @@
 """Benchmark: the insertion kernel alone, on a real fleet state (issue 34's profile).
 
 Runs the static simulator over a window (default 2024-02-22 16:00-17:00, 2,000 vehicles, myopic,
-daily link times), keeps the arguments of the last search of the window's next-to-last step (as
+daily link times; the options of ``static_day.py``), keeps the arguments of the last search of the window's next-to-last step (as
 the fleet was then), and times that search again: with every old route recomputed, with the step's route cache valid, and with the cache
 valid but the processor's caches flushed (what a search meets after the Python between two
 searches). Prints microseconds per search (medians) and what the state holds.
@@ -18,21 +18,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+from static_day import add_run_options, run_config  # this folder's shared options
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fleet", type=int, default=2000)
-    parser.add_argument("--date", default="2024-02-22")
-    parser.add_argument("--start", default="16:00")
-    parser.add_argument("--end", default="17:00")
-    parser.add_argument("--link-times", default="daily", choices=("daily", "hourly"))
+    add_run_options(parser, "16:00", "17:00")
     parser.add_argument("--repeat", type=int, default=200)
-    parser.add_argument("--data-dir", default=None)
     args = parser.parse_args()
 
     import ridepool_sumo.core.insertion as insertion
-    from ridepool_sumo.run_config import RunConfig
     from ridepool_sumo.sim.simulation import execute_run
 
     kernel = insertion._insertion_search
@@ -65,14 +60,7 @@ def main() -> None:
         step_end(self, now)
 
     insertion.InsertionSearch.open_step = copying_before_the_step
-    config = RunConfig(
-        date=args.date,
-        start=args.start,
-        end=args.end,
-        fleet=args.fleet,
-        link_times=args.link_times,
-        data_dir=args.data_dir,
-    )
+    config = run_config(args)
     with tempfile.TemporaryDirectory() as tmp:
         execute_run(config, Path(tmp) / "run", progress=False)
     insertion._insertion_search = kernel

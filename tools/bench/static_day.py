@@ -15,24 +15,22 @@ import time
 from pathlib import Path
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_run_options(parser: argparse.ArgumentParser, start: str, end: str) -> None:
+    """The options of a static run the benchmarks share (``tools/bench/insertion_kernel.py`` too)."""
     parser.add_argument("--fleet", type=int, default=2000)
     parser.add_argument("--policy", default="myopic")
     parser.add_argument("--date", default="2024-02-22")
-    parser.add_argument("--start", default="00:00")
-    parser.add_argument("--end", default="24:00")
+    parser.add_argument("--start", default=start)
+    parser.add_argument("--end", default=end)
     parser.add_argument("--link-times", default="daily", choices=("daily", "hourly"))
     parser.add_argument("--data-dir", default=None)
-    args = parser.parse_args()
 
-    from ridepool_sumo.inputs import load_inputs
-    from ridepool_sumo.metrics import kpi_table
+
+def run_config(args: argparse.Namespace):
+    """The :class:`~ridepool_sumo.run_config.RunConfig` of those options."""
     from ridepool_sumo.run_config import RunConfig
-    from ridepool_sumo.sim.simulation import day_type_of, execute_run
 
-    inputs = load_inputs(args.data_dir, day_type_of(args.date))
-    config = RunConfig(
+    return RunConfig(
         date=args.date,
         start=args.start,
         end=args.end,
@@ -41,6 +39,20 @@ def main() -> None:
         link_times=args.link_times,
         data_dir=args.data_dir,
     )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_run_options(parser, "00:00", "24:00")
+    args = parser.parse_args()
+
+    from ridepool_sumo.inputs import load_inputs
+    from ridepool_sumo.metrics import kpi_table
+    from ridepool_sumo.run_config import RunConfig
+    from ridepool_sumo.sim.simulation import day_type_of, execute_run
+
+    inputs = load_inputs(args.data_dir, day_type_of(args.date))
+    config = run_config(args)
     # warm-up: compile the kernels on a 5-minute window so the day measures steady-state speed
     with tempfile.TemporaryDirectory() as tmp:
         execute_run(
