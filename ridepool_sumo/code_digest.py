@@ -125,22 +125,24 @@ def _stored_code_record(backend: str, root: Path) -> bytes:
     of every file of the package and the Python version: parsing them takes a second, which every
     run process and every command would otherwise spend before its first step."""
     package = root / PACKAGE
-    stats = sorted((str(p.relative_to(root)), p.stat().st_mtime_ns, p.stat().st_size) for p in package.rglob("*.py"))
+    stats = sorted(
+        (str(p.relative_to(root)), st.st_mtime_ns, st.st_size) for p in package.rglob("*.py") if (st := p.stat())
+    )
     key = hashlib.sha256(repr((backend, str(root), sys.version, stats)).encode()).hexdigest()[:24]
     stored = cache_dir() / "code-digest" / f"{key}.bin"
     try:
         return stored.read_bytes()
     except OSError:
         pass
-    digest = _code_record(backend, root)
+    record = _code_record(backend, root)
     try:
         stored.parent.mkdir(parents=True, exist_ok=True)
         tmp = stored.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_bytes(digest)
+        tmp.write_bytes(record)
         tmp.replace(stored)
     except OSError:  # a read-only cache: computed every time
         pass
-    return digest
+    return record
 
 
 def engine_digest(backend: str, root: Path, files: dict[str, Path] | None = None) -> str:
