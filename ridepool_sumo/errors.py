@@ -58,6 +58,19 @@ def read_csv_table(path: Path, option: str | None = None, **read_csv_args) -> pd
         raise DataError(path, f"not a readable CSV{given}: {' '.join(str(exc).split())}") from None
 
 
+def read_table(path: Path, option: str | None = None) -> tuple[pd.DataFrame, int]:
+    """A CSV or parquet table and the row number its first data row is reported as (a CSV's header
+    is row 1); a file that cannot be read is a :class:`DataError` naming it."""
+    if Path(path).suffix != ".parquet":
+        return read_csv_table(path, option), 2
+    try:
+        return pd.read_parquet(path), 1
+    except FileNotFoundError:
+        raise DataError(path, f"file not found{f' (given by {option})' if option else ''}") from None
+    except (OSError, ValueError) as exc:
+        raise DataError(path, f"not a readable parquet file: {' '.join(str(exc).split())}") from None
+
+
 def read_numeric_csv(
     path: Path,
     columns: list[str],

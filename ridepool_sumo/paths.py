@@ -23,6 +23,22 @@ DATA_ENV = "RIDEPOOL_DATA"
 CACHE_ENV = "RIDEPOOL_CACHE"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS_DIR = PROJECT_ROOT / "sumo_scenarios"
+"""The shipped scenarios."""
+SCENARIOS_ENV = "RIDEPOOL_SCENARIOS"
+"""A folder of the user's own scenarios, searched before the shipped ones (``scenario new`` writes there)."""
+
+
+def own_scenarios_dir() -> Path:
+    """Where ``scenario new`` writes: ``$RIDEPOOL_SCENARIOS``, else beside the shipped scenarios."""
+    env = os.environ.get(SCENARIOS_ENV)
+    return Path(env).expanduser().resolve() if env else SCENARIOS_DIR
+
+
+def scenario_folder(name: str, scenarios_dir: Path = SCENARIOS_DIR) -> Path:
+    """The folder of scenario ``name``: in ``$RIDEPOOL_SCENARIOS`` if it is there, else in ``scenarios_dir``."""
+    own = own_scenarios_dir() / name
+    return own if (own / "scenario.toml").is_file() else Path(scenarios_dir) / name
+
 
 _NETWORK_ORIGIN = (
     "the Alonso-Mora et al. (2017) Manhattan network, GitHub wallarelvo/nyc-taxi-analysis, data/nyc-graph/*.csv"

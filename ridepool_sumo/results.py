@@ -18,7 +18,7 @@ import pandas as pd
 
 from ridepool_sumo.code_digest import engine_digest
 from ridepool_sumo.errors import DataError
-from ridepool_sumo.paths import PROJECT_ROOT, SCENARIOS_DIR, atomic_folder, sha256_of
+from ridepool_sumo.paths import PROJECT_ROOT, SCENARIOS_DIR, atomic_folder, sha256_of, shown_path
 from ridepool_sumo.scenario.spec import scenario_files
 
 VERSIONED_PACKAGES = (
@@ -81,7 +81,7 @@ def data_checksums(paths: list[Path], root: Path) -> dict[str, str]:
         try:
             key = str(p.resolve().relative_to(root.resolve()))
         except ValueError:
-            key = str(p)
+            key = shown_path(p)  # a city's files: relative to the checkout where they are in it
         out[key] = sha256_of(p)
     return out
 

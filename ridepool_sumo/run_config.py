@@ -105,7 +105,9 @@ class RunConfig(BaseModel):
     link_times: Literal["daily", "hourly"] = _field(
         "daily", "static link times: daily mean (paper) or by clock hour", applies="static"
     )
-    scenario: str = _field(DEFAULT_SCENARIO, "SUMO scenario under sumo_scenarios/", applies="sumo")
+    scenario: str = _field(
+        DEFAULT_SCENARIO, "scenario under sumo_scenarios/: the city (both backends) and SUMO's world"
+    )
     plan_times: Literal["sumo", "static"] = _field(
         "sumo", "plan with SUMO-measured or the data's link times", option="--tt", applies="sumo"
     )
@@ -164,7 +166,7 @@ class RunConfig(BaseModel):
     def folder_name(self) -> str:
         """The readable run-folder name: date, window, backend (and scenario), variant, fleet, seed."""
         window = f"{self.start.replace(':', '')}-{self.end.replace(':', '')}"
-        scenario = f"_{self.scenario}" if self.backend == "sumo" and self.scenario != DEFAULT_SCENARIO else ""
+        scenario = f"_{self.scenario}" if self.scenario != DEFAULT_SCENARIO else ""
         return f"{self.date}_{window}_{self.backend}{scenario}{self.what_if_name()}_{self.variant}_f{self.fleet}_s{self.seed}"
 
     def what_if_name(self) -> str:

@@ -9,7 +9,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 
-from ridepool_sumo.inputs import ManhattanInputs, load_inputs  # noqa: E402
+from ridepool_sumo.inputs import Inputs, load_inputs  # noqa: E402
 from ridepool_sumo.scenario import PROJECT_ROOT, SumoScenario, scenario_from_net  # noqa: E402
 from ridepool_sumo.sumo_io.command import grid_net  # noqa: E402
 
@@ -17,7 +17,7 @@ VTYPES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "vtypes.add.xml"
 
 
 @pytest.fixture(scope="session")
-def manhattan() -> ManhattanInputs:
+def manhattan() -> Inputs:
     return load_inputs()
 
 

@@ -308,7 +308,7 @@ def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tup
     net = grid.network
     hourly = np.repeat(net.time_s[:, None], 24, axis=1)
     for hour, slowdown in (slowdowns or {}).items():
-        hourly[:, (hour - HOURLY_COLUMN_OFFSET) % 24] *= slowdown
+        hourly[:, net.column_of(hour)] *= slowdown
     network = dataclasses.replace(net, hourly_by_column_s=hourly)
     closed_idx = (
         closed_edges([(ClosureSpec(edge_ids=closed), "test")], network, None) if closed else np.zeros(0, np.int64)

@@ -35,7 +35,6 @@ from ridepool_sumo.apps.study.collect import realised_vs_data
 from ridepool_sumo.audit import audit_books, failed_checks
 from ridepool_sumo.calibration.routes import random_od_routes
 from ridepool_sumo.core.params import ServiceParams
-from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import is_staging
@@ -195,7 +194,12 @@ def test_bad_scenario_files_are_one_line_naming_file_and_field(tmp_path, text, m
 
 def test_the_shipped_scenarios_resolve():
     names = sorted(p.parent.name for p in SCENARIOS_DIR.glob("*/scenario.toml"))
-    assert names == ["manhattan", "manhattan-background", "manhattan-fifth-avenue-holiday"], "at most four, by design"
+    assert names == [
+        "adlershof",
+        "manhattan",
+        "manhattan-background",
+        "manhattan-fifth-avenue-holiday",
+    ], "at most four, by design"
     specs = {name: read_spec(name, SCENARIOS_DIR) for name in names}
     assert specs["manhattan"].traffic == "imposed" and specs["manhattan-background"].traffic == "background"
     assert specs["manhattan-background"].background.calibration_fleet == CalibrationFleet(
@@ -508,7 +512,7 @@ def test_the_free_flow_floor_by_hand(grid, caplog, tmp_path):
     kept with the hour and shown in the report."""
     sc = background_grid(grid, {8: 1.2})
     hourly = sc.network.hourly_by_column_s.copy()
-    col = (9 - HOURLY_COLUMN_OFFSET) % 24
+    col = sc.network.column_of(9)
     slowest = int(np.argmax(hourly[:, col]))
     hourly[:, col] *= 0.8
     hourly[slowest, col] *= 125.0

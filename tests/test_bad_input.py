@@ -125,10 +125,7 @@ def test_empty_demand_files(write, message, tmp_path, capsys):
         ),
         (["--data-dir", "/nonexistent-data"], "missing input file /nonexistent-data/manhattan/points.csv"),
         (["--scenario", "atlantis", "--backend", "sumo"], "--scenario: no scenario 'atlantis'"),
-        (
-            ["--scenario", "manhattan-background"],
-            "--scenario applies to --backend sumo only",
-        ),
+        (["--scenario", "atlantis"], "--scenario: no scenario 'atlantis'"),  # the city of a static run too
     ],
 )
 def test_missing_inputs_are_named(extra, message, tmp_path, capsys):

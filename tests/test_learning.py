@@ -11,7 +11,7 @@ import pytest
 from helpers import assert_drawn_png, candidates, line_network, nm_rl_with, requests_frame
 
 from ridepool_sumo.apps.estimate_lambda import lambda_from_assignments
-from ridepool_sumo.apps.learn import DEFAULT_BACKEND, DEFAULT_FLEET, DEFAULT_POLICY, build_parser
+from ridepool_sumo.apps.learn import DEFAULT_BACKEND, DEFAULT_FLEET, DEFAULT_POLICY, build_parser, default_dates
 from ridepool_sumo.apps.plot import plot_value_maps
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.learning.dates import LEARNING_DATES
@@ -228,7 +228,7 @@ def test_shipped_table_was_made_by_the_learn_defaults():
     assert manifest["backend"] == DEFAULT_BACKEND == defaults.backend
     assert manifest["fleet"] == DEFAULT_FLEET == defaults.fleet
     assert manifest["policy"] == DEFAULT_POLICY == defaults.policy
-    assert manifest["dates"] == LEARNING_DATES == defaults.dates.split(",")
+    assert manifest["dates"] == LEARNING_DATES == default_dates(defaults.scenario) and defaults.dates is None
     assert manifest["td"]["n"] == defaults.n == 12 and manifest["td"]["gamma"] == defaults.gamma == 0.9
     assert table.days == LEARNING_DATES
     assert table.value.shape == (288, 69) and np.isfinite(table.value).all() and table.value.max() > 0

@@ -8,6 +8,7 @@ import dataclasses
 import json
 import subprocess
 
+import numpy as np
 import pytest
 
 from ridepool_sumo.calibration.store import calibration_dir, require_calibration
@@ -28,10 +29,15 @@ def tracked(path) -> bool:
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_shipped_scenario_runs_on_its_committed_calibration(manhattan, name):
     sc = build_scenario(name, manhattan.data_dir)
-    cal = require_calibration(sc, hourly=True)  # the imposed world's --sumo-hourly-speeds, the background's free flow
+    by_hour = bool(np.ptp(sc.network.hourly_by_column_s, axis=1).any())  # a city without hourly times: daily only
+    cal = require_calibration(
+        sc, hourly=by_hour
+    )  # the imposed world's --sumo-hourly-speeds, the background's free flow
     folder = calibration_dir(sc)
     assert tracked(folder / "speeds.parquet") and tracked(folder / "calibration.json"), folder
-    assert cal.hourly and cal.info["inputs"] == json.loads((folder / "calibration.json").read_text())["inputs"]
+    assert (
+        cal.hourly == by_hour and cal.info["inputs"] == json.loads((folder / "calibration.json").read_text())["inputs"]
+    )
     if sc.background is None:
         return
     hours = list(sc.background.calibration_fleet.window_hours())

@@ -705,7 +705,7 @@ def test_every_shipped_study_loads_and_its_runs_are_valid():
     from ridepool_sumo.sim.simulation import validate
 
     folders = sorted(p.parent for p in (PROJECT_ROOT / "results").glob("*/study.toml"))
-    assert [f.name for f in folders] == ["congestion", "paper", "sumo-twin"], "at most four, by design"
+    assert [f.name for f in folders] == ["adlershof", "congestion", "paper", "sumo-twin"], "at most four, by design"
     for folder in folders:
         study = load_study(folder)
         assert study.runs, folder

@@ -129,11 +129,10 @@ def test_hourly_link_speeds_are_set_in_sumo(grid, tmp_path):
 
     from ridepool_sumo.calibration.store import ensure_calibration
     from ridepool_sumo.core.state import FleetState, RequestBook
-    from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
 
     net = grid.network
     hourly = net.hourly_by_column_s.copy()
-    hourly[:, (8 - HOURLY_COLUMN_OFFSET) % 24] *= 2.0  # 08:00-09:00 at half speed
+    hourly[:, net.column_of(8)] *= 2.0  # 08:00-09:00 at half speed
     scenario = dataclasses.replace(grid, network=dataclasses.replace(net, hourly_by_column_s=hourly))
     ensure_calibration(scenario, hourly=True)  # its own link times: its own calibration (a run never calibrates)
     travel = TravelTimes(scenario.network, use_cache=False)

@@ -1,5 +1,6 @@
 """Write one day's demand to a file: ``python -m ridepool_sumo.demand --date 2024-02-22 --out
-FILE.parquet [--tlc FILE] [--seed N]`` (real TLC records when given, else the calibrated generator)."""
+FILE.parquet [--tlc FILE] [--seed N] [--scenario CITY]`` (real TLC records when given, else the
+calibrated generator; a city: its trips file)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from ridepool_sumo.data.day import demand_for_day, hourly_counts
 from ridepool_sumo.data.requests import save_requests
 from ridepool_sumo.inputs import load_inputs
 from ridepool_sumo.paths import check_output
-from ridepool_sumo.run_config import parse_date
+from ridepool_sumo.run_config import DEFAULT_SCENARIO, parse_date
 
 
 def describe(requests: pd.DataFrame) -> str:
@@ -43,13 +44,14 @@ def main(argv: list[str] | None = None) -> int:
         "--tlc", type=Path, default=None, help="TLC trip-record file (parquet/CSV); default: calibrated generator"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help="the city (a scenario under sumo_scenarios/)")
     add_data_dir_option(parser)
     add_debug_option(parser)
     args = parser.parse_args(argv)
     check_output(args.out, "--out", args.data_dir)
     date = parse_date(args.date, "--date")
     setup_logging()
-    inputs = load_inputs(args.data_dir)
+    inputs = load_inputs(args.data_dir, scenario=args.scenario)
     requests = demand_for_day(inputs, date, args.seed, args.tlc)
     save_requests(requests, args.out)
     print(describe(requests))

@@ -21,7 +21,7 @@ import pandas as pd
 
 from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
 from ridepool_sumo.paths import check_output
-from ridepool_sumo.run_config import make_run_config
+from ridepool_sumo.run_config import DEFAULT_SCENARIO, make_run_config
 from ridepool_sumo.sim.simulation import execute_run
 
 
@@ -47,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fleet", type=int, default=1000)
     parser.add_argument("--start", default="00:00")
     parser.add_argument("--end", default="24:00")
-    parser.add_argument("--values", default=None, help="value table folder (default: the shipped one)")
+    parser.add_argument("--values", default=None, help="value table folder (default: the scenario's)")
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help="the city (a scenario under sumo_scenarios/)")
     parser.add_argument(
         "--lambda",
         dest="lam",
@@ -79,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                     "fleet": args.fleet,
                     "policy": "nm-rl",
                     "values": args.values,
+                    "scenario": args.scenario,
                     "lam": lam,
                     "data_dir": args.data_dir,
                 }

@@ -23,15 +23,17 @@ from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarde
 from ridepool_sumo.apps.study.executors import LocalExecutor
 from ridepool_sumo.apps.study.grid import run_name
 from ridepool_sumo.apps.study.runner import run_configs
+from ridepool_sumo.data.trip_file import trip_dates
 from ridepool_sumo.data.zones import ZoneMap
 from ridepool_sumo.inputs import load_inputs
 from ridepool_sumo.learning.dates import LEARNING_DATES
 from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, episodes_from_fcd
 from ridepool_sumo.learning.td import TDConfig, ValueTable, learn_day
 from ridepool_sumo.learning.values_io import save_values
-from ridepool_sumo.paths import check_output
+from ridepool_sumo.paths import SCENARIOS_DIR, check_output
 from ridepool_sumo.results import git_commit, package_versions, read_tables
-from ridepool_sumo.run_config import RunConfig, make_run_config
+from ridepool_sumo.run_config import DEFAULT_SCENARIO, RunConfig, make_run_config
+from ridepool_sumo.scenario.spec import read_spec
 
 log = logging.getLogger(__name__)
 DEFAULT_FLEET = 7000
@@ -118,8 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=DEFAULT_POLICY, help="fixed policy of the learning runs")
     p.add_argument(
         "--dates",
-        default=",".join(LEARNING_DATES),
-        help="comma-separated dates (default: the paper's 14 learning days)",
+        default=None,
+        help="comma-separated dates (default: the paper's 14 learning days; a city: its trips file's dates)",
+    )
+    p.add_argument(
+        "--scenario", default=DEFAULT_SCENARIO, help="the city of the learning runs (a scenario under sumo_scenarios/)"
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
@@ -148,8 +153,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def learning_configs(args: argparse.Namespace, interval_s: float) -> dict[str, RunConfig]:
     """The learning runs, one per ``--dates`` date, by run name (each checked: a bad date is one line)."""
-    dates = [d.strip() for d in args.dates.split(",") if d.strip()]
-    common = {"start": args.start, "end": args.end, "fleet": args.fleet, "policy": args.policy, "backend": args.backend}
+    dates = [d.strip() for d in args.dates.split(",") if d.strip()] if args.dates else default_dates(args.scenario)
+    common = {
+        "start": args.start,
+        "end": args.end,
+        "fleet": args.fleet,
+        "policy": args.policy,
+        "backend": args.backend,
+        "scenario": args.scenario,
+    }
     made = (
         make_run_config(
             {"date": d, **common, "seed": args.seed, "positions_period_s": interval_s, "data_dir": args.data_dir}
@@ -157,6 +169,12 @@ def learning_configs(args: argparse.Namespace, interval_s: float) -> dict[str, R
         for d in dates
     )
     return {run_name(c): c for c in made}
+
+
+def default_dates(scenario: str) -> list[str]:
+    """The paper's learning days, or every date of a city's trips file."""
+    city = read_spec(scenario, SCENARIOS_DIR).city
+    return list(LEARNING_DATES) if city is None else trip_dates(city.trips_file)
 
 
 @guarded(
@@ -169,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging()
     config = TDConfig(n=args.n, gamma=args.gamma)
     configs = {} if args.from_runs else learning_configs(args, config.interval_s)  # checked before anything runs
-    inputs = load_inputs(args.data_dir)
+    inputs = load_inputs(args.data_dir, scenario=args.scenario)
     with tempfile.TemporaryDirectory(prefix="learning-runs-") as tmp:
         if args.from_runs:
             run_dirs = list(args.from_runs)
@@ -190,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             "policy": args.policy if not args.from_runs else sorted({r["policy"] for r in records}),
             "dates": [r["date"] for r in records],
             "seed": args.seed,
+            "scenario": args.scenario,
             "window": [args.start, args.end],
             "source_runs": records,
             "simulation_wall_s": simulated,

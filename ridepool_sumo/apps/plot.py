@@ -13,6 +13,7 @@ hours. Several runs are drawn side by side or overlaid. Everything is computed f
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -26,15 +27,15 @@ from matplotlib.collections import PatchCollection  # noqa: E402
 from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 
 from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging  # noqa: E402
-from ridepool_sumo.data.roads import load_road_network  # noqa: E402
-from ridepool_sumo.data.zones import ZoneMap, build_zone_map  # noqa: E402
+from ridepool_sumo.data.zones import ZoneMap  # noqa: E402
+from ridepool_sumo.inputs import load_map  # noqa: E402
 from ridepool_sumo.learning.td import ValueTable  # noqa: E402
 from ridepool_sumo.learning.values_io import load_values  # noqa: E402
 from ridepool_sumo.paths import (
-    check_output,
-    resolve_data_dir,  # noqa: E402
+    check_output,  # noqa: E402
 )
 from ridepool_sumo.results import read_tables  # noqa: E402
+from ridepool_sumo.run_config import DEFAULT_SCENARIO  # noqa: E402
 
 
 def _zone_patches(zones: ZoneMap) -> tuple[list[PolygonPatch], list[int]]:
@@ -277,10 +278,9 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "out", None) is not None:
         check_output(args.out, "--out")
     setup_logging()
-    root = resolve_data_dir(args.data_dir)
-    zones = build_zone_map(load_road_network(root), root)
     if args.what == "values":
         table, manifest = load_values(args.file)
+        zones = load_map(args.data_dir, scenario=manifest.get("scenario", DEFAULT_SCENARIO)).zones
         written = plot_value_maps(table, zones, args.hours, args.out, f"V(t, z) after {len(table.days)} day(s)")
     else:
         for run in args.runs:
@@ -288,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error(f"{run} is not a run folder (no manifest.json)")
         if args.out is None and len(args.runs) > 1:
             parser.error("--out is required with several runs")
+        cities = {json.loads((run / "manifest.json").read_text())["config"]["scenario"] for run in args.runs}
+        if len(cities) > 1:
+            parser.error(f"runs of different cities ({', '.join(sorted(cities))}): plot each city's runs apart")
+        zones = load_map(args.data_dir, scenario=cities.pop()).zones
         written = plot_runs(args.runs, zones, args.hours, args.out or args.runs[0] / "figures", args.format)
     for path in written:
         print(f"written: {path}")

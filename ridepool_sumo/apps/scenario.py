@@ -1,5 +1,6 @@
-"""``python -m ridepool_sumo.scenario build|calibrate NAME``: build a scenario; calibrate its link
-speeds to the data (and, for a background-traffic scenario, its background volumes per hour)."""
+"""``python -m ridepool_sumo.scenario new|build|calibrate NAME``: make a city's scenario from its
+files; build a scenario; calibrate its link speeds to the data (and, for a background-traffic
+scenario, its background volumes per hour)."""
 
 from __future__ import annotations
 
@@ -8,13 +9,15 @@ import sys
 from pathlib import Path
 
 from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
+from ridepool_sumo.apps.scenario_new import add_parser as add_new_parser
+from ridepool_sumo.apps.scenario_new import new_scenario
 from ridepool_sumo.scenario.build import build_scenario
 
 
 @guarded("python -m ridepool_sumo.scenario")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m ridepool_sumo.scenario", description="Build and calibrate SUMO scenarios."
+        prog="python -m ridepool_sumo.scenario", description="Make, build and calibrate scenarios."
     )
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="build the scenario's net (only when inputs changed)")
@@ -87,11 +90,17 @@ def main(argv: list[str] | None = None) -> int:
         "(hours with a stored proxy calibration skip the proxy rounds; one hour at a time, ~6-13 min per peak hour and round here; "
         "with the fleet's window = [START, END], one run per round from START, stopped at the end of the first hour outside the tolerance; hours stored with the fleet continue their rounds)",
     )
+    n = add_new_parser(sub)
     for sp in (b, c):
         add_data_dir_option(sp)
+    for sp in (b, c, n):
         add_debug_option(sp)
     args = parser.parse_args(argv)
     setup_logging()
+    if args.command == "new":
+        folder = new_scenario(args, argv if argv is not None else sys.argv[1:])
+        print(f"next: python -m ridepool_sumo.run --scenario {folder.name} --date DATE --policy myopic")
+        return 0
     scenario = build_scenario(args.name, args.data_dir, force=args.force and args.command == "build")
     print(
         f"scenario {scenario.name}: {scenario.net_file} ({scenario.network.n_nodes} nodes, {scenario.network.n_edges} edges, {len(scenario.closed_edges)} closed)"

@@ -108,6 +108,7 @@ def fit_leg_model(
                     depart,
                     np.c_[pos, end_pos],
                     seed=seed,
+                    stop_lanes=scenario.stop_lanes,
                 ),
             )
         )

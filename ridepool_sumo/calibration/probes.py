@@ -48,6 +48,7 @@ class ProbeRun:
         None  # (probes, 2): leg probes depart at [:, 0] on the first edge, stop at [:, 1] on the last
     )
     seed: int = 0
+    stop_lanes: np.ndarray | None = None  # per edge: the lane index a taxi stops on (None: lane 0)
 
 
 @dataclass(frozen=True)
@@ -113,10 +114,13 @@ def run_probes(job: ProbeRun) -> ProbeResult:
                         departSpeed="0",
                         departPos=f"{start_pos:.2f}",
                     )
-                    traci.vehicle.setStop(f"p{k}", edges[-1], pos=end_pos, duration=1.0)
+                    lane = 0 if job.stop_lanes is None else int(job.stop_lanes[route[-1]])
+                    traci.vehicle.setStop(f"p{k}", edges[-1], pos=end_pos, laneIndex=lane, duration=1.0)
             horizon = float(np.max(job.depart_s, initial=0.0)) + MAX_PROBE_DRIVE_S
             while traci.simulation.getMinExpectedNumber() > 0 and traci.simulation.getTime() < horizon:
                 traci.simulationStep()
+        except traci.TraCIException as exc:  # libsumo's own exception cannot be pickled back to the pool
+            raise RuntimeError(f"probe run on {job.net_file}: {exc}") from None
         finally:
             traci.close()
         return _parse(routes_out, stops_out, job, n_edges)

@@ -10,7 +10,9 @@ median correction of the driven ones and is counted as unobserved.
 
 Every round drives the same probes: shortest paths between random nodes (the first
 ``n_validation`` of them are the validation routes whose realised/target ratio is reported) and
-short routes that cover every other edge. Each round's probes run in parallel batches.
+short routes that cover every other edge. Each round's probes run in parallel batches. The speeds
+of the round whose validation-route median is nearest 1 are kept: where red lights make single
+traversals noisy (a city's signalised net), a later round can be worse than an earlier one.
 """
 
 from __future__ import annotations
@@ -57,12 +59,14 @@ class SpeedFit:
     rounds: list[RoundStats] = field(default_factory=list)
     unreachable: int = 0
     unobserved: int = 0
+    kept: int = 0  # the round whose speeds are kept: the one whose route median is nearest 1
 
     def summary(self) -> dict:
         return {
             "before": self.rounds[0].as_dict(),
-            "after": self.rounds[-1].as_dict(),
+            "after": self.rounds[self.kept].as_dict(),
             "rounds": len(self.rounds) - 1,
+            "kept_round": self.kept,
             "unreachable_edges": self.unreachable,
             "unobserved_edges": self.unobserved,
         }
@@ -120,11 +124,15 @@ def calibrate_speeds(
     batches: int = 2,
     seed: int = 0,
     start_speeds: np.ndarray | None = None,
+    speed_limits: np.ndarray | None = None,
 ) -> SpeedFit:
-    """Adjust per-edge speeds over ``rounds`` rounds so that SUMO realises ``target_s``."""
+    """Adjust per-edge speeds over ``rounds`` rounds so that SUMO realises ``target_s``; with the
+    net's ``speed_limits`` (a city), never capped below them."""
     length = scenario.network.length_m
     target_s = np.asarray(target_s, dtype=np.float64)
     cap = np.minimum(SPEED_CAP_FACTOR * length / target_s, MAX_SPEED_MPS)
+    if speed_limits is not None:  # targets measured at the limits (a city's free flow) are met at them
+        cap = np.maximum(cap, speed_limits)
     speeds = np.minimum(length / target_s if start_speeds is None else start_speeds, cap)
     route_target = np.array([target_s[r[1:-1]].sum() for r in routes[:n_validation]])
     fit = SpeedFit(speeds)
@@ -137,9 +145,10 @@ def calibrate_speeds(
             "round %d: edges p10/p50/p90 %s, routes %s", k, _fmt(fit.rounds[-1].edges), _fmt(fit.rounds[-1].routes)
         )
         at_cap = speeds >= cap - 1e-9
-        fit.unreachable = int((driven & at_cap & (realised > (1 + REACHED_TOLERANCE) * target_s)).sum())
-        fit.unobserved = int((~driven).sum())
-        fit.speeds_mps = speeds
+        if k == 0 or abs(fit.rounds[-1].routes[1] - 1.0) <= abs(fit.rounds[fit.kept].routes[1] - 1.0):
+            fit.kept, fit.speeds_mps = k, speeds
+            fit.unreachable = int((driven & at_cap & (realised > (1 + REACHED_TOLERANCE) * target_s)).sum())
+            fit.unobserved = int((~driven).sum())
         if k == rounds:
             break
         loss = realised - length / speeds

@@ -172,7 +172,7 @@ def calibrate_scenario(
     columns, stats = {}, {}
     with worker_pool(n_workers) as pool:
         for name, target in tqdm(targets, desc="calibrating speeds", unit="target", disable=len(targets) == 1):
-            start = None
+            start = scenario.speed_limits_mps if name == DAILY else None
             if name != DAILY:  # start from the daily loss per edge: length / (target - loss)
                 loss = net.time_s - net.length_m / columns[DAILY]
                 start = net.length_m / np.maximum(target - loss, 1e-3)
@@ -186,6 +186,7 @@ def calibrate_scenario(
                 batches=n_workers,
                 seed=settings.seed,
                 start_speeds=start,
+                speed_limits=scenario.speed_limits_mps,
             )
             columns[name], stats[name] = fit.speeds_mps, fit.summary()
             log.info(

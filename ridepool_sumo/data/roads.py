@@ -64,6 +64,9 @@ class RoadNetwork:
     time_s: np.ndarray  # float64 (E,) daily mean, floored
     hourly_by_column_s: np.ndarray = field(repr=False)  # float64 (E, 24) floored, file column order
     day_type: str = "week"
+    hourly_column_offset: int = HOURLY_COLUMN_OFFSET  # column k is clock hour (k + offset) mod 24
+    crs: str = UTM18N  # x_m, y_m are this projection's coordinates plus crs_offset_m
+    crs_offset_m: tuple[float, float] = (0.0, 0.0)
 
     @property
     def n_nodes(self) -> int:
@@ -77,7 +80,16 @@ class RoadNetwork:
         """Link times for a clock hour (0..23), undoing the files' column shift."""
         if not 0 <= clock_hour < 24:
             raise ValueError(f"clock hour must be 0..23, got {clock_hour}")
-        return self.hourly_by_column_s[:, (clock_hour - HOURLY_COLUMN_OFFSET) % 24]
+        return self.hourly_by_column_s[:, self.column_of(clock_hour)]
+
+    def column_of(self, clock_hour: int) -> int:
+        """The column of ``hourly_by_column_s`` that holds a clock hour."""
+        return (clock_hour - self.hourly_column_offset) % 24
+
+    def project(self, lon: np.ndarray, lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Longitude/latitude to the network's metric coordinates (those of ``x_m``, ``y_m``)."""
+        x, y = Transformer.from_crs("EPSG:4326", self.crs, always_xy=True).transform(lon, lat)
+        return np.asarray(x) + self.crs_offset_m[0], np.asarray(y) + self.crs_offset_m[1]
 
     @cached_property
     def node_index(self) -> dict[int, int]:

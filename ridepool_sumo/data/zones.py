@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import shapely
-from pyproj import Transformer
 from shapely.geometry import shape
 
-from ridepool_sumo.data.roads import UTM18N, RoadNetwork
+from ridepool_sumo.data.roads import RoadNetwork
 from ridepool_sumo.errors import DataError
 from ridepool_sumo.paths import data_file
 
@@ -72,18 +71,32 @@ def load_zone_polygons(data_dir: Path) -> tuple[np.ndarray, list[str], list]:
 def build_zone_map(network: RoadNetwork, data_dir: Path) -> ZoneMap:
     """Assign every node of ``network`` to a Manhattan zone (rule in the module docstring)."""
     ids, names, polys = load_zone_polygons(data_dir)
+    return zone_map(network, ids, names, polys, data_file(data_dir, "manhattan/points.csv"), "Manhattan zone")
+
+
+def zone_map(
+    network: RoadNetwork,
+    ids: np.ndarray,
+    names: list[str],
+    polys: list,
+    nodes_file: Path | str,
+    what: str = "zone",
+    node_names: list[str] | None = None,
+) -> ZoneMap:
+    """Every node's zone by the module docstring's rule; ``ids`` ascending, polygons in longitude and
+    latitude; a node too far outside every zone is refused, naming ``nodes_file`` and the node (its
+    row there, or its name in ``node_names``)."""
     n_zones = len(ids)
     points = shapely.points(network.lon, network.lat)
     tree = shapely.STRtree(polys)
     node_idx, zone_idx = tree.query(points, predicate="covered_by")
-    # lowest LocationID wins on shared borders: zones are sorted by id, so take the minimum index
+    # lowest id wins on shared borders: zones are sorted by id, so take the minimum index
     node_zone = np.full(network.n_nodes, n_zones, dtype=np.int64)
     np.minimum.at(node_zone, node_idx, zone_idx)
     n_cover = np.bincount(node_idx, minlength=network.n_nodes)
     status = np.where(n_cover > 1, "boundary", "interior").astype(object)
 
-    to_utm = Transformer.from_crs("EPSG:4326", UTM18N, always_xy=True).transform
-    polys_m = [shapely.transform(p, lambda xy: np.column_stack(to_utm(xy[:, 0], xy[:, 1]))) for p in polys]
+    polys_m = [shapely.transform(p, lambda xy: np.column_stack(network.project(xy[:, 0], xy[:, 1]))) for p in polys]
     outside = np.flatnonzero(n_cover == 0)
     if len(outside):
         pts_m = shapely.points(network.x_m[outside], network.y_m[outside])
@@ -92,11 +105,12 @@ def build_zone_map(network: RoadNetwork, data_dir: Path) -> ZoneMap:
         too_far = dist[np.arange(len(outside)), nearest] > MAX_OUTSIDE_DISTANCE_M
         if too_far.any():
             k = outside[np.flatnonzero(too_far)[0]]
+            node = network.node_id[k] if node_names is None else repr(node_names[k])
             raise DataError(
-                data_file(data_dir, "manhattan/points.csv"),
-                f"node {network.node_id[k]} lies {dist[np.flatnonzero(too_far)[0]].min():.0f} m outside every "
-                f"Manhattan zone (limit {MAX_OUTSIDE_DISTANCE_M:.0f} m)",
-                row=int(k) + 1,
+                nodes_file,
+                f"node {node} lies {dist[np.flatnonzero(too_far)[0]].min():.0f} m outside every "
+                f"{what} (limit {MAX_OUTSIDE_DISTANCE_M:.0f} m)",
+                row=int(k) + 1 if node_names is None else None,
             )
         node_zone[outside] = nearest
         status[outside] = "outside_nearest"

@@ -9,12 +9,30 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.errors import DataError
+from ridepool_sumo.errors import DataError, UsageError
 from ridepool_sumo.learning.td import TDConfig, ValueTable
-from ridepool_sumo.paths import PROJECT_ROOT, atomic_folder
+from ridepool_sumo.paths import PROJECT_ROOT, SCENARIOS_DIR, atomic_folder
 
 SHIPPED_VALUES = PROJECT_ROOT / "sumo_scenarios" / "manhattan" / "values" / "static-myopic-f7000-14days"
-"""The table that ships with the project (made by the learn command's defaults); nm-rl's default."""
+"""Manhattan's table (made by the learn command's defaults); nm-rl's default there."""
+
+
+def shipped_values(scenario: str) -> Path:
+    """The one table under the scenario's ``values/`` (or the nearest ancestor's): nm-rl's default."""
+    from ridepool_sumo.scenario.spec import read_spec
+
+    home = read_spec(scenario, SCENARIOS_DIR).values_home
+    tables = sorted(p for p in home.iterdir() if (p / VALUES_FILE).is_file()) if home else []
+    if len(tables) != 1:
+        found = f"{len(tables)} tables in {home}" if home else "no values/ folder"
+        raise UsageError(
+            f"--values: scenario {scenario} ships {'no value table' if not tables else 'several'} ({found}); "
+            f"name one with --values, or learn one: python -m ridepool_sumo.learn --scenario {scenario} "
+            f"--out sumo_scenarios/{scenario}/values/NAME"
+        )
+    return tables[0]
+
+
 VALUES_FILE = "values.parquet"
 MANIFEST_FILE = "manifest.json"
 
@@ -27,7 +45,7 @@ def save_values(table: ValueTable, folder: Path, manifest: dict, location_ids: n
         {
             "interval": k.ravel().astype(np.int16),
             "zone": z.ravel().astype(np.int16),
-            "location_id": np.asarray(location_ids)[z.ravel()].astype(np.int16),
+            "location_id": np.asarray(location_ids)[z.ravel()].astype(np.int64),  # a city's ids may be large
             "value": table.value.ravel(),
             "count": table.count.ravel(),
         }

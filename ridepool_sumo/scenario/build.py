@@ -25,9 +25,11 @@ import numpy as np
 
 from ridepool_sumo.calibration.keys import key_of
 from ridepool_sumo.data.roads import DAY_TYPES, RoadNetwork, load_road_network
+from ridepool_sumo.data.sumo_net import load_sumo_network
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.paths import SCENARIOS_DIR, data_file, resolve_data_dir, sha256_of
 from ridepool_sumo.scenario.closures import closed_edges, with_closures
-from ridepool_sumo.scenario.spec import BackgroundSpec, ClosureSpec, read_closures, read_spec
+from ridepool_sumo.scenario.spec import BackgroundSpec, ClosureSpec, ScenarioSpec, read_closures, read_spec
 from ridepool_sumo.sumo_io.binaries import sumo_binary
 
 log = logging.getLogger(__name__)
@@ -53,6 +55,8 @@ class SumoScenario:
     zone_of_node: np.ndarray | None = None  # TLC LocationID per node (the background OD model's zones)
     data_dir: Path | None = None  # the data directory it was built from
     calibration_root: Path | None = None  # where its calibrations are kept (committed for a shipped scenario)
+    stop_lanes: np.ndarray | None = None  # per edge: the lane a taxi stops on (None: lane 0, one-lane nets)
+    speed_limits_mps: np.ndarray | None = None  # a city's own limits (None: speeds come from the data's times)
 
     @property
     def build_dir(self) -> Path:
@@ -147,8 +151,10 @@ def build_scenario(
     what-if closure file (``--closures``), closed on top of the scenario's own."""
     spec = read_spec(name, SCENARIOS_DIR)
     extra = read_closures(closures, "--closures") if closures is not None else ClosureSpec()
-    owner = SCENARIOS_DIR / spec.build_owner
+    owner = spec.home
     root = resolve_data_dir(data_dir)
+    if spec.city is not None:
+        return _city_scenario(spec, extra, closures, root)
     inputs = [data_file(root, f) for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[spec.day_type])]
     options = list(spec.netconvert_options)
     build_inputs = {
@@ -184,12 +190,7 @@ def build_scenario(
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(f"netconvert failed ({res.returncode}): {res.stderr[-2000:]}")
-        (build / f"{spec.build_owner}.sumocfg").write_text(
-            "<configuration>\n"
-            f'    <input><net-file value="{net_file.name}"/><additional-files value="{spec.vtype_file.resolve()}"/></input>\n'
-            f'    <time><step-length value="{spec.step_length}"/></time>\n'
-            "</configuration>\n"
-        )
+        _write_sumocfg(spec, net_file)
         stamp.write_text(
             json.dumps({"key": key, "netconvert": _netconvert_version(), "options": options}, indent=2) + "\n"
         )
@@ -220,38 +221,71 @@ def build_scenario(
     )
 
 
-def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0) -> SumoScenario:
-    """A scenario from any SUMO net without internal links (e.g. a netgenerate grid for tests).
-
-    Nodes are the net's junctions, links its normal edges with time = length / speed limit. Nets
-    without a geo-reference are placed with their origin at a point in Midtown Manhattan.
-    """
-    import sumolib
-    from pyproj import Transformer
-
-    from ridepool_sumo.data.roads import UTM18N
-
-    net = sumolib.net.readNet(str(net_file))
-    edges = [e for e in net.getEdges() if e.getFunction() == ""]
-    nodes = sorted({e.getFromNode().getID() for e in edges} | {e.getToNode().getID() for e in edges})
-    index = {n: i for i, n in enumerate(nodes)}
-    xy = np.array([net.getNode(n).getCoord()[:2] for n in nodes], dtype=float)
-    x_m, y_m = xy[:, 0] + 585_500.0, xy[:, 1] + 4_512_000.0
-    lon, lat = Transformer.from_crs(UTM18N, "EPSG:4326", always_xy=True).transform(x_m, y_m)
-    length = np.array([e.getLength() for e in edges])
-    network = RoadNetwork(
-        node_id=np.arange(1, len(nodes) + 1, dtype=np.int64),
-        lat=np.asarray(lat),
-        lon=np.asarray(lon),
-        x_m=x_m,
-        y_m=y_m,
-        edge_id=np.arange(1, len(edges) + 1, dtype=np.int64),
-        edge_from=np.array([index[e.getFromNode().getID()] for e in edges], dtype=np.int32),
-        edge_to=np.array([index[e.getToNode().getID()] for e in edges], dtype=np.int32),
-        length_m=length,
-        time_s=length / np.array([e.getSpeed() for e in edges]),
-        hourly_by_column_s=np.repeat((length / np.array([e.getSpeed() for e in edges]))[:, None], 24, axis=1),
+def _write_sumocfg(spec: ScenarioSpec, net_file: Path) -> None:
+    """A ``.sumocfg`` beside the build that opens the scenario in sumo-gui."""
+    build = spec.home / "build"
+    net = net_file.name if net_file.parent == build else str(net_file)
+    (build / f"{spec.build_owner}.sumocfg").write_text(
+        "<configuration>\n"
+        f'    <input><net-file value="{net}"/><additional-files value="{spec.vtype_file.resolve()}"/></input>\n'
+        f'    <time><step-length value="{spec.step_length}"/></time>\n'
+        "</configuration>\n"
     )
+
+
+def _city_scenario(spec: ScenarioSpec, extra: ClosureSpec, closures: Path | None, root: Path) -> SumoScenario:
+    """A city's scenario: SUMO drives its own net file (no build but the ``.sumocfg``); the
+    network is the net's taxi network (:mod:`ridepool_sumo.data.sumo_net`)."""
+    city = spec.city
+    if spec.traffic == "background":
+        raise UsageError(
+            f"{spec.file}: [traffic] mode = background calibrates background volumes to Manhattan's data; "
+            "a city runs imposed (its link times, or free flow)"
+        )
+    net = load_sumo_network(city.net_file, city.link_times)
+    build_inputs = {
+        "build format": _BUILD_FORMAT,
+        "net file": sha256_of(city.net_file)[:16],
+        **({"link times file": sha256_of(city.link_times)[:16]} if city.link_times else {}),
+        "sumo": _netconvert_version(),
+        "taxi vTypes file": sha256_of(spec.vtype_file)[:16],
+        "step length": str(spec.step_length),
+        "mesosim": str(spec.mesosim),
+    }
+    owner = spec.home
+    (owner / "build").mkdir(exist_ok=True)
+    _write_sumocfg(spec, city.net_file)
+    zone_of_node = None
+    if spec.closures.zone_ids or extra.zone_ids:
+        from ridepool_sumo.data.zone_file import city_zone_map
+
+        zones = city_zone_map(net.network, city.zones_file, city.zone_id_field, net.junction_ids)
+        zone_of_node = zones.location_id[zones.node_zone]
+    return SumoScenario(
+        name=spec.name,
+        net_file=city.net_file,
+        vtype_file=spec.vtype_file,
+        network=net.network,
+        sumo_edge_ids=net.sumo_edge_ids,
+        step_length=spec.step_length,
+        build_key=key_of(build_inputs),
+        build_inputs=build_inputs,
+        calibration_root=owner / "calibration",
+        closed_edges=closed_edges(
+            [(spec.closures, str(spec.file)), (extra, f"--closures {closures}")], net.network, zone_of_node
+        ),
+        mesosim=spec.mesosim,
+        zone_of_node=zone_of_node,
+        data_dir=root,
+        stop_lanes=net.stop_lanes,
+        speed_limits_mps=net.speed_limits_mps,
+    )
+
+
+def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0) -> SumoScenario:
+    """A scenario from any SUMO net outside ``sumo_scenarios/`` (e.g. a netgenerate grid for tests):
+    its taxi network (:mod:`ridepool_sumo.data.sumo_net`), free-flow link times."""
+    net = load_sumo_network(Path(net_file))
     build_inputs = {
         "net file": sha256_of(Path(net_file))[:16],
         "taxi vTypes file": sha256_of(Path(vtype_file))[:16],
@@ -261,9 +295,11 @@ def scenario_from_net(net_file: Path, vtype_file: Path, step_length: float = 1.0
         Path(net_file).stem,
         Path(net_file),
         Path(vtype_file),
-        network,
-        [e.getID() for e in edges],
+        net.network,
+        net.sumo_edge_ids,
         step_length,
         key_of(build_inputs),
         build_inputs,
+        stop_lanes=net.stop_lanes,
+        speed_limits_mps=net.speed_limits_mps,
     )

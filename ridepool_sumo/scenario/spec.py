@@ -10,6 +10,7 @@ SUMO net and speed calibration are computed once.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import tomllib
@@ -17,9 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ridepool_sumo.errors import UsageError
-from ridepool_sumo.scenario.tables import FIELDS, FILE_FIELDS, TABLES, BackgroundTable, checked
+from ridepool_sumo.paths import own_scenarios_dir, scenario_folder
+from ridepool_sumo.scenario.tables import FIELDS, FILE_FIELDS, SUMO_HOME_PREFIX, TABLES, BackgroundTable, checked
 
-_INHERITED = ("network", "netconvert", "sumo", "traffic", "background")
+_INHERITED = ("network", "netconvert", "sumo", "traffic", "background", "zones", "demand")
 JAM_RULE = "stall"
 """How every vehicle's jam ends (:mod:`ridepool_sumo.traffic.gridlock`): keyed into the background calibration."""
 
@@ -83,6 +85,20 @@ class ClosureSpec:
 
 
 @dataclass(frozen=True)
+class CitySpec:
+    """A city's three input files (and clock-hour link times where the user has them)."""
+
+    net_file: Path
+    zones_file: Path
+    zone_id_field: str
+    trips_file: Path
+    link_times: Path | None = None
+
+    def files(self) -> list[Path]:
+        return [self.net_file, self.zones_file, self.trips_file, *([self.link_times] if self.link_times else [])]
+
+
+@dataclass(frozen=True)
 class ScenarioSpec:
     name: str
     file: Path
@@ -98,6 +114,9 @@ class ScenarioSpec:
     closures: ClosureSpec
     build_owner: str  # the scenario whose build folder (net, calibrations) this one uses
     rationale: str = ""
+    city: CitySpec | None = None  # a city brought as a SUMO net, zones and trips (None: Manhattan's data)
+    values_home: Path | None = None  # the values/ folder of the nearest scenario in its chain that has one
+    home: Path | None = None  # the build owner's folder (its build/ and calibration/)
 
 
 def read_spec(name: str, scenarios_dir: Path) -> ScenarioSpec:
@@ -112,7 +131,10 @@ def read_spec(name: str, scenarios_dir: Path) -> ScenarioSpec:
         if _net_identity(_merge(_chain(parent_name, scenarios_dir))) != net:
             break
         owner = parent_name
-    return _checked(own_name, own_file, where, merged, own, owner)
+    spec = _checked(own_name, own_file, where, merged, own, owner)
+    homes = [f.parent / "values" for _, f, _ in chain if (f.parent / "values").is_dir()]
+    home = next(f.parent for n, f, _ in chain if n == owner)
+    return dataclasses.replace(spec, values_home=homes[0] if homes else None, home=home)
 
 
 def read_closures(file: Path, option: str) -> ClosureSpec:
@@ -148,9 +170,12 @@ def scenario_files(name: str, scenarios_dir: Path) -> list[Path]:
 def _chain(name: str, scenarios_dir: Path) -> list[tuple[str, Path, dict]]:
     chain: list[tuple[str, Path, dict]] = []
     while True:
-        file = scenarios_dir / name / "scenario.toml"
+        file = scenario_folder(name, scenarios_dir) / "scenario.toml"
         if not file.is_file():
-            known = sorted(p.name for p in scenarios_dir.iterdir() if (p / "scenario.toml").is_file())
+            folders = {scenarios_dir, own_scenarios_dir()}
+            known = sorted(
+                p.name for d in folders if d.is_dir() for p in d.iterdir() if (p / "scenario.toml").is_file()
+            )
             asked = f"{chain[-1][1]}: [scenario] extends" if chain else "--scenario"
             raise UsageError(f"{asked}: no scenario {name!r} ({file} missing); known: {', '.join(known)}")
         if any(n == name for n, _, _ in chain):
@@ -187,8 +212,17 @@ def _load(file: Path, where: str | None = None) -> dict:
                 raise UsageError(f"{where}: [{table}] unknown field {key!r}; known: {', '.join(sorted(FIELDS[table]))}")
         for t, key in FILE_FIELDS:  # files are relative to the scenario file that names them
             if t == table and key in values:
-                values[key] = str((file.parent / str(values[key])).resolve())
+                values[key] = str(resolve_file(str(values[key]), file.parent))
     return raw
+
+
+def resolve_file(name: str, folder: Path) -> Path:
+    """A scenario file's file: ``sumo:PATH`` inside the installed SUMO, else relative to ``folder``."""
+    if name.startswith(SUMO_HOME_PREFIX):
+        from ridepool_sumo.sumo_io.binaries import sumo_file
+
+        return sumo_file(name.removeprefix(SUMO_HOME_PREFIX))
+    return (folder / name).resolve()
 
 
 def _merge(chain: list[tuple[str, Path, dict]]) -> dict[str, dict]:
@@ -211,6 +245,18 @@ def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: di
     traffic = checked(where, "traffic", merged.get("traffic", {}))
     background = checked(where, "background", merged.get("background", {})) if traffic.mode == "background" else None
     closures = checked(where, "closures", own.get("closures", {}))
+    city = None
+    if network.source == "net":
+        for table in ("zones", "demand"):
+            if table not in merged or not merged[table]:
+                raise UsageError(f'{where}: a city (network source = "net") needs a [{table}] table')
+        zones = checked(where, "zones", merged["zones"])
+        demand = checked(where, "demand", merged["demand"])
+        city = CitySpec(network.net, zones.file, zones.id_field, demand.trips, network.link_times)
+    elif merged.get("zones") or merged.get("demand"):
+        raise UsageError(
+            f'{where}: [zones] and [demand] belong to a city (network source = "net"); {network.source} has its own'
+        )
     return ScenarioSpec(
         name=name,
         file=file,
@@ -226,6 +272,7 @@ def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: di
         closures=ClosureSpec(tuple(closures.edges), tuple(closures.zones), tuple(closures.polygon), closures.rationale),
         build_owner=owner,
         rationale=head.rationale,
+        city=city,
     )
 
 

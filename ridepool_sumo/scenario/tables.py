@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FilePath, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, FilePath, ValidationError, field_validator, model_validator
 
 from ridepool_sumo.data.roads import DAY_TYPES
 from ridepool_sumo.errors import UsageError
@@ -16,6 +16,10 @@ from ridepool_sumo.policies import POLICIES
 from ridepool_sumo.run_config import ServiceDate, WholeNumber
 
 TRAFFIC_MODES = ("imposed", "background")
+NETWORK_SOURCES = ("data:manhattan", "net")
+"""``data:manhattan``: the Alonso-Mora CSVs of the data directory; ``net``: the SUMO net ``net`` names."""
+SUMO_HOME_PREFIX = "sumo:"
+"""A file named ``sumo:tools/...`` is inside the installed SUMO (``$SUMO_HOME``)."""
 Positive = Annotated[float, Field(gt=0)]
 
 
@@ -31,8 +35,27 @@ class ScenarioTable(_Table):
 
 
 class NetworkTable(_Table):
-    source: Literal["data:manhattan"]
+    source: Literal[NETWORK_SOURCES]
     day_type: Literal[tuple(DAY_TYPES)] = "week"
+    net: FilePath | None = None
+    link_times: FilePath | None = None
+
+    @model_validator(mode="after")
+    def _net_with_its_source(self) -> NetworkTable:
+        if (self.source == "net") != (self.net is not None):
+            raise ValueError('source = "net" and a net file go together (net = "city.net.xml")')
+        if self.link_times is not None and self.source != "net":
+            raise ValueError(f"link_times: {self.source} brings its own link times")
+        return self
+
+
+class ZonesTable(_Table):
+    file: FilePath
+    id_field: str = "id"
+
+
+class DemandTable(_Table):
+    trips: FilePath
 
 
 class NetconvertTable(_Table):
@@ -102,11 +125,20 @@ TABLES: dict[str, type[_Table]] = {
     "traffic": TrafficTable,
     "background": BackgroundTable,
     "closures": ClosuresTable,
+    "zones": ZonesTable,
+    "demand": DemandTable,
 }
 FIELDS = {table: set(model.model_fields) for table, model in TABLES.items()}
 """Every table's fields (the docs list them; ``tests/test_docs.py`` checks)."""
-FILE_FIELDS = {("sumo", "vtypes"), ("background", "vtypes")}
-"""Fields naming a file, relative to the scenario file that names it."""
+FILE_FIELDS = {
+    ("sumo", "vtypes"),
+    ("background", "vtypes"),
+    ("network", "net"),
+    ("network", "link_times"),
+    ("zones", "file"),
+    ("demand", "trips"),
+}
+"""Fields naming a file, relative to the scenario file that names it (or ``sumo:`` + a path in SUMO)."""
 
 
 def checked(where: str, table: str, values: dict) -> _Table:

@@ -26,11 +26,9 @@ from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.data.calibrated import DAILY_FILE, HOURLY_FILE, SAMPLE_FILE, TOP_ZONES_FILE
 from ridepool_sumo.data.day import demand_for_day
 from ridepool_sumo.data.requests import load_requests
-from ridepool_sumo.data.roads import DAY_TYPES
-from ridepool_sumo.data.zones import ZONES_FILE
 from ridepool_sumo.errors import DataError, UsageError, read_csv_table
-from ridepool_sumo.inputs import ManhattanInputs, load_inputs
-from ridepool_sumo.learning.values_io import SHIPPED_VALUES, load_values
+from ridepool_sumo.inputs import Inputs, load_inputs
+from ridepool_sumo.learning.values_io import load_values, shipped_values
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
@@ -86,12 +84,15 @@ def initial_nodes(config: RunConfig, n_nodes: int, node_index: dict[int, int]) -
     return nodes
 
 
-def load_demand(config: RunConfig, inputs: ManhattanInputs) -> tuple[pd.DataFrame, list[Path]]:
+def load_demand(config: RunConfig, inputs: Inputs) -> tuple[pd.DataFrame, list[Path]]:
     """The day's requests and the input files they came from (for the manifest's checksums)."""
     if config.demand_file:
         path = Path(config.demand_file)
         return load_requests(path, inputs.network.n_nodes, inputs.zones.n_zones), [path]
     date = parse_date(config.date)
+    if inputs.city is not None:
+        tlc = Path(config.tlc_file) if config.tlc_file else None
+        return demand_for_day(inputs, date, config.seed, tlc), [inputs.city.spec.trips_file]
     if config.tlc_file:
         return demand_for_day(inputs, date, config.seed, Path(config.tlc_file)), [Path(config.tlc_file)]
     files = [data_file(inputs.data_dir, f) for f in (SAMPLE_FILE, DAILY_FILE, HOURLY_FILE, TOP_ZONES_FILE)]
@@ -103,7 +104,7 @@ class PreparedRun:
     """What a run simulates, loaded and built: inputs, demand, policy, rebalancer, start nodes."""
 
     config: RunConfig
-    inputs: ManhattanInputs
+    inputs: Inputs
     requests: pd.DataFrame
     demand_files: list[Path]
     params: ServiceParams
@@ -142,10 +143,10 @@ class PreparedRun:
                 self.inputs.travel_times.refresh(self.inputs.network.time_s)
 
 
-def prepare_run(config: RunConfig, inputs: ManhattanInputs | None = None) -> PreparedRun:
+def prepare_run(config: RunConfig, inputs: Inputs | None = None) -> PreparedRun:
     """Check ``config`` and load and build everything its run needs but the backend."""
     validate(config)
-    inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date))
+    inputs = inputs or load_inputs(config.data_dir, day_type_of(config.date), config.scenario)
     requests, demand_files = load_demand(config, inputs)
     for reason, n in requests.attrs.get("provenance", {}).get("dropped", {}).items():
         if n:
@@ -161,7 +162,7 @@ def prepare_run(config: RunConfig, inputs: ManhattanInputs | None = None) -> Pre
 
 
 def execute_run(
-    config: RunConfig, out: Path, overwrite: bool = False, progress: bool = True, inputs: ManhattanInputs | None = None
+    config: RunConfig, out: Path, overwrite: bool = False, progress: bool = True, inputs: Inputs | None = None
 ) -> tuple[Path, dict]:
     """Simulate ``config`` and write its run folder; returns (folder, summary)."""
     wall0 = time.perf_counter()
@@ -224,7 +225,7 @@ def fleet_traffic(
     config: RunConfig,
     folder: Path,
     background_volumes: np.ndarray,
-    inputs: ManhattanInputs | None = None,
+    inputs: Inputs | None = None,
     stop: Callable[[float], bool] | None = None,
 ) -> dict:
     """The SUMO traffic of ``config``'s fleet in its window on these 24 base background volumes
@@ -277,10 +278,7 @@ def run_summary(result, backend, wall0: float) -> dict:
 
 
 def run_manifest(config, inputs, policy, params, requests, demand_files, backend, summary) -> dict:
-    input_files = [
-        data_file(inputs.data_dir, f)
-        for f in ("manhattan/points.csv", "manhattan/edges.csv", DAY_TYPES[inputs.network.day_type], ZONES_FILE)
-    ]
+    input_files = inputs.input_files
     manifest = {
         "config": config.model_dump(),
         "seed": config.seed,
@@ -305,7 +303,7 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
     return manifest
 
 
-def policy_options(config: RunConfig, inputs: ManhattanInputs) -> dict:
+def policy_options(config: RunConfig, inputs: Inputs) -> dict:
     """Keyword options of the policy factory: β for the cost policies, the value table for nm-rl."""
     if config.policy == "nm-rl":
         values = load_table(config)
@@ -322,7 +320,7 @@ def policy_options(config: RunConfig, inputs: ManhattanInputs) -> dict:
 
 
 def values_folder(config: RunConfig) -> Path:
-    return Path(config.values) if config.values else SHIPPED_VALUES
+    return Path(config.values) if config.values else shipped_values(config.scenario)
 
 
 def load_table(config: RunConfig):
@@ -341,7 +339,7 @@ def values_provenance(config: RunConfig) -> dict | None:
 
 def make_backend(
     config: RunConfig,
-    inputs: ManhattanInputs,
+    inputs: Inputs,
     params: ServiceParams,
     sumo_output: Path,
     start_s: float,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from pathlib import Path
 
 import sumolib
 
@@ -29,3 +30,18 @@ def sumo_binary(name: str) -> str:
         f"SUMO program {name!r} not found (looked at ${name.upper()}_BINARY, $SUMO_HOME/bin, the eclipse-sumo "
         f"package and PATH); install it with: pip install 'eclipse-sumo>=1.28,<1.29'"
     )
+
+
+def sumo_file(relative: str) -> Path:
+    """A file of the installed SUMO (e.g. ``tools/game/DRT/osm.net.xml``): under ``$SUMO_HOME``, else
+    in the ``eclipse-sumo`` package (importing libsumo may point ``$SUMO_HOME`` at a data-only copy
+    without the tools)."""
+    homes = [Path(os.environ["SUMO_HOME"])] if os.environ.get("SUMO_HOME") else []
+    try:
+        import sumo
+
+        homes.append(Path(sumo.SUMO_HOME))
+    except ImportError:
+        pass
+    found = [home / relative for home in homes if (home / relative).is_file()]
+    return found[0] if found else (homes[-1] if homes else Path("$SUMO_HOME")) / relative

@@ -77,7 +77,7 @@ def run_name(config: RunConfig) -> str:
     """Readable folder name; a short hash is added when fields beyond the readable ones differ
     from their defaults, so that two different runs never share a folder."""
     base = config.folder_name()
-    scenario = config.backend == "sumo" and config.scenario != DEFAULT_SCENARIO
+    scenario = config.scenario != DEFAULT_SCENARIO
     shown = {
         "date",
         "start",
