@@ -215,6 +215,9 @@ def test_the_whole_path_new_learn_run_static_and_sumo(city, tmp_path, monkeypatc
     sumo_summary = json.loads((sumo_out / "summary.json").read_text())
     assert sumo_summary["requests"] == expected and sumo_summary["checks"]["passed"]
     assert sumo_summary["served"] >= 0.9 * summary["served"], "SUMO drives the same city"
+    cfg = sumo_out / "replay" / "replay.sumocfg"
+    res = subprocess.run([sumo_binary("sumo"), "-c", str(cfg), "--no-step-log"], capture_output=True, text=True)
+    assert res.returncode == 0 and "not allowed to stop" not in res.stderr, "replay stops on the taxi lanes"
 
 
 def test_a_shapefile_in_its_own_projection_gives_the_zones_of_the_same_geojson(city, tmp_path):

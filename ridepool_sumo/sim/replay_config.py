@@ -73,6 +73,7 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
     net, ids = scenario.network, scenario.sumo_edge_ids
     model = StopModel.on_stop_links(net, net.time_s)
     stop_edge_id = [ids[int(e)] for e in model.stop_edge]  # per node: its stop link's SUMO id
+    stop_lane = [scenario.stop_lane_id(int(e)) for e in model.stop_edge]  # per node: the lane a taxi stops on
     stop_pos = model.stop_pos_m.astype(float)
     pos = t["positions"]
     t0 = float(pos["t_s"].min())
@@ -86,6 +87,7 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
     for (v, node), entry in zip(zip(first["vehicle"].tolist(), first["node"].tolist()), entries.tolist()):
         mine = visits[visits["vehicle"] == v]
         last = stop_edge_id[int(mine["node"].iloc[-1])] if len(mine) else ids[entry]
+        last_lane = stop_lane[int(mine["node"].iloc[-1])] if len(mine) else scenario.stop_lane_id(int(entry))
         trip = ET.SubElement(
             root,
             "trip",
@@ -104,7 +106,7 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
                 trip,
                 "stop",
                 {
-                    "lane": f"{stop_edge_id[row.node]}_0",
+                    "lane": stop_lane[row.node],
                     "startPos": "0",
                     "endPos": f"{end:.2f}",
                     "until": f"{row.until:.2f}",
@@ -112,7 +114,7 @@ def write_replay(t: dict[str, pd.DataFrame], scenario: SumoScenario, folder: Pat
                 },
             )
         end_node = int(mine["node"].iloc[-1]) if len(mine) else int(node)
-        final = {"lane": f"{last}_0", "until": f"{t_end:.2f}", "parking": "true"}
+        final = {"lane": last_lane, "until": f"{t_end:.2f}", "parking": "true"}
         if len(mine):
             final.update(startPos="0", endPos=f"{stop_pos[end_node]:.2f}")
         ET.SubElement(trip, "stop", final)
