@@ -265,8 +265,8 @@ def test_an_osm_extract_becomes_a_scenario(tmp_path, monkeypatch):
 
     monkeypatch.setenv("RIDEPOOL_SCENARIOS", str(tmp_path / "scenarios"))
     osm = osm_grid(tmp_path / "town.osm")
-    argv = ["new", "osmtown", "--net", str(osm), "--grid-zones", "250", "--gravity", "300", "--dates", "2025-01-01..2025-01-02"]
-    assert scenario([*argv, "--workers", "1"]) == 0
+    argv = ["new", "osmtown", "--net", str(osm), "--grid-zones", "250", "--gravity", "300"]
+    assert scenario([*argv, "--dates", "2025-01-01..2025-01-02", "--workers", "1"]) == 0
     home = tmp_path / "scenarios" / "osmtown"
     net = load_sumo_network(home / "city.net.xml")
     # the 4 corners join two streets only: --geometry.remove folds them into bends, so 12 junctions
