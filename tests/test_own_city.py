@@ -211,7 +211,9 @@ def test_the_whole_path_new_learn_run_static_and_sumo(city, tmp_path, monkeypatc
 
     assert scenario(["calibrate", "town", "--workers", "1"]) == 0
     sumo_out = tmp_path / "sumo"
-    assert run([*common, "--backend", "sumo", "--out", str(sumo_out), "--no-progress"]) == 0
+    sumo_argv = ["--backend", "sumo", "--policy", "nm-rl", "--rebalancing", "rl", "--out", str(sumo_out)]
+    assert run([*common, *sumo_argv, "--no-progress"]) == 0
+    assert len(pd.read_parquet(sumo_out / "events" / "relocations.parquet")), "relocations stop on taxi lanes too"
     sumo_summary = json.loads((sumo_out / "summary.json").read_text())
     assert sumo_summary["requests"] == expected and sumo_summary["checks"]["passed"]
     assert sumo_summary["served"] >= 0.9 * summary["served"], "SUMO drives the same city"

@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
+from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, positive_int, setup_logging
 from ridepool_sumo.apps.study.executors import LocalExecutor
 from ridepool_sumo.apps.study.grid import run_name
 from ridepool_sumo.apps.study.runner import run_configs
 from ridepool_sumo.data.trip_file import trip_dates
 from ridepool_sumo.data.zones import ZoneMap
+from ridepool_sumo.errors import UsageError
 from ridepool_sumo.inputs import load_inputs
 from ridepool_sumo.learning.dates import LEARNING_DATES
 from ridepool_sumo.learning.episodes import Episodes, episodes_from_events, episodes_from_fcd
@@ -144,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="keep (and reuse) the learning runs here (default: a temporary folder)",
     )
-    p.add_argument("--workers", type=int, default=None, help="parallel simulations (default: all cores)")
+    p.add_argument("--workers", type=positive_int, default=None, help="parallel simulations (default: all cores)")
     p.add_argument("--out", type=Path, required=True, help="value table folder to write")
     add_data_dir_option(p)
     add_debug_option(p)
@@ -154,6 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
 def learning_configs(args: argparse.Namespace, interval_s: float) -> dict[str, RunConfig]:
     """The learning runs, one per ``--dates`` date, by run name (each checked: a bad date is one line)."""
     dates = [d.strip() for d in args.dates.split(",") if d.strip()] if args.dates else default_dates(args.scenario)
+    if not dates:
+        raise UsageError(
+            f"--dates: scenario {args.scenario}'s trips have no dates (one day for all); name the days to learn on"
+        )
     common = {
         "start": args.start,
         "end": args.end,

@@ -19,6 +19,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from ridepool_sumo.apps.cli import nonnegative_int, positive_float, positive_int
 from ridepool_sumo.data.calibrated import zone_travel_times
 from ridepool_sumo.data.od_demand import gravity_od, read_od, trips_from_od
 from ridepool_sumo.data.sumo_net import load_sumo_network
@@ -54,25 +55,27 @@ SHAPEFILE_SIDECARS = (".shx", ".dbf", ".prj", ".cpg")
 
 def add_parser(sub) -> argparse.ArgumentParser:
     n = sub.add_parser("new", help="make a scenario of a city from a SUMO net (or OSM extract), zones and trips")
-    n.add_argument("name", help="the scenario's folder under sumo_scenarios/")
+    n.add_argument("name", help="the scenario's folder under $RIDEPOOL_SCENARIOS, else sumo_scenarios/")
     n.add_argument("--net", required=True, help="a SUMO .net.xml, an OSM extract (.osm[.xml][.gz]), or sumo:PATH")
     zones = n.add_mutually_exclusive_group(required=True)
     zones.add_argument("--zones", type=Path, help="zone polygons: GeoJSON or a shapefile")
-    zones.add_argument("--grid-zones", type=float, metavar="METRES", help="square zones of this size instead")
+    zones.add_argument("--grid-zones", type=positive_float, metavar="METRES", help="square zones of this size instead")
     n.add_argument("--zone-id-field", default="id", help="the zones file's id property (default id)")
     demand = n.add_mutually_exclusive_group(required=True)
     demand.add_argument("--trips", type=Path, help="trips file (CSV or parquet; docs/own-city.md)")
     demand.add_argument("--od", type=Path, help="hourly OD matrix: hour, origin_zone, dest_zone, trips")
-    demand.add_argument("--gravity", type=float, metavar="TRIPS_PER_DAY", help="synthetic demand: the gravity model")
+    demand.add_argument(
+        "--gravity", type=positive_float, metavar="TRIPS_PER_DAY", help="synthetic demand: the gravity model"
+    )
     n.add_argument("--dates", help="with --od or --gravity: the days to draw (D1,D2,... or FIRST..LAST)")
-    n.add_argument("--seed", type=int, default=0, help="with --od or --gravity: seed of the draws")
+    n.add_argument("--seed", type=nonnegative_int, default=0, help="with --od or --gravity: seed of the draws")
     n.add_argument(
         "--link-times",
         type=Path,
         help="link times: edge, seconds[, hour] (default: free flow measured in SUMO, docs/own-city.md)",
     )
     n.add_argument(
-        "--workers", type=int, default=None, help="parallel SUMO runs measuring free flow (default: all cores)"
+        "--workers", type=positive_int, default=None, help="parallel SUMO runs measuring free flow (default: all cores)"
     )
     n.add_argument("--description", default="", help="one line for listings and reports")
     return n
@@ -87,10 +90,6 @@ def new_scenario(args: argparse.Namespace, argv: list[str]) -> Path:
         raise UsageError(f"NAME: scenario {args.name} exists ({existing}); choose another name or remove it")
     if (args.od or args.gravity) and not args.dates:
         raise UsageError("--dates: --od and --gravity draw trips for given days (D1,D2,... or FIRST..LAST)")
-    if args.gravity is not None and not args.gravity > 0:
-        raise UsageError(f"--gravity: must be a positive number of trips per day, got {args.gravity:g}")
-    if args.grid_zones is not None and not args.grid_zones > 0:
-        raise UsageError(f"--grid-zones: must be a positive number of metres, got {args.grid_zones:g}")
     dates = parse_dates(args.dates) if args.dates else []
     home.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{args.name}-", dir=home))

@@ -72,10 +72,12 @@ class SumoScenario:
         """The network the planner and SUMO's routing see: closed links take ``CLOSED_TIME_S``."""
         return with_closures(self.network, self.closed_edges)
 
+    def stop_lane(self, edge: int) -> int:
+        """The index of the lane a taxi stops on along network edge ``edge`` (its rightmost taxi lane)."""
+        return 0 if self.stop_lanes is None else int(self.stop_lanes[edge])
+
     def stop_lane_id(self, edge: int) -> str:
-        """The SUMO lane a taxi stops on along network edge ``edge`` (its rightmost taxi lane)."""
-        lane = 0 if self.stop_lanes is None else int(self.stop_lanes[edge])
-        return f"{self.sumo_edge_ids[edge]}_{lane}"
+        return f"{self.sumo_edge_ids[edge]}_{self.stop_lane(edge)}"
 
     def open_edge_mask(self) -> np.ndarray:
         mask = np.ones(self.network.n_edges, dtype=bool)

@@ -284,7 +284,8 @@ class SumoBackend(StateSync):
         """
         traci, vid = self.traci, f"v{v}"
         self.times.forget_drive(v)
-        args = (self.scenario.sumo_edge_ids[self._stop_edge[node]], self._stop_pos(node), 0, 0.0)
+        edge = int(self._stop_edge[node])
+        args = (self.scenario.sumo_edge_ids[edge], self._stop_pos(node), self.scenario.stop_lane(edge), 0.0)
         if at_stop(traci, vid):
             traci.vehicle.insertStop(vid, 1, *args, flags=tc.STOP_PARKING)
             traci.vehicle.resume(vid)
