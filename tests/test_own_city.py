@@ -278,3 +278,20 @@ def test_an_osm_extract_becomes_a_scenario(tmp_path, monkeypatch):
     record = json.loads((home / "inputs.json").read_text())
     assert record["inputs"]["osm"]["sha256"] == sha256_of(osm) and "netconvert" in record["inputs"]["net"]["made"]
     assert sorted(record["trips"]) == ["2025-01-01", "2025-01-02"]
+
+
+def test_an_od_matrix_is_checked_row_by_row(city, tmp_path):
+    from ridepool_sumo.data.od_demand import read_od
+
+    _, _, zones = city
+    good = {"hour": 8, "origin_zone": "A", "dest_zone": "B", "trips": 2.5}
+    pd.DataFrame([good, {**good, "dest_zone": "Z"}]).to_csv(tmp_path / "od.csv", index=False)
+    with pytest.raises(DataError, match=r"od.csv, row 3, column 'dest_zone': 'Z' is not a zone"):
+        read_od(tmp_path / "od.csv", zones)
+    pd.DataFrame([good, {**good, "trips": -1}]).to_csv(tmp_path / "od.csv", index=False)
+    with pytest.raises(DataError, match=r"row 3, column 'trips'"):
+        read_od(tmp_path / "od.csv", zones)
+    pd.DataFrame([good]).to_csv(tmp_path / "od.csv", index=False)
+    od = read_od(tmp_path / "od.csv", zones)
+    trips = trips_from_od(od, ["2025-01-01"], seed=1)
+    assert set(trips["origin_zone"]) <= {"A"} and (trips["time"] // 3600 == 8).all()
