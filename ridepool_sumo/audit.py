@@ -177,11 +177,13 @@ def _performing_stop(stops: list[tuple] | None, act: str, person: str, when: flo
     """``started`` of the stop that performed ``act`` for ``person``: the latest stop up to ``when``
     (the ride's depart for a pickup, when the taxi left with the person; its arrival for a
     drop-off) that lists the act and (un)loaded someone; else (a passenger SUMO let board early at
-    a stop for another) the latest stop up to ``when`` that (un)loaded someone."""
+    a stop for another) the latest stop up to ``when`` that (un)loaded more people than it lists
+    acts for (a stop that only did its own listed acts cannot have been this person's)."""
     if not stops:
         return None
     moved = 3 if act == "pickup" else 4
     done = [s for s in stops if s[0] <= when + 1e-9 and s[moved] > 0]
     listed = [s for s in done if f"{act} {person}" in s[2]]
-    best = listed or done
+    early = [s for s in done if s[moved] > sum(a.startswith(f"{act} ") for a in s[2])]
+    best = listed or early
     return best[-1][0] if best else None

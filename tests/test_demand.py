@@ -321,3 +321,23 @@ def test_each_request_is_submitted_in_the_hour_it_was_drawn_for(calib, day):
     assert np.array_equal(seen, counts)
     second = t % 3600.0
     assert (second < 1.0).sum() > 0 and (second >= 3599.0).sum() > 0
+
+
+def test_a_generated_day_is_kept_and_read_back_as_made(manhattan, tmp_path, monkeypatch):
+    """The calibrated generator's day is cached on disk (its setup costs a second per run); the
+    cached table is the generated one, value for value, provenance included, and another seed or
+    date is another entry."""
+    from ridepool_sumo.data.day import demand_for_day
+
+    monkeypatch.setenv("RIDEPOOL_CACHE", str(tmp_path))
+    date = dt.date(2024, 2, 22)
+    fresh = generate_calibrated_day(calibration_inputs(manhattan), date, seed=5)
+    made = demand_for_day(manhattan, date, seed=5)
+    assert len(list((tmp_path / "demand").glob("*.parquet"))) == 1
+    again = demand_for_day(manhattan, date, seed=5)
+    for table in (made, again):
+        pd.testing.assert_frame_equal(table, fresh)
+        assert table.attrs == fresh.attrs
+    demand_for_day(manhattan, date, seed=6)
+    demand_for_day(manhattan, dt.date(2024, 2, 23), seed=5)
+    assert len(list((tmp_path / "demand").glob("*.parquet"))) == 3

@@ -295,3 +295,18 @@ def test_an_od_matrix_is_checked_row_by_row(city, tmp_path):
     od = read_od(tmp_path / "od.csv", zones)
     trips = trips_from_od(od, ["2025-01-01"], seed=1)
     assert set(trips["origin_zone"]) <= {"A"} and (trips["time"] // 3600 == 8).all()
+
+
+def test_a_passenger_who_boarded_early_is_found_at_the_stop_that_loaded_more_than_it_listed():
+    """Seen on a city's SUMO run: a taxi's stop for a drop-off let a waiting passenger board early
+    (loaded 1, listing no pickup); the controller then merged the next plan into a new stop at the
+    same place that picked up someone else. The early boarder's stop is the first, not the later one."""
+    from ridepool_sumo.audit import _performing_stop
+
+    stops = [
+        (48022.0, 48030.0, {"dropOff p1"}, 1, 0),
+        (48031.0, 48081.0, {"dropOff p1", "pickup p2"}, 1, 1),
+    ]
+    assert _performing_stop(stops, "pickup", "p3", 48081.0) == 48022.0
+    assert _performing_stop(stops, "pickup", "p2", 48081.0) == 48031.0
+    assert _performing_stop(stops, "dropOff", "p1", 48081.0) == 48031.0

@@ -20,9 +20,10 @@ from pathlib import Path
 import pandas as pd
 
 from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging
+from ridepool_sumo.learning.values_io import write_lambda
 from ridepool_sumo.paths import check_output
 from ridepool_sumo.run_config import DEFAULT_SCENARIO, make_run_config
-from ridepool_sumo.sim.simulation import execute_run
+from ridepool_sumo.sim.simulation import execute_run, values_folder
 
 
 def lambda_from_assignments(assignments: pd.DataFrame) -> tuple[float, float, float, int]:
@@ -60,6 +61,11 @@ def main(argv: list[str] | None = None) -> int:
         "--iterate", type=int, default=1, help="runs, each with the previous estimate (fixed-point search)"
     )
     parser.add_argument("--out", type=Path, default=None, help="keep the (last) nm-rl run here")
+    parser.add_argument(
+        "--write",
+        action="store_true",
+        help="record the (last) estimate in the value table's manifest: nm-rl's λ with it",
+    )
     add_data_dir_option(parser)
     add_debug_option(parser)
     args = parser.parse_args(argv)
@@ -92,6 +98,11 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(f"run {i + 1} with λ = {used if used is not None else 'default'}:")
             report(lam, future, cost, n)
+    if args.write:
+        folder = values_folder(config)
+        made = "python -m ridepool_sumo.estimate_lambda " + " ".join(argv if argv is not None else sys.argv[1:])
+        write_lambda(folder, lam, {"made_by": made, "candidates": n, "future_gain": future, "cost_gain": cost})
+        print(f"λ = {lam:.5f} written to {folder / 'manifest.json'}")
     return 0
 
 

@@ -245,6 +245,9 @@ def _scenario_toml(args, command, net_name, link_times, zones_name, id_field, tr
         "[sumo]",
         'vtypes = "vtypes.add.xml"',
         "step_length = 1.0",
+        "# a vehicle standing 60 s on a junction is passed by its foes: on a real net with internal",
+        "# links taxis otherwise lock each other on junctions for good (they never teleport)",
+        'options = ["--ignore-junction-blocker", "60"]',
         "",
     ]
     return "\n".join(lines)

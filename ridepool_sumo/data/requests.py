@@ -120,6 +120,13 @@ def save_requests(df: pd.DataFrame, path: Path) -> None:
             os.remove(tmp)
 
 
+def read_requests(path: Path) -> pd.DataFrame:
+    """A Requests parquet written by :func:`save_requests`, as it was saved (no checks: our own file)."""
+    table = pq.read_table(path)
+    raw = (table.schema.metadata or {}).get(_META_KEY)
+    return make_requests({c: table.column(c).to_numpy() for c in COLUMNS}, json.loads(raw) if raw else {})
+
+
 def load_requests(path: Path, n_nodes: int, n_zones: int) -> pd.DataFrame:
     """Read a Requests parquet (or CSV) file and validate it; requests from a node to itself are
     dropped (counted in ``attrs["provenance"]["dropped"]``)."""

@@ -33,6 +33,8 @@ def shipped_values(scenario: str) -> Path:
     return tables[0]
 
 
+LAMBDA_KEY = "lambda"
+"""A table's NM-RL λ (paper Eq. 7, ``estimate-lambda --write``): nm-rl's default λ with this table."""
 VALUES_FILE = "values.parquet"
 MANIFEST_FILE = "manifest.json"
 
@@ -55,6 +57,16 @@ def save_values(table: ValueTable, folder: Path, manifest: dict, location_ids: n
         full = {**manifest, "td": table.config.as_dict(), "days": list(table.days)}
         (tmp / MANIFEST_FILE).write_text(json.dumps(full, indent=2, sort_keys=True, default=str) + "\n")
     return folder
+
+
+def write_lambda(folder: Path, lam: float, estimate: dict) -> None:
+    """Record λ in the table's manifest (atomically): nm-rl then uses it with this table."""
+    path = Path(folder) / MANIFEST_FILE
+    manifest = json.loads(path.read_text()) if path.is_file() else {}
+    manifest.update({LAMBDA_KEY: lam, "lambda_estimate": estimate})
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
+    tmp.replace(path)
 
 
 def load_values(path: Path, option: str | None = None) -> tuple[ValueTable, dict]:

@@ -57,6 +57,7 @@ class SumoScenario:
     calibration_root: Path | None = None  # where its calibrations are kept (committed for a shipped scenario)
     stop_lanes: np.ndarray | None = None  # per edge: the lane a taxi stops on (None: lane 0, one-lane nets)
     speed_limits_mps: np.ndarray | None = None  # a city's own limits (None: speeds come from the data's times)
+    sumo_options: tuple[str, ...] = ()  # the scenario's own SUMO options (its [sumo] options)
 
     @property
     def build_dir(self) -> Path:
@@ -173,6 +174,7 @@ def build_scenario(
         "taxi vTypes file": sha256_of(spec.vtype_file)[:16],
         "step length": str(spec.step_length),
         "mesosim": str(spec.mesosim),
+        **({"sumo options": json.dumps(list(spec.sumo_options))} if spec.sumo_options else {}),
     }
     key = key_of(build_inputs)
     build = owner / "build"
@@ -225,6 +227,7 @@ def build_scenario(
         mesosim=spec.mesosim,
         zone_of_node=zone_of_node,
         data_dir=root,
+        sumo_options=spec.sumo_options,
     )
 
 
@@ -258,6 +261,7 @@ def _city_scenario(spec: ScenarioSpec, extra: ClosureSpec, closures: Path | None
         "taxi vTypes file": sha256_of(spec.vtype_file)[:16],
         "step length": str(spec.step_length),
         "mesosim": str(spec.mesosim),
+        **({"sumo options": json.dumps(list(spec.sumo_options))} if spec.sumo_options else {}),
     }
     owner = spec.home
     (owner / "build").mkdir(exist_ok=True)
@@ -286,6 +290,7 @@ def _city_scenario(spec: ScenarioSpec, extra: ClosureSpec, closures: Path | None
         data_dir=root,
         stop_lanes=net.stop_lanes,
         speed_limits_mps=net.speed_limits_mps,
+        sumo_options=spec.sumo_options,
     )
 
 

@@ -109,6 +109,7 @@ class ScenarioSpec:
     vtype_file: Path
     step_length: float
     mesosim: bool
+    sumo_options: tuple[str, ...]
     traffic: str
     background: BackgroundSpec | None
     closures: ClosureSpec
@@ -266,6 +267,7 @@ def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: di
         netconvert_options=tuple(netconvert.options),
         vtype_file=Path(sumo.vtypes),
         step_length=float(sumo.step_length),
+        sumo_options=tuple(sumo.options),
         mesosim=sumo.mesosim,
         traffic=traffic.mode,
         background=None if background is None else _background(background),

@@ -66,6 +66,7 @@ class SumoTable(_Table):
     vtypes: FilePath
     step_length: Positive = 1.0
     mesosim: bool = False
+    options: list[str] = []
 
 
 class TrafficTable(_Table):

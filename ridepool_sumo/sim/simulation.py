@@ -28,7 +28,7 @@ from ridepool_sumo.data.day import demand_for_day
 from ridepool_sumo.data.requests import load_requests
 from ridepool_sumo.errors import DataError, UsageError, read_csv_table
 from ridepool_sumo.inputs import Inputs, load_inputs
-from ridepool_sumo.learning.values_io import load_values, shipped_values
+from ridepool_sumo.learning.values_io import LAMBDA_KEY, load_values, shipped_values
 from ridepool_sumo.metrics import summarize
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
@@ -306,7 +306,8 @@ def run_manifest(config, inputs, policy, params, requests, demand_files, backend
 def policy_options(config: RunConfig, inputs: Inputs) -> dict:
     """Keyword options of the policy factory: β for the cost policies, the value table for nm-rl."""
     if config.policy == "nm-rl":
-        values = load_table(config)
+        values, manifest = load_values(values_folder(config), option="--values" if config.values else None)
+        lam = config.lam if config.lam is not None else manifest.get(LAMBDA_KEY)  # the table's λ (paper Eq. 7)
         if values.n_zones != inputs.zones.n_zones:
             raise DataError(
                 values_folder(config), f"value table has {values.n_zones} zones, the zone map {inputs.zones.n_zones}"
@@ -314,7 +315,7 @@ def policy_options(config: RunConfig, inputs: Inputs) -> dict:
         return {
             "values": values,
             "node_zone": inputs.zones.node_zone,
-            **({} if config.lam is None else {"lam": config.lam}),
+            **({} if lam is None else {"lam": float(lam)}),
         }
     return {} if config.beta is None else {"beta": config.beta}
 

@@ -46,6 +46,7 @@ def run_command(
         )
         additional += [scenario.background.vtype_file, edgedata]
     options = [
+        *scenario.sumo_options,
         *TAXI_DEVICE,
         *NO_JUMPS,
         "--fcd-output",
