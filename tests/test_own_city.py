@@ -310,3 +310,40 @@ def test_a_passenger_who_boarded_early_is_found_at_the_stop_that_loaded_more_tha
     assert _performing_stop(stops, "pickup", "p3", 48081.0) == 48022.0
     assert _performing_stop(stops, "pickup", "p2", 48081.0) == 48031.0
     assert _performing_stop(stops, "dropOff", "p1", 48081.0) == 48031.0
+
+
+def test_driving_around_a_block_skips_an_exit_taxis_may_not_take():
+    """A real net's junction has exits a taxi may not use (bus and cycle links): SUMO's router
+    refuses them; the jam rule takes the next exit instead of ending the run."""
+    from types import SimpleNamespace
+
+    from ridepool_sumo.traffic.gridlock import drive_around
+
+    class Refused(Exception):
+        pass
+
+    routes = {}
+
+    def find_route(start, end, vType):
+        if start == "bus":
+            raise Refused("not allowed to depart on any lane")
+        return SimpleNamespace(edges=[start, "x", end], travelTime=30.0)
+
+    traci = SimpleNamespace(
+        TraCIException=Refused,
+        vehicle=SimpleNamespace(
+            getRoadID=lambda v: "here",
+            getRoute=lambda v: ["here", "blocked", "after"],
+            getRouteIndex=lambda v: 0,
+            getLaneID=lambda v: "here_1",
+            getTypeID=lambda v: "taxi",
+            setRoute=lambda v, edges: routes.update({v: edges}),
+        ),
+        lane=SimpleNamespace(
+            getLinks=lambda lane: [("bus_0",), ("road_1",)], getEdgeID=lambda lane: lane.split("_")[0]
+        ),
+        edge=SimpleNamespace(getLastStepVehicleIDs=lambda edge: []),
+        simulation=SimpleNamespace(findRoute=find_route),
+    )
+    assert drive_around(traci, "v1", "blocked", 10.0)
+    assert routes["v1"] == ["here", "road", "x", "blocked", "after"]

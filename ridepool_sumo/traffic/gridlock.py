@@ -190,7 +190,10 @@ def drive_around(traci, vid: str, blocked: str, space_m: float) -> bool:
         exit_edge = traci.lane.getEdgeID(link[0])
         if exit_edge == blocked or not entry_free(traci, exit_edge, space_m):
             continue
-        way = traci.simulation.findRoute(exit_edge, blocked, vType=traci.vehicle.getTypeID(vid))
+        try:
+            way = traci.simulation.findRoute(exit_edge, blocked, vType=traci.vehicle.getTypeID(vid))
+        except traci.TraCIException:  # an exit the taxi may not take (a bus or cycle link of a real net)
+            continue
         if way.edges and (best is None or way.travelTime < best.travelTime):
             best = way
     if best is None:
