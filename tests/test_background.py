@@ -210,7 +210,8 @@ def test_the_shipped_scenarios_resolve():
         bg.calibration_identity()["jam_relief"] == "stall"
         and closed.calibration_identity() == bg.calibration_identity()
     )
-    assert all(s.build_owner == "manhattan" for s in specs.values())
+    assert all(s.build_owner == "manhattan" for n, s in specs.items() if n.startswith("manhattan"))
+    assert specs["adlershof"].build_owner == "adlershof" and specs["adlershof"].city is not None
     assert (
         specs["manhattan-fifth-avenue-holiday"].closures.rationale and specs["manhattan-fifth-avenue-holiday"].rationale
     )
