@@ -6,6 +6,7 @@ its traceback. Messages name the option, or the file, row and column.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +70,19 @@ def read_table(path: Path, option: str | None = None) -> tuple[pd.DataFrame, int
         raise DataError(path, f"file not found{f' (given by {option})' if option else ''}") from None
     except (OSError, ValueError) as exc:
         raise DataError(path, f"not a readable parquet file: {' '.join(str(exc).split())}") from None
+
+
+def check_cells(path: Path, table: pd.DataFrame, checks, first_row: int = 1, rows: Sequence[int] | None = None) -> None:
+    """Refuse the first bad cell: ``checks`` are (column, bad mask over the rows, what a cell must
+    be); the row is reported as ``rows[i]`` if given, else ``i + first_row``."""
+    for column, bad, what in checks:
+        flagged = np.flatnonzero(np.asarray(bad, dtype=bool))
+        if len(flagged):
+            i = int(flagged[0])
+            row = int(rows[i]) if rows is not None else i + first_row
+            value = table[column].iloc[i]
+            shown = value.item() if hasattr(value, "item") else value  # 7, not np.int64(7)
+            raise DataError(path, f"{shown!r} is not {what}", row=row, column=column)
 
 
 def read_numeric_csv(

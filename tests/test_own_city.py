@@ -347,3 +347,11 @@ def test_driving_around_a_block_skips_an_exit_taxis_may_not_take():
     )
     assert drive_around(traci, "v1", "blocked", 10.0)
     assert routes["v1"] == ["here", "road", "x", "blocked", "after"]
+
+
+def test_a_repeated_trip_id_is_named_by_row(city):
+    folder, net, zones = city
+    row = {"id": 7, "time": 60, "origin_node": net.junction_ids[0], "dest_node": net.junction_ids[1]}
+    path = trips_csv(folder / "ids.csv", [row, {**row, "id": 8}, row])
+    with pytest.raises(DataError, match=r"ids.csv, row 4, column 'id': 7 is not unique"):
+        trip_requests(path, "2025-01-01", net.network, zones, net)

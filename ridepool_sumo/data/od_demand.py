@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.data.zones import ZoneMap
-from ridepool_sumo.errors import DataError, read_table
+from ridepool_sumo.errors import DataError, check_cells, read_table
 
 OD_COLUMNS = ("hour", "origin_zone", "dest_zone", "trips")
 GRAVITY_TAU_S = 600.0
@@ -91,10 +91,7 @@ def read_od(path: Path, zones: ZoneMap) -> pd.DataFrame:
         ("dest_zone", ~table["dest_zone"].astype(str).isin(known), "a zone of the zones file"),
         ("trips", ~(trips >= 0) | ~np.isfinite(trips), "an expected number of trips (>= 0)"),
     ]
-    for column, bad, what in checks:
-        if bad.any():
-            i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise DataError(path, f"{table[column].iloc[i]!r} is not {what}", row=i + first_row, column=column)
+    check_cells(path, table, checks, first_row)
     return pd.DataFrame(
         {
             "hour": hour.astype(int),

@@ -24,7 +24,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ridepool_sumo.data.roads import UTM18N, RoadNetwork, floor_edge_times
-from ridepool_sumo.errors import DataError, read_table
+from ridepool_sumo.errors import DataError, check_cells, read_table
 
 TAXI_CLASS = "taxi"
 UNREFERENCED_ORIGIN_M = (585_500.0, 4_512_000.0)
@@ -47,7 +47,7 @@ class SumoNetwork:
 
 def load_sumo_network(net_file: Path, link_times: Path | None = None) -> SumoNetwork:
     """The taxi network of ``net_file`` (rule in the module docstring); ``link_times``: a CSV or
-    parquet table ``edge, hour, seconds`` of clock-hour link times (others keep free flow)."""
+    parquet table ``edge, seconds[, hour]`` (:func:`read_link_times`; other links keep free flow)."""
     import sumolib
 
     net = sumolib.net.readNet(str(net_file))
@@ -119,14 +119,12 @@ def read_link_times(path: Path, edge_ids: list[str], hourly_s: np.ndarray) -> np
     every_hour = "hour" not in table.columns
     hour = pd.Series(0, index=table.index) if every_hour else pd.to_numeric(table["hour"], errors="coerce")
     seconds = pd.to_numeric(table["seconds"], errors="coerce")
-    for column, bad, what in (
+    checks = [
         ("edge", edge.isna(), "an edge of the net a taxi can use"),
         ("hour", ~hour.isin(range(24)), "a clock hour 0..23"),
         ("seconds", ~(seconds > 0) | ~np.isfinite(seconds), "a positive number of seconds"),
-    ):
-        if bad.any():
-            i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise DataError(path, f"{table[column].iloc[i]!r} is not {what}", row=i + first_row, column=column)
+    ]
+    check_cells(path, table, checks, first_row)
     out = hourly_s.copy()
     rows = edge.to_numpy(dtype=np.int64)
     if every_hour:

@@ -28,7 +28,7 @@ from ridepool_sumo.data.roads import RoadNetwork
 from ridepool_sumo.data.sumo_net import SumoNetwork
 from ridepool_sumo.data.tlc import draw_nodes
 from ridepool_sumo.data.zones import ZoneMap
-from ridepool_sumo.errors import DataError, read_table
+from ridepool_sumo.errors import DataError, check_cells, read_table
 
 MAX_SNAP_M = 250.0
 PLACES = {
@@ -179,10 +179,6 @@ def _request_ids(table, rows, path) -> np.ndarray:
     if "id" not in table.columns:
         return np.arange(len(table), dtype=np.int64)
     ids = pd.to_numeric(table["id"], errors="coerce")
-    bad = ids.isna() | (ids % 1 != 0)
-    dup = ids.duplicated()
-    for problem, mask in (("is not a whole number", bad), ("appears twice", dup)):
-        if mask.any():
-            i = int(np.flatnonzero(mask.to_numpy())[0])
-            raise DataError(path, f"id {table['id'].iloc[i]!r} {problem}", row=int(rows[i]), column="id")
+    checks = [("id", ids.isna() | (ids % 1 != 0), "a whole number"), ("id", ids.duplicated(), "unique (it repeats)")]
+    check_cells(path, table, checks, rows=rows)
     return ids.to_numpy(dtype=np.int64)
