@@ -172,9 +172,8 @@ def _measure_link_times(net_file: Path, staging: Path, inputs: dict, workers: in
     from ridepool_sumo.calibration.free_flow import measured_free_flow
     from ridepool_sumo.scenario.build import scenario_from_net
 
-    net = load_sumo_network(net_file)
     log.info("measuring free-flow link times in SUMO (lone probes at the speed limits)")
-    table = measured_free_flow(scenario_from_net(net_file, staging / "vtypes.add.xml"), net.speed_limits_mps, workers)
+    table = measured_free_flow(scenario_from_net(net_file, staging / "vtypes.add.xml"), workers)
     table.to_csv(staging / "link_times.csv", index=False)
     driven = int((table["traversals"] > 0).sum())
     inputs["link times"] = {

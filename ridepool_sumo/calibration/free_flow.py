@@ -25,12 +25,10 @@ from ridepool_sumo.scenario import SumoScenario
 FREE_FLOW_ROUTES = 1500
 
 
-def measured_free_flow(
-    scenario: SumoScenario, speed_limits_mps: np.ndarray, workers: int | None = None, seed: int = 0
-) -> pd.DataFrame:
+def measured_free_flow(scenario: SumoScenario, workers: int | None = None, seed: int = 0) -> pd.DataFrame:
     """Per link: ``edge`` (SUMO id), ``seconds`` (mean traversal at the speed limits, or length /
     limit where no probe drove it) and ``traversals``: a link-time table every hour uses."""
-    net = scenario.network
+    net, limits = scenario.network, scenario.speed_limits_mps
     travel = TravelTimes(net, use_cache=False)
     rng = np.random.default_rng([seed, 11])
     turns = scenario.turns()
@@ -38,9 +36,9 @@ def measured_free_flow(
     routes = od + covering_routes(travel, od, rng, turns)
     n_workers = worker_count(workers)
     with worker_pool(n_workers) as pool:
-        res = measure(scenario, np.asarray(speed_limits_mps, dtype=float), routes, pool, n_workers, seed)
+        res = measure(scenario, limits, routes, pool, n_workers, seed)
     driven = res.edge_sum_s > 0  # a few-metre link can pass within one step every time: no measurement
-    seconds = np.where(driven, res.edge_sum_s / np.maximum(res.edge_count, 1), net.length_m / speed_limits_mps)
+    seconds = np.where(driven, res.edge_sum_s / np.maximum(res.edge_count, 1), net.length_m / limits)
     return pd.DataFrame(
         {
             "edge": scenario.sumo_edge_ids,
