@@ -215,8 +215,11 @@ def check_output(path: os.PathLike[str] | str, option: str, data_dir: str | os.P
         ancestor = ancestor.parent
     if ancestor != target and not ancestor.is_dir():
         raise UsageError(f"{option} {path}: cannot be created, {ancestor} is a file")
-    if not os.access(ancestor if ancestor.is_dir() else ancestor.parent, os.W_OK):
-        raise UsageError(f"{option} {path}: cannot be written, {ancestor} is not writable")
+    folder = ancestor if ancestor.is_dir() else ancestor.parent
+    try:  # a folder made and removed: os.access says yes to root where mkdir fails (/proc, some mounts)
+        os.rmdir(tempfile.mkdtemp(prefix=".ridepool-probe-", dir=folder))
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot be written in {folder} ({exc.strerror})") from None
     return target
 
 

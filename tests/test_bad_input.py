@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -287,6 +288,9 @@ def test_output_paths_are_checked_before_anything_runs(tmp_path, capsys, monkeyp
     blocker.write_text("x")
     code, line = outcome(capsys, [*WINDOW, "--out", str(blocker / "run")])
     assert code == 2 and "--out" in line and "cannot be created" in line and str(blocker) in line
+    if Path("/proc/self").is_dir():  # no folder can be made in /proc, though os.access lets root write there
+        code, line = outcome(capsys, [*WINDOW, "--out", "/proc/no-such/run"])
+        assert code == 2 and "--out /proc/no-such/run: cannot be written in /proc" in line, line
     data = resolve_data_dir()
     code, line = outcome(capsys, [*WINDOW, "--out", str(data / "manhattan" / "run")])
     assert code == 2 and "inside the data directory" in line

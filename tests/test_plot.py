@@ -80,6 +80,11 @@ def test_plot_run_cli_writes_every_figure(rebalanced_run, tmp_path, capsys):
     for n in names:
         drawn = svg_data_artists(tmp_path / n)
         assert drawn and all(drawn), (n, drawn)  # every panel draws data (two runs: overlaid or a row each)
-    with pytest.raises(SystemExit) as exit_info:
-        main(["run", str(tmp_path)])
-    assert exit_info.value.code == 2 and "not a run folder" in capsys.readouterr().err
+    capsys.readouterr()
+    for argv, message in (
+        (["run", str(tmp_path)], f"{tmp_path}: not a run folder"),
+        (["run", str(rebalanced_run), str(rebalanced_run)], "--out is required with several runs"),
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err  # the error alone, no usage

@@ -18,6 +18,7 @@ import pandas as pd
 import pytest
 from helpers import assert_drawn_png, write_tripinfo
 
+import ridepool_sumo.apps.study.__main__ as study_cli
 from ridepool_sumo.apps.study.__main__ import main as study_main
 from ridepool_sumo.apps.study.__main__ import run_study
 from ridepool_sumo.apps.study.collect import collect, current_committed_rows, record_of, study_runs
@@ -98,6 +99,18 @@ def test_bad_study_file_is_one_line_naming_file_and_field(tmp_path, capsys, extr
     assert str(folder / "study.toml") in err and message.split("'")[0] in err
 
 
+class InThisProcess:
+    """An executor that runs each task here, one after the other: for tests of what a study does
+    with finished runs, not of where they run (the local executor's tests spawn processes)."""
+
+    def run(self, tasks: list[RunTask]):
+        for i, task in enumerate(tasks):
+            yield i, execute_task(task)
+
+    def close(self) -> None:
+        """Nothing to end."""
+
+
 def test_study_runs_reuses_records_failures_and_reports(tmp_path):
     """Two good runs and one that fails (its start positions file is missing): the good ones land
     with passing book checks, the failure is recorded, a second call reruns only the failure."""
@@ -106,12 +119,12 @@ def test_study_runs_reuses_records_failures_and_reports(tmp_path):
         TINY + '\n[[runs]]\nname = "broken"\ndate = "2024-02-22"\ninitial_positions = "/nonexistent/positions.csv"\n',
     )
     study = load_study(folder)
-    first = run_configs(study.runs, study.runs_dir, LocalExecutor(workers=2), progress=False)
+    first = run_configs(study.runs, study.runs_dir, InThisProcess(), progress=False)
     assert len(first.ran) == 2 and len(first.failed) == 1
     broken = next(iter(first.failed))
     record = json.loads((study.runs_dir / f"{broken}.failed.json").read_text())
     assert "positions.csv" in record["error"] and "Traceback" in record["traceback"]
-    second = run_configs(study.runs, study.runs_dir, LocalExecutor(workers=1), progress=False)
+    second = run_configs(study.runs, study.runs_dir, InThisProcess(), progress=False)
     assert sorted(second.reused) == sorted(first.ran) and list(second.failed) == [broken]
 
     table = collect(study)
@@ -124,18 +137,6 @@ def test_study_runs_reuses_records_failures_and_reports(tmp_path):
     assert "## Main results" in report and broken in report
     assert_drawn_png(folder / "figures" / "matching_static.png")
     assert pd.read_csv(folder / "comparison.csv").shape[0] == 3
-
-
-class InThisProcess:
-    """An executor that runs each task here, one after the other: for tests of what a study does
-    with finished runs, not of where they run (the local executor's tests spawn processes)."""
-
-    def run(self, tasks: list[RunTask]):
-        for i, task in enumerate(tasks):
-            yield i, execute_task(task)
-
-    def close(self) -> None:
-        """Nothing to end."""
 
 
 def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(tmp_path, capsys):
@@ -359,7 +360,8 @@ def writer_of(log: Path) -> int | None:
 
 def test_a_run_whose_process_dies_is_one_failed_run_and_the_others_go_on(tmp_path):
     """The first run's process is killed (SIGKILL, as an OOM kill) while it runs: that run is a
-    failure naming the signal and its last log lines, the other two finish."""
+    failure naming the signal and its last log lines; the other two finish, one of them started
+    in its place."""
 
     tasks = [
         RunTask(RunConfig(date="2024-02-22", start="17:00", end="17:05", fleet=20, seed=s), str(tmp_path / f"run{s}"))
@@ -713,9 +715,11 @@ def test_every_shipped_study_loads_and_its_runs_are_valid():
             validate(config)
 
 
-def test_a_study_whose_runs_all_fail_writes_its_report_and_exits_1(tmp_path, capsys):
+def test_a_study_whose_runs_all_fail_writes_its_report_and_exits_1(tmp_path, capsys, monkeypatch):
     """Every run failing is a report of failures and exit 1, not a traceback; a quick study with a
-    value outside its domain is one line and writes nothing."""
+    value outside its domain is one line and writes nothing. (Runs in this process: where a run
+    runs is the local executor's tests' business.)"""
+    monkeypatch.setattr(study_cli, "make_executor", lambda *args: InThisProcess())
     folder = write_study(
         tmp_path / "s",
         TINY.replace('policy = ["myopic", "nm-rl+rl"]', 'policy = "myopic"\ninitial_positions = "/nonexistent.csv"'),

@@ -28,6 +28,7 @@ from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 
 from ridepool_sumo.apps.cli import add_data_dir_option, add_debug_option, guarded, setup_logging  # noqa: E402
 from ridepool_sumo.data.zones import ZoneMap  # noqa: E402
+from ridepool_sumo.errors import UsageError  # noqa: E402
 from ridepool_sumo.inputs import load_map  # noqa: E402
 from ridepool_sumo.learning.td import ValueTable  # noqa: E402
 from ridepool_sumo.learning.values_io import load_values  # noqa: E402
@@ -285,12 +286,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for run in args.runs:
             if not (run / "manifest.json").is_file():
-                parser.error(f"{run} is not a run folder (no manifest.json)")
+                raise UsageError(f"{run}: not a run folder (no manifest.json)")
         if args.out is None and len(args.runs) > 1:
-            parser.error("--out is required with several runs")
+            raise UsageError("--out is required with several runs")
         cities = {json.loads((run / "manifest.json").read_text())["config"]["scenario"] for run in args.runs}
         if len(cities) > 1:
-            parser.error(f"runs of different cities ({', '.join(sorted(cities))}): plot each city's runs apart")
+            raise UsageError(f"runs of different cities ({', '.join(sorted(cities))}): plot each city's runs apart")
         zones = load_map(args.data_dir, scenario=cities.pop()).zones
         written = plot_runs(args.runs, zones, args.hours, args.out or args.runs[0] / "figures", args.format)
     for path in written:
