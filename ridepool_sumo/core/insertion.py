@@ -65,7 +65,7 @@ class InsertionSearch:
         self._buffers = (np.empty((5, 0), np.int32), np.empty((4, 0)))
         self._out_rows: tuple[np.ndarray, ...] = ()
         self._to: tuple[np.ndarray, np.ndarray] | None = None  # (the table it is of, a transposed table)
-        self._none = np.empty(0, dtype=np.float32)
+        self._row_buffer = np.empty((4, 0), np.float32)
         self._cache: RouteCache = route_cache(0, 0)
         self._step_s: float | None = None  # the open step
         self._weights: CostWeights | None = None  # those the valid records were costed with
@@ -90,18 +90,29 @@ class InsertionSearch:
             self._weights = weights
         return self._cache
 
-    def _columns_to(self, o: int, d: int) -> tuple[np.ndarray, np.ndarray]:
-        """The times to ``o`` and to ``d`` as contiguous rows of a transposed table (made once per
-        table): the kernel reads them for every vehicle, where a column of the table costs a cache
-        miss each. With one layer, that layer's; with a stack, to ``o`` at each pair's fastest
-        layer (the pruning bound) and nothing to ``d`` (the kernel looks up by hour)."""
+    def _rows_for(self, o: int, d: int) -> np.ndarray:
+        """The four rows of times a search reads for every vehicle (one layer): to ``o``, to ``d``,
+        from ``o`` and from ``d`` (from their links' heads), copied into a buffer that stays in
+        the processor's cache. Read in place they are scattered over a table of hundreds of MB,
+        each vehicle's lookup a cache miss; copied they are four sequential reads. The times to ``o`` come from a
+        transposed table (made once per table), where a column would cost a miss per node. With a
+        stack of layers only the first row is filled: to ``o`` at each pair's fastest layer (the
+        pruning bound); the kernel looks every other leg up by its hour."""
         tt = self.travel_times
         layers = tt.time_layers
         one = layers.shape[0] == 1
         key = tt.time_s if one else layers  # a single table's layer view is made anew at each read
         if self._to is None or self._to[0] is not key:
             self._to = (key, np.ascontiguousarray((layers[0] if one else layers.min(axis=0)).T))
-        return self._to[1][o], self._to[1][d] if one else self._none
+            self._row_buffer = np.empty((4, layers.shape[1]), np.float32)
+        rows = self._row_buffer
+        rows[0] = self._to[1][o]
+        if one:
+            leave = self.stop_model.leave_node
+            rows[1] = self._to[1][d]
+            rows[2] = layers[0][leave[o]]
+            rows[3] = layers[0][leave[d]]
+        return rows
 
     def _out(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's output as two blocks (integers, floats), so that a search's answer is two
@@ -147,7 +158,7 @@ class InsertionSearch:
             book.latest_dropoff,
             book.t_pickup,
             tt.time_layers,
-            *self._columns_to(int(origin), int(dest)),
+            self._rows_for(int(origin), int(dest)),
             float(tt.layer_start_s),
             float(tt.layer_len_s),
             weights.theta,

@@ -40,7 +40,7 @@ import numba
 import numpy as np
 
 from ridepool_sumo.core.state import DROPOFF, PICKUP, RELOCATE
-from ridepool_sumo.core.stops import layer_of, leg_time, leg_to
+from ridepool_sumo.core.stops import layer_of, leg_from, leg_time, leg_to
 
 EPS = 1e-6
 INF = np.inf
@@ -216,8 +216,7 @@ def _insertion_search(
     req_ld,
     req_pickup,
     layers,
-    to_o,
-    to_d,
+    rows,
     layer_start,
     layer_len,
     theta,
@@ -244,7 +243,8 @@ def _insertion_search(
     count = 0
     n_layers = layers.shape[0]
     one = n_layers == 1
-    tt1 = layers[0]  # the only layer with daily or SUMO times: no lookup by departure hour
+    # one layer (daily or SUMO times): every leg out of or into the new stops from the search's rows
+    to_o, to_d, from_o, from_d = rows[0], rows[1], rows[2], rows[3]
     for v in range(n_veh):
         s0 = pos_node[v]
         t0 = max(pos_time[v], now)
@@ -339,7 +339,7 @@ def _insertion_search(
                     t_end = a_d
                     end_node = d
                 elif one:
-                    a_j = d_dep + leg_time(tt1, d, True, stop_node[v, j], leave_node, leave_s, approach_s, overhead)
+                    a_j = d_dep + leg_from(from_d, d, stop_node[v, j], leave_s, approach_s, overhead)
                     delay = a_j - rec[v, j, _ARR]
                     dep_j = a_j + _dwell(d, stop_node[v, j], stop_kind[v, j], dwell_base, dwell_pax)
                     tail_delay = dep_j - rec[v, j, _DEP]
@@ -389,6 +389,8 @@ def _insertion_search(
                 lj = 0 if one else layer_of(c_dep, layer_start, layer_len, n_layers)
                 if j > i and lj == rec[v, j, _LEG_LAYER]:  # old stop j-1 to old stop j in the old leg's hour
                     a = c_dep + rec[v, j, _LEG]
+                elif one:  # j == i: from the new pickup
+                    a = c_dep + leg_from(from_o, o, nj, leave_s, approach_s, overhead)
                 else:
                     a = c_dep + leg_time(layers[lj], c_node, True, nj, leave_node, leave_s, approach_s, overhead)
                 if a - rec[v, j, _ARR] > rec[v, j, _SLACK] + EPS:

@@ -165,6 +165,15 @@ def leg_to(col, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
     return col[a] + approach_s[b] + overhead
 
 
+@numba.njit(cache=True, inline="always")
+def leg_from(row, a, b, leave_s, approach_s, overhead):
+    """:func:`leg_time` from the stop ``a`` (``from_stop``) read from ``row``, the times of one layer
+    from ``leave_node[a]`` (``row[x] == time_s[leave_node[a], x]``)."""
+    if a == b:
+        return 0.0
+    return leave_s[a] + row[b] + approach_s[b] + overhead
+
+
 @numba.njit(cache=True)
 def _legs(layers, layer_start, layer_len, depart, a, from_stop, b, leave_node, leave_s, approach_s, overhead):
     out = np.empty(len(a))
