@@ -89,11 +89,43 @@ def test_old_routes_kept_within_a_step_give_the_searches_of_fresh_ones(graph_see
     params = ServiceParams(capacity=4)
     backend = StaticBackend(HourlyTravelTimes(travel.network, 0.0, use_cache=False) if hourly else travel, params)
     ctl = Controller(backend, make_policy("myopic", params), backend.travel_times, params, np.zeros(20, np.int32))
+    ctl.policy.least_cost_increase = False  # the loop in Python, where each search can be checked
     s = ctl.search
     ctl.search = FreshlyCheckedSearch(s.travel_times, s.dwell_base_s, s.dwell_per_passenger_s, s.stop_model)
     before = FreshlyCheckedSearch.searches
     ctl.run(requests, rng.integers(0, 20, 4).astype(np.int32), 0.0, 900.0, progress=False)
     assert FreshlyCheckedSearch.searches - before >= n
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    graph_seed=st.integers(0, 10_000),
+    policy=st.sampled_from(["myopic", "nm-beta"]),
+    hourly=st.booleans(),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_compiled_matching_loop_decides_as_the_loop_in_python(graph_seed, policy, hourly, seed):
+    """Least-cost-increase policies match a step's requests in one compiled loop: every table of
+    the run equals the one of the same run through the Python loop (search, ``choose``, commit,
+    book), rejections and the widening of full stop lists (two stops wide at the start) included."""
+    travel = TravelTimes(random_network(15, graph_seed, extent_m=2500.0), use_cache=False)
+    rng = np.random.default_rng(seed)
+    n = 90
+    t_submit = np.sort(rng.uniform(0, 900, n))
+    origins = rng.integers(0, 15, n)
+    requests = requests_frame(t_submit, origins, (origins + rng.integers(1, 15, n)) % 15)
+    initial = rng.integers(0, 15, 3)
+    params = ServiceParams(capacity=int(rng.integers(2, 7)))
+    create = FleetState.create.__func__
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(FleetState, "create", classmethod(lambda cls, *a: create(cls, *a, max_stops=2)))
+        compiled = run_static(travel, requests, initial, 0.0, 900.0, params, policy, hourly)
+        patch.setattr(type(make_policy(policy, params)), "least_cost_increase", False)
+        in_python = run_static(travel, requests, initial, 0.0, 900.0, params, policy, hourly)
+    assert compiled.keys() == in_python.keys()
+    for name, table in compiled.items():
+        assert table.equals(in_python[name]), name
+    assert (compiled["requests"]["status"] == "rejected").any() or len(compiled["assignments"]) == n
 
 
 def test_single_trip_exact_times():

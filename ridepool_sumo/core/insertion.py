@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ridepool_sumo.core.insertion_kernel import RouteCache, _insert_stops, _insertion_search, route_cache
+from ridepool_sumo.core.insertion_kernel import RouteCache, _insert_stops, _insertion_search, fill_rows, route_cache
+from ridepool_sumo.core.match_step import StepMatches, _match_least_cost
 from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
 
@@ -90,14 +91,16 @@ class InsertionSearch:
             self._weights = weights
         return self._cache
 
-    def _rows_for(self, o: int, d: int) -> np.ndarray:
-        """The four rows of times a search reads for every vehicle (one layer): to ``o``, to ``d``,
-        from ``o`` and from ``d`` (from their links' heads), copied into a buffer that stays in
-        the processor's cache. Read in place they are scattered over a table of hundreds of MB,
-        each vehicle's lookup a cache miss; copied they are four sequential reads. The times to ``o`` come from a
-        transposed table (made once per table), where a column would cost a miss per node. With a
-        stack of layers only the first row is filled: to ``o`` at each pair's fastest layer (the
-        pruning bound); the kernel looks every other leg up by its hour."""
+    def _row_tables(self) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(the table of times *to* each node, the row buffer, one layer?) for :func:`fill_rows`.
+
+        A search reads four rows of times for every vehicle (one layer): to ``o``, to ``d``, from
+        ``o`` and from ``d`` (from their links' heads). Read in place they are scattered over a
+        table of hundreds of MB, each vehicle's lookup a cache miss; copied into one buffer they
+        are four sequential reads and stay in the processor's cache. The times to a node come
+        from a transposed table (made once per table), where a column would cost a miss per node.
+        With a stack of layers only the first row is filled: to ``o`` at each pair's fastest layer
+        (the pruning bound); the kernel looks every other leg up by its hour."""
         tt = self.travel_times
         layers = tt.time_layers
         one = layers.shape[0] == 1
@@ -105,14 +108,7 @@ class InsertionSearch:
         if self._to is None or self._to[0] is not key:
             self._to = (key, np.ascontiguousarray((layers[0] if one else layers.min(axis=0)).T))
             self._row_buffer = np.empty((4, layers.shape[1]), np.float32)
-        rows = self._row_buffer
-        rows[0] = self._to[1][o]
-        if one:
-            leave = self.stop_model.leave_node
-            rows[1] = self._to[1][d]
-            rows[2] = layers[0][leave[o]]
-            rows[3] = layers[0][leave[d]]
-        return rows
+        return self._to[1], self._row_buffer, one
 
     def _out(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's output as two blocks (integers, floats), so that a search's answer is two
@@ -122,27 +118,10 @@ class InsertionSearch:
             self._out_rows = _in_field_order(*self._buffers)
         return self._buffers
 
-    def search(
-        self,
-        now: float,
-        origin: int,
-        dest: int,
-        t_submit: float,
-        latest_pickup: float,
-        latest_dropoff: float,
-        fleet: FleetState,
-        book: RequestBook,
-        weights: CostWeights,
-    ) -> Candidates:
-        ints, floats = self._out(fleet.n_vehicles)
+    def _state(self, now: float, fleet: FleetState, book: RequestBook, weights: CostWeights) -> tuple:
+        """The kernel's arguments after the request's: fleet, book, times, weights, stops, cache."""
         sm, tt = self.stop_model, self.travel_times
-        count = _insertion_search(
-            float(now),
-            int(origin),
-            int(dest),
-            float(t_submit),
-            float(latest_pickup),
-            float(latest_dropoff),
+        return (
             fleet.pos_node,
             fleet.pos_time,
             fleet.dwell_node,
@@ -158,7 +137,6 @@ class InsertionSearch:
             book.latest_dropoff,
             book.t_pickup,
             tt.time_layers,
-            self._rows_for(int(origin), int(dest)),
             float(tt.layer_start_s),
             float(tt.layer_len_s),
             weights.theta,
@@ -171,9 +149,83 @@ class InsertionSearch:
             sm.approach_s,
             sm.leg_overhead_s,
             self._route_cache(now, fleet, weights),
+        )
+
+    def search(
+        self,
+        now: float,
+        origin: int,
+        dest: int,
+        t_submit: float,
+        latest_pickup: float,
+        latest_dropoff: float,
+        fleet: FleetState,
+        book: RequestBook,
+        weights: CostWeights,
+    ) -> Candidates:
+        ints, floats = self._out(fleet.n_vehicles)
+        to_table, rows, one = self._row_tables()
+        fill_rows(
+            rows, to_table, self.travel_times.time_layers[0], self.stop_model.leave_node, int(origin), int(dest), one
+        )
+        count = _insertion_search(
+            float(now),
+            int(origin),
+            int(dest),
+            float(t_submit),
+            float(latest_pickup),
+            float(latest_dropoff),
+            rows,
+            *self._state(now, fleet, book, weights),
             *self._out_rows,
         )
         return Candidates(*_in_field_order(ints[:, :count].copy(), floats[:, :count].copy()))
+
+    def match_least_cost(
+        self, now: float, step_s: float, pending: np.ndarray, fleet: FleetState, book: RequestBook, weights: CostWeights
+    ) -> StepMatches:
+        """Offer ``pending`` (request rows, in order) in this open step to the vehicle of least cost
+        increase each (:mod:`.match_step`): commits every insertion and books the taken and the
+        rejected in ``book`` as the controller's loop in Python does."""
+        pending = np.asarray(pending, np.int64)
+        outcome = np.zeros(len(pending), np.int8)
+        ints, floats = np.full((6, len(pending)), -1, np.int64), np.full((4, len(pending)), np.nan)
+        done = 0
+        while done < len(pending):
+            self._out(fleet.n_vehicles)
+            to_table, rows, one = self._row_tables()
+            done += _match_least_cost(
+                float(now),
+                float(step_s),
+                pending[done:],
+                book.origin,
+                book.dest,
+                book.t_submit,
+                book.latest_pickup,
+                book.latest_dropoff,
+                book.state,
+                book.vehicle,
+                book.t_assign,
+                book.t_reject,
+                fleet.pos_time,
+                fleet.n_stops,
+                fleet.stop_node,
+                fleet.stop_kind,
+                fleet.stop_req,
+                to_table,
+                self.travel_times.time_layers[0],
+                self.stop_model.leave_node,
+                one,
+                rows,
+                self._state(now, fleet, book, weights),
+                self._out_rows,
+                outcome[done:],
+                ints[:, done:],
+                floats[:, done:],
+            )
+            if done < len(pending):
+                fleet.ensure_room(2)  # the next request's vehicle has no room for two more stops
+        return StepMatches(pending, outcome, *ints, *floats)
 
     def direct_times(self, now: float, origin: np.ndarray, dest: np.ndarray) -> np.ndarray:
         """Planned direct rides departing now, stop to stop (a request's direct time at submission)."""

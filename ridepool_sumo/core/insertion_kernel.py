@@ -201,6 +201,7 @@ def _insertion_search(
     t_sub_new,
     lp_new,
     ld_new,
+    rows,
     pos_node,
     pos_time,
     dwell_node,
@@ -216,7 +217,6 @@ def _insertion_search(
     req_ld,
     req_pickup,
     layers,
-    rows,
     layer_start,
     layer_len,
     theta,
@@ -411,6 +411,16 @@ def _insertion_search(
             out_eta[count] = best_end_time
             count += 1
     return count
+
+
+@numba.njit(cache=True)
+def fill_rows(rows, to_table, layer0, leave_node, o, d, one):
+    """The rows a search for ``o`` -> ``d`` reads (why: :meth:`~ridepool_sumo.core.insertion.InsertionSearch._row_tables`)."""
+    rows[0, :] = to_table[o]
+    if one:
+        rows[1, :] = to_table[d]
+        rows[2, :] = layer0[leave_node[o]]
+        rows[3, :] = layer0[leave_node[d]]
 
 
 @numba.njit(cache=True)

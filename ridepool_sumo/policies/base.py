@@ -17,6 +17,9 @@ class MatchingPolicy(ABC):
 
     name: str = ""
     weights: CostWeights
+    least_cost_increase: bool = False
+    """``choose`` is the least cost increase, ties to the lowest index: the controller's loop then
+    runs compiled (``core/match_step.py``), with the same decisions."""
 
     @abstractmethod
     def choose(self, candidates: Candidates, now: float) -> int:

@@ -23,6 +23,8 @@ NM_BETA_DEFAULT = 0.005
 class CostIncreasePolicy(MatchingPolicy):
     """argmin over feasible vehicles of c(v, ξ') - c(v, ξ); ties go to the lowest vehicle index."""
 
+    least_cost_increase = True
+
     def __init__(self, name: str, params: ServiceParams, beta: float):
         self.name = name
         self.weights = CostWeights(theta=params.theta, alpha=params.alpha, beta=beta)

@@ -23,6 +23,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from ridepool_sumo.core.insertion import InsertionSearch, commit_insertion
+from ridepool_sumo.core.match_step import REJECTED_NOW, STILL_PENDING, TAKEN
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import (
     ASSIGNED,
@@ -221,11 +222,20 @@ class Controller:
         self, t: float, pending: list[int], fleet: FleetState, book: RequestBook, recorder: EventRecorder
     ) -> tuple[list[int], set[int], list[int]]:
         """Offer pending requests in order; returns (still pending, changed vehicles, rejected)."""
+        weights = self.policy.weights
+        self.search.open_step(t)
+        if self.policy.least_cost_increase:  # the same loop, compiled (core/match_step.py)
+            m = self.search.match_least_cost(t, self.params.step_s, pending, fleet, book, weights)
+            recorder.assignments(t, m)
+            taken = m.outcome == TAKEN
+            return (
+                m.pending[m.outcome == STILL_PENDING].tolist(),
+                set(m.vehicle[taken].tolist()),
+                m.pending[m.outcome == REJECTED_NOW].tolist(),
+            )
         still: list[int] = []
         changed: set[int] = set()
         rejected: list[int] = []
-        weights = self.policy.weights
-        self.search.open_step(t)
         for r in pending:
             cand = self.search.for_request(t, r, fleet, book, weights)
             k = self.policy.choose(cand, t) if len(cand) else -1

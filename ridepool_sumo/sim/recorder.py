@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.core.insertion import Candidates
+from ridepool_sumo.core.match_step import TAKEN, StepMatches
 from ridepool_sumo.core.state import REQUEST_STATES, STOP_KINDS, FleetState, RequestBook
 from ridepool_sumo.sim.backend import StepReport
 
@@ -69,6 +70,27 @@ class EventRecorder:
                 int(cand.end_node_after[k]),
                 float(cand.end_time_after[k]),
                 len(cand),
+            )
+        )
+
+    def assignments(self, t: float, m: StepMatches) -> None:
+        """A step's decisions by the compiled loop: the rows :meth:`assignment` books, in order."""
+        taken = m.outcome == TAKEN
+        n = int(taken.sum())
+        self._assign.extend(
+            zip(
+                [t] * n,
+                m.pending[taken].tolist(),
+                m.vehicle[taken].tolist(),
+                m.pickup_pos[taken].tolist(),
+                m.dropoff_pos[taken].tolist(),
+                m.cost_before[taken].tolist(),
+                m.cost_after[taken].tolist(),
+                m.end_node_before[taken].tolist(),
+                m.end_time_before[taken].tolist(),
+                m.end_node_after[taken].tolist(),
+                m.end_time_after[taken].tolist(),
+                m.candidates[taken].tolist(),
             )
         )
 

@@ -28,7 +28,10 @@ def main() -> None:
     args = parser.parse_args()
 
     import ridepool_sumo.core.insertion as insertion
+    from ridepool_sumo.policies.cost_based import CostIncreasePolicy
     from ridepool_sumo.sim.simulation import execute_run
+
+    CostIncreasePolicy.least_cost_increase = False  # each search through Python, where it can be kept
 
     kernel = insertion._insertion_search
     last: list[tuple] = []
@@ -67,7 +70,7 @@ def main() -> None:
     insertion.InsertionSearch.open_step = step_end
     kernel_args = last_copy[0]
     cache = next(a for a in kernel_args if isinstance(a, insertion.RouteCache))
-    n_stops = kernel_args[12]
+    n_stops = kernel_args[13]
     flush = np.ones(16 << 20)  # 128 MB, more than the last-level cache
 
     def timed(valid: bool, cold: bool) -> float:

@@ -1,0 +1,121 @@
+"""One step's matching for policies that take the least cost increase (myopic, NM-beta), compiled.
+
+The controller's loop offers pending requests one by one: search every vehicle's best insertion,
+let the policy choose, commit the insertion, book it (``docs/design.md``, "The controller loop").
+When the choice is the least cost increase c(v, ξ') - c(v, ξ) (ties: the lowest vehicle index,
+as ``np.argmin``), the whole loop runs here, with no Python between two searches; a policy that
+chooses otherwise (NM-RL, or a user's) goes through the loop in Python. Both give the same
+events (a test compares them on whole runs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from ridepool_sumo.core.insertion_kernel import _insert_stops, _insertion_search, fill_rows
+from ridepool_sumo.core.state import ASSIGNED, REJECTED, RELOCATE
+
+STILL_PENDING, TAKEN, REJECTED_NOW = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class StepMatches:
+    """What one step's matching did to each pending request (arrays aligned with ``pending``):
+    ``outcome`` is STILL_PENDING, TAKEN or REJECTED_NOW; the other fields describe the chosen
+    candidate of a taken request (as :class:`~ridepool_sumo.core.insertion.Candidates` does) and
+    ``candidates`` how many vehicles could take it."""
+
+    pending: np.ndarray
+    outcome: np.ndarray
+    vehicle: np.ndarray
+    pickup_pos: np.ndarray
+    dropoff_pos: np.ndarray
+    end_node_before: np.ndarray
+    end_node_after: np.ndarray
+    candidates: np.ndarray
+    cost_before: np.ndarray
+    cost_after: np.ndarray
+    end_time_before: np.ndarray
+    end_time_after: np.ndarray
+
+
+@numba.njit(cache=True)
+def _match_least_cost(
+    now,
+    step_s,
+    pending,
+    origin,
+    dest,
+    t_submit,
+    latest_pickup,
+    latest_dropoff,
+    state,
+    assigned_to,
+    t_assign,
+    t_reject,
+    pos_time,
+    n_stops,
+    stop_node,
+    stop_kind,
+    stop_req,
+    to_table,
+    layer0,
+    leave_node,
+    one,
+    rows,
+    search_state,
+    outs,
+    outcome,
+    ints,
+    floats,
+):
+    """Offer ``pending`` in order; returns how many were offered: all, or fewer when the next one's
+    vehicle has no room for two more stops (the caller widens the stop lists and goes on there)."""
+    out_v, out_i, out_j, out_cb, out_ca, out_enb, out_etb, out_ena, out_eta = outs
+    valid = search_state[-1].valid  # the route cache's
+    for k in range(len(pending)):
+        r = pending[k]
+        o, d = origin[r], dest[r]
+        fill_rows(rows, to_table, layer0, leave_node, o, d, one)
+        count = _insertion_search(
+            now, o, d, t_submit[r], latest_pickup[r], latest_dropoff[r], rows, *search_state, *outs
+        )
+        if count == 0:
+            if now + step_s > latest_pickup[r]:
+                state[r] = REJECTED
+                t_reject[r] = now
+                outcome[k] = REJECTED_NOW
+            continue
+        best = 0  # np.argmin: the first least, or the first NaN
+        for q in range(1, count):
+            if np.isnan(out_ca[best] - out_cb[best]):
+                break
+            if out_ca[q] - out_cb[q] < out_ca[best] - out_cb[best] or np.isnan(out_ca[q] - out_cb[q]):
+                best = q
+        v = out_v[best]
+        n = n_stops[v]
+        if n == 1 and stop_kind[v, 0] == RELOCATE:
+            n = 0
+        if n + 2 > stop_node.shape[1]:
+            return k
+        if n_stops[v] == 0 or stop_kind[v, 0] == RELOCATE:  # an idle (or relocating) vehicle leaves now
+            pos_time[v] = max(pos_time[v], now)
+        _insert_stops(stop_node, stop_kind, stop_req, v, n, out_i[best], out_j[best], o, d, r)
+        n_stops[v] = n + 2
+        valid[v] = False
+        state[r] = ASSIGNED
+        assigned_to[r] = v
+        t_assign[r] = now
+        outcome[k] = TAKEN
+        ints[0, k], ints[1, k], ints[2, k] = v, out_i[best], out_j[best]
+        ints[3, k], ints[4, k], ints[5, k] = out_enb[best], out_ena[best], count
+        floats[0, k], floats[1, k], floats[2, k], floats[3, k] = (
+            out_cb[best],
+            out_ca[best],
+            out_etb[best],
+            out_eta[best],
+        )
+    return len(pending)
