@@ -19,6 +19,7 @@ from ridepool_sumo.metrics import plan_end_errors
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
 from ridepool_sumo.policies import make_policy
+from ridepool_sumo.policies.rebalancing import RejectionRebalancer
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.static_backend import StaticBackend
 
@@ -126,6 +127,48 @@ def test_the_compiled_matching_loop_decides_as_the_loop_in_python(graph_seed, po
     for name, table in compiled.items():
         assert table.equals(in_python[name]), name
     assert (compiled["requests"]["status"] == "rejected").any() or len(compiled["assignments"]) == n
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    graph_seed=st.integers(0, 10_000),
+    policy=st.sampled_from(["myopic", "nm-beta"]),
+    capacity=st.integers(1, 4),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_a_request_offered_again_is_searched_among_changed_plans_only(graph_seed, policy, capacity, seed):
+    """On the static simulator with one layer of times a request no vehicle could take is offered
+    again to the vehicles whose plans changed since (insertions, relocations towards rejected
+    requests): every table equals that of the exhaustive
+    search of every vehicle at every offer (compiled loop: myopic; Python loop: NM-beta), with
+    offers again. Not so with hourly layers (a later hour may be faster)."""
+    travel = TravelTimes(random_network(15, graph_seed, extent_m=4000.0), use_cache=False)
+    rng = np.random.default_rng(seed)
+    n = 80
+    t_submit = np.sort(rng.uniform(0, 900, n))
+    origins = rng.integers(0, 15, n)
+    requests = requests_frame(t_submit, origins, (origins + rng.integers(1, 15, n)) % 15)
+    params = ServiceParams(capacity=capacity, max_wait_s=300.0)
+    node_zone = np.zeros(15, dtype=np.int32)
+    initial = rng.integers(0, 15, 2).astype(np.int32)
+    runs, offers = [], []
+    for changed_only in (True, False):
+        backend = StaticBackend(travel, params)
+        matching = make_policy(policy, params)
+        ctl = Controller(backend, matching, travel, params, node_zone, RejectionRebalancer(params, matching), 60.0)
+        assert ctl.search.changed_only_on_retry and backend.keeps_plans_on_fixed_times
+        ctl.search.changed_only_on_retry = changed_only
+        if policy == "nm-beta":  # through the loop in Python
+            ctl.policy.least_cost_increase = False
+        runs.append(ctl.run(requests, initial, 0.0, 900.0, progress=False).tables)
+        offers.append(int(ctl.search._log.clock[0]))
+    for name, table in runs[0].items():
+        assert table.equals(runs[1][name]), name
+    assert offers[0] == offers[1] and offers[0] >= n
+    hourly = StaticBackend(HourlyTravelTimes(travel.network, 0.0, use_cache=False), params)
+    assert not Controller(
+        hourly, make_policy(policy, params), hourly.travel_times, params, node_zone
+    ).search.changed_only_on_retry
 
 
 def test_single_trip_exact_times():

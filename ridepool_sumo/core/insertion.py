@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ridepool_sumo.core.insertion_kernel import RouteCache, _insert_stops, _insertion_search, fill_rows, route_cache
-from ridepool_sumo.core.match_step import StepMatches, _match_least_cost
+from ridepool_sumo.core.match_step import OfferLog, StepMatches, _match_least_cost, offer, offer_log, plan_changed
 from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
 
@@ -70,6 +70,9 @@ class InsertionSearch:
         self._cache: RouteCache = route_cache(0, 0)
         self._step_s: float | None = None  # the open step
         self._weights: CostWeights | None = None  # those the valid records were costed with
+        self.changed_only_on_retry = False  # see OfferLog: where plans are driven as planned on fixed times
+        self._log: OfferLog = offer_log(0, 0)
+        self._log_of: RequestBook | None = None
 
     def open_step(self, now: float) -> None:
         """Plans change only through :meth:`forget` until the next step: old routes are kept."""
@@ -80,6 +83,14 @@ class InsertionSearch:
         """Vehicle ``v``'s plan changed within the step."""
         if v < len(self._cache.valid):  # else the cache is made (all stale) at the next search
             self._cache.valid[v] = False
+        if v < len(self._log.changed):
+            plan_changed(self._log, v)
+
+    def _offer_log(self, fleet: FleetState, book: RequestBook) -> OfferLog:
+        """The run's offer log (a new book is a new run)."""
+        if self._log_of is not book or len(self._log.changed) != fleet.n_vehicles:
+            self._log, self._log_of = offer_log(len(book), fleet.n_vehicles), book
+        return self._log
 
     def _route_cache(self, now: float, fleet: FleetState, weights: CostWeights) -> RouteCache:
         """The cache, its rows stale unless the search is in the open step with the same weights."""
@@ -149,6 +160,7 @@ class InsertionSearch:
             sm.approach_s,
             sm.leg_overhead_s,
             self._route_cache(now, fleet, weights),
+            self._offer_log(fleet, book).changed,
         )
 
     def search(
@@ -162,8 +174,13 @@ class InsertionSearch:
         fleet: FleetState,
         book: RequestBook,
         weights: CostWeights,
+        since: int = -1,
     ) -> Candidates:
+        """Each vehicle's best insertion (only of vehicles whose plans changed after tick ``since``
+        of the offer log)."""
         ints, floats = self._out(fleet.n_vehicles)
+        if since == -2:  # no plan changed since the last offer
+            return Candidates(*_in_field_order(ints[:, :0].copy(), floats[:, :0].copy()))
         to_table, rows, one = self._row_tables()
         fill_rows(
             rows, to_table, self.travel_times.time_layers[0], self.stop_model.leave_node, int(origin), int(dest), one
@@ -176,6 +193,7 @@ class InsertionSearch:
             float(latest_pickup),
             float(latest_dropoff),
             rows,
+            int(since),
             *self._state(now, fleet, book, weights),
             *self._out_rows,
         )
@@ -217,6 +235,8 @@ class InsertionSearch:
                 self.stop_model.leave_node,
                 one,
                 rows,
+                self._offer_log(fleet, book),
+                self.changed_only_on_retry,
                 self._state(now, fleet, book, weights),
                 self._out_rows,
                 outcome[done:],
@@ -232,6 +252,7 @@ class InsertionSearch:
         return self.stop_model.leg_times(self.travel_times, now, origin, True, dest)
 
     def for_request(self, now: float, r: int, fleet: FleetState, book: RequestBook, weights: CostWeights) -> Candidates:
+        """An offer of request row ``r`` (booked in the offer log)."""
         return self.search(
             now,
             book.origin[r],
@@ -242,6 +263,7 @@ class InsertionSearch:
             fleet,
             book,
             weights,
+            offer(self._offer_log(fleet, book), int(r), self.changed_only_on_retry),
         )
 
     def empty_routes(

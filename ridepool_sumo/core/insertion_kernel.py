@@ -25,6 +25,10 @@ principle, still make it: the one approximation).
 A stop already late in the current plan (possible when SUMO's traffic delays a vehicle) may not be
 delayed further, rather than blocking every insertion.
 
+A search may be told to look only at vehicles whose plans changed (``changed[v] > since``): a
+request offered again, where no vehicle whose plan is unchanged can have become able to take it
+(:class:`~ridepool_sumo.core.match_step.OfferLog`).
+
 A vehicle's old route (arrival times, slack, cost sums: :class:`RouteCache`) does not depend on the
 request, and reading it costs a lookup of the large time table per stop, so it is computed once and
 kept until the caller marks it stale (:meth:`~ridepool_sumo.core.insertion.InsertionSearch.open_step`):
@@ -202,6 +206,7 @@ def _insertion_search(
     lp_new,
     ld_new,
     rows,
+    since,
     pos_node,
     pos_time,
     dwell_node,
@@ -229,6 +234,7 @@ def _insertion_search(
     approach_s,
     overhead,
     c,
+    changed,
     out_v,
     out_i,
     out_j,
@@ -246,6 +252,8 @@ def _insertion_search(
     # one layer (daily or SUMO times): every leg out of or into the new stops from the search's rows
     to_o, to_d, from_o, from_d = rows[0], rows[1], rows[2], rows[3]
     for v in range(n_veh):
+        if changed[v] <= since:  # its plan is as it was when it could not take the request
+            continue
         s0 = pos_node[v]
         t0 = max(pos_time[v], now)
         at_stop0 = dwell_node[v] == s0  # standing at (or leaving) the stop of s0

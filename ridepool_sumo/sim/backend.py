@@ -49,6 +49,10 @@ class RunInfo:
 
 class Backend(Protocol):
     name: str
+    keeps_plans_on_fixed_times: bool
+    """Vehicles drive their plans exactly as planned, on link times that do not change with the
+    clock: then a request offered again is searched among the vehicles whose plans changed only
+    (:class:`~ridepool_sumo.core.match_step.OfferLog`)."""
 
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
         """Bind to the controller's state; vehicles stand at ``fleet.pos_node`` at ``t0``; the

@@ -96,6 +96,7 @@ class Controller:
         self.search = InsertionSearch(
             travel_times, params.dwell_base_s, params.dwell_per_passenger_s, backend.stop_model
         )
+        self.search.changed_only_on_retry = backend.keeps_plans_on_fixed_times
         self.node_zone = node_zone
         self.travel_times = travel_times
 

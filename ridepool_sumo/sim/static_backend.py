@@ -140,6 +140,7 @@ class StaticBackend:
         self.travel_times = travel_times
         self.params = params
         self.stop_model = StopModel.at_nodes(travel_times.n_nodes, leg_overhead_s)
+        self.keeps_plans_on_fixed_times = not isinstance(travel_times, HourlyTravelTimes)
 
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
         self.fleet = fleet

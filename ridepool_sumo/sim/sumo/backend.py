@@ -60,6 +60,7 @@ SUBSCRIBED = (
 
 class SumoBackend(StateSync):
     name = "sumo"
+    keeps_plans_on_fixed_times = False  # traffic moves the taxis, and planning times are refreshed
 
     def __init__(
         self,
