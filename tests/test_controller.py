@@ -15,6 +15,7 @@ from ridepool_sumo.core.insertion import Candidates, InsertionSearch
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import RELOCATE, FleetState
 from ridepool_sumo.data.roads import HOURLY_COLUMN_OFFSET
+from ridepool_sumo.learning.td import ValueTable
 from ridepool_sumo.metrics import plan_end_errors
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
@@ -90,7 +91,7 @@ def test_old_routes_kept_within_a_step_give_the_searches_of_fresh_ones(graph_see
     params = ServiceParams(capacity=4)
     backend = StaticBackend(HourlyTravelTimes(travel.network, 0.0, use_cache=False) if hourly else travel, params)
     ctl = Controller(backend, make_policy("myopic", params), backend.travel_times, params, np.zeros(20, np.int32))
-    ctl.policy.least_cost_increase = False  # the loop in Python, where each search can be checked
+    ctl.policy.choice_rule = lambda: None  # the loop in Python, where each search can be checked
     s = ctl.search
     ctl.search = FreshlyCheckedSearch(s.travel_times, s.dwell_base_s, s.dwell_per_passenger_s, s.stop_model)
     before = FreshlyCheckedSearch.searches
@@ -98,35 +99,49 @@ def test_old_routes_kept_within_a_step_give_the_searches_of_fresh_ones(graph_see
     assert FreshlyCheckedSearch.searches - before >= n
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     graph_seed=st.integers(0, 10_000),
-    policy=st.sampled_from(["myopic", "nm-beta"]),
+    policy=st.sampled_from(["myopic", "nm-beta", "nm-rl"]),
     hourly=st.booleans(),
     seed=st.integers(0, 2**32 - 1),
 )
 def test_the_compiled_matching_loop_decides_as_the_loop_in_python(graph_seed, policy, hourly, seed):
-    """Least-cost-increase policies match a step's requests in one compiled loop: every table of
-    the run equals the one of the same run through the Python loop (search, ``choose``, commit,
-    book), rejections and the widening of full stop lists (two stops wide at the start) included."""
+    """Policies with a choice rule match a step's requests in one compiled loop: every table of the
+    run (NM-RL's decision records too) equals the one of the same run through the Python loop
+    (search, ``choose``, commit, book), rejections and the widening of full stop lists (two stops
+    wide at the start) included. NM-RL on a random value table over three zones, ties included."""
     travel = TravelTimes(random_network(15, graph_seed, extent_m=2500.0), use_cache=False)
     rng = np.random.default_rng(seed)
     n = 90
     t_submit = np.sort(rng.uniform(0, 900, n))
     origins = rng.integers(0, 15, n)
     requests = requests_frame(t_submit, origins, (origins + rng.integers(1, 15, n)) % 15)
-    initial = rng.integers(0, 15, 3)
+    initial = rng.integers(0, 15, 3).astype(np.int32)
     params = ServiceParams(capacity=int(rng.integers(2, 7)))
+    node_zone = np.arange(15) % 3
+    values = ValueTable.zeros(3)
+    values.value[:] = rng.choice([0.0, 50.0, 120.0], values.value.shape)  # equal scores happen
+    options = {"values": values, "node_zone": node_zone, "lam": 0.005} if policy == "nm-rl" else {}
     create = FleetState.create.__func__
+    tables = []
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(FleetState, "create", classmethod(lambda cls, *a: create(cls, *a, max_stops=2)))
-        compiled = run_static(travel, requests, initial, 0.0, 900.0, params, policy, hourly)
-        patch.setattr(type(make_policy(policy, params)), "least_cost_increase", False)
-        in_python = run_static(travel, requests, initial, 0.0, 900.0, params, policy, hourly)
-    assert compiled.keys() == in_python.keys()
-    for name, table in compiled.items():
-        assert table.equals(in_python[name]), name
-    assert (compiled["requests"]["status"] == "rejected").any() or len(compiled["assignments"]) == n
+        for compiled in (True, False):
+            backend = StaticBackend(
+                HourlyTravelTimes(travel.network, 0.0, use_cache=False) if hourly else travel, params
+            )
+            matching = make_policy(policy, params, **options)
+            assert matching.choice_rule() is not None
+            if not compiled:
+                matching.choice_rule = lambda: None
+            ctl = Controller(backend, matching, backend.travel_times, params, node_zone.astype(np.int32))
+            tables.append(ctl.run(requests, initial, 0.0, 900.0, progress=False).tables)
+    assert tables[0].keys() == tables[1].keys()
+    for name, table in tables[0].items():
+        assert table.equals(tables[1][name]), name
+    assert (tables[0]["requests"]["status"] == "rejected").any() or len(tables[0]["assignments"]) == n
+    assert policy != "nm-rl" or "candidates_future_gain_sum" in tables[0]["assignments"]
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -159,7 +174,7 @@ def test_a_request_offered_again_is_searched_among_changed_plans_only(graph_seed
         assert ctl.search.changed_only_on_retry and backend.keeps_plans_on_fixed_times
         ctl.search.changed_only_on_retry = changed_only
         if policy == "nm-beta":  # through the loop in Python
-            ctl.policy.least_cost_increase = False
+            ctl.policy.choice_rule = lambda: None
         runs.append(ctl.run(requests, initial, 0.0, 900.0, progress=False).tables)
         offers.append(int(ctl.search._log.clock[0]))
     for name, table in runs[0].items():

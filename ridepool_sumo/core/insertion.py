@@ -8,8 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ridepool_sumo.core.choice_rules import NM_RL_RECORD, ChoiceRule
 from ridepool_sumo.core.insertion_kernel import RouteCache, _insert_stops, _insertion_search, fill_rows, route_cache
-from ridepool_sumo.core.match_step import OfferLog, StepMatches, _match_least_cost, offer, offer_log, plan_changed
+from ridepool_sumo.core.match_step import OfferLog, StepMatches, _match_step, offer, offer_log, plan_changed
 from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
 
@@ -73,6 +74,7 @@ class InsertionSearch:
         self.changed_only_on_retry = False  # see OfferLog: where plans are driven as planned on fixed times
         self._log: OfferLog = offer_log(0, 0)
         self._log_of: RequestBook | None = None
+        self._scratch = np.empty((3, 0))  # a choice rule's per-candidate values
 
     def open_step(self, now: float) -> None:
         """Plans change only through :meth:`forget` until the next step: old routes are kept."""
@@ -199,20 +201,30 @@ class InsertionSearch:
         )
         return Candidates(*_in_field_order(ints[:, :count].copy(), floats[:, :count].copy()))
 
-    def match_least_cost(
-        self, now: float, step_s: float, pending: np.ndarray, fleet: FleetState, book: RequestBook, weights: CostWeights
+    def match_step(
+        self,
+        now: float,
+        step_s: float,
+        pending: np.ndarray,
+        fleet: FleetState,
+        book: RequestBook,
+        weights: CostWeights,
+        rule: ChoiceRule,
     ) -> StepMatches:
-        """Offer ``pending`` (request rows, in order) in this open step to the vehicle of least cost
-        increase each (:mod:`.match_step`): commits every insertion and books the taken and the
+        """Offer ``pending`` (request rows, in order) in this open step, each to the vehicle
+        ``rule`` chooses (:mod:`.match_step`): commits every insertion and books the taken and the
         rejected in ``book`` as the controller's loop in Python does."""
         pending = np.asarray(pending, np.int64)
         outcome = np.zeros(len(pending), np.int8)
         ints, floats = np.full((6, len(pending)), -1, np.int64), np.full((4, len(pending)), np.nan)
+        record = np.full((len(NM_RL_RECORD), len(pending)), np.nan)
         done = 0
         while done < len(pending):
             self._out(fleet.n_vehicles)
             to_table, rows, one = self._row_tables()
-            done += _match_least_cost(
+            if self._scratch.shape[1] < fleet.n_vehicles:
+                self._scratch = np.empty((3, fleet.n_vehicles))
+            done += _match_step(
                 float(now),
                 float(step_s),
                 pending[done:],
@@ -239,13 +251,16 @@ class InsertionSearch:
                 self.changed_only_on_retry,
                 self._state(now, fleet, book, weights),
                 self._out_rows,
+                rule,
+                self._scratch,
                 outcome[done:],
                 ints[:, done:],
                 floats[:, done:],
+                record[:, done:],
             )
             if done < len(pending):
                 fleet.ensure_room(2)  # the next request's vehicle has no room for two more stops
-        return StepMatches(pending, outcome, *ints, *floats)
+        return StepMatches(pending, outcome, *ints, *floats, record)
 
     def direct_times(self, now: float, origin: np.ndarray, dest: np.ndarray) -> np.ndarray:
         """Planned direct rides departing now, stop to stop (a request's direct time at submission)."""

@@ -1,11 +1,10 @@
-"""One step's matching for policies that take the least cost increase (myopic, NM-beta), compiled.
+"""One step's matching, compiled, for policies whose choice is a :mod:`.choice_rules` rule.
 
 The controller's loop offers pending requests one by one: search every vehicle's best insertion,
 let the policy choose, commit the insertion, book it (``docs/design.md``, "The controller loop").
-When the choice is the least cost increase c(v, ξ') - c(v, ξ) (ties: the lowest vehicle index,
-as ``np.argmin``), the whole loop runs here, with no Python between two searches; a policy that
-chooses otherwise (NM-RL, or a user's) goes through the loop in Python. Both give the same
-events (a test compares them on whole runs).
+For myopic, NM-beta and NM-RL the whole loop runs here, with no Python between two searches; a
+policy without a rule (a user's) goes through the same loop in Python. Both give the same events
+(a test compares them on whole runs).
 """
 
 from __future__ import annotations
@@ -16,6 +15,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from ridepool_sumo.core.choice_rules import choose
 from ridepool_sumo.core.insertion_kernel import _insert_stops, _insertion_search, fill_rows
 from ridepool_sumo.core.state import ASSIGNED, REJECTED, RELOCATE
 
@@ -82,10 +82,11 @@ class StepMatches:
     cost_after: np.ndarray
     end_time_before: np.ndarray
     end_time_after: np.ndarray
+    record: np.ndarray  # float64 (fields of the rule's decision record, pending)
 
 
 @numba.njit(cache=True)
-def _match_least_cost(
+def _match_step(
     now,
     step_s,
     pending,
@@ -112,9 +113,12 @@ def _match_least_cost(
     changed_only,
     search_state,
     outs,
+    rule,
+    scratch,
     outcome,
     ints,
     floats,
+    record,
 ):
     """Offer ``pending`` in order; returns how many were offered: all, or fewer when the next one's
     vehicle has no room for two more stops (the caller widens the stop lists and goes on there)."""
@@ -137,12 +141,7 @@ def _match_least_cost(
                 t_reject[r] = now
                 outcome[k] = REJECTED_NOW
             continue
-        best = 0  # np.argmin: the first least, or the first NaN
-        for q in range(1, count):
-            if np.isnan(out_ca[best] - out_cb[best]):
-                break
-            if out_ca[q] - out_cb[q] < out_ca[best] - out_cb[best] or np.isnan(out_ca[q] - out_cb[q]):
-                best = q
+        best = choose(rule, now, count, outs, scratch, record, k)
         v = out_v[best]
         n = n_stops[v]
         if n == 1 and stop_kind[v, 0] == RELOCATE:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+from ridepool_sumo.core.choice_rules import ChoiceRule
 from ridepool_sumo.core.insertion import Candidates, CostWeights
 
 
@@ -17,9 +18,11 @@ class MatchingPolicy(ABC):
 
     name: str = ""
     weights: CostWeights
-    least_cost_increase: bool = False
-    """``choose`` is the least cost increase, ties to the lowest index: the controller's loop then
-    runs compiled (``core/match_step.py``), with the same decisions."""
+
+    def choice_rule(self) -> ChoiceRule | None:
+        """``choose`` as a compiled rule (``core/choice_rules.py``): the controller's loop then runs
+        compiled, with the same decisions. None: the loop calls ``choose`` (any policy can)."""
+        return None
 
     @abstractmethod
     def choose(self, candidates: Candidates, now: float) -> int:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ridepool_sumo.core import choice_rules
+from ridepool_sumo.core.choice_rules import ChoiceRule
 from ridepool_sumo.core.insertion import Candidates, CostWeights
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.policies.base import MatchingPolicy
@@ -23,8 +25,6 @@ NM_BETA_DEFAULT = 0.005
 class CostIncreasePolicy(MatchingPolicy):
     """argmin over feasible vehicles of c(v, ξ') - c(v, ξ); ties go to the lowest vehicle index."""
 
-    least_cost_increase = True
-
     def __init__(self, name: str, params: ServiceParams, beta: float):
         self.name = name
         self.weights = CostWeights(theta=params.theta, alpha=params.alpha, beta=beta)
@@ -33,6 +33,9 @@ class CostIncreasePolicy(MatchingPolicy):
         if len(candidates) == 0:
             return -1
         return int(np.argmin(candidates.cost_increase))
+
+    def choice_rule(self) -> ChoiceRule:
+        return choice_rules.least_cost_increase()
 
 
 def myopic(params: ServiceParams, beta: float | None = None) -> CostIncreasePolicy:

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ridepool_sumo.core import choice_rules
+from ridepool_sumo.core.choice_rules import ChoiceRule
 from ridepool_sumo.core.insertion import Candidates, CostWeights
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.learning.td import ValueTable
@@ -58,16 +60,16 @@ class NMRLPolicy(MatchingPolicy):
         future, cost_gain = self.evaluate(candidates, now)
         score = self.lam * cost_gain + future
         k = int(np.argmax(score))
-        self._last = {
-            "score": float(score[k]),
-            "future_gain": float(future[k]),
-            "candidates_future_gain_sum": float(future.sum()),
-            "candidates_cost_gain_sum": float(cost_gain.sum()),
-        }
+        record = (score[k], future[k], future.sum(), cost_gain.sum())
+        self._last = dict(zip(choice_rules.NM_RL_RECORD, map(float, record)))
         return k
 
     def decision_record(self) -> dict:
         return self._last
+
+    def choice_rule(self) -> ChoiceRule:
+        c = self.values.config
+        return choice_rules.nm_rl(self.values.value, self.node_zone, self.lam, self.gamma, c.interval_s)
 
     def describe(self) -> dict:
         return {**super().describe(), "lambda": self.lam, "gamma": self.gamma, "value_days": list(self.values.days)}

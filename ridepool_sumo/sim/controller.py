@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ridepool_sumo.core.choice_rules import NM_RL
 from ridepool_sumo.core.insertion import InsertionSearch, commit_insertion
 from ridepool_sumo.core.match_step import REJECTED_NOW, STILL_PENDING, TAKEN
 from ridepool_sumo.core.params import ServiceParams
@@ -225,9 +226,10 @@ class Controller:
         """Offer pending requests in order; returns (still pending, changed vehicles, rejected)."""
         weights = self.policy.weights
         self.search.open_step(t)
-        if self.policy.least_cost_increase:  # the same loop, compiled (core/match_step.py)
-            m = self.search.match_least_cost(t, self.params.step_s, pending, fleet, book, weights)
-            recorder.assignments(t, m)
+        rule = self.policy.choice_rule()
+        if rule is not None:  # the same loop, compiled (core/match_step.py)
+            m = self.search.match_step(t, self.params.step_s, pending, fleet, book, weights, rule)
+            recorder.assignments(t, m, with_record=rule.kind == NM_RL)
             taken = m.outcome == TAKEN
             return (
                 m.pending[m.outcome == STILL_PENDING].tolist(),

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ridepool_sumo.core.choice_rules import NM_RL_RECORD
 from ridepool_sumo.core.insertion import Candidates
 from ridepool_sumo.core.match_step import TAKEN, StepMatches
 from ridepool_sumo.core.state import REQUEST_STATES, STOP_KINDS, FleetState, RequestBook
@@ -73,10 +74,13 @@ class EventRecorder:
             )
         )
 
-    def assignments(self, t: float, m: StepMatches) -> None:
-        """A step's decisions by the compiled loop: the rows :meth:`assignment` books, in order."""
+    def assignments(self, t: float, m: StepMatches, with_record: bool) -> None:
+        """A step's decisions by the compiled loop: the rows :meth:`assignment` books, in order
+        (``with_record``: and NM-RL's decision record)."""
         taken = m.outcome == TAKEN
         n = int(taken.sum())
+        if with_record:
+            self._assign_extra.extend(dict(zip(NM_RL_RECORD, row)) for row in m.record[:, taken].T.tolist())
         self._assign.extend(
             zip(
                 [t] * n,

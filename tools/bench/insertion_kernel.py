@@ -31,7 +31,7 @@ def main() -> None:
     from ridepool_sumo.policies.cost_based import CostIncreasePolicy
     from ridepool_sumo.sim.simulation import execute_run
 
-    CostIncreasePolicy.least_cost_increase = False  # each search through Python, where it can be kept
+    CostIncreasePolicy.choice_rule = lambda self: None  # each search through Python, where it can be kept
 
     kernel = insertion._insertion_search
     last: list[tuple] = []
