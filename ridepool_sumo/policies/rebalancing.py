@@ -112,28 +112,28 @@ class ValueRebalancer(Rebalancer):
         deficit = np.flatnonzero(delta < 0)
         deficit = deficit[np.argsort(delta[deficit], kind="stable")]
         idle = idle_vehicles(fleet)
-        zone_of = self.zones.node_zone[fleet.pos_node[idle]]
-        idle = list(idle[delta[zone_of] >= 0])
-        if not idle or not len(deficit):
+        idle = idle[delta[self.zones.node_zone[fleet.pos_node[idle]]] >= 0]
+        if not len(idle) or not len(deficit):
             return []
-        pick_node = {
-            z: int(self.rng.choice(self.zones.zone_nodes[z]))
-            for z in sorted(set(self.zones.node_zone[fleet.pos_node[idle]].tolist()))
-        }
+        zone_of = self.zones.node_zone[fleet.pos_node[idle]]
+        pick_node = np.full(self.zones.n_zones, -1, np.int64)  # one random node per surplus zone
+        for z in np.unique(zone_of).tolist():
+            pick_node[z] = int(self.rng.choice(self.zones.zone_nodes[z]))
+        free = np.ones(len(idle), np.bool_)
         orders = []
         for z in deficit.tolist():
-            if not idle:
+            if not free.any():
                 break
             target = int(self.rng.choice(self.zones.zone_nodes[z]))
-            vehicles = np.asarray(idle)
-            pickups = np.array([pick_node[int(self.zones.node_zone[fleet.pos_node[v]])] for v in vehicles])
+            vehicles = idle[free]
             k = self.policy.choose(
-                pseudo_request_candidates(vehicles, pickups, target, now, fleet, search, self.policy), now
+                pseudo_request_candidates(vehicles, pick_node[zone_of[free]], target, now, fleet, search, self.policy),
+                now,
             )
             if k < 0:
                 continue
             orders.append(Relocation(int(vehicles[k]), target, "rl"))
-            idle.remove(int(vehicles[k]))
+            free[np.flatnonzero(free)[k]] = False
         return orders
 
 

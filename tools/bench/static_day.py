@@ -3,7 +3,8 @@
 Runs 2024-02-22 (calibrated demand), 2,000 vehicles, myopic by default, and prints requests per
 second of wall time, the time per 30 s step (mean, p99), the split of wall time and peak memory.
 
-    python tools/bench/static_day.py [--fleet 2000] [--policy myopic] [--date 2024-02-22] [--link-times hourly]
+    python tools/bench/static_day.py [--fleet 2000] [--policy myopic] [--rebalancing rl] [--date 2024-02-22]
+        [--link-times hourly]
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ def add_run_options(parser: argparse.ArgumentParser, start: str, end: str) -> No
     """The options of a static run the benchmarks share (``tools/bench/insertion_kernel.py`` too)."""
     parser.add_argument("--fleet", type=int, default=2000)
     parser.add_argument("--policy", default="myopic")
+    parser.add_argument("--rebalancing", default="none", help="none, rejection or rl")
     parser.add_argument("--date", default="2024-02-22")
     parser.add_argument("--start", default=start)
     parser.add_argument("--end", default=end)
@@ -36,6 +38,7 @@ def run_config(args: argparse.Namespace):
         end=args.end,
         fleet=args.fleet,
         policy=args.policy,
+        rebalancing=args.rebalancing,
         link_times=args.link_times,
         data_dir=args.data_dir,
     )
@@ -66,7 +69,7 @@ def main() -> None:
         wall = time.perf_counter() - t0
     tm = summary["timings"]
     print(
-        f"\n{args.date} {args.start}-{args.end}, fleet {args.fleet}, policy {args.policy}, link times {args.link_times}"
+        f"\n{args.date} {args.start}-{args.end}, fleet {args.fleet}, policy {args.policy}, rebalancing {args.rebalancing}, link times {args.link_times}"
     )
     print(f"requests: {summary['requests']:,}  wall (incl. demand, events, writing): {wall:.1f} s")
     print(f"requests/s: {summary['requests'] / wall:,.0f}")
