@@ -246,6 +246,34 @@ def test_invariants_hold_with_rebalancing(graph_seed, fleet, n_requests, kind, d
     assert (done <= ordered.reindex(done.index).fillna(0)).all()
 
 
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(graph_seed=st.integers(0, 10_000), policy=st.sampled_from(["myopic", "nm-rl"]), seed=st.integers(0, 2**32 - 1))
+def test_compiled_value_rebalancing_relocates_as_the_loop_in_python(graph_seed, policy, seed):
+    """Algorithm 2's rounds run compiled for a policy with a choice rule: every table of a run
+    with rebalancing every step (relocations, their stops, the matching after them) equals that of
+    the same run choosing each relocation in Python with ``choose``."""
+    travel = TravelTimes(random_network(20, graph_seed, extent_m=4000.0), use_cache=False)
+    rng = np.random.default_rng(seed)
+    n = 40
+    o = rng.integers(0, 20, n)
+    req = requests_frame(np.sort(rng.uniform(0, 1800, n)), o, (o + rng.integers(1, 20, n)) % 20)
+    initial = rng.integers(0, 20, 6)
+    zones = SimpleNamespace(
+        n_zones=3, node_zone=np.arange(20, dtype=np.int32) % 3, zone_nodes=[np.arange(z, 20, 3) for z in range(3)]
+    )
+    values = value_table([1.0, 2.0, 6.0])
+    options = {"values": values, "node_zone": zones.node_zone, "lam": 0.005} if policy == "nm-rl" else {}
+    runs = []
+    for compiled in (True, False):
+        matching = make_policy(policy, PARAMS, **options)
+        if not compiled:
+            matching.choice_rule = lambda: None
+        runs.append(run_with(travel, req, initial, ValueRebalancer(PARAMS, matching, values, zones, seed=1), 1800.0))
+    assert len(runs[0]["relocations"]) > 0
+    for name, table in runs[0].items():
+        assert table.equals(runs[1][name]), name
+
+
 def test_sumo_relocation_drives_the_taxi_to_the_target(grid, tmp_path):
     """A request with a 30 s max wait far from the only taxi is rejected; the rejection
     rebalancing relocates the taxi there through SUMO, and it arrives empty."""

@@ -11,6 +11,7 @@ import numpy as np
 from ridepool_sumo.core.choice_rules import NM_RL_RECORD, ChoiceRule
 from ridepool_sumo.core.insertion_kernel import RouteCache, _insert_stops, _insertion_search, fill_rows, route_cache
 from ridepool_sumo.core.match_step import OfferLog, StepMatches, _match_step, offer, offer_log, plan_changed
+from ridepool_sumo.core.relocation_kernel import choose_relocations, empty_routes
 from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
 
@@ -291,37 +292,69 @@ class InsertionSearch:
         fleet: FleetState,
         weights: CostWeights,
     ) -> Candidates:
-        """The kernel's answer for vehicles without stops, vectorized over vehicles, with one pickup
-        node per vehicle and no deadlines (rebalancing scores relocations as such pseudo-requests).
-
-        Same leg times, dwell rule and route cost as the kernel; a test checks the two agree.
-        """
-        tt, sm = self.travel_times, self.stop_model
-        start = np.maximum(fleet.pos_time[vehicles], now)
-        pos = fleet.pos_node[vehicles]
-        at_stop = fleet.dwell_node[vehicles] == pos
-        a_pick = start + sm.leg_times(tt, start, pos, at_stop, pickup)  # idle vehicles: their drive departs at start
-        standing = at_stop & (pos == pickup)
-        dwell = self.dwell_per_passenger_s + np.where(standing, 0.0, self.dwell_base_s)
-        a_drop = a_pick + dwell + sm.leg_times(tt, a_pick + dwell, pickup, True, np.full(len(vehicles), dropoff))
-        te = a_drop - now
-        w = weights
-        cost = (
-            w.theta * te
-            + (1 - w.theta) * ((a_drop - a_pick) + w.alpha * (a_pick - t_submit))
-            + (1 - w.theta) * w.beta * te * te
+        """The kernel's answer for vehicles without stops, with one pickup node per vehicle and no
+        deadlines (rebalancing scores relocations as such pseudo-requests): same leg times, dwell
+        rule and route cost as the kernel; a test checks the two agree."""
+        vehicles = np.asarray(vehicles, np.int64)
+        ints, floats = np.empty((5, len(vehicles)), np.int32), np.empty((4, len(vehicles)))
+        empty_routes(
+            vehicles,
+            np.asarray(pickup, np.int64),
+            int(dropoff),
+            float(t_submit),
+            float(now),
+            *self.empty_route_args(fleet, weights),
+            _in_field_order(ints, floats),
         )
-        n = len(vehicles)
-        return Candidates(
-            vehicle=np.asarray(vehicles, dtype=np.int32),
-            pickup_pos=np.zeros(n, np.int32),
-            dropoff_pos=np.zeros(n, np.int32),
-            cost_before=np.zeros(n),
-            cost_after=cost,
-            end_node_before=pos.astype(np.int32),
-            end_time_before=np.full(n, now),
-            end_node_after=np.full(n, dropoff, dtype=np.int32),
-            end_time_after=a_drop,
+        return Candidates(*_in_field_order(ints, floats))
+
+    def relocation_rounds(
+        self,
+        idle: np.ndarray,
+        pickup: np.ndarray,
+        targets: np.ndarray,
+        now: float,
+        fleet: FleetState,
+        weights: CostWeights,
+        rule: ChoiceRule,
+    ) -> np.ndarray:
+        """For each of ``targets`` in turn the vehicle ``rule`` chooses among the ``idle`` not yet
+        chosen, each scored by :meth:`empty_routes` with its ``pickup``
+        (:func:`~ridepool_sumo.core.relocation_kernel.choose_relocations`)."""
+        self._out(len(idle))
+        if self._scratch.shape[1] < len(idle):
+            self._scratch = np.empty((3, len(idle)))
+        return choose_relocations(
+            np.asarray(idle, np.int64),
+            np.asarray(pickup, np.int64),
+            targets,
+            float(now),
+            self.empty_route_args(fleet, weights),
+            rule,
+            self._out_rows,
+            self._scratch,
+            np.empty((len(NM_RL_RECORD), len(targets))),
+        )
+
+    def empty_route_args(self, fleet: FleetState, weights: CostWeights) -> tuple:
+        """:func:`~ridepool_sumo.core.relocation_kernel.empty_routes`' fleet, times, stops and costs."""
+        tt, sm = self.travel_times, self.stop_model
+        return (
+            fleet.pos_time,
+            fleet.pos_node,
+            fleet.dwell_node,
+            tt.time_layers,
+            float(tt.layer_start_s),
+            float(tt.layer_len_s),
+            sm.leave_node,
+            sm.leave_s,
+            sm.approach_s,
+            sm.leg_overhead_s,
+            weights.theta,
+            weights.alpha,
+            weights.beta,
+            self.dwell_base_s,
+            self.dwell_per_passenger_s,
         )
 
 

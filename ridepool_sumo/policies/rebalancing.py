@@ -119,6 +119,11 @@ class ValueRebalancer(Rebalancer):
         pick_node = np.full(self.zones.n_zones, -1, np.int64)  # one random node per surplus zone
         for z in np.unique(zone_of).tolist():
             pick_node[z] = int(self.rng.choice(self.zones.zone_nodes[z]))
+        rule = self.policy.choice_rule()
+        if rule is not None:  # the same rounds, compiled
+            targets = np.array([self.rng.choice(self.zones.zone_nodes[z]) for z in deficit[: len(idle)]], np.int64)
+            chosen = search.relocation_rounds(idle, pick_node[zone_of], targets, now, fleet, self.policy.weights, rule)
+            return [Relocation(int(v), int(t), "rl") for v, t in zip(chosen, targets)]
         free = np.ones(len(idle), np.bool_)
         orders = []
         for z in deficit.tolist():
