@@ -198,6 +198,13 @@ def nm_rl_with(values: np.ndarray, node_zone: np.ndarray):
     return make_policy("nm-rl", ServiceParams(), values=table, node_zone=node_zone)
 
 
+def random_requests(rng: np.random.Generator, n_nodes: int, n: int, horizon_s: float) -> pd.DataFrame:
+    """``n`` requests submitted uniformly over ``[0, horizon_s)``, each between two distinct random nodes."""
+    t_submit = np.sort(rng.uniform(0, horizon_s, n))
+    origins = rng.integers(0, n_nodes, n)
+    return requests_frame(t_submit, origins, (origins + rng.integers(1, n_nodes, n)) % n_nodes)
+
+
 def requests_frame(t_submit, origins, dests) -> pd.DataFrame:
     n = len(t_submit)
     return pd.DataFrame(

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import line_network, random_network, requests_frame
+from helpers import line_network, random_network, random_requests, requests_frame
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from invariants import check_run_invariants
@@ -85,9 +85,7 @@ def test_old_routes_kept_within_a_step_give_the_searches_of_fresh_ones(graph_see
     travel = TravelTimes(random_network(20, graph_seed, extent_m=2000.0), use_cache=False)
     rng = np.random.default_rng(seed)
     n = 120
-    t_submit = np.sort(rng.uniform(0, 900, n))
-    origins = rng.integers(0, 20, n)
-    requests = requests_frame(t_submit, origins, (origins + rng.integers(1, 20, n)) % 20)
+    requests = random_requests(rng, 20, n, 900)
     params = ServiceParams(capacity=4)
     backend = StaticBackend(HourlyTravelTimes(travel.network, 0.0, use_cache=False) if hourly else travel, params)
     ctl = Controller(backend, make_policy("myopic", params), backend.travel_times, params, np.zeros(20, np.int32))
@@ -114,9 +112,7 @@ def test_the_compiled_matching_loop_decides_as_the_loop_in_python(graph_seed, po
     travel = TravelTimes(random_network(15, graph_seed, extent_m=2500.0), use_cache=False)
     rng = np.random.default_rng(seed)
     n = 90
-    t_submit = np.sort(rng.uniform(0, 900, n))
-    origins = rng.integers(0, 15, n)
-    requests = requests_frame(t_submit, origins, (origins + rng.integers(1, 15, n)) % 15)
+    requests = random_requests(rng, 15, n, 900)
     initial = rng.integers(0, 15, 3).astype(np.int32)
     params = ServiceParams(capacity=int(rng.integers(2, 7)))
     node_zone = np.arange(15) % 3
@@ -160,9 +156,7 @@ def test_a_request_offered_again_is_searched_among_changed_plans_only(graph_seed
     travel = TravelTimes(random_network(15, graph_seed, extent_m=4000.0), use_cache=False)
     rng = np.random.default_rng(seed)
     n = 80
-    t_submit = np.sort(rng.uniform(0, 900, n))
-    origins = rng.integers(0, 15, n)
-    requests = requests_frame(t_submit, origins, (origins + rng.integers(1, 15, n)) % 15)
+    requests = random_requests(rng, 15, n, 900)
     params = ServiceParams(capacity=capacity, max_wait_s=300.0)
     node_zone = np.zeros(15, dtype=np.int32)
     initial = rng.integers(0, 15, 2).astype(np.int32)

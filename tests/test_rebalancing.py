@@ -6,7 +6,15 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import line_network, one_node_zones, random_network, requests_frame, search_of, value_table
+from helpers import (
+    line_network,
+    one_node_zones,
+    random_network,
+    random_requests,
+    requests_frame,
+    search_of,
+    value_table,
+)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from invariants import check_run_invariants
@@ -227,8 +235,7 @@ def test_invariants_hold_with_rebalancing(graph_seed, fleet, n_requests, kind, d
     net = random_network(20, graph_seed, extent_m=4000.0)
     travel = TravelTimes(net, use_cache=False)
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
-    o = rng.integers(0, 20, n_requests)
-    req = requests_frame(np.sort(rng.uniform(0, 1800, n_requests)), o, (o + rng.integers(1, 20, n_requests)) % 20)
+    req = random_requests(rng, 20, n_requests, 1800)
     policy = make_policy("myopic", PARAMS)
     zones = SimpleNamespace(
         n_zones=3, node_zone=np.arange(20, dtype=np.int32) % 3, zone_nodes=[np.arange(z, 20, 3) for z in range(3)]
@@ -255,8 +262,7 @@ def test_compiled_value_rebalancing_relocates_as_the_loop_in_python(graph_seed, 
     travel = TravelTimes(random_network(20, graph_seed, extent_m=4000.0), use_cache=False)
     rng = np.random.default_rng(seed)
     n = 40
-    o = rng.integers(0, 20, n)
-    req = requests_frame(np.sort(rng.uniform(0, 1800, n)), o, (o + rng.integers(1, 20, n)) % 20)
+    req = random_requests(rng, 20, n, 1800)
     initial = rng.integers(0, 20, 6)
     zones = SimpleNamespace(
         n_zones=3, node_zone=np.arange(20, dtype=np.int32) % 3, zone_nodes=[np.arange(z, 20, 3) for z in range(3)]
