@@ -19,6 +19,7 @@ import pytest
 from helpers import assert_drawn_png, write_tripinfo
 
 import ridepool_sumo.apps.study.__main__ as study_cli
+import ridepool_sumo.apps.study.report_paper as report_paper
 from ridepool_sumo.apps.study.__main__ import main as study_main
 from ridepool_sumo.apps.study.__main__ import run_study
 from ridepool_sumo.apps.study.collect import collect, current_committed_rows, record_of, study_runs
@@ -139,12 +140,13 @@ def test_study_runs_reuses_records_failures_and_reports(tmp_path):
     assert pd.read_csv(folder / "comparison.csv").shape[0] == 3
 
 
-def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(tmp_path, capsys):
+def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(tmp_path, capsys, monkeypatch):
     """Run folders are not committed: on another machine a study keeps a run's row of the committed
     comparison.csv (same KPIs, its source said) and does not run it again, until the row is stale
     (another code digest, or a SUMO row from a table too old to say its traffic mode); a table
     that is not one is one line naming it. A stale row stays in the table (a report rebuilt without
-    its folder keeps it), out of the report's numbers."""
+    its folder keeps it), out of the report's numbers. (The reports' figures are another test's.)"""
+    monkeypatch.setattr(report_paper, "plot_panels", lambda stats, variants, path, title: path)
     study = load_study(write_study(tmp_path / "s", TINY))
     assert run_study(study, InThisProcess(), progress=False) == 0
     before = pd.read_csv(study.folder / "comparison.csv").set_index("run")
