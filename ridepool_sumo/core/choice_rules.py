@@ -27,17 +27,19 @@ class ChoiceRule(NamedTuple):
     values: np.ndarray  # V(t, z), float64 (intervals, zones); NM-RL only
     node_zone: np.ndarray  # int64 (nodes,)
     lam: float
-    gamma: float
+    gamma_pow: np.ndarray  # γ^0, γ^1, ... as numpy's power makes them (its pow is not libm's)
     interval_s: float
 
 
 def least_cost_increase() -> ChoiceRule:
-    return ChoiceRule(LEAST_COST_INCREASE, np.zeros((1, 1)), np.zeros(1, np.int64), 0.0, 0.0, 1.0)
+    return ChoiceRule(LEAST_COST_INCREASE, np.zeros((1, 1)), np.zeros(1, np.int64), 0.0, np.ones(1), 1.0)
 
 
 def nm_rl(values: np.ndarray, node_zone: np.ndarray, lam: float, gamma: float, interval_s: float) -> ChoiceRule:
+    """γ's powers for up to four days of intervals ahead: a plan ends within its day and the drain."""
+    powers = gamma ** np.arange(4 * len(values), dtype=np.float64)
     return ChoiceRule(
-        NM_RL, np.ascontiguousarray(values, np.float64), np.asarray(node_zone, np.int64), lam, gamma, interval_s
+        NM_RL, np.ascontiguousarray(values, np.float64), np.asarray(node_zone, np.int64), lam, powers, interval_s
     )
 
 
@@ -125,11 +127,13 @@ def choose(rule, now, count, outs, scratch, record, k):
         n_int = rule.values.shape[0]
         k_now = np.floor(now / rule.interval_s)
         for q in range(count):
-            dt_before = np.floor(out_etb[q] / rule.interval_s) - k_now
-            dt_after = np.floor(out_eta[q] / rule.interval_s) - k_now
+            dt_before = int(np.floor(out_etb[q] / rule.interval_s) - k_now)
+            dt_after = int(np.floor(out_eta[q] / rule.interval_s) - k_now)
+            if dt_after >= len(rule.gamma_pow):
+                raise ValueError("a plan ends more than four days ahead")
             v_before = rule.values[_interval(out_etb[q], rule.interval_s, n_int), rule.node_zone[out_enb[q]]]
             v_after = rule.values[_interval(out_eta[q], rule.interval_s, n_int), rule.node_zone[out_ena[q]]]
-            future[q] = rule.gamma**dt_after * v_after - rule.gamma**dt_before * v_before
+            future[q] = rule.gamma_pow[dt_after] * v_after - rule.gamma_pow[dt_before] * v_before
             gain[q] = out_cb[q] - out_ca[q]
             score[q] = -(rule.lam * gain[q] + future[q])  # the largest gain is the least of its negation
     best = 0
