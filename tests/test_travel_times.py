@@ -1,16 +1,20 @@
-"""The all-pairs oracle against networkx Dijkstra on the real network, cache and refresh."""
+"""The all-pairs oracle against networkx Dijkstra on the real network, cache and refresh; the hourly stack."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import networkx as nx
 import numpy as np
 import pytest
 from helpers import random_network
 
+from ridepool_sumo.core.insertion import InsertionSearch
 from ridepool_sumo.network import TravelTimes
+from ridepool_sumo.network.hourly import HourlyTravelTimes
 
 
-def test_times_and_lengths_equal_networkx_dijkstra(manhattan):
+def test_times_and_paths_equal_networkx_dijkstra(manhattan):
     net, tt = manhattan.network, manhattan.travel_times
     g = net.to_networkx()
     rng = np.random.default_rng(7)
@@ -24,8 +28,6 @@ def test_times_and_lengths_equal_networkx_dijkstra(manhattan):
             assert path[0] == source and path[-1] == target
             along = sum(g[a][b]["time"] for a, b in zip(path, path[1:]))
             assert along == pytest.approx(times[int(target)], rel=1e-6)
-            length = sum(g[a][b]["length"] for a, b in zip(path, path[1:]))
-            assert tt.dist_m[source, target] == pytest.approx(length, rel=1e-5)
 
 
 def test_diagonal_and_connectivity(manhattan):
@@ -49,3 +51,23 @@ def test_cache_roundtrip_and_refresh(tmp_path, monkeypatch):
     assert len(list((tmp_path / "travel_times").iterdir())) == 2
     with pytest.raises(ValueError, match="positive"):
         again.refresh(np.zeros(net.n_edges))
+
+
+def test_hourly_stack_slides_in_place_to_what_a_fresh_stack_holds():
+    """The stack slides hour by hour in place (one stack in memory); each slide must hold what a
+    stack built at that hour holds, and the planner's fastest-layer bound must follow it."""
+    net = random_network(30, 5)
+    rng = np.random.default_rng(3)
+    net = dataclasses.replace(net, hourly_by_column_s=net.hourly_by_column_s * rng.uniform(1.0, 3.0, (net.n_edges, 24)))
+    stack = HourlyTravelTimes(net, 0.0, use_cache=False)
+    search = InsertionSearch(stack, 0.0, 0.0)
+    search._row_tables()
+    for hour in (1, 2, 5, 6, 23, 24):
+        stack.advance(hour * 3600.0 + 10.0)
+        fresh = HourlyTravelTimes(net, hour * 3600.0, use_cache=False)
+        assert stack.hours == fresh.hours and stack.layer_start_s == fresh.layer_start_s
+        assert np.array_equal(stack.time_layers, fresh.time_layers)
+        assert np.array_equal(stack.next_hop_layers, fresh.next_hop_layers)
+        assert np.shares_memory(stack.time_s, stack.time_layers)
+        assert np.array_equal(stack.time_s, fresh.time_s)
+        assert np.array_equal(search._row_tables()[0], fresh.time_layers.min(axis=0).T)

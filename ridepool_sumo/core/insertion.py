@@ -67,7 +67,7 @@ class InsertionSearch:
         self.stop_model = stop_model or StopModel.at_nodes(travel_times.time_s.shape[0])
         self._buffers = (np.empty((5, 0), np.int32), np.empty((4, 0)))
         self._out_rows: tuple[np.ndarray, ...] = ()
-        self._to: tuple[np.ndarray, np.ndarray] | None = None  # (the table it is of, a transposed table)
+        self._to: tuple[tuple, np.ndarray] | None = None  # ((the table it is of, its start), a transposed table)
         self._row_buffer = np.empty((4, 0), np.float32)
         self._cache: RouteCache = route_cache(0, 0)
         self._step_s: float | None = None  # the open step
@@ -118,10 +118,14 @@ class InsertionSearch:
         tt = self.travel_times
         layers = tt.time_layers
         one = layers.shape[0] == 1
-        key = tt.time_s if one else layers  # a single table's layer view is made anew at each read
-        if self._to is None or self._to[0] is not key:
-            self._to = (key, np.ascontiguousarray((layers[0] if one else layers.min(axis=0)).T))
-            self._row_buffer = np.empty((4, layers.shape[1]), np.float32)
+        # a single table's layer view is made anew at each read; a stack slides in place
+        key = (tt.time_s if one else layers, tt.layer_start_s)
+        if self._to is None or self._to[0][0] is not key[0] or self._to[0][1] != key[1]:
+            n = layers.shape[1]
+            to = self._to[1] if self._to is not None and self._to[1].shape == (n, n) else np.empty((n, n), np.float32)
+            _fastest_transposed(layers, to)
+            self._to = (key, to)
+            self._row_buffer = np.empty((4, n), np.float32)
         return self._to[1], self._row_buffer, one
 
     def _out(self, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -356,6 +360,16 @@ class InsertionSearch:
             self.dwell_base_s,
             self.dwell_per_passenger_s,
         )
+
+
+def _fastest_transposed(layers: np.ndarray, out: np.ndarray, block: int = 256) -> None:
+    """``out[j, i]`` = the fastest layer's time from ``i`` to ``j``, a block of rows at a time (a
+    whole-table temporary would cost another table's memory, a strided write 5x the time)."""
+    rows = np.empty((block, layers.shape[2]), layers.dtype)
+    for i in range(0, layers.shape[1], block):
+        k = min(block, layers.shape[1] - i)
+        np.min(layers[:, i : i + k], axis=0, out=rows[:k])
+        out[:, i : i + k] = rows[:k].T
 
 
 def _in_field_order(ints: np.ndarray, floats: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -33,27 +33,36 @@ class HourlyTravelTimes:
 
     def advance(self, t: float) -> None:
         """Slide the stack to the clock hour of ``t`` (hours count on past midnight: 24 = 00:00 next
-        day). Only the stacks are kept: an hour still in the stack is copied from it, a new one is
-        read from its :class:`~ridepool_sumo.network.TravelTimes` (cached on disk), which is then
-        dropped with its path lengths, so that a day holds two stacks at most, not four hours'
-        tables beside them."""
+        day). The stack slides in place: hours still in it move down a layer, a new one is read
+        from its :class:`~ridepool_sumo.network.TravelTimes` (cached on disk), which is dropped
+        at once, so that a day holds one stack and one hour's tables at most."""
         base = int(t // HOUR_S) - HOURS_BEHIND
         hours = range(base, base + HOURS_BEHIND + 1 + HOURS_AHEAD)
         if hours == self.hours:
             return
-        n = self.network.n_nodes
-        times = np.empty((len(hours), n, n), np.float32)
-        hops = np.empty((len(hours), n, n), np.int32)
-        for k, h in enumerate(hours):
-            if h in self.hours:
-                times[k], hops[k] = self.time_layers[h - self.hours.start], self.next_hop_layers[h - self.hours.start]
-            else:
+        if not len(self.hours):
+            n = self.network.n_nodes
+            self.time_layers = np.empty((len(hours), n, n), np.float32)
+            self.next_hop_layers = np.empty((len(hours), n, n), np.int32)
+        times, hops = self.time_layers, self.next_hop_layers
+        old = self.hours
+        layers = list(enumerate(hours))  # a kept hour moves onto a layer already moved (or read)
+        for k, h in layers if base >= old.start else layers[::-1]:
+            if h in old and h - old.start != k:
+                times[k], hops[k] = times[h - old.start], hops[h - old.start]
+            elif h not in old:
                 table = TravelTimes(self.network, self.network.hourly_time_s(h % 24), use_cache=self.use_cache)
                 times[k], hops[k] = table.time_s, table.next_hop
                 self.csr_indptr, self.csr_to, self.csr_length_m = table.csr_indptr, table.csr_to, table.csr_length_m
-        self.time_layers, self.next_hop_layers, self.hours = times, hops, hours
+                del table
+        self.hours = hours
         self.layer_start_s = base * HOUR_S
         self.time_s, self.next_hop = times[HOURS_BEHIND], hops[HOURS_BEHIND]  # the clock hour's
+
+    def release(self) -> None:
+        """Drop the stack (hundreds of MB) when the run has ended; ``advance`` builds it anew."""
+        self.hours = range(0)
+        del self.time_layers, self.next_hop_layers, self.time_s, self.next_hop
 
     @property
     def n_nodes(self) -> int:

@@ -1,11 +1,11 @@
-"""All-pairs travel-time oracle: dense times, next hops and path lengths, cached on disk.
+"""All-pairs travel-time oracle: dense times and next hops, cached on disk.
 
 Planning asks for millions of node-to-node times per simulated hour, so they are precomputed as a
 dense float32 matrix ``time_s[from, to]`` (67 MB for Manhattan). Dijkstra runs once from every node
 on the *reversed* graph: its distance row for target ``j`` is the column ``time(·, j)`` and its
 predecessor row is the first hop of every node towards ``j``, so one all-pairs run yields both the
-times and a next-hop table for moving vehicles along paths. Path lengths in metres follow from the
-next-hop table by dynamic programming. Tables are cached under a hash of the graph and edge times,
+times and a next-hop table for moving vehicles along paths (their distances are summed link by link
+as they drive, so no all-pairs length table is kept). Tables are cached under a hash of the graph and edge times,
 so the static simulator and SUMO refreshes with recurring edge times reload in well under a second.
 """
 
@@ -19,7 +19,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
@@ -28,35 +27,15 @@ from ridepool_sumo.data.roads import RoadNetwork
 from ridepool_sumo.paths import cache_dir, usual_mode
 
 log = logging.getLogger(__name__)
-_TABLES = ("time_s", "next_hop", "dist_m")
+_TABLES = ("time_s", "next_hop")
 _CACHE_FORMAT = "tt-v1"
 
 
-@numba.njit(cache=True, parallel=True)
-def _path_lengths(time_s: np.ndarray, next_hop: np.ndarray, indptr, indices, edge_len) -> np.ndarray:
-    """dist[i, j] = len(i, h) + dist[h, j] with h = next_hop[i, j], filled in order of time to j."""
-    n = time_s.shape[0]
-    dist = np.zeros((n, n), dtype=np.float32)
-    for j in numba.prange(n):
-        order = np.argsort(time_s[:, j])
-        for i in order:
-            if i == j:
-                continue
-            h = next_hop[i, j]
-            length = 0.0
-            for k in range(indptr[i], indptr[i + 1]):
-                if indices[k] == h:
-                    length = edge_len[k]
-                    break
-            dist[i, j] = length + dist[h, j]
-    return dist
-
-
 class TravelTimes:
-    """Shortest travel times, next hops and path lengths between all node pairs of a network.
+    """Shortest travel times and next hops between all node pairs of a network.
 
-    ``time_s[i, j]`` (float32, s), ``next_hop[i, j]`` (int32, -1 on the diagonal), ``dist_m[i, j]``
-    (float32, metres along the time-shortest path). ``refresh`` swaps in new edge times in place.
+    ``time_s[i, j]`` (float32, s), ``next_hop[i, j]`` (int32, -1 on the diagonal). ``refresh``
+    swaps in new edge times in place.
     """
 
     def __init__(self, network: RoadNetwork, edge_times_s: np.ndarray | None = None, use_cache: bool = True):
@@ -98,7 +77,6 @@ class TravelTimes:
                 log.info("travel times built in %.0f s", time.perf_counter() - t0)
         self.time_s: np.ndarray = tables["time_s"]
         self.next_hop: np.ndarray = tables["next_hop"]
-        self.dist_m: np.ndarray = tables["dist_m"]
 
     def _cache_key(self, edge_times_s: np.ndarray) -> str:
         h = hashlib.sha256(_CACHE_FORMAT.encode())
@@ -109,7 +87,7 @@ class TravelTimes:
     def replace_times(self, time_s: np.ndarray, edge_times_s: np.ndarray) -> None:
         """Swap in a time matrix computed elsewhere (see :func:`all_pairs_times`) for planning.
 
-        Only ``time_s`` changes; ``next_hop`` and ``dist_m`` keep describing the last full build,
+        Only ``time_s`` changes; ``next_hop`` keeps describing the last full build,
         which is right for a backend that routes its vehicles itself (SUMO).
         """
         if time_s.shape != self.time_s.shape:
@@ -125,8 +103,7 @@ class TravelTimes:
         time_s = np.ascontiguousarray(dist_rev.T, dtype=np.float32)
         next_hop = np.ascontiguousarray(pred_rev.T, dtype=np.int32)
         next_hop[next_hop < 0] = -1
-        dist_m = _path_lengths(time_s, next_hop, self.csr_indptr, self.csr_to, self.csr_length_m)
-        return {"time_s": time_s, "next_hop": next_hop, "dist_m": dist_m}
+        return {"time_s": time_s, "next_hop": next_hop}
 
     # -- queries --------------------------------------------------------------------------------
     @property

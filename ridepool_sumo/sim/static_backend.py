@@ -239,7 +239,8 @@ class StaticBackend:
         return f"vehicle {v} at node {f.pos_node[v]} until t={f.pos_time[v]:.0f} s, next stop node {f.stop_node[v, 0]} ({f.n_stops[v]} stops)"
 
     def close(self) -> None:
-        pass
+        if isinstance(self.travel_times, HourlyTravelTimes):
+            self.travel_times.release()  # before the run's tables are summarised and written
 
     def run_info(self) -> None:
         return None

@@ -34,7 +34,7 @@ def main() -> None:
         t0 = time.perf_counter()
         tt = TravelTimes(net)
         warm = time.perf_counter() - t0
-    mem = sum(a.nbytes for a in (tt.time_s, tt.next_hop, tt.dist_m)) / 2**20
+    mem = sum(a.nbytes for a in (tt.time_s, tt.next_hop)) / 2**20
     rng = np.random.default_rng(0)
     o = rng.integers(0, net.n_nodes, args.lookups).astype(np.int32)
     d = rng.integers(0, net.n_nodes, args.lookups).astype(np.int32)
@@ -44,7 +44,7 @@ def main() -> None:
     print(f"nodes {net.n_nodes}, edges {net.n_edges}")
     print(f"cold build (incl. first-call compile if not cached): {cold:.2f} s")
     print(f"reload from cache: {warm:.3f} s")
-    print(f"tables in memory: {mem:.0f} MiB (time float32, next hop int32, distance float32)")
+    print(f"tables in memory: {mem:.0f} MiB (time float32, next hop int32)")
     print(f"vectorized lookups: {args.lookups / look / 1e6:.1f} M/s (checksum {float(vals.sum()):.4g})")
 
 
