@@ -45,7 +45,6 @@ from ridepool_sumo.scenario.closures import CLOSED_TIME_S, closed_edges
 from ridepool_sumo.scenario.spec import CalibrationFleet, ClosureSpec, read_spec, scenario_files
 from ridepool_sumo.sim.controller import Controller
 from ridepool_sumo.sim.sumo.backend import SumoBackend
-from ridepool_sumo.sim.sumo.planning_times import Drive
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import weighted_quantiles
@@ -991,13 +990,14 @@ def test_a_drive_observed_on_a_route_that_changed_starts_over(closed_background_
     sc, *_, backend = closed_background_run
     times = backend.times
     route = np.array([0, 1, 2])
-    times._drive[0] = Drive(route, 1, 10.0, 100.0)
+    n = len(times.drives.index)
+    edge, lane_pos, served = np.full(n, 5), np.full(n, 20.0), np.zeros(n, np.bool_)
+    vids = [f"v{v}" for v in range(n)]
     seen = times._seen_real.copy()
-    times.observe_drive(0, "v0", 5, 20.0, len(route), 130.0, False)  # index past the booked route's end
-    assert 0 not in times._drive and np.array_equal(times._seen_real, seen)
-    times._drive[0] = Drive(route, 1, 10.0, 100.0)
-    times.observe_drive(0, "v0", 5, 20.0, 2, 130.0, False)  # on another edge than the booked route's
-    assert 0 not in times._drive and np.array_equal(times._seen_real, seen)
+    for index in (len(route), 2):  # past the booked route's end; on another edge than the booked route's
+        times.drives.begin(0, route, 1, 10.0, 100.0)
+        times.observe_drives(np.array([0]), vids, edge, lane_pos, np.full(n, index), 130.0, served)
+        assert times.drives.index[0] == -1 and np.array_equal(times._seen_real, seen)
 
 
 def test_stopping_taxis_pull_over(closed_background_run):

@@ -133,11 +133,12 @@ class SumoBackend(StateSync):
                 f"{sc.vtype_file}: the taxi vType seats {seats} persons, the service capacity is "
                 f"{self.params.capacity}; make them equal"
             )
-        self.times.start(t0, t_end)
+        self.times.start(t0, t_end, fleet.n_vehicles)
         TaxiInsertion(traci, sc).insert_fleet(fleet.pos_node)
         self.jams = JamRelief(traci, self.background, t_end)
         self._next_person = 0
         self.reservation: dict[int, str] = {}  # request row -> SUMO reservation id
+        self._reserved = np.zeros(len(book), np.bool_)  # the rows in it
         self._person_row: dict[str, int] = {}
         n = fleet.n_vehicles
         self._leg_t = np.full(n, np.nan)

@@ -18,7 +18,6 @@ import concurrent.futures
 import logging
 import os
 import tempfile
-from typing import NamedTuple
 
 import numpy as np
 
@@ -28,6 +27,7 @@ from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.scenario import SumoScenario
+from ridepool_sumo.sim.sumo.drives import Drives
 
 log = logging.getLogger(__name__)
 MAX_CONGESTION_FACTOR = 10.0
@@ -37,15 +37,6 @@ LEG_PRIOR = 20
 REFRESH_DEADBAND = 0.05
 """Edge times that moved less than this (relative) are kept: no all-pairs rebuild for noise."""
 _RAM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
-
-
-class Drive(NamedTuple):
-    """Where a driving taxi was at the last step: its route (edge indices), route index, lane position, time."""
-
-    route: np.ndarray
-    index: int
-    lane_pos_m: float
-    t_s: float
 
 
 class PlanningTimes:
@@ -76,8 +67,9 @@ class PlanningTimes:
         """Whether the planning times follow what taxis realise."""
         return self._pool is not None
 
-    def start(self, t0: float, t_end: float) -> None:
-        """Speeds and planning times of time ``t0``, sent to SUMO; the measurement starts."""
+    def start(self, t0: float, t_end: float, n_vehicles: int) -> None:
+        """Speeds and planning times of time ``t0``, sent to SUMO; the measurement of the fleet's drives starts."""
+        self.drives = Drives(n_vehicles)
         self._speeds_of: tuple | None = None  # (clock hour or None,) of the speeds set in SUMO
         self._routing_times: np.ndarray | None = None  # edge times SUMO routes with
         self.set_speeds(t0)
@@ -88,7 +80,6 @@ class PlanningTimes:
         n_edges = self.scenario.network.n_edges
         self._seen_real, self._seen_planned = np.zeros(n_edges), np.zeros(n_edges)
         self._leg_extra_s, self._legs_seen = 0.0, 0
-        self._drive: dict[int, Drive] = {}
         self._pending_refresh: concurrent.futures.Future | None = None
         self._pool = worker_pool(1) if self.plan_times == "sumo" else None
         self._next_refresh = t0 + self.refresh_s
@@ -103,33 +94,36 @@ class PlanningTimes:
     # -- measurement ------------------------------------------------------------------------------
     def forget_drive(self, v: int) -> None:
         """Taxi v's next step is not a continued drive (a new plan, a stop)."""
-        self._drive.pop(v, None)
+        self.drives.forget(v)
 
-    def observe_drive(self, v: int, vid: str, e: int, lane_pos: float, index: int, t: float, served: bool) -> None:
-        """Book what taxi v realised since the last step on the edges it covered (see the module
-        docstring); a step with a stop at either end or a stop served in between is not driving."""
-        length, planned = self.scenario.network.length_m, self.edge_time
-        prev = self._drive.get(v)
-        if prev is None or served or index < prev.index:
-            route = np.array([self.edge_index[x] for x in self.traci.vehicle.getRoute(vid)], dtype=np.int64)
-            self._drive[v] = Drive(route, index, lane_pos, t)
-            return
-        route, i0, pos0, t0 = prev
-        if index >= len(route) or route[index] != e:  # the route changed (a gridlock relief, SUMO's taxi device)
-            self._drive.pop(v)
-            return
-        covered = route[i0 : index + 1]
-        share = planned[covered].copy()
-        share[0] *= 1.0 - pos0 / length[covered[0]]
-        share[-1] -= (1.0 - lane_pos / length[e]) * planned[e]
-        share = np.maximum(share, 0.0)
-        total = share.sum()
-        if total > 0:
-            self._seen_real[covered] += (t - t0) * share / total
-            self._seen_planned[covered] += share
-        else:  # no progress at all: the whole step was spent on this edge
-            self._seen_real[e] += t - t0
-        self._drive[v] = Drive(route, index, lane_pos, t)
+    def observe_drives(
+        self,
+        moving: np.ndarray,
+        vids: list[str],
+        edge: np.ndarray,
+        lane_pos: np.ndarray,
+        route_index: np.ndarray,
+        t: float,
+        served: np.ndarray,
+    ) -> None:
+        """Book what the ``moving`` taxis realised since the last step on the edges they covered
+        (see the module docstring); a step with a stop at either end or a stop served in between
+        is not driving: the taxi's drive starts anew there, on the route SUMO gives it."""
+        new = self.drives.advance(
+            moving,
+            edge,
+            lane_pos,
+            route_index,
+            t,
+            served,
+            self.edge_time,
+            self.scenario.network.length_m,
+            self._seen_real,
+            self._seen_planned,
+        )
+        for v in new.tolist():
+            route = np.array([self.edge_index[x] for x in self.traci.vehicle.getRoute(vids[v])], dtype=np.int64)
+            self.drives.begin(v, route, int(route_index[v]), float(lane_pos[v]), t)
 
     def observe_leg(self, start: float, arrival: float, a: int, b: int) -> None:
         """What a driven leg took beyond its planned time without the per-leg term (clipped to

@@ -28,33 +28,39 @@ class StateSync:
 
     # -- state synchronisation ----------------------------------------------------------------------
     def _sync(self, t: float) -> StepReport:
-        traci, f, book = self.traci, self.fleet, self.book
-        state: dict[str, int] = {}
-        for res in traci.person.getTaxiReservations(0):
-            pid = res.persons[0]
-            state[pid] = res.state
-            row = self._person_row.get(pid)
-            if row is not None and row not in self.reservation:
-                self.reservation[row] = res.id
+        f = self.fleet
+        state = self._reservation_states()
         self._remove_rejected()
         stops: list[StopRecord] = []
         legs: list[LegRecord] = []
-        for v in np.flatnonzero(f.n_stops).tolist():
-            if f.n_stops[v] == 1 and f.stop_kind[v, 0] == RELOCATE:
+        with_stops = np.flatnonzero(f.n_stops)
+        relocating = (f.n_stops[with_stops] == 1) & (f.stop_kind[with_stops, 0] == RELOCATE)
+        planned = np.arange(f.stop_req.shape[1]) < f.n_stops[with_stops, None]
+        rows = np.where(planned, f.stop_req[with_stops], 0)
+        gone = (state[rows] == 0) & self._reserved[rows]  # delivered: SUMO forgets the reservation
+        picked = (f.stop_kind[with_stops] == PICKUP) & (state[rows] == RESERVATION_PICKED_UP)
+        done = planned & (gone | picked) & ~relocating[:, None]
+        for i in np.flatnonzero(relocating | done.any(axis=1)).tolist():  # in taxi order, as booked
+            v = int(with_stops[i])
+            if relocating[i]:
                 self._check_relocation(v, t, stops, legs)
-                continue
-            done = []
-            for k in range(int(f.n_stops[v])):
-                r, kind = int(f.stop_req[v, k]), int(f.stop_kind[v, k])
-                st = state.get(f"p{book.request_id[r]}")
-                gone = st is None and r in self.reservation  # delivered: SUMO forgets the reservation
-                if gone or (kind == PICKUP and st == RESERVATION_PICKED_UP):
-                    done.append(k)
-            if done:
-                self._book_served(v, done, t, stops, legs)
+            else:
+                self._book_served(v, np.flatnonzero(done[i]).tolist(), t, stops, legs)
         self._update_positions(t)
         legs, self._cut_legs = self._cut_legs + legs, []
         return step_report(stops, legs)
+
+    def _reservation_states(self) -> np.ndarray:
+        """Each request row's SUMO reservation state now (0: none, or no longer: delivered); a
+        reservation seen for the first time is remembered by its id (the plans name it)."""
+        state = np.zeros(len(self.book), np.int8)
+        for res in self.traci.person.getTaxiReservations(0):
+            row = self._person_row.get(res.persons[0])
+            if row is not None:
+                state[row] = res.state
+                if not self._reserved[row]:
+                    self.reservation[row], self._reserved[row] = res.id, True
+        return state
 
     def _check_relocation(self, v: int, t: float, stops: list[StopRecord], legs: list[LegRecord]) -> None:
         """A relocation is done once the taxi stands on the target node's stop link."""
@@ -189,11 +195,10 @@ class StateSync:
             else:
                 f.pos_time[v], f.dwell_node[v] = t + remaining + rest[v], -1
         if self.times.live:
-            for v in moving.tolist():
-                route_index = int(rows[v][tc.VAR_ROUTE_INDEX])
-                self.times.observe_drive(
-                    v, vids[v], int(edge[v]), float(lane_pos[v]), route_index, t, v in self._served_now
-                )
+            route_index = np.array([r[tc.VAR_ROUTE_INDEX] if r else -1 for r in rows], dtype=np.int64)
+            served = np.zeros(f.n_vehicles, np.bool_)
+            served[list(self._served_now)] = True
+            self.times.observe_drives(moving, vids, edge, lane_pos, route_index, t, served)
         self._served_now.clear()
 
     def _release_if_done(self, v: int, current) -> bool:
