@@ -62,10 +62,7 @@ def main() -> None:
             initial_nodes=run.nodes,
             capacity=run.params.capacity,
             request_id=np.arange(int(window.sum())),
-            **{
-                f: getattr(book, f)[window]
-                for f in ("t_submit", "origin", "dest", "latest_pickup", "latest_dropoff")
-            },
+            **{f: getattr(book, f)[window] for f in ("t_submit", "origin", "dest", "latest_pickup", "latest_dropoff")},
         )
         side = Path(__file__).with_name("ridepy_side.py")
         done = subprocess.run([args.ridepy_python, str(side), str(case)], capture_output=True, text=True, check=True)

@@ -45,7 +45,12 @@ def main(path: str) -> None:
             delivery_timewindow_max=float(ld),
         )
         for i, t, o, d, lp, ld in zip(
-            case["request_id"], case["t_submit"], case["origin"], case["dest"], case["latest_pickup"], case["latest_dropoff"]
+            case["request_id"],
+            case["t_submit"],
+            case["origin"],
+            case["dest"],
+            case["latest_pickup"],
+            case["latest_dropoff"],
         )
     ]
     cpu0 = time.process_time()
