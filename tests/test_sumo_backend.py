@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import subprocess
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pandas as pd
 import pytest
+import sumolib
 from conftest import with_seats
 from helpers import dense_demand, parse_stopinfo, requests_frame, run
 from invariants import check_plan_order
@@ -20,6 +22,8 @@ from ridepool_sumo.sim.controller import Controller, RunAborted
 from ridepool_sumo.sim.sumo.backend import SumoBackend
 from ridepool_sumo.sim.sumo.books import booking_order
 from ridepool_sumo.sim.sumo.planning_times import realised_edge_times
+from ridepool_sumo.sumo_io.command import sumo_command
+from ridepool_sumo.sumo_io.outputs import FCD_FILE, FCD_SUMO_FILE, fcd_to_parquet
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +77,36 @@ def test_sumo_outputs_agree_with_the_controller(pooled_run):
     served = tables["requests"][tables["requests"]["status"] == "served"]
     assert all(rides[r] == f"v{v}" for r, v in zip(served["request_id"], served["vehicle"]))
     assert (out / "fcd.parquet").is_file()
+
+
+def test_the_fcd_table_holds_what_sumos_xml_fcd_says(grid, tmp_path):
+    """The FCD SUMO writes as Parquet, read into the project's table, against the same run's XML
+    FCD parsed by sumolib: the same taxis at the same times on the same edges, positions and
+    speeds within the XML's 2 decimals; vehicles that are not taxis are left out."""
+    ids = grid.sumo_edge_ids
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        "<routes>"
+        + "".join(
+            f'<vehicle id="{vid}" depart="{k * 3}"><route edges="{ids[e]} {ids[int(np.flatnonzero(grid.network.edge_from == grid.network.edge_to[e])[0])]}"/></vehicle>'
+            for k, (vid, e) in enumerate([("v0", 0), ("v1", 5), ("bg0", 9), ("v12", 9)])
+        )
+        + "</routes>"
+    )
+    for name in ("fcd.xml", FCD_SUMO_FILE):
+        options = ["--fcd-output", str(tmp_path / name), "--device.fcd.period", "2"]
+        subprocess.run(sumo_command(grid.net_file, [grid.vtype_file], routes=routes, options=options), check=True)
+    table = fcd_to_parquet(tmp_path / FCD_SUMO_FILE, tmp_path / FCD_FILE)
+    xml = [
+        (float(step.time), int(veh.id[1:]), veh.lane.rsplit("_", 1)[0], float(veh.pos), float(veh.speed))
+        for step in sumolib.xml.parse(str(tmp_path / "fcd.xml"), "timestep")
+        for veh in step.vehicle or []
+        if veh.id.startswith("v")
+    ]
+    assert len(table) == len(xml) > 20 and set(table["vehicle"]) == {0, 1, 12}
+    assert table[["t_s", "vehicle", "edge"]].values.tolist() == [list(r[:3]) for r in xml]
+    assert np.allclose(table[["pos_m", "speed_mps"]].to_numpy(), [r[3:] for r in xml], atol=0.006)
+    assert pd.read_parquet(tmp_path / FCD_FILE).equals(table)
 
 
 def test_pooling_and_redispatch_with_passenger_aboard(pooled_run):

@@ -12,6 +12,7 @@ from helpers import random_network
 from ridepool_sumo.core.insertion import InsertionSearch
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
+from ridepool_sumo.network.travel_times import all_pairs_times
 
 
 def test_times_and_paths_equal_networkx_dijkstra(manhattan):
@@ -71,3 +72,19 @@ def test_hourly_stack_slides_in_place_to_what_a_fresh_stack_holds():
         assert np.shares_memory(stack.time_s, stack.time_layers)
         assert np.array_equal(stack.time_s, fresh.time_s)
         assert np.array_equal(search._row_tables()[0], fresh.time_layers.min(axis=0).T)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_compiled_all_pairs_times_equal_scipys_to_the_last_bit(seed):
+    """The SUMO refresh's compiled Dijkstra against scipy's (the full build's), on random networks
+    with random link times, float32 for float32; and a disconnected network is refused."""
+    rng = np.random.default_rng(seed)
+    net = random_network(int(rng.integers(5, 60)), seed)
+    times = net.time_s * rng.uniform(0.5, 4.0, net.n_edges)
+    assert np.array_equal(
+        all_pairs_times(net.n_nodes, net.edge_from, net.edge_to, times), TravelTimes(net, times, use_cache=False).time_s
+    )
+    one_way = np.flatnonzero(net.edge_from == net.edge_from[0])
+    keep = np.setdiff1d(np.arange(net.n_edges), np.flatnonzero(net.edge_to == net.edge_to[one_way[0]]))
+    with pytest.raises(ValueError, match="not strongly connected"):
+        all_pairs_times(net.n_nodes, net.edge_from[keep], net.edge_to[keep], times[keep])

@@ -35,6 +35,7 @@ from ridepool_sumo.paths import SCENARIOS_DIR, check_output
 from ridepool_sumo.results import git_commit, package_versions, read_tables
 from ridepool_sumo.run_config import DEFAULT_SCENARIO, RunConfig, make_run_config
 from ridepool_sumo.scenario.spec import read_spec
+from ridepool_sumo.sumo_io.outputs import FCD_FILE
 
 log = logging.getLogger(__name__)
 DEFAULT_FLEET = 7000
@@ -51,7 +52,7 @@ def episodes_of_run(run_dir: Path, manifest: dict, zones: ZoneMap, config: TDCon
 
         scenario = build_scenario(manifest["config"].get("scenario", "manhattan"), manifest.get("data_dir"))
         tables = read_tables(run_dir, ("assignments",))
-        fcd = pd.read_parquet(Path(run_dir) / "sumo" / "fcd.parquet")
+        fcd = pd.read_parquet(Path(run_dir) / "sumo" / FCD_FILE)
         ep = episodes_from_fcd(
             fcd,
             fcd_nodes(scenario, fcd),

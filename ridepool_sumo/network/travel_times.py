@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from ridepool_sumo.data.roads import RoadNetwork
+from ridepool_sumo.network.dijkstra import dijkstra_rows
 from ridepool_sumo.paths import cache_dir, usual_mode
 
 log = logging.getLogger(__name__)
@@ -99,7 +100,9 @@ class TravelTimes:
 
     def _compute(self, edge_times_s: np.ndarray) -> dict[str, np.ndarray]:
         net = self.network
-        dist_rev, pred_rev = _reverse_dijkstra(net.n_nodes, net.edge_from, net.edge_to, edge_times_s, True)
+        reverse = _reverse_graph(net.n_nodes, net.edge_from, net.edge_to, edge_times_s)
+        dist_rev, pred_rev = dijkstra(reverse, directed=True, return_predecessors=True)
+        _check_connected(dist_rev)
         time_s = np.ascontiguousarray(dist_rev.T, dtype=np.float32)
         next_hop = np.ascontiguousarray(pred_rev.T, dtype=np.int32)
         next_hop[next_hop < 0] = -1
@@ -130,19 +133,23 @@ class TravelTimes:
         return nodes
 
 
-def _reverse_dijkstra(n_nodes: int, edge_from, edge_to, edge_times_s, predecessors: bool):
-    reverse = sp.csr_matrix((edge_times_s, (edge_to, edge_from)), shape=(n_nodes, n_nodes))
-    out = dijkstra(reverse, directed=True, return_predecessors=predecessors)
-    dist_rev = out[0] if predecessors else out
-    if not np.isfinite(dist_rev).all():
+def _reverse_graph(n_nodes: int, edge_from, edge_to, edge_times_s) -> sp.csr_matrix:
+    """The graph with every link reversed: a search from j on it finds the times of all nodes to j."""
+    return sp.csr_matrix((np.asarray(edge_times_s, np.float64), (edge_to, edge_from)), shape=(n_nodes, n_nodes))
+
+
+def _check_connected(times: np.ndarray) -> None:
+    if not np.isfinite(times).all():
         raise ValueError("road network is not strongly connected: some node pairs have no path")
-    return out
 
 
 def all_pairs_times(n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray) -> np.ndarray:
-    """Times only (float32 [from, to]); a plain function so a worker process can run it."""
-    dist_rev = _reverse_dijkstra(n_nodes, edge_from, edge_to, edge_times_s, False)
-    return np.ascontiguousarray(dist_rev.T, dtype=np.float32)
+    """Times only (float32 [from, to]), by the compiled Dijkstra (scipy's distances, faster); a
+    plain function so a worker process can run it."""
+    reverse = _reverse_graph(n_nodes, edge_from, edge_to, edge_times_s)
+    rows = dijkstra_rows(reverse.indptr.astype(np.int64), reverse.indices.astype(np.int64), reverse.data)
+    _check_connected(rows)
+    return np.ascontiguousarray(rows.T)
 
 
 def all_pairs_times_to_file(

@@ -17,11 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 
 TRIPINFO_FILE = "tripinfo.xml"
 STOPINFO_FILE = "stopinfo.xml"
 STATISTICS_FILE = "statistics.xml"
-FCD_COLUMNS = ["t_s", "vehicle", "edge", "pos_m", "speed_mps", "x", "y"]
+FCD_SUMO_FILE = "fcd.sumo.parquet"
+FCD_FILE = "fcd.parquet"
 
 
 def read_tripinfo(path: Path, prefix: str = "") -> pd.DataFrame:
@@ -153,29 +155,29 @@ def read_edgedata(path: Path, sumo_edge_ids: list[str]) -> dict[float, tuple[np.
     return out
 
 
-def fcd_to_parquet(xml_file: Path, parquet_file: Path) -> pd.DataFrame:
-    """SUMO FCD (vehicles ``v<index>`` only) as a table: t_s, vehicle, edge, pos_m, speed_mps, x, y."""
-    rows = []
-    t = 0.0
-    for event, elem in ET.iterparse(xml_file, events=("start", "end")):
-        if event == "start" and elem.tag == "timestep":
-            t = float(elem.get("time"))
-        elif event == "end" and elem.tag == "vehicle":
-            lane = elem.get("lane", "")
-            rows.append(
-                (
-                    t,
-                    int(elem.get("id")[1:]),
-                    lane.rsplit("_", 1)[0],
-                    float(elem.get("pos", "nan")),
-                    float(elem.get("speed")),
-                    float(elem.get("x")),
-                    float(elem.get("y")),
-                )
-            )
-            elem.clear()
-        elif event == "end" and elem.tag == "timestep":
-            elem.clear()
-    df = pd.DataFrame(rows, columns=FCD_COLUMNS)
+def fcd_to_parquet(sumo_file: Path, parquet_file: Path) -> pd.DataFrame:
+    """SUMO's FCD, as SUMO writes it for a ``.parquet`` file name (:data:`FCD_SUMO_FILE`; floats in
+    binary, where XML would round them to 2 decimals and cost SUMO and this reader a third of a
+    quiet hour's wall time), as a table of the taxis (``v<index>``): t_s, vehicle, edge, pos_m,
+    speed_mps, x, y, written to ``parquet_file``."""
+    columns = ["timestep_time", "vehicle_id", "vehicle_lane", "vehicle_pos", "vehicle_speed", "vehicle_x", "vehicle_y"]
+    raw = pq.read_table(sumo_file, columns=columns, read_dictionary=["vehicle_id", "vehicle_lane"]).to_pandas()
+    taxi = np.array([x.startswith("v") for x in raw["vehicle_id"].cat.categories] + [False])
+    raw = raw[taxi[raw["vehicle_id"].cat.codes.to_numpy()]]  # code -1: a time step with no vehicle
+    vid, lane = raw["vehicle_id"].cat, raw["vehicle_lane"].cat
+    df = pd.DataFrame(
+        {
+            "t_s": raw["timestep_time"].to_numpy(np.float64),
+            "vehicle": np.array([int(x[1:]) if x.startswith("v") else -1 for x in vid.categories], np.int64)[
+                vid.codes.to_numpy()
+            ],
+            # a lane's edge; code -1 (no lane: a taxi between links) picks the appended ""
+            "edge": np.array([x.rsplit("_", 1)[0] for x in lane.categories] + [""], object)[lane.codes.to_numpy()],
+            "pos_m": raw["vehicle_pos"].to_numpy(np.float64),
+            "speed_mps": raw["vehicle_speed"].to_numpy(np.float64),
+            "x": raw["vehicle_x"].to_numpy(np.float64),
+            "y": raw["vehicle_y"].to_numpy(np.float64),
+        }
+    )
     df.to_parquet(parquet_file, index=False, compression="zstd")
     return df

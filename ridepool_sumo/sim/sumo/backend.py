@@ -42,7 +42,7 @@ from ridepool_sumo.sim.sumo.taxi_state import (
     at_stop,
     describe_taxi,
 )
-from ridepool_sumo.sumo_io.outputs import fcd_to_parquet
+from ridepool_sumo.sumo_io.outputs import FCD_FILE, FCD_SUMO_FILE, fcd_to_parquet
 from ridepool_sumo.traffic.gridlock import StallWatch
 from ridepool_sumo.traffic.volumes import background_dir
 from ridepool_sumo.traffic.world import free_flow_hour
@@ -325,9 +325,9 @@ class SumoBackend(StateSync):
         self.traffic_stats = {**traffic_statistics(self.output_dir, self._window), **relief}
         if self.background:
             self.traffic_stats["background_dropped"] = dataclasses.asdict(self.jams.drained)
-        fcd = self.output_dir / "fcd.xml"
+        fcd = self.output_dir / FCD_SUMO_FILE
         if fcd.is_file():
-            fcd_to_parquet(fcd, self.output_dir / "fcd.parquet")
+            fcd_to_parquet(fcd, self.output_dir / FCD_FILE)
             fcd.unlink()
 
     def run_info(self) -> RunInfo:

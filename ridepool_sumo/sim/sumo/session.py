@@ -10,7 +10,7 @@ import numpy as np
 
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sumo_io.command import NO_JUMPS, TAXI_DEVICE, sumo_command
-from ridepool_sumo.sumo_io.outputs import STATISTICS_FILE, STOPINFO_FILE, TRIPINFO_FILE
+from ridepool_sumo.sumo_io.outputs import FCD_SUMO_FILE, STATISTICS_FILE, STOPINFO_FILE, TRIPINFO_FILE
 from ridepool_sumo.traffic.match import EDGEDATA_FILE
 from ridepool_sumo.traffic.trips import window_hours, with_warmup, write_trips
 from ridepool_sumo.traffic.volumes import calibrated_volumes
@@ -50,7 +50,7 @@ def run_command(
         *TAXI_DEVICE,
         *NO_JUMPS,
         "--fcd-output",
-        str(out / "fcd.xml"),
+        str(out / FCD_SUMO_FILE),
         "--device.fcd.period",
         str(FCD_PERIOD_S),
         "--device.fcd.begin",
