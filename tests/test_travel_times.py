@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 
 import networkx as nx
@@ -12,7 +13,9 @@ from helpers import random_network
 from ridepool_sumo.core.insertion import InsertionSearch
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
-from ridepool_sumo.network.travel_times import all_pairs_times
+from ridepool_sumo.network.travel_times import all_pairs_columns, times_from_columns
+from ridepool_sumo.processes import worker_pool
+from ridepool_sumo.sim.sumo.rebuild import Rebuild
 
 
 def test_times_and_paths_equal_networkx_dijkstra(manhattan):
@@ -76,15 +79,37 @@ def test_hourly_stack_slides_in_place_to_what_a_fresh_stack_holds():
 
 @pytest.mark.parametrize("seed", range(8))
 def test_compiled_all_pairs_times_equal_scipys_to_the_last_bit(seed):
-    """The SUMO refresh's compiled Dijkstra against scipy's (the full build's), on random networks
-    with random link times, float32 for float32; and a disconnected network is refused."""
+    """The SUMO refresh's compiled Dijkstra, built in two shares of columns, against scipy's (the
+    full build's), on random networks with random link times, float32 for float32; and a
+    disconnected network is refused."""
     rng = np.random.default_rng(seed)
     net = random_network(int(rng.integers(5, 60)), seed)
     times = net.time_s * rng.uniform(0.5, 4.0, net.n_edges)
-    assert np.array_equal(
-        all_pairs_times(net.n_nodes, net.edge_from, net.edge_to, times), TravelTimes(net, times, use_cache=False).time_s
-    )
+    cut = int(rng.integers(1, net.n_nodes))
+
+    def table(edge_from, edge_to, edge_times):
+        bounds = ((0, cut), (cut, net.n_nodes))
+        return times_from_columns([all_pairs_columns(net.n_nodes, edge_from, edge_to, edge_times, *b) for b in bounds])
+
+    assert np.array_equal(table(net.edge_from, net.edge_to, times), TravelTimes(net, times, use_cache=False).time_s)
     one_way = np.flatnonzero(net.edge_from == net.edge_from[0])
     keep = np.setdiff1d(np.arange(net.n_edges), np.flatnonzero(net.edge_to == net.edge_to[one_way[0]]))
     with pytest.raises(ValueError, match="not strongly connected"):
-        all_pairs_times(net.n_nodes, net.edge_from[keep], net.edge_to[keep], times[keep])
+        table(net.edge_from[keep], net.edge_to[keep], times[keep])
+
+
+def test_a_rebuild_split_between_worker_and_caller_is_the_full_table(tmp_path):
+    """The refresh's rebuild on a worker process: asked for at once (most shares not started: half
+    built by the caller, half handed back) and after the worker finished, it is scipy's table;
+    its share files are gone after, and a discarded rebuild leaves none."""
+    net = random_network(300, 4, extent_m=6000.0)
+    times = net.time_s * np.random.default_rng(4).uniform(0.5, 4.0, net.n_edges)
+    expect = TravelTimes(net, times, use_cache=False).time_s
+    with worker_pool(1) as pool:
+        assert np.array_equal(Rebuild(pool, net, times, str(tmp_path / "now")).table(), expect)
+        later = Rebuild(pool, net, times, str(tmp_path / "later"))
+        concurrent.futures.wait(later._futures)
+        assert np.array_equal(later.table(), expect)
+        discarded = Rebuild(pool, net, times, str(tmp_path / "gone"))
+        discarded.discard()
+    assert not list(tmp_path.iterdir())

@@ -16,15 +16,16 @@ import numpy as np
 
 
 @numba.njit(cache=True)
-def dijkstra_rows(indptr: np.ndarray, indices: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """``out[s, i]`` = shortest time from ``s`` to ``i`` over the CSR graph (float32; inf where none)."""
+def dijkstra_rows(indptr: np.ndarray, indices: np.ndarray, weights: np.ndarray, first: int, last: int) -> np.ndarray:
+    """``out[s - first, i]`` = shortest time from ``s`` to ``i`` over the CSR graph for the sources
+    ``first <= s < last`` (float32; inf where none), so that shares can be built apart."""
     n = len(indptr) - 1
-    out = np.empty((n, n), np.float32)
+    out = np.empty((last - first, n), np.float32)
     dist = np.empty(n)
     done = np.zeros(n, np.bool_)
     heap_d = np.empty(len(indices) + n)
     heap_v = np.empty(len(indices) + n, np.int64)
-    for s in range(n):
+    for s in range(first, last):
         dist[:] = np.inf
         done[:] = False
         dist[s] = 0.0
@@ -44,7 +45,7 @@ def dijkstra_rows(indptr: np.ndarray, indices: np.ndarray, weights: np.ndarray) 
                     _push(heap_d, heap_v, size, nd, v)
                     size += 1
         for i in range(n):
-            out[s, i] = dist[i]
+            out[s - first, i] = dist[i]
     return out
 
 

@@ -86,7 +86,7 @@ class TravelTimes:
         return h.hexdigest()[:24]
 
     def replace_times(self, time_s: np.ndarray, edge_times_s: np.ndarray) -> None:
-        """Swap in a time matrix computed elsewhere (see :func:`all_pairs_times`) for planning.
+        """Swap in a time matrix computed elsewhere (see :func:`all_pairs_columns`) for planning.
 
         Only ``time_s`` changes; ``next_hop`` keeps describing the last full build,
         which is right for a backend that routes its vehicles itself (SUMO).
@@ -143,22 +143,38 @@ def _check_connected(times: np.ndarray) -> None:
         raise ValueError("road network is not strongly connected: some node pairs have no path")
 
 
-def all_pairs_times(n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray) -> np.ndarray:
-    """Times only (float32 [from, to]), by the compiled Dijkstra (scipy's distances, faster); a
-    plain function so a worker process can run it."""
+def all_pairs_columns(
+    n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, first: int, last: int
+) -> np.ndarray:
+    """The times to nodes ``first .. last - 1`` from every node, one row per target (columns of the
+    table, float32), by the compiled Dijkstra (scipy's distances, faster); a plain function, so
+    that a worker process can build a share."""
     reverse = _reverse_graph(n_nodes, edge_from, edge_to, edge_times_s)
-    rows = dijkstra_rows(reverse.indptr.astype(np.int64), reverse.indices.astype(np.int64), reverse.data)
-    _check_connected(rows)
-    return np.ascontiguousarray(rows.T)
+    return dijkstra_rows(reverse.indptr.astype(np.int64), reverse.indices.astype(np.int64), reverse.data, first, last)
 
 
-def all_pairs_times_to_file(
-    n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, path: str
+def all_pairs_columns_to_file(
+    n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, first: int, last: int, path: str
 ) -> str:
-    """:func:`all_pairs_times` written to ``path`` (.npy): handing 67 MB back through a process
-    pipe costs more than the file on a RAM disk."""
-    np.save(path, all_pairs_times(n_nodes, edge_from, edge_to, edge_times_s))
+    """:func:`all_pairs_columns` written to ``path`` (.npy): handing tens of MB back through a
+    process pipe costs more than the file on a RAM disk."""
+    np.save(path, all_pairs_columns(n_nodes, edge_from, edge_to, edge_times_s, first, last))
     return path
+
+
+def times_from_columns(shares: list[np.ndarray], block: int = 256) -> np.ndarray:
+    """The time table [from, to] of :func:`all_pairs_columns`' shares, in order of their targets,
+    transposed a block of rows at a time (numpy's whole-table transposing copy is 10x slower)."""
+    n = shares[0].shape[1]
+    table = np.empty((n, n), np.float32)
+    first = 0
+    for share in shares:
+        _check_connected(share)
+        for i in range(0, len(share), block):
+            rows = share[i : i + block]
+            table[:, first + i : first + i + len(rows)] = rows.T
+        first += len(share)
+    return table
 
 
 def _save_atomically(folder: Path, tables: dict[str, np.ndarray]) -> None:

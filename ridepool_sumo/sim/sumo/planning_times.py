@@ -14,7 +14,6 @@ in one refresh period later, with the targets of the hour it is swapped in.
 
 from __future__ import annotations
 
-import concurrent.futures
 import logging
 import os
 import tempfile
@@ -24,10 +23,10 @@ import numpy as np
 from ridepool_sumo.calibration.store import Calibration
 from ridepool_sumo.core.stops import StopModel
 from ridepool_sumo.network import TravelTimes
-from ridepool_sumo.network.travel_times import all_pairs_times_to_file
 from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.sumo.drives import Drives
+from ridepool_sumo.sim.sumo.rebuild import Rebuild
 
 log = logging.getLogger(__name__)
 MAX_CONGESTION_FACTOR = 10.0
@@ -80,15 +79,15 @@ class PlanningTimes:
         n_edges = self.scenario.network.n_edges
         self._seen_real, self._seen_planned = np.zeros(n_edges), np.zeros(n_edges)
         self._leg_extra_s, self._legs_seen = 0.0, 0
-        self._pending_refresh: concurrent.futures.Future | None = None
+        self._pending_refresh: Rebuild | None = None
         self._pool = worker_pool(1) if self.plan_times == "sumo" else None
         self._next_refresh = t0 + self.refresh_s
         self._planning_until = t_end
 
     def close(self) -> None:
         if self._pool is not None:
-            if self._pending_refresh is not None and not self._pending_refresh.cancel():
-                os.remove(self._pending_refresh.result())  # a rebuild nobody will use
+            if self._pending_refresh is not None:
+                self._pending_refresh.discard()
             self._pool.shutdown(wait=False, cancel_futures=True)
 
     # -- measurement ------------------------------------------------------------------------------
@@ -151,16 +150,16 @@ class PlanningTimes:
     def refresh(self, t: float) -> None:
         """Measure edge times every ``refresh_s``; the rebuild runs in a worker process while SUMO
         steps on, and is swapped in exactly one period later, when the next measurement is taken
-        (waiting for it if it is not done), so runs stay reproducible whatever the machine's speed
-        and the rebuild overlaps a whole period of SUMO stepping. After the window nothing is
+        (finishing it if it is not done: :class:`~ridepool_sumo.sim.sumo.rebuild.Rebuild`), so
+        runs stay reproducible whatever the machine's speed and the rebuild overlaps a whole
+        period of SUMO stepping. After the window nothing is
         planned any more, so nothing is refreshed."""
         if self._pool is None:
             return
         if self._pending_refresh is not None and t >= self._swap_at - 1e-9:
-            path = self._pending_refresh.result()
-            self.travel_times.replace_times(np.load(path), self._pending_edge_times)
-            os.remove(path)
-            self.edge_time = self._pending_edge_times
+            rebuild = self._pending_refresh
+            self.travel_times.replace_times(rebuild.table(), rebuild.edge_times_s)
+            self.edge_time = rebuild.edge_times_s
             self._set_planning_times(self.edge_time)
             self._pending_refresh = None
             log.debug("t=%.0f: SUMO travel times swapped in", t)
@@ -174,11 +173,9 @@ class PlanningTimes:
             moved = np.abs(measured / self.edge_time - 1.0) > REFRESH_DEADBAND
             if not moved.any():
                 return
-            self._pending_edge_times = np.where(moved, measured, self.edge_time)
-            net = self.scenario.planning_network
-            path = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}.npy")
-            self._pending_refresh = self._pool.submit(
-                all_pairs_times_to_file, net.n_nodes, net.edge_from, net.edge_to, self._pending_edge_times, path
+            tag = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}")
+            self._pending_refresh = Rebuild(
+                self._pool, self.scenario.planning_network, np.where(moved, measured, self.edge_time), tag
             )
 
     def _set_planning_times(self, edge_times_s: np.ndarray) -> None:
