@@ -2,7 +2,7 @@
 
 Prints the wall-time split (SUMO stepping, controller planning, dispatch calls, travel-time
 refresh, state sync, output writing), the target ratio (controller + dispatch + refresh + sync
-over SUMO stepping, <= 35 %), the wall time per simulated hour (the window, the drain after it and,
+over SUMO stepping, <= 25 %), the wall time per simulated hour (the window, the drain after it and,
 with background traffic, the warm-up before it; goal with background traffic: <= 5 min) and the
 KPIs of the SUMO run beside the static-link-time baseline.
 
@@ -74,7 +74,7 @@ def main() -> None:
     print(f"  adding persons       {sm['persons_s']:8.1f} s")
     print(f"  writing/other        {wall - tm['backend_s'] - tm['matching_s'] - tm['dispatch_s']:8.1f} s")
     print(
-        f"(controller + dispatch + refresh + sync) / SUMO stepping = {overhead / sm['stepping_s']:.1%} (target <= 35 %)"
+        f"(controller + dispatch + refresh + sync) / SUMO stepping = {overhead / sm['stepping_s']:.1%} (target <= 25 %)"
     )
     print()
     print(kpi_table({"static": static, "sumo": sumo}))
