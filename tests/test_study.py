@@ -765,3 +765,24 @@ def test_a_study_killed_at_any_moment_loses_and_repeats_nothing_that_finished(tm
     for name, manifest in finished.items():
         assert (runs / name / "manifest.json").read_text() == manifest
     assert len([p for p in runs.glob("*") if (p / "manifest.json").is_file()]) == 3
+
+
+def test_the_realised_vs_data_section_with_no_measured_run_is_empty_not_an_error():
+    """A traffic study whose background runs are all stale or missing has no edgeData rows: the
+    section is left out (an empty selection once made pandas drop every column)."""
+    from ridepool_sumo.apps.study.report_traffic import TrafficSections
+
+    class Lines(TrafficSections):
+        def __init__(self):
+            self.lines = []
+
+        def add(self, *lines):
+            self.lines += lines
+
+    columns = {"world": ["manhattan-background"], "variant": ["myopic"], "fleet": [2000]}
+    measured = pd.DataFrame({**columns, "realised_vs_data": [{"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]})
+    for rows, expect in ((measured.iloc[:0], 0), (measured.assign(realised_vs_data=[float("nan")]), 0), (measured, 1)):
+        report = Lines()
+        report.realised_vs_data(rows)
+        assert sum("| 17" in str(line) or "17 " in str(line) for line in report.lines) >= expect
+        assert bool(report.lines) == bool(expect)

@@ -268,11 +268,8 @@ class TrafficSections:
         if "realised_vs_data" not in rows:
             return
         out = []
-        for _, r in (
-            rows[rows["realised_vs_data"].apply(lambda x: isinstance(x, dict))]
-            .sort_values(["world", "fleet"])
-            .iterrows()
-        ):
+        measured = rows["realised_vs_data"].map(lambda x: isinstance(x, dict)).astype(bool)  # bool also when empty
+        for _, r in rows[measured].sort_values(["world", "fleet"]).iterrows():
             for hour, q in r["realised_vs_data"].items():
                 out.append(
                     [
