@@ -2,7 +2,7 @@
 
 A SUMO run with congestion-aware planning rebuilds the all-pairs table every few simulated
 minutes in a worker process; at night SUMO steps a period faster than scipy's Dijkstra builds
-the table, and the run waits. This one is about twice as fast (a binary heap with lazy deletion
+the table, and the run waits. This one is faster (a binary heap with lazy deletion
 over the CSR arrays). Its distances equal scipy's to the last bit: a node's distance is the
 minimum over its in-neighbours of (their distance + the link time), whatever the order of the
 search, so any correct Dijkstra finds the same float sums. Paths (next hops) are left to scipy,
