@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ridepool_sumo.sim.sumo.drives import Drives
+from ridepool_sumo.sim.sumo.drives import Drives, RouteIndices
 
 
 def reference_step(drives: dict, moving, edge, lane_pos, route_index, t, served, planned, length, real, seen) -> list:
@@ -66,3 +66,15 @@ def test_compiled_drives_book_what_numpy_books_bit_for_bit():
             slow[v] = (routes[v], int(index[v]), float(lane_pos[v]), t)
         assert np.array_equal(real_f, real_s) and np.array_equal(seen_f, seen_s)
     assert real_f.sum() > 0 and (fast.index >= 0).sum() > n_taxis // 2  # drives were followed and booked
+
+
+def test_a_route_is_converted_again_exactly_when_its_edges_changed():
+    """A taxi's route, as edge indices, follows what SUMO says its edges are now: the same edges
+    give the conversion kept from before, other edges (of the same length too) a new one."""
+    edge_index = {f"e{k}": k for k in range(10)}
+    routes = RouteIndices(2, edge_index)
+    first = routes.of(0, ("e3", "e4", "e5"))
+    assert first.tolist() == [3, 4, 5] and routes.of(1, ("e3", "e4", "e5")) is not first
+    assert routes.of(0, ("e3", "e4", "e5")) is first
+    assert routes.of(0, ("e3", "e4", "e6")).tolist() == [3, 4, 6]
+    assert routes.of(0, ("e9",)).tolist() == [9] and routes.of(1, ("e3", "e4", "e5")).tolist() == [3, 4, 5]

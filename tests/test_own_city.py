@@ -355,3 +355,25 @@ def test_a_repeated_trip_id_is_named_by_row(city):
     path = trips_csv(folder / "ids.csv", [row, {**row, "id": 8}, row])
     with pytest.raises(DataError, match=r"ids.csv, row 4, column 'id': 7 is not unique"):
         trip_requests(path, "2025-01-01", net.network, zones, net)
+
+
+def test_a_ride_that_never_moved_is_found_at_its_one_stop(tmp_path):
+    """Seen on a Manhattan run: a request whose origin and destination share a stop was picked up
+    and dropped off at one SUMO stop, and SUMO's person output gave its ride no departure
+    (``depart="-1"``). Its pickup is that stop's, as its drop-off is."""
+    from ridepool_sumo.audit import sumo_stop_times
+    from ridepool_sumo.sumo_io.outputs import STOPINFO_FILE, TRIPINFO_FILE
+
+    (tmp_path / STOPINFO_FILE).write_text(
+        '<stops>\n  <stopinfo id="v1" started="70812.00" ended="74760.00" initialPersons="0" loadedPersons="1"'
+        ' unloadedPersons="1" actType="pickup p7 (3),dropOff p7 (3)"/>\n</stops>\n'
+    )
+    (tmp_path / TRIPINFO_FILE).write_text(
+        '<tripinfos>\n  <personinfo id="p7" depart="70409.00">\n'
+        '    <ride vehicle="v1" depart="-1" arrival="70821.00" routeLength="0.00"/>\n  </personinfo>\n</tripinfos>\n'
+    )
+    served = pd.DataFrame(
+        {"request_id": [7], "vehicle": [1], "status": ["served"], "t_pickup_s": [70812.0], "t_dropoff_s": [70812.0]}
+    )
+    assert sumo_stop_times(served, tmp_path)["violations"] == 0
+    assert sumo_stop_times(served.assign(t_pickup_s=70900.0), tmp_path)["violations"] == 1

@@ -256,3 +256,40 @@ def test_a_taxi_that_leaves_the_network_with_a_plan_fails_the_run_naming_it(grid
         ctl.run(requests, np.asarray(initial), 0.0, 900.0, progress=False)
     assert f"taxi v{backend.lost} left" in str(err.value) and "of request" in str(err.value)
     assert len(err.value.output.tables["requests"]) == len(requests)  # the events until then are kept
+
+
+def test_a_taxi_whose_passenger_boarded_early_stays_parked_when_it_empties(grid, tmp_path):
+    """A plan that drops a passenger at the node where the next one waits, and picks them up only
+    after another drop-off: SUMO lets them board at the first stop (out of plan order), the taxi
+    is sent on without that pickup, and SUMO's taxi device still counts it as on its way to a
+    pickup, so it would not park the taxi when it empties: the taxi would drive off its route's
+    end and leave the network (a 4 h Manhattan run failed so in its drain). It waits at its last
+    drop-off instead, through a long idle time."""
+    from ridepool_sumo.core.state import FleetState, RequestBook
+
+    net, params = grid.network, ServiceParams()
+    tt = TravelTimes(net, use_cache=False)
+    a, x, y, z = 14, 7, 28, 22  # A: a -> x, B: a -> y, C: x -> z
+    start = int(net.edge_from[np.flatnonzero(net.edge_to == a)[0]])
+    book = RequestBook.from_requests(requests_frame([20.0] * 3, [a, a, x], [x, y, z]), tt.time_s, params)
+    fleet = FleetState.create(np.array([start]), params.capacity, 0.0)
+    backend = SumoBackend(grid, tt, params, tmp_path, plan_times="static", refresh_s=300.0)
+    backend.start(fleet, book, 0.0, 2400.0, np.arange(3))
+    reports = [backend.advance_to(30.0)]
+    plan = [(a, PICKUP, 0), (a, PICKUP, 1), (x, DROPOFF, 0), (y, DROPOFF, 1), (x, PICKUP, 2), (z, DROPOFF, 2)]
+    for k, (node, kind, row) in enumerate(plan):
+        fleet.stop_node[0, k], fleet.stop_kind[0, k], fleet.stop_req[0, k] = node, kind, row
+    fleet.n_stops[0] = len(plan)
+    backend.dispatch(np.array([0]), 30.0)
+    reports += [backend.advance_to(t) for t in np.arange(60.0, 2401.0, 30.0)]
+    acts = {
+        (int(r), int(k)): bool(late)
+        for rep in reports
+        for r, k, late in zip(rep.stop_request, rep.stop_kind, rep.stop_out_of_order)
+        if r >= 0
+    }
+    assert set(acts) == {(r, kind) for _, kind, r in plan} and acts[(2, PICKUP)]
+    assert backend.taxis_held_at_last_stop == 1
+    assert fleet.n_stops[0] == 0 and fleet.pos_node[0] == z and fleet.dwell_node[0] == z
+    assert backend.traci.vehicle.getRoadID("v0") == grid.sumo_edge_ids[backend._stop_edge[z]]
+    backend.close()

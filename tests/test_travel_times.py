@@ -13,7 +13,7 @@ from helpers import random_network
 from ridepool_sumo.core.insertion import InsertionSearch
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.network.hourly import HourlyTravelTimes
-from ridepool_sumo.network.travel_times import all_pairs_columns, times_from_columns
+from ridepool_sumo.network.travel_times import all_pairs_columns_into, new_table_file
 from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.sim.sumo.rebuild import Rebuild
 
@@ -78,7 +78,7 @@ def test_hourly_stack_slides_in_place_to_what_a_fresh_stack_holds():
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_compiled_all_pairs_times_equal_scipys_to_the_last_bit(seed):
+def test_compiled_all_pairs_times_equal_scipys_to_the_last_bit(seed, tmp_path):
     """The SUMO refresh's compiled Dijkstra, built in two shares of columns, against scipy's (the
     full build's), on random networks with random link times, float32 for float32; and a
     disconnected network is refused."""
@@ -88,8 +88,11 @@ def test_compiled_all_pairs_times_equal_scipys_to_the_last_bit(seed):
     cut = int(rng.integers(1, net.n_nodes))
 
     def table(edge_from, edge_to, edge_times):
-        bounds = ((0, cut), (cut, net.n_nodes))
-        return times_from_columns([all_pairs_columns(net.n_nodes, edge_from, edge_to, edge_times, *b) for b in bounds])
+        path = str(tmp_path / "table.npy")
+        new_table_file(path, net.n_nodes)
+        for bounds in ((0, cut), (cut, net.n_nodes)):
+            all_pairs_columns_into(path, net.n_nodes, edge_from, edge_to, edge_times, *bounds)
+        return np.load(path)
 
     assert np.array_equal(table(net.edge_from, net.edge_to, times), TravelTimes(net, times, use_cache=False).time_s)
     one_way = np.flatnonzero(net.edge_from == net.edge_from[0])
@@ -101,7 +104,7 @@ def test_compiled_all_pairs_times_equal_scipys_to_the_last_bit(seed):
 def test_a_rebuild_split_between_worker_and_caller_is_the_full_table(tmp_path):
     """The refresh's rebuild on a worker process: asked for at once (most shares not started: half
     built by the caller, half handed back) and after the worker finished, it is scipy's table;
-    its share files are gone after, and a discarded rebuild leaves none."""
+    its table file is gone after, and a discarded rebuild leaves none."""
     net = random_network(300, 4, extent_m=6000.0)
     times = net.time_s * np.random.default_rng(4).uniform(0.5, 4.0, net.n_edges)
     expect = TravelTimes(net, times, use_cache=False).time_s

@@ -14,6 +14,7 @@ from ridepool_sumo.core.match_step import OfferLog, StepMatches, _match_step, of
 from ridepool_sumo.core.relocation_kernel import choose_relocations, empty_routes
 from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
+from ridepool_sumo.network.travel_times import write_transposed
 
 
 @dataclass(frozen=True)
@@ -364,12 +365,12 @@ class InsertionSearch:
 
 def _fastest_transposed(layers: np.ndarray, out: np.ndarray, block: int = 256) -> None:
     """``out[j, i]`` = the fastest layer's time from ``i`` to ``j``, a block of rows at a time (a
-    whole-table temporary would cost another table's memory, a strided write 5x the time)."""
+    whole-table temporary would cost another table's memory)."""
     rows = np.empty((block, layers.shape[2]), layers.dtype)
     for i in range(0, layers.shape[1], block):
         k = min(block, layers.shape[1] - i)
         np.min(layers[:, i : i + k], axis=0, out=rows[:k])
-        out[:, i : i + k] = rows[:k].T
+        write_transposed(out, i, rows[:k])
 
 
 def _in_field_order(ints: np.ndarray, floats: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -153,28 +153,29 @@ def all_pairs_columns(
     return dijkstra_rows(reverse.indptr.astype(np.int64), reverse.indices.astype(np.int64), reverse.data, first, last)
 
 
-def all_pairs_columns_to_file(
-    n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, first: int, last: int, path: str
-) -> str:
-    """:func:`all_pairs_columns` written to ``path`` (.npy): handing tens of MB back through a
-    process pipe costs more than the file on a RAM disk."""
-    np.save(path, all_pairs_columns(n_nodes, edge_from, edge_to, edge_times_s, first, last))
-    return path
+def all_pairs_columns_into(
+    path: str, n_nodes: int, edge_from: np.ndarray, edge_to: np.ndarray, edge_times_s: np.ndarray, first: int, last: int
+) -> None:
+    """:func:`all_pairs_columns` written into columns ``first .. last - 1`` of the time table
+    [from, to] in the .npy file at ``path`` (:func:`new_table_file`), mapped shared: every process
+    that builds a share writes its columns in place, so nobody copies the table back through a pipe
+    or transposes it afterwards."""
+    columns = all_pairs_columns(n_nodes, edge_from, edge_to, edge_times_s, first, last)
+    _check_connected(columns)
+    write_transposed(np.load(path, mmap_mode="r+"), first, columns)
 
 
-def times_from_columns(shares: list[np.ndarray], block: int = 256) -> np.ndarray:
-    """The time table [from, to] of :func:`all_pairs_columns`' shares, in order of their targets,
-    transposed a block of rows at a time (numpy's whole-table transposing copy is 10x slower)."""
-    n = shares[0].shape[1]
-    table = np.empty((n, n), np.float32)
-    first = 0
-    for share in shares:
-        _check_connected(share)
-        for i in range(0, len(share), block):
-            rows = share[i : i + block]
-            table[:, first + i : first + i + len(rows)] = rows.T
-        first += len(share)
-    return table
+def new_table_file(path: str, n_nodes: int) -> None:
+    """An n x n float32 time table in the .npy file at ``path``, for :func:`all_pairs_columns_into`."""
+    np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=(n_nodes, n_nodes)).flush()
+
+
+def write_transposed(out: np.ndarray, first: int, rows: np.ndarray, block: int = 256) -> None:
+    """``out[:, first + k] = rows[k]``, a block of rows at a time: numpy's whole-table transposing
+    copy, or one strided write, is 5-10x slower."""
+    for i in range(0, len(rows), block):
+        part = rows[i : i + block]
+        out[:, first + i : first + i + len(part)] = part.T
 
 
 def _save_atomically(folder: Path, tables: dict[str, np.ndarray]) -> None:

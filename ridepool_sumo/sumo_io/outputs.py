@@ -66,14 +66,15 @@ class Ride:
 
 
 def read_rides(path: Path) -> dict[int, Ride]:
-    """Per request id (person ``p<id>``): the finished taxi ride of SUMO's person output."""
+    """Per request id (person ``p<id>``): the finished taxi ride of SUMO's person output. A ride
+    that never moved (origin and destination at one stop) has no departure in SUMO's output
+    (``depart="-1"``): the person boarded by the time they left."""
     out = {}
     for p in ET.parse(path).getroot().iter("personinfo"):
         ride = p.find("ride")
         if ride is not None and ride.get("vehicle", "").startswith("v") and float(ride.get("arrival", "-1")) >= 0:
-            out[int(p.get("id")[1:])] = Ride(
-                int(ride.get("vehicle")[1:]), float(ride.get("depart")), float(ride.get("arrival"))
-            )
+            depart, arrival = float(ride.get("depart")), float(ride.get("arrival"))
+            out[int(p.get("id")[1:])] = Ride(int(ride.get("vehicle")[1:]), depart if depart >= 0 else arrival, arrival)
     return out
 
 

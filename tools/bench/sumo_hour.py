@@ -12,6 +12,7 @@ KPIs of the SUMO run beside the static-link-time baseline.
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -54,6 +55,7 @@ def main() -> None:
             inputs=inputs,
         )
         wall = time.perf_counter() - t0
+        calls = json.loads((root / "sumo" / "manifest.json").read_text())["sumo"]["dispatch_calls"]
     tm, sm = sumo["timings"], sumo["timings"]["sumo"]
     controller = tm["matching_s"]
     overhead = controller + sm["dispatch_s"] + sm["refresh_s"] + sm["sync_s"]
@@ -69,7 +71,9 @@ def main() -> None:
     print(f"  SUMO stepping        {sm['stepping_s']:8.1f} s")
     print(f"  state sync           {sm['sync_s']:8.1f} s")
     print(f"  controller planning  {controller:8.1f} s")
-    print(f"  dispatch calls       {sm['dispatch_s']:8.1f} s")
+    print(
+        f"  dispatch calls       {sm['dispatch_s']:8.1f} s ({calls:,} dispatchTaxi, {1e3 * sm['dispatch_s'] / max(calls, 1):.2f} ms each)"
+    )
     print(f"  travel-time refresh  {sm['refresh_s']:8.1f} s (all-pairs in a worker process)")
     print(f"  adding persons       {sm['persons_s']:8.1f} s")
     print(f"  writing/other        {wall - tm['backend_s'] - tm['matching_s'] - tm['dispatch_s']:8.1f} s")

@@ -37,25 +37,12 @@ from ridepool_sumo.sim.sumo.jams import JamRelief
 from ridepool_sumo.sim.sumo.planning_times import PlanningTimes
 from ridepool_sumo.sim.sumo.session import TaxiInsertion, begin_of, close_edges, run_command, write_background
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
-from ridepool_sumo.sim.sumo.sync import StateSync
-from ridepool_sumo.sim.sumo.taxi_state import (
-    at_stop,
-    describe_taxi,
-)
+from ridepool_sumo.sim.sumo.sync import SUBSCRIBED, StateSync
+from ridepool_sumo.sim.sumo.taxi_state import at_stop, counts_a_pickup, describe_taxi
 from ridepool_sumo.sumo_io.outputs import FCD_FILE, FCD_SUMO_FILE, fcd_to_parquet
 from ridepool_sumo.traffic.gridlock import StallWatch
 from ridepool_sumo.traffic.volumes import background_dir
 from ridepool_sumo.traffic.world import free_flow_hour
-
-SUBSCRIBED = (
-    tc.VAR_ROAD_ID,
-    tc.VAR_LANEPOSITION,
-    tc.VAR_STOPSTATE,
-    tc.VAR_ROUTE_INDEX,
-    tc.VAR_WAITING_TIME,
-    tc.VAR_DISTANCE,
-)
-"""What the state sync reads of every taxi every step, in one call."""
 
 
 class SumoBackend(StateSync):
@@ -108,10 +95,12 @@ class SumoBackend(StateSync):
         )
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
+        self.dispatch_calls = 0
         self.out_of_order_stops = 0
         self.stale_stops_released = 0
         self.idle_drives = 0
         self.stops_resumed = 0
+        self.taxis_held_at_last_stop = 0
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self, fleet: FleetState, book: RequestBook, t0: float, t_end: float, rows: np.ndarray) -> None:
@@ -263,11 +252,14 @@ class SumoBackend(StateSync):
         traci, vid = self.traci, f"v{v}"
         sequence = [self.reservation[int(r)] for r in f.stop_req[v, : f.n_stops[v]].tolist()]
         current = traci.vehicle.getStops(vid, 1) if at_stop(traci, vid) else ()
+        self.dispatch_calls += 1
         try:
             traci.vehicle.dispatchTaxi(vid, sequence)
         except traci.TraCIException as exc:
             self.dispatch_errors += 1
             raise RuntimeError(f"SUMO refused the plan of taxi v{v} at t={t}: {sequence}: {exc}") from exc
+        if len(set(sequence)) == len(sequence) and counts_a_pickup(traci, vid):
+            self._wait_at_last_stop(vid)
         if current and self._release_if_done(v, traci.vehicle.getStops(vid, 1)):
             return
         if current and current[0].arrival >= 0 and current[0].actType.startswith(("pickup", "dropOff")):
@@ -278,6 +270,17 @@ class SumoBackend(StateSync):
                 # a reached stop's duration is what remains of it
                 traci.vehicle.setStopParameter(vid, 0, "duration", f"{max(current[0].duration, 0.0):.1f}")
                 self.stops_resumed += 1
+
+    def _wait_at_last_stop(self, vid: str) -> None:
+        """A plan of passengers aboard only (each reservation once), sent to a taxi SUMO still counts
+        as on its way to a pickup (:func:`~.taxi_state.counts_a_pickup`): SUMO would end its last
+        drop-off stop and let it drive to its route's end, off the network. Its last stop is made
+        to wait for a passenger, as SUMO's idling stop of an empty taxi does (a taxi that stands
+        at it is sent on by its next plan: :meth:`_release_if_done`)."""
+        stops = self.traci.vehicle.getStops(vid)
+        if stops:
+            self.traci.vehicle.setStopParameter(vid, len(stops) - 1, "triggered", "person")
+            self.taxis_held_at_last_stop += 1
 
     def _relocate(self, v: int, node: int) -> None:
         """Send an idle taxi to a node's stop link: a parking stop of 0 s that it then idles at.
@@ -336,10 +339,12 @@ class SumoBackend(StateSync):
             "net_file": str(sc.net_file),
             "version": str(libsumo.getVersion()),
             "dispatch_errors": self.dispatch_errors,
+            "dispatch_calls": self.dispatch_calls,
             "out_of_order_stops": self.out_of_order_stops,
             "stale_stops_released": self.stale_stops_released,
             "idle_drives": self.idle_drives,
             "stops_resumed_after_redispatch": self.stops_resumed,
+            "taxis_held_at_last_stop": self.taxis_held_at_last_stop,
             "calibration": self.calibration.key,
             "calibration_folder": shown_path(calibration_dir(sc)),
             "background_calibration_folder": shown_path(background_dir(sc)) if sc.background else None,

@@ -26,7 +26,7 @@ class Drives:
         self.route_len = np.zeros(n_vehicles, np.int64)
         self.routes = np.zeros((n_vehicles, 64), np.int64)
 
-    def forget(self, v: int) -> None:
+    def forget(self, v: int | np.ndarray) -> None:
         self.index[v] = -1
 
     def begin(self, v: int, route: np.ndarray, index: int, lane_pos_m: float, t: float) -> None:
@@ -74,6 +74,24 @@ class Drives:
             new,
         )
         return new[:n_new]
+
+
+class RouteIndices:
+    """Each taxi's SUMO route as edge indices, converted again only when its edges changed: most
+    drives begin after a stop, on the route the last dispatch gave. (SUMO reuses route ids for
+    new routes, so the id cannot tell.)"""
+
+    def __init__(self, n_vehicles: int, edge_index: dict[str, int]) -> None:
+        self._edge_index = edge_index
+        self._edges: list[tuple[str, ...]] = [()] * n_vehicles
+        self._indices = [np.empty(0, np.int64)] * n_vehicles
+
+    def of(self, v: int, edges: tuple[str, ...]) -> np.ndarray:
+        """The indices of ``edges``, taxi v's route now."""
+        if edges != self._edges[v]:
+            self._indices[v] = np.fromiter(map(self._edge_index.__getitem__, edges), np.int64, len(edges))
+            self._edges[v] = edges
+        return self._indices[v]
 
 
 @numba.njit(cache=True)

@@ -25,7 +25,7 @@ from ridepool_sumo.core.stops import StopModel
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.scenario import SumoScenario
-from ridepool_sumo.sim.sumo.drives import Drives
+from ridepool_sumo.sim.sumo.drives import Drives, RouteIndices
 from ridepool_sumo.sim.sumo.rebuild import Rebuild
 
 log = logging.getLogger(__name__)
@@ -69,6 +69,7 @@ class PlanningTimes:
     def start(self, t0: float, t_end: float, n_vehicles: int) -> None:
         """Speeds and planning times of time ``t0``, sent to SUMO; the measurement of the fleet's drives starts."""
         self.drives = Drives(n_vehicles)
+        self._routes = RouteIndices(n_vehicles, self.edge_index)
         self._speeds_of: tuple | None = None  # (clock hour or None,) of the speeds set in SUMO
         self._routing_times: np.ndarray | None = None  # edge times SUMO routes with
         self.set_speeds(t0)
@@ -91,8 +92,8 @@ class PlanningTimes:
             self._pool.shutdown(wait=False, cancel_futures=True)
 
     # -- measurement ------------------------------------------------------------------------------
-    def forget_drive(self, v: int) -> None:
-        """Taxi v's next step is not a continued drive (a new plan, a stop)."""
+    def forget_drive(self, v: int | np.ndarray) -> None:
+        """Taxi v's (or taxis v's) next step is not a continued drive (a new plan, a stop)."""
         self.drives.forget(v)
 
     def observe_drives(
@@ -121,7 +122,7 @@ class PlanningTimes:
             self._seen_planned,
         )
         for v in new.tolist():
-            route = np.array([self.edge_index[x] for x in self.traci.vehicle.getRoute(vids[v])], dtype=np.int64)
+            route = self._routes.of(v, self.traci.vehicle.getRoute(vids[v]))
             self.drives.begin(v, route, int(route_index[v]), float(lane_pos[v]), t)
 
     def observe_leg(self, start: float, arrival: float, a: int, b: int) -> None:

@@ -21,6 +21,10 @@ from ridepool_sumo.sim.sumo.taxi_state import (
 )
 from ridepool_sumo.traffic.gridlock import MERGE_S
 
+NUMBERS = (tc.VAR_LANEPOSITION, tc.VAR_STOPSTATE, tc.VAR_ROUTE_INDEX, tc.VAR_WAITING_TIME, tc.VAR_DISTANCE)
+SUBSCRIBED = (tc.VAR_ROAD_ID, *NUMBERS)
+"""What the state sync reads of every taxi every step, in one subscription: its road and numbers."""
+
 
 class StateSync:
     """The sync half of :class:`~ridepool_sumo.sim.sumo.backend.SumoBackend` (its state: the fleet,
@@ -157,21 +161,21 @@ class StateSync:
         index), nodes by :meth:`StopModel.position_nodes` for the whole fleet at once."""
         traci, f, net = self.traci, self.fleet, self.scenario.network
         results = traci.vehicle.getAllSubscriptionResults()
-        vids = [f"v{v}" for v in range(f.n_vehicles)]
-        rows = [results.get(vid) for vid in vids]
         if len(results) < f.n_vehicles:  # every taxi was inserted at the start: one is gone
             self._lost_taxi(self._gone_taxis()[0], t)
-        edge = np.array([self.edge_index.get(r[tc.VAR_ROAD_ID], -1) if r else -1 for r in rows], dtype=np.int64)
-        lane_pos = np.array([r[tc.VAR_LANEPOSITION] if r else 0.0 for r in rows])
-        stopped = np.array([bool(r[tc.VAR_STOPSTATE] & STOPPED) if r else False for r in rows])
-        on_net = edge >= 0  # not yet inserted, or between edges (cannot happen without internal links)
+        vids = [f"v{v}" for v in range(f.n_vehicles)]
+        rows = [results[vid] for vid in vids]
+        edge = np.fromiter((self.edge_index.get(r[tc.VAR_ROAD_ID], -1) for r in rows), np.int64, len(rows))
+        lane_pos, stop_state, route_index, waiting, odometer = np.array(
+            [[r[k] for k in NUMBERS] for r in rows], dtype=np.float64
+        ).T
+        stopped = (stop_state.astype(np.int64) & STOPPED) != 0
+        on_net = edge >= 0  # between edges (cannot happen without internal links)
         node = np.full(f.n_vehicles, -1, dtype=np.int64)
         node[on_net] = self.stop_model.position_nodes(net, edge[on_net], lane_pos[on_net])
         e = np.maximum(edge, 0)
         at_stop_link = on_net & (node == net.edge_from[e])
         rest = np.where(on_net, np.maximum(0.0, 1.0 - lane_pos / net.length_m[e]) * self.times.edge_time[e], 0.0)
-        waiting = np.array([r[tc.VAR_WAITING_TIME] if r else 0.0 for r in rows])
-        odometer = np.array([r[tc.VAR_DISTANCE] if r else 0.0 for r in rows])
         self._gridlocked = self._stalls.stalled(on_net & ~stopped, odometer, t)
         self._unmerged = np.flatnonzero(
             on_net & stopped & (waiting >= MERGE_S)
@@ -179,26 +183,24 @@ class StateSync:
         moving = np.flatnonzero(on_net & ~stopped)
         f.pos_node[moving], f.dwell_node[moving] = node[moving], -1
         f.pos_time[moving] = np.where(at_stop_link[moving], t, t + rest[moving])
-        for v in np.flatnonzero(on_net & stopped).tolist():
-            self.times.forget_drive(v)
-            remaining = 0.0  # an idle taxi parked at its last stop can leave now
-            if f.n_stops[v]:
+        parked = np.flatnonzero(on_net & stopped)
+        self.times.forget_drive(parked)
+        remaining = np.zeros(len(parked))  # an idle taxi parked at its last stop can leave now
+        for i in np.flatnonzero(f.n_stops[parked]).tolist():
+            v = int(parked[i])
+            nxt = traci.vehicle.getStops(vids[v], 1)
+            if self._release_if_done(v, nxt):
                 nxt = traci.vehicle.getStops(vids[v], 1)
-                if self._release_if_done(v, nxt):
-                    nxt = traci.vehicle.getStops(vids[v], 1)
-                remaining = (
-                    max(nxt[0].duration, 0.0) if nxt and nxt[0].arrival >= 0 else 0.0
-                )  # a reached stop reports what remains
-            f.pos_node[v] = node[v]
-            if at_stop_link[v]:  # standing at the stop of its node
-                f.pos_time[v], f.dwell_node[v] = t + remaining, node[v]
-            else:
-                f.pos_time[v], f.dwell_node[v] = t + remaining + rest[v], -1
+            if nxt and nxt[0].arrival >= 0:  # a reached stop reports what remains
+                remaining[i] = max(nxt[0].duration, 0.0)
+        here = at_stop_link[parked]  # standing at the stop of its node
+        f.pos_node[parked] = node[parked]
+        f.pos_time[parked] = t + remaining + np.where(here, 0.0, rest[parked])
+        f.dwell_node[parked] = np.where(here, node[parked], -1)
         if self.times.live:
-            route_index = np.array([r[tc.VAR_ROUTE_INDEX] if r else -1 for r in rows], dtype=np.int64)
             served = np.zeros(f.n_vehicles, np.bool_)
             served[list(self._served_now)] = True
-            self.times.observe_drives(moving, vids, edge, lane_pos, route_index, t, served)
+            self.times.observe_drives(moving, vids, edge, lane_pos, route_index.astype(np.int64), t, served)
         self._served_now.clear()
 
     def _release_if_done(self, v: int, current) -> bool:

@@ -10,11 +10,21 @@ from ridepool_sumo.traffic.gridlock import StallWatch, next_link
 STOPPED = 1
 """``vehicle.getStopState`` bit 0: the vehicle stands at a stop (TraCI's vehicle value retrieval)."""
 RESERVATION_PICKED_UP = 8
+TAXI_TO_PICKUP = 1
+"""``device.taxi.state`` bit of a taxi SUMO counts as on its way to a pickup (0 empty, 2 occupied)."""
 """``person.getTaxiReservations`` state of a picked-up reservation (1 new, 2 retrieved, 4 assigned, 8 picked up)."""
 
 
 def at_stop(traci, vid: str) -> bool:
     return bool(traci.vehicle.getStopState(vid) & STOPPED)
+
+
+def counts_a_pickup(traci, vid: str) -> bool:
+    """Whether SUMO's taxi device counts taxi ``vid`` as on its way to a pickup. It clears that
+    only when a passenger boards and no pickup stop is left, so a taxi whose passenger boarded
+    early, at another of its stops, and which was then sent without that passenger's pickup
+    stop, counts as such until its next pickup: the device does not park it when it empties."""
+    return bool(int(traci.vehicle.getParameter(vid, "device.taxi.state")) & TAXI_TO_PICKUP)
 
 
 def stop_persons(act_type: str) -> list[str]:
