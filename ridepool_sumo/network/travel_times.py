@@ -172,7 +172,7 @@ def new_table_file(path: str, n_nodes: int) -> None:
 
 def write_transposed(out: np.ndarray, first: int, rows: np.ndarray, block: int = 256) -> None:
     """``out[:, first + k] = rows[k]``, a block of rows at a time: numpy's whole-table transposing
-    copy, or one strided write, is 5-10x slower."""
+    copy, or one strided write, is many times slower."""
     for i in range(0, len(rows), block):
         part = rows[i : i + block]
         out[:, first + i : first + i + len(part)] = part.T
