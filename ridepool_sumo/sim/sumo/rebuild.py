@@ -5,8 +5,8 @@ so runs are reproducible). In a quiet hour SUMO steps a period faster than one p
 table, and the run would wait with one core idle. So at the swap, the shares the worker has not
 started are split: half go back to it, this process builds the others. A share is the same
 numbers whoever builds it, written in place into one table file on a RAM disk, read once at the
-swap. (Two worker processes instead were tried: at the peak they and SUMO shared
-two cores, and the hour took 15 % longer.)
+swap. (Two worker processes instead were tried: at the peak they and SUMO shared two cores, and
+the hour took 15 % longer.)
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ class Rebuild:
         return self._pool.submit(all_pairs_columns_into, *self._args, *self._bounds[k])
 
     def table(self) -> np.ndarray:
-        """The time table [from, to], waiting for the worker's shares and building half
-        of those it has not started here."""
+        """The time table [from, to], waiting for the worker's shares and building half of those it
+        has not started here."""
         idle = sorted(k for k in reversed(range(SHARES)) if self._futures[k].cancel())
         here = idle[len(idle) // 2 :]
         for k in idle[: len(idle) // 2]:
