@@ -22,6 +22,10 @@ from ridepool_sumo.policies import POLICIES
 from ridepool_sumo.policies.rebalancing import REBALANCERS
 
 BACKENDS = ("static", "sumo")
+PLAN_TIMES = ("sumo", "static", "hourly", "profile", "forecast")
+"""What SUMO runs plan with: the taxis' realised times of the last refresh period, the data's daily
+times, or a stack of layers by departure time (docs/forecast.md): the data's hourly times, the
+scenario's learned profile, the profile corrected by the last period's deviation."""
 POLICY_NAMES = tuple(sorted(POLICIES))
 DEFAULT_SCENARIO = "manhattan"
 
@@ -108,8 +112,12 @@ class RunConfig(BaseModel):
     scenario: str = _field(
         DEFAULT_SCENARIO, "scenario under sumo_scenarios/: the city (both backends) and SUMO's world"
     )
-    plan_times: Literal["sumo", "static"] = _field(
-        "sumo", "plan with SUMO-measured or the data's link times", option="--tt", applies="sumo"
+    plan_times: Literal[PLAN_TIMES] = _field(
+        "sumo",
+        "plan with: the last period's SUMO-measured link times, the data's daily or hourly times, the learned "
+        "profile, or the profile corrected live",
+        option="--tt",
+        applies="sumo",
     )
     tt_refresh_min: float = _field(5.0, "minutes between travel-time refreshes from SUMO", applies="sumo", gt=0)
     sumo_hourly_speeds: bool = _field(False, "set link speeds from the data's hourly times every hour", applies="sumo")
@@ -167,7 +175,12 @@ class RunConfig(BaseModel):
         """The readable run-folder name: date, window, backend (and scenario), variant, fleet, seed."""
         window = f"{self.start.replace(':', '')}-{self.end.replace(':', '')}"
         scenario = f"_{self.scenario}" if self.scenario != DEFAULT_SCENARIO else ""
-        return f"{self.date}_{window}_{self.backend}{scenario}{self.what_if_name()}_{self.variant}_f{self.fleet}_s{self.seed}"
+        world = f"{scenario}{self.what_if_name()}{self.planning_name()}"
+        return f"{self.date}_{window}_{self.backend}{world}_{self.variant}_f{self.fleet}_s{self.seed}"
+
+    def planning_name(self) -> str:
+        """A SUMO run's planning times in a folder name, unless the default: ``_tt-forecast``."""
+        return f"_tt-{self.plan_times}" if self.backend == "sumo" and self.plan_times != "sumo" else ""
 
     def what_if_name(self) -> str:
         """The what-ifs in a folder name: ``_traffic1.2``, ``_traffic17x1.3``, ``_closed-NAME``."""

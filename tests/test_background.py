@@ -941,7 +941,7 @@ def test_a_closure_is_respected_by_every_route(closed_background_run):
     planner plans uses one."""
     sc, tt, _, out, _ = closed_background_run
     closed = set(sc.closed_edges.tolist())
-    ((realised, entered),) = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
+    ((realised, entered, _),) = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
     assert entered.sum() > 200 and entered[sc.closed_edges].sum() == 0
     fcd = pd.read_parquet(out / "fcd.parquet")
     assert set(fcd["vehicle"].unique()) <= set(range(3)), "the FCD output is the fleet's only"
@@ -964,7 +964,7 @@ def test_the_study_table_matches_a_background_run_against_the_data_as_by_hand(cl
     routes = random_od_routes(TravelTimes(net, net.hourly_time_s(1)), 40, np.random.default_rng(0), sc.turns())
     by_hour = realised_vs_data(out / "edgedata.xml", sc, lambda hour: routes)
     assert list(by_hour) == ["01"], "the run's edgeData interval starts at 3600 s"
-    ((realised, entered),) = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
+    ((realised, entered, _),) = read_edgedata(out / "edgedata.xml", sc.sumo_edge_ids).values()
     target, free = net.hourly_time_s(1), free_flow_times(sc)
     per_route = []
     for route in routes:

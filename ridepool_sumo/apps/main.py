@@ -13,6 +13,7 @@ COMMANDS = {
     "scenario": ("ridepool_sumo.apps.scenario", "build or calibrate a SUMO scenario"),
     "demand": ("ridepool_sumo.apps.demand", "write a day's requests"),
     "learn": ("ridepool_sumo.apps.learn", "learn a value table V(t, z) by n-step TD"),
+    "learn-times": ("ridepool_sumo.apps.learn_times", "learn a scenario's travel-time profile from SUMO runs"),
     "estimate-lambda": ("ridepool_sumo.apps.estimate_lambda", "estimate NM-RL's lambda (paper Eq. 7)"),
     "plot": ("ridepool_sumo.apps.plot", "figures of runs and value tables"),
     "compare": ("ridepool_sumo.apps.compare", "KPIs of run folders side by side"),

@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -136,24 +137,43 @@ def read_vehroutes(path: Path) -> Iterator[RouteExits]:
         yield RouteExits(veh.get("id"), float(veh.get("depart")), route.get("edges").split(), exits)
 
 
-def read_edgedata(path: Path, sumo_edge_ids: list[str]) -> dict[float, tuple[np.ndarray, np.ndarray]]:
-    """Per interval begin (s): (travel time, vehicles entered) per edge, NaN / 0 where none drove.
-    A file SUMO is still writing has the intervals that ended so far (SUMO flushes each as it
-    ends, but closes the root only at the end)."""
+class EdgeInterval(NamedTuple):
+    """SUMO's edgeData of one interval, per edge (NaN / 0 where no vehicle drove)."""
+
+    travel_time_s: np.ndarray
+    entered: np.ndarray
+    sampled_s: np.ndarray
+    """vehicle-seconds on the edge"""
+
+    @property
+    def traversals(self) -> np.ndarray:
+        """``sampled_s / travel_time_s``: traversals' worth of vehicle-seconds, which counts a vehicle
+        that stood in a queue the whole interval and entered nothing (0 where none drove)."""
+        seen = np.isfinite(self.travel_time_s) & (self.travel_time_s > 0) & (self.sampled_s > 0)
+        return np.where(seen, self.sampled_s / np.where(seen, self.travel_time_s, 1.0), 0.0)
+
+
+def read_edgedata(path: Path, sumo_edge_ids: list[str]) -> dict[float, EdgeInterval]:
+    """Per interval begin (s), the interval's :class:`EdgeInterval`. A file SUMO is still writing
+    has the intervals that ended so far (SUMO flushes each as it ends, but closes the root only at
+    the end)."""
     index = {e: k for k, e in enumerate(sumo_edge_ids)}
     text = path.read_text()
     if "</meandata>" not in text:
         text += "</meandata>\n"
-    out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-    for interval in ET.fromstring(text).iter("interval"):
-        tt, entered = np.full(len(index), np.nan), np.zeros(len(index))
-        for edge in interval.iter("edge"):
-            k = index.get(edge.get("id"))
-            if k is not None and edge.get("traveltime") is not None:
-                tt[k] = float(edge.get("traveltime"))
-                entered[k] = float(edge.get("entered", 0.0))
-        out[float(interval.get("begin"))] = (tt, entered)
-    return out
+    return {float(iv.get("begin")): edge_interval(iv, index) for iv in ET.fromstring(text).iter("interval")}
+
+
+def edge_interval(interval: ET.Element, index: dict[str, int]) -> EdgeInterval:
+    """One ``<interval>`` of an edgeData file, edges placed by ``index`` (SUMO id -> edge)."""
+    tt, entered, sampled = np.full(len(index), np.nan), np.zeros(len(index)), np.zeros(len(index))
+    for edge in interval.iter("edge"):
+        k = index.get(edge.get("id"))
+        if k is not None and edge.get("traveltime") is not None:
+            tt[k] = float(edge.get("traveltime"))
+            entered[k] = float(edge.get("entered", 0.0))
+            sampled[k] = float(edge.get("sampledSeconds", 0.0))
+    return EdgeInterval(tt, entered, sampled)
 
 
 def fcd_to_parquet(sumo_file: Path, parquet_file: Path) -> pd.DataFrame:

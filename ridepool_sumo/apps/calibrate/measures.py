@@ -129,7 +129,8 @@ def _proxy_hour(job: tuple[np.ndarray, int, np.ndarray, VolumeSettings, float]) 
     with tempfile.TemporaryDirectory(prefix="background-") as tmp:
         measured = simulate_hours(_world, volumes, range(hour, hour + 1), speeds, settings, proxy_volume, Path(tmp))
     n = _world.scenario.network.n_edges
-    realised, entered = measured.get(hour, (np.full(n, np.nan), np.zeros(n)))  # no car in the hour: nothing measured
+    hour_data = measured.get(hour)  # none: no car in the hour, nothing measured
+    realised, entered = (np.full(n, np.nan), np.zeros(n)) if hour_data is None else hour_data[:2]
     return realised, entered, time.perf_counter() - wall0
 
 

@@ -153,7 +153,7 @@ def calibrate_with_fleet(
             def hand_over(t: float) -> bool:
                 if t <= run_hours.start * 3600.0 or t % 3600.0:
                     return False
-                for begin, (realised, entered) in sorted(read_edgedata(edgedata, scenario.sumo_edge_ids).items()):
+                for begin, (realised, entered, _) in sorted(read_edgedata(edgedata, scenario.sumo_edge_ids).items()):
                     h = int(begin // 3600) % 24
                     if h not in handed:
                         handed.append(h)

@@ -31,11 +31,18 @@ from ridepool_sumo.paths import check_output
 log = logging.getLogger("ridepool_sumo.study")
 
 
-def run_study(study: Study, executor, progress: bool = True) -> int:
-    """Grid, then the fleet bisection, then the report; returns the number of failed runs."""
+def run_study(study: Study, executor, progress: bool = True, only: list[str] | None = None) -> int:
+    """Grid, then the fleet bisection, then the report; returns the number of failed runs. With
+    ``only``, the runs of these blocks, and no bisection."""
     t0 = time.perf_counter()
+    runs = study.runs
+    if only:
+        unknown = sorted(set(only) - {b for names in study.blocks.values() for b in names})
+        if unknown:
+            raise UsageError(f"--only: {study.folder / STUDY_FILE} has no block {', '.join(unknown)}")
+        runs = {name: c for name, c in runs.items() if set(study.blocks[name]) & set(only)}
     done = run_configs(
-        study.runs,
+        runs,
         study.runs_dir,
         executor,
         desc=study.folder.name,
@@ -44,7 +51,7 @@ def run_study(study: Study, executor, progress: bool = True) -> int:
     )
     failed = len(done.failed)
     spec = study.fleet_for
-    if spec is not None:
+    if spec is not None and not only:
         refs = fleet_configs(study.defaults, spec.reference, list(spec.dates), spec.reference_fleet)
         ref_done = run_configs(
             refs,
@@ -141,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=DefaultsWhereUnsaid,
     )
     run.add_argument("study", type=Path, help=f"study folder (holding {STUDY_FILE})")
+    run.add_argument(
+        "--only", type=lambda s: s.split(","), default=None, help="run only these blocks (comma-separated names)"
+    )
     add_executor_options(run)
     report = sub.add_parser(
         "report",
@@ -217,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     executor = make_executor(args.executor or study.executor, args.workers or study.workers, args.address)
     try:
-        failed = run_study(study, executor, progress=not args.no_progress)
+        failed = run_study(study, executor, progress=not args.no_progress, only=args.only)
     finally:
         executor.close()
     print(

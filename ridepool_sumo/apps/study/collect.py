@@ -111,7 +111,9 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "end": config.end,
             "backend": config.backend,
             "scenario": config.scenario,
-            "world": config.scenario + config.what_if_name() if config.backend == "sumo" else "static",
+            "world": config.scenario + config.what_if_name() + config.planning_name()
+            if config.backend == "sumo"
+            else "static",
             "variant": variant_of(config),
             "fleet": config.fleet,
             "seed": config.seed,
@@ -268,7 +270,7 @@ def realised_vs_data(
     from ridepool_sumo.traffic.world import free_flow_times
 
     net, out = scenario.network, {}
-    for begin, (realised, entered) in read_edgedata(edgedata, scenario.sumo_edge_ids).items():
+    for begin, (realised, entered, _) in read_edgedata(edgedata, scenario.sumo_edge_ids).items():
         hour = int(begin // 3600) % 24
         m = match_of(realised, entered, net.hourly_time_s(hour), free_flow_times(scenario), routes_of(hour))
         out[f"{hour:02d}"] = [*m.routes, *m.edges]

@@ -87,6 +87,7 @@ def run_name(config: RunConfig) -> str:
         "rebalancing",
         "fleet",
         "seed",
+        "plan_times",
         *(["scenario", "traffic_factor", "traffic_factor_by_hour", "closures"] if scenario else []),
     }
     default = config_identity(RunConfig(date=config.date))

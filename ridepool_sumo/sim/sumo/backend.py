@@ -28,13 +28,15 @@ from ridepool_sumo.calibration.store import Calibration, calibration_dir, requir
 from ridepool_sumo.core.params import ServiceParams
 from ridepool_sumo.core.state import RELOCATE, FleetState, RequestBook
 from ridepool_sumo.core.stops import StopModel
+from ridepool_sumo.forecast.profile import TravelTimeProfile
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.paths import shown_path
+from ridepool_sumo.run_config import PLAN_TIMES
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.backend import RunInfo, StepReport
 from ridepool_sumo.sim.sumo.books import LastAct, LegRecord
 from ridepool_sumo.sim.sumo.jams import JamRelief
-from ridepool_sumo.sim.sumo.planning_times import PlanningTimes
+from ridepool_sumo.sim.sumo.planning_times import PlanningTimes, planning_profile
 from ridepool_sumo.sim.sumo.session import TaxiInsertion, begin_of, close_edges, run_command, write_background
 from ridepool_sumo.sim.sumo.statistics import traffic_statistics
 from ridepool_sumo.sim.sumo.sync import SUBSCRIBED, StateSync
@@ -61,10 +63,12 @@ class SumoBackend(StateSync):
         hourly_speeds: bool = False,
         calibration: Calibration | None = None,
         background_volumes: np.ndarray | None = None,
+        profile: TravelTimeProfile | None = None,
     ):
-        if plan_times not in ("sumo", "static"):
-            raise ValueError(f"plan_times must be 'sumo' or 'static', got {plan_times!r}")
-        self.scenario, self.travel_times, self.params = scenario, travel_times, params
+        """``profile``: what ``--tt profile`` and ``forecast`` plan with (default: the scenario's learned one)."""
+        if plan_times not in PLAN_TIMES:
+            raise ValueError(f"plan_times must be one of {PLAN_TIMES}, got {plan_times!r}")
+        self.scenario, self.params = scenario, params
         self.output_dir = Path(output_dir)
         self.plan_times, self.refresh_s, self.seed, self.hourly_speeds = plan_times, refresh_s, seed, hourly_speeds
         self.background = scenario.traffic == "background"
@@ -92,7 +96,9 @@ class SumoBackend(StateSync):
             hourly_speeds,
             self.background,
             ff_hour,
+            profile if profile is not None else planning_profile(scenario, plan_times),
         )
+        self.travel_times = self.times.planner_times  # what the controller plans with
         self.timings = {"stepping_s": 0.0, "sync_s": 0.0, "dispatch_s": 0.0, "refresh_s": 0.0, "persons_s": 0.0}
         self.dispatch_errors = 0
         self.dispatch_calls = 0
@@ -113,7 +119,7 @@ class SumoBackend(StateSync):
         if self.background:
             trips = write_background(sc, self.background_volumes, begin, t0, t_end, self.output_dir, self.seed)
             self.background_base, self.background_trips, routes = trips.base_volumes, trips.count, trips.path
-        traci.start(run_command(sc, self.output_dir, begin, t0, self.seed, routes))
+        traci.start(run_command(sc, self.output_dir, begin, t0, self.seed, routes, self.times.live_edgedata(t0)))
         close_edges(traci, sc)
         seats = traci.vehicletype.getPersonCapacity("taxi")
         if seats != self.params.capacity:
@@ -357,5 +363,6 @@ class SumoBackend(StateSync):
             "background_volumes": self.background_base,
             "background_factors": sc.background.hour_factors() if sc.background else None,
             "closed_edges": [int(sc.network.edge_id[e]) for e in sc.closed_edges],
+            "planning": self.times.provenance(),
         }
         return RunInfo(manifest, dict(self.timings), dict(self.traffic_stats))

@@ -10,6 +10,14 @@ realises), and the per-leg term becomes the mean extra time of the period's legs
 calibrated value); an edge keeps its time unless that moved it by more than 5 %, and only when some
 edge moved does the all-pairs rebuild run, in a worker process while SUMO keeps stepping, swapped
 in one refresh period later, with the targets of the hour it is swapped in.
+
+Forecast planning (``plan_times`` in :data:`STACKED`): the planner reads a stack of layers, one
+per profile slot over the next two hours (:mod:`ridepool_sumo.forecast.stack`): the data's hourly
+times (``hourly``), the profile learned from earlier runs (``profile``), or the profile plus the
+deviation every vehicle showed over the last period (SUMO's live edgeData,
+:mod:`ridepool_sumo.forecast.live`), fading with lead time (``forecast``). The
+layers whose link times moved are rebuilt in the worker and swapped in one period later, as above;
+SUMO routes, and the stop model plans stop links, with the layer of now.
 """
 
 from __future__ import annotations
@@ -22,11 +30,22 @@ import numpy as np
 
 from ridepool_sumo.calibration.store import Calibration
 from ridepool_sumo.core.stops import StopModel
+from ridepool_sumo.forecast.live import LiveEdgeData, deviation_from, live_edgedata_xml
+from ridepool_sumo.forecast.profile import (
+    TravelTimeProfile,
+    has_profile,
+    learn_command,
+    load_profile,
+    no_profile,
+    profile_folder,
+)
+from ridepool_sumo.forecast.stack import ForecastStack, forecast_edge_times
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.processes import worker_pool
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.sumo.drives import Drives, RouteIndices
 from ridepool_sumo.sim.sumo.rebuild import Rebuild
+from ridepool_sumo.sim.sumo.stack_rebuild import StackRebuild
 
 log = logging.getLogger(__name__)
 MAX_CONGESTION_FACTOR = 10.0
@@ -35,7 +54,21 @@ LEG_PRIOR = 20
 """Legs' worth of weight of the calibrated per-leg term when it is re-estimated from the last period."""
 REFRESH_DEADBAND = 0.05
 """Edge times that moved less than this (relative) are kept: no all-pairs rebuild for noise."""
+STACKED = ("hourly", "profile", "forecast")
+"""Planning-time modes that plan each leg with the layer of its departure time."""
 _RAM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
+
+
+def planning_profile(scenario: SumoScenario, plan_times: str) -> TravelTimeProfile | None:
+    """The profile a stacked mode plans with: the scenario's learned one, or (``hourly``, and
+    ``forecast`` in a scenario that ships none, e.g. the imposed world, where SUMO drives the data's
+    times) the data's hourly times."""
+    if plan_times not in STACKED:
+        return None
+    folder = profile_folder(scenario.name)
+    if plan_times == "hourly" or (plan_times == "forecast" and not has_profile(folder)):
+        return no_profile(scenario.planning_network)
+    return load_profile(folder, scenario.planning_network, learn_command(scenario.name))
 
 
 class PlanningTimes:
@@ -54,12 +87,29 @@ class PlanningTimes:
         hourly_speeds: bool,
         background: bool,
         free_flow_hour: int | None,
+        profile: TravelTimeProfile | None = None,
     ) -> None:
+        """``travel_times``: the network's table; with a stacked mode, the planner reads
+        :attr:`planner_times` (the stack of ``profile``) instead."""
         self.traci, self.scenario, self.travel_times = traci, scenario, travel_times
+        self.profile = profile
+        self.stack = ForecastStack.for_profile(travel_times, profile) if plan_times in STACKED else None
+        self.planner_times = self.stack if self.stack is not None else travel_times
+        self.tables_rebuilt = 0
+        self._live: LiveEdgeData | None = None
         self.stop_model, self.calibration = stop_model, calibration
         self.plan_times, self.refresh_s = plan_times, refresh_s
         self.hourly_speeds, self.background, self.free_flow_hour = hourly_speeds, background, free_flow_hour
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
+
+    def provenance(self) -> dict:
+        """What the run planned with: the mode, the profile's sources, the tables rebuilt."""
+        return {
+            "plan_times": self.plan_times,
+            "profile_sources": list(self.profile.sources) if self.profile is not None else None,
+            "profile_sha256": self.profile.sha256 if self.profile is not None else None,
+            "tables_rebuilt": self.tables_rebuilt,
+        }
 
     @property
     def live(self) -> bool:
@@ -73,19 +123,25 @@ class PlanningTimes:
         self._speeds_of: tuple | None = None  # (clock hour or None,) of the speeds set in SUMO
         self._routing_times: np.ndarray | None = None  # edge times SUMO routes with
         self.set_speeds(t0)
-        self.edge_time = self._targets_at(t0).copy()
+        self._pool = worker_pool(1) if self.plan_times != "static" else None
+        if self.stack is not None:
+            self._stack_rebuild(t0, t0, None).install(self.stack)
+            self.edge_time = self.stack.layer_edge_times[0]
+        else:
+            self.edge_time = self._targets_at(t0).copy()
+            if (self.hourly_speeds or self.background) and self.plan_times == "sumo":
+                self.travel_times.refresh(self.edge_time)
         self._set_planning_times(self.edge_time)
-        if (self.hourly_speeds or self.background) and self.plan_times == "sumo":
-            self.travel_times.refresh(self.edge_time)
         n_edges = self.scenario.network.n_edges
         self._seen_real, self._seen_planned = np.zeros(n_edges), np.zeros(n_edges)
         self._leg_extra_s, self._legs_seen = 0.0, 0
-        self._pending_refresh: Rebuild | None = None
-        self._pool = worker_pool(1) if self.plan_times == "sumo" else None
+        self._pending_refresh: Rebuild | StackRebuild | None = None
         self._next_refresh = t0 + self.refresh_s
         self._planning_until = t_end
 
     def close(self) -> None:
+        if self._live is not None and self._live.path.is_file():
+            self._live.path.unlink()
         if self._pool is not None:
             if self._pending_refresh is not None:
                 self._pending_refresh.discard()
@@ -129,7 +185,7 @@ class PlanningTimes:
         """What a driven leg took beyond its planned time without the per-leg term (clipped to
         [-30, 60] s: a leg that waited out a jam says nothing about braking and pulling out)."""
         sm = self.stop_model
-        planned = float(sm.leg_times(self.travel_times, start, a, True, b)) - sm.leg_overhead_s
+        planned = float(sm.leg_times(self.planner_times, start, a, True, b)) - sm.leg_overhead_s
         self._leg_extra_s += min(max(arrival - start - planned, -30.0), 60.0)
         self._legs_seen += 1
 
@@ -159,8 +215,12 @@ class PlanningTimes:
             return
         if self._pending_refresh is not None and t >= self._swap_at - 1e-9:
             rebuild = self._pending_refresh
-            self.travel_times.replace_times(rebuild.table(), rebuild.edge_times_s)
-            self.edge_time = rebuild.edge_times_s
+            if isinstance(rebuild, StackRebuild):
+                rebuild.install(self.stack)
+                self.edge_time = self.stack.layer_edge_times[0]
+            else:
+                self.travel_times.replace_times(rebuild.table(), rebuild.edge_times_s)
+                self.edge_time = rebuild.edge_times_s
             self._set_planning_times(self.edge_time)
             self._pending_refresh = None
             log.debug("t=%.0f: SUMO travel times swapped in", t)
@@ -168,6 +228,16 @@ class PlanningTimes:
             self._next_refresh = t + self.refresh_s
             self._swap_at = t + self.refresh_s
             self._update_leg_overhead()
+            if self.stack is not None:
+                deviation = None
+                self._measured_edge_times(self.edge_time)  # the taxis' accumulators start over
+                if self._live is not None:
+                    interval = self._live.read()
+                    if interval is not None:
+                        deviation = deviation_from(interval, self.profile.edge_times(self._live.newest_begin_s))
+                stack = self._stack_rebuild(t, self._swap_at, deviation)
+                self._pending_refresh = stack if stack.changes else None
+                return
             measured = self._measured_edge_times(self._targets_at(self._swap_at))
             # an edge keeps its time unless the measurement moved it by more than REFRESH_DEADBAND;
             # when none moved, there is nothing to rebuild (fleet-only traffic: most periods)
@@ -178,6 +248,27 @@ class PlanningTimes:
             self._pending_refresh = Rebuild(
                 self._pool, self.scenario.planning_network, np.where(moved, measured, self.edge_time), tag
             )
+            self.tables_rebuilt += 1
+
+    def live_edgedata(self, t0: float) -> str:
+        """The live edgeData SUMO writes for ``forecast`` (a RAM-disk file, removed at close), or nothing."""
+        if self.plan_times != "forecast":
+            self._live = None
+            return ""
+        path = os.path.join(_RAM_DIR, f"ridepool-live-{os.getpid()}-{id(self)}.xml")
+        self._live = LiveEdgeData(path, self.scenario.sumo_edge_ids)
+        return live_edgedata_xml(path, t0, self.refresh_s)
+
+    def _stack_rebuild(self, t: float, swap_at: float, deviation_s: np.ndarray | None) -> StackRebuild:
+        """The stack of time ``swap_at``, forecast at time ``t``, queued on the worker."""
+        starts = self.stack.starts_at(swap_at)
+        wanted = forecast_edge_times(self.profile, starts, t, deviation_s)
+        tag = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}")
+        stack = StackRebuild(
+            self._pool, self.scenario.planning_network, self.stack, starts, wanted, REFRESH_DEADBAND, tag
+        )
+        self.tables_rebuilt += stack.tables
+        return stack
 
     def _set_planning_times(self, edge_times_s: np.ndarray) -> None:
         """Plan and route with the same edge times: the stop model's link times and SUMO's routing

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ridepool_sumo.forecast.profile import PROFILE_EDGEDATA_FILE, PROFILE_SLOT_S
 from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sumo_io.command import NO_JUMPS, TAXI_DEVICE, sumo_command
 from ridepool_sumo.sumo_io.outputs import FCD_SUMO_FILE, STATISTICS_FILE, STOPINFO_FILE, TRIPINFO_FILE
@@ -31,20 +32,30 @@ def begin_of(scenario: SumoScenario, t0: float) -> float:
 
 
 def run_command(
-    scenario: SumoScenario, out: Path, begin: float, t0: float, seed: int, background_routes: Path | None
+    scenario: SumoScenario,
+    out: Path,
+    begin: float,
+    t0: float,
+    seed: int,
+    background_routes: Path | None,
+    live_edgedata: str = "",
 ) -> list[str]:
     """SUMO's command line for a run: the taxi device driven by TraCI, no jumps, FCD from ``t0``,
     trip, stop and statistic outputs; with background traffic its vType and trips, and SUMO's
-    realised link times per hour (to check against the data)."""
+    realised link times per hour (to check against the data) and per profile slot (what the
+    travel-time profile learns from, :mod:`ridepool_sumo.forecast.profile`); ``live_edgedata``: the
+    forecast's live edgeData (:func:`~ridepool_sumo.forecast.live.live_edgedata_xml`)."""
     additional = [scenario.vtype_file]
+    edgedata = live_edgedata
     if background_routes is not None:
-        edgedata = out / "edgedata.add.xml"
-        edgedata.write_text(
-            "<additional>\n"
+        edgedata += (
             f'    <edgeData id="traffic" file="{EDGEDATA_FILE}" begin="{t0}" period="3600" excludeEmpty="true"/>\n'
-            "</additional>\n"
+            f'    <edgeData id="profile" file="{PROFILE_EDGEDATA_FILE}" begin="{t0}" period="{PROFILE_SLOT_S:g}" excludeEmpty="true"/>\n'
         )
-        additional += [scenario.background.vtype_file, edgedata]
+        additional.append(scenario.background.vtype_file)
+    if edgedata:
+        (out / "edgedata.add.xml").write_text(f"<additional>\n{edgedata}</additional>\n")
+        additional.append(out / "edgedata.add.xml")
     options = [
         *scenario.sumo_options,
         *TAXI_DEVICE,
