@@ -84,32 +84,60 @@ def test_the_live_deviation_fades_over_the_horizon_by_hand(grid):
     assert (forecast_edge_times(profile, np.array([3600.0]), t, None)[0] == base).all()
 
 
+def central_links(net) -> np.ndarray:
+    """Every link into a central node of the grid."""
+    interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
+    return np.flatnonzero(net.edge_to == int(interior[len(interior) // 2]))
+
+
+def grid_backend(sc, out, plan_times: str = "sumo", profile=None) -> SumoBackend:
+    """The SUMO backend on the grid with 600 background trips an hour."""
+    tt = TravelTimes(sc.planning_network, use_cache=False)
+    return SumoBackend(
+        calibrated(sc),
+        tt,
+        ServiceParams(),
+        out,
+        plan_times=plan_times,
+        refresh_s=300.0,
+        background_volumes=np.full(24, 600.0),
+        profile=profile,
+    )
+
+
+def run_on_grid(backend, grid, n: int, end_s: float, stop=None):
+    """``n`` requests over the first 20 min from 01:00 and 3 taxis, myopic."""
+    params = ServiceParams()
+    requests, initial = dense_demand(grid, n=n, horizon=1200.0)
+    requests = requests.assign(t_submit_s=requests["t_submit_s"] + 3600.0)
+    ctl = Controller(
+        backend, make_policy("myopic", params), backend.travel_times, params, np.zeros(grid.network.n_nodes, np.int32)
+    )
+    return ctl.run(requests, np.asarray(initial), 3600.0, end_s, progress=False, drain=stop is None, stop=stop)
+
+
+def jam_at(t_jam: float, sc, links: np.ndarray, until: float = np.inf):
+    """A ``stop`` callback that drops ``links`` to 1.5 m/s at ``t_jam`` (and ends the run at ``until``)."""
+    import libsumo
+
+    def plant(t: float) -> bool:
+        if t == t_jam:
+            for e in links.tolist():
+                libsumo.edge.setMaxSpeed(sc.sumo_edge_ids[e], 1.5)
+        return t >= until
+
+    return plant
+
+
 @pytest.fixture(scope="module")
 def jammed_grid_run(grid, tmp_path_factory):
     """30 minutes of background traffic and 3 taxis on the grid (from 01:00); at 01:15 every link
     into a central node drops to 1.5 m/s (150 m: 100 s instead of 11 s), planted by TraCI."""
-    import libsumo
-
     sc = background_grid(grid)
-    net = sc.network
-    interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
-    centre = int(interior[len(interior) // 2])
-    jammed = np.flatnonzero(net.edge_to == centre)
+    jammed = central_links(sc.network)
     out = tmp_path_factory.mktemp("jammed_run")
-    params = ServiceParams()
-    tt = TravelTimes(sc.planning_network, use_cache=False)
-    backend = SumoBackend(calibrated(sc), tt, params, out, refresh_s=300.0, background_volumes=np.full(24, 600.0))
-    requests, initial = dense_demand(grid, n=12, horizon=1500.0)
-    requests = requests.assign(t_submit_s=requests["t_submit_s"] + 3600.0)
-
-    def plant(t: float) -> bool:
-        if t == 4500.0:
-            for e in jammed.tolist():
-                libsumo.edge.setMaxSpeed(sc.sumo_edge_ids[e], 1.5)
-        return False
-
-    ctl = Controller(backend, make_policy("myopic", params), tt, params, np.zeros(net.n_nodes, np.int32))
-    ctl.run(requests, np.asarray(initial), 3600.0, 5400.0, progress=False, drain=False, stop=plant)
+    run_on_grid(grid_backend(sc, out), grid, 12, 5400.0, stop=jam_at(4500.0, sc, jammed))
+    centre = int(sc.network.edge_to[jammed[0]])
     return sc, centre, jammed, out
 
 
@@ -161,7 +189,9 @@ def _pool():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("plan_times", ["forecast", "hourly"])
-def test_a_run_planning_with_the_stack_keeps_its_books_and_slides_the_stack(jammed_grid_run, tmp_path, plan_times):
+def test_a_run_planning_with_the_stack_keeps_its_books_and_slides_the_stack(
+    grid, jammed_grid_run, tmp_path, plan_times
+):
     """Slow, ~15 s. 25 minutes on the grid planning with the forecast of the jammed run's profile
     (or the data's hourly times): every book check passes, and the stack has slid to the slot of
     the last refresh, its first layer the times SUMO routes with."""
@@ -169,26 +199,10 @@ def test_a_run_planning_with_the_stack_keeps_its_books_and_slides_the_stack(jamm
 
     sc, _, _, out = jammed_grid_run
     profile = learn_profile(sc.planning_network, [read_edgedata(out / PROFILE_EDGEDATA_FILE, sc.sumo_edge_ids)])
-    params = ServiceParams()
-    tt = TravelTimes(sc.planning_network, use_cache=False)
-    backend = SumoBackend(
-        calibrated(sc),
-        tt,
-        params,
-        tmp_path,
-        plan_times=plan_times,
-        refresh_s=300.0,
-        background_volumes=np.full(24, 600.0),
-        profile=profile,
-    )
+    backend = grid_backend(sc, tmp_path, plan_times, profile)
     assert backend.travel_times is backend.times.stack
-    requests, initial = dense_demand(sc, n=20, horizon=1200.0)
-    requests = requests.assign(t_submit_s=requests["t_submit_s"] + 3600.0)
-    ctl = Controller(
-        backend, make_policy("myopic", params), backend.travel_times, params, np.zeros(sc.network.n_nodes, np.int32)
-    )
-    tables = ctl.run(requests, np.asarray(initial), 3600.0, 3600.0 + 1500.0, progress=False).tables
-    assert not failed_checks(audit_books(tables, params.capacity, tmp_path))
+    tables = run_on_grid(backend, grid, 20, 3600.0 + 1500.0).tables
+    assert not failed_checks(audit_books(tables, ServiceParams().capacity, tmp_path))
     stack = backend.times.stack
     assert stack.layer_start_s == 4500.0 and stack.time_layers.shape[0] == 9
     assert (backend.times.edge_time == stack.layer_edge_times[0]).all()
@@ -200,39 +214,13 @@ def test_the_live_correction_sees_a_jam_the_profile_does_not_know(grid, tmp_path
     link into a central node is in the stack forecast at 01:20 from SUMO's 01:15-01:20 interval
     (swapped in at 01:25): those links' times of now are well above the data's, and the deviation
     fades in the layers ahead by hand (the layer at 01:45, 25 min ahead: 1/6 of it); other links stay."""
-    import libsumo
-
     from ridepool_sumo.forecast.profile import no_profile
 
     sc = background_grid(grid)
     net = sc.network
-    interior = np.flatnonzero(np.bincount(net.edge_from, minlength=net.n_nodes) == 4)
-    jammed = np.flatnonzero(net.edge_to == int(interior[len(interior) // 2]))
-    params = ServiceParams()
-    tt = TravelTimes(sc.planning_network, use_cache=False)
-    backend = SumoBackend(
-        calibrated(sc),
-        tt,
-        params,
-        tmp_path,
-        plan_times="forecast",
-        refresh_s=300.0,
-        background_volumes=np.full(24, 600.0),
-        profile=no_profile(sc.planning_network),
-    )
-
-    def plant(t: float) -> bool:
-        if t == 4500.0:
-            for e in jammed.tolist():
-                libsumo.edge.setMaxSpeed(sc.sumo_edge_ids[e], 1.5)
-        return t >= 5100.0
-
-    requests, initial = dense_demand(grid, n=6, horizon=1200.0)
-    requests = requests.assign(t_submit_s=requests["t_submit_s"] + 3600.0)
-    ctl = Controller(
-        backend, make_policy("myopic", params), backend.travel_times, params, np.zeros(net.n_nodes, np.int32)
-    )
-    ctl.run(requests, np.asarray(initial), 3600.0, 5400.0, progress=False, drain=False, stop=plant)
+    jammed = central_links(net)
+    backend = grid_backend(sc, tmp_path, "forecast", no_profile(sc.planning_network))
+    run_on_grid(backend, grid, 6, 5400.0, stop=jam_at(4500.0, sc, jammed, until=5100.0))
     stack = backend.times.stack
     assert stack.layer_start_s == 4500.0
     now, later = stack.layer_edge_times[0], stack.layer_edge_times[2]
