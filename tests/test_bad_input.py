@@ -300,3 +300,28 @@ def test_output_paths_are_checked_before_anything_runs(tmp_path, capsys, monkeyp
     assert not (data / "demand.parquet").exists() and not (data / "manhattan" / "run").exists()
     assert demand_main(["--date", "2024-02-30", "--out", str(tmp_path / "d.parquet")]) == 2
     assert "not a date" in capsys.readouterr().err and not (tmp_path / "d.parquet").exists()
+
+
+def test_learn_times_names_the_run_folder_that_cannot_teach_it(tmp_path, capsys):
+    """Not a run folder, a run of another backend, a SUMO run without the profile's edgeData: one
+    line each, exit 2, no profile written."""
+    from ridepool_sumo.apps.learn_times import main as learn_times
+
+    out = tmp_path / "profile"
+
+    def attempt(run: Path) -> tuple[int, str]:
+        code = learn_times(["--scenario", "manhattan-background", "--from-runs", str(run), "--out", str(out)])
+        lines = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+        assert len(lines) == 1 and not out.exists(), lines
+        return code, lines[0]
+
+    code, line = attempt(tmp_path)
+    assert code == 2 and f"{tmp_path} is not a run folder" in line, line
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "manifest.json").write_text(json.dumps({"config": {"backend": "static", "scenario": "manhattan"}}))
+    code, line = attempt(run)
+    assert code == 2 and "is a static run of scenario manhattan, not a SUMO run of manhattan-background" in line, line
+    (run / "manifest.json").write_text(json.dumps({"config": {"backend": "sumo", "scenario": "manhattan-background"}}))
+    code, line = attempt(run)
+    assert code == 2 and "edgedata-profile.xml: missing" in line, line

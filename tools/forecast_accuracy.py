@@ -1,12 +1,14 @@
 """How well each planning-time source forecasts the link times SUMO realises: a background run's own
-edgeData per 15-min slot (every vehicle) against the data's hourly times, the learned profile, and
-the profile plus the previous slot's deviation (the live correction at 15-min resolution: a run's
-5-min live intervals are not kept).
+edgeData per 15-min slot (every vehicle) against the data's hourly times, the learned profile, the
+profile plus the deviation measured ``--lead`` slots earlier (the live correction, at 15-min
+resolution: a run's 5-min live intervals are not kept), and that measurement held (persistence;
+the profile where nobody drove).
 
-    python tools/forecast_accuracy.py RUN_DIR --hours 17 --figure results/congestion/figures/forecast_vs_realised.png
+    python tools/forecast_accuracy.py RUN_DIR --hours 17 --lead 1 --figure results/congestion/figures/forecast_vs_realised.png
 
 Prints, per source, the traversal-weighted p10 / median / p90 of forecast / realised over the
-links driven in the hours' slots, and the traversal-weighted mean absolute error in seconds.
+links driven in the hours' slots (those with a measurement ``--lead`` slots before), and the
+traversal-weighted mean absolute error in seconds.
 """
 
 from __future__ import annotations
@@ -19,18 +21,22 @@ import numpy as np
 
 from ridepool_sumo.forecast.live import deviation_from
 from ridepool_sumo.forecast.profile import PROFILE_EDGEDATA_FILE, load_profile, no_profile, profile_folder
+from ridepool_sumo.forecast.stack import MIN_FACTOR
 from ridepool_sumo.scenario import build_scenario
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import weighted_quantiles
 
-SOURCES = ("data's hourly times", "learned profile", "profile + last slot's deviation")
+SOURCES = ("data's hourly times", "learned profile", "profile + deviation", "measurement held")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run", type=Path, help="a SUMO background run folder (its sumo/edgedata-profile.xml)")
     p.add_argument("--hours", default="17", help="comma-separated clock hours evaluated")
-    p.add_argument("--figure", type=Path, default=None, help="forecast vs realised of the first slot, per source")
+    p.add_argument("--lead", type=int, default=1, help="slots between the measurement and the slot forecast")
+    p.add_argument(
+        "--figure", type=Path, default=None, help="forecast vs realised, per source, of the first slot evaluated"
+    )
     args = p.parse_args()
     config = json.loads((args.run / "manifest.json").read_text())["config"]
     scenario = build_scenario(config["scenario"])
@@ -46,9 +52,14 @@ def main() -> None:
     for begin in slots:
         now = realised[begin]
         seen = now.traversals >= 1.0
-        before = realised.get(begin - profile.slot_s)
-        live = profile.edge_times(begin) + deviation_from(before, profile.edge_times(begin - profile.slot_s))
-        forecasts = (data.edge_times(begin), profile.edge_times(begin), live)
+        measured_at = begin - args.lead * profile.slot_s
+        before = realised.get(measured_at)
+        if before is None:
+            continue
+        deviation = deviation_from(before, profile.edge_times(measured_at))
+        live = np.maximum(profile.edge_times(begin) + deviation, MIN_FACTOR * profile.edge_times(begin))
+        held = profile.edge_times(measured_at) + deviation
+        forecasts = (data.edge_times(begin), profile.edge_times(begin), live, held)
         for source, forecast in zip(SOURCES, forecasts):
             ratios[source].append(forecast[seen] / now.travel_time_s[seen])
             errors[source].append(np.abs(forecast[seen] - now.travel_time_s[seen]))
@@ -56,7 +67,9 @@ def main() -> None:
         if first is None:
             first = (begin, now.travel_time_s[seen], [f[seen] for f in forecasts], now.traversals[seen])
     w = np.concatenate(weights)
-    print(f"{args.run.name}: {len(slots)} slots of hours {hours}, {len(w):,} link-slots driven, {w.sum():,.0f} traversals")
+    print(
+        f"{args.run.name}: {len(weights)} slots of hours {hours} at lead {args.lead}, {len(w):,} link-slots driven, {w.sum():,.0f} traversals"
+    )
     print(f"{'source':34s} {'forecast/realised p10 / median / p90':>38s} {'mean abs error [s]':>20s}")
     for source in SOURCES:
         q = weighted_quantiles(np.concatenate(ratios[source]), w)
@@ -73,7 +86,7 @@ def draw(first, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     begin, real, forecasts, w = first
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4), sharex=True, sharey=True)
+    fig, axes = plt.subplots(1, len(SOURCES), figsize=(17, 4.4), sharex=True, sharey=True)
     lo, hi = 1.0, float(np.quantile(real, 0.995)) * 1.5
     for ax, source, forecast in zip(axes, SOURCES, forecasts):
         ax.scatter(real, forecast, s=2 + 3 * np.sqrt(w), alpha=0.25, color="tab:blue", linewidths=0)
@@ -81,7 +94,9 @@ def draw(first, path: Path) -> None:
         ax.set(xscale="log", yscale="log", xlim=(lo, hi), ylim=(lo, hi), title=source, xlabel="realised by SUMO [s]")
     axes[0].set_ylabel("forecast [s]")
     h, m = divmod(int(begin) // 60, 60)
-    fig.suptitle(f"Link times of the slot {h % 24:02d}:{m:02d}-{h % 24:02d}:{m + 15:02d}, forecast vs realised (size: traversals)")
+    fig.suptitle(
+        f"Link times of the slot {h % 24:02d}:{m:02d}-{h % 24:02d}:{m + 15:02d}, forecast vs realised (size: traversals)"
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
