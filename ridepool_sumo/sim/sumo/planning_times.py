@@ -113,7 +113,8 @@ class PlanningTimes:
 
     @property
     def live(self) -> bool:
-        """Whether the planning times follow what taxis realise."""
+        """Whether the planning times are refreshed during the run (every mode but ``static``): the
+        taxis' drives and legs are measured (the per-leg term, and ``sumo``'s link times)."""
         return self._pool is not None
 
     def start(self, t0: float, t_end: float, n_vehicles: int) -> None:
