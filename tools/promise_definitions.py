@@ -26,7 +26,9 @@ def main() -> None:
     p.add_argument("runs", nargs="+", type=Path)
     args = p.parse_args()
     params, tables = ServiceParams(), {}
-    print(f"{'run':72s} {'served':>7s} {'late, own':>10s} {'late, data':>11s} {'direct own - data [s] mean / p90':>34s}")
+    print(
+        f"{'run':72s} {'served':>7s} {'late, own':>10s} {'late, data':>11s} {'direct own - data [s] mean / p90':>34s}"
+    )
     for run in args.runs:
         config = json.loads((run / "manifest.json").read_text())["config"]
         net = load_inputs(scenario=config["scenario"]).network
