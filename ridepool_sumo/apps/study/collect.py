@@ -53,6 +53,7 @@ KPIS = (
     "late_pickups",
     "late_dropoffs",
     "plan_end_error_p50_s",
+    "plan_end_error_p90_s",
 )
 FLEET_FOR_BLOCK = "fleet-for"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source

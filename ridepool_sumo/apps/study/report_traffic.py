@@ -18,8 +18,9 @@ class TrafficSections:
     def traffic(self, rows: pd.DataFrame) -> None:
         """The fleet on each scenario; its promises; SUMO's realised link times against the data;
         what the fleet does to background traffic; SUMO's wall time."""
-        fleet_rows = rows[rows["fleet"] != NO_FLEET]
-        stats = mean_sd(fleet_rows, ["world", "variant", "fleet"])
+        rows = rows.assign(window=rows["start"] + "–" + rows["end"])  # a study may hold several windows
+        fleet_rows = rows[rows["fleet"] != NO_FLEET].sort_values(["window", "world", "variant"], kind="stable")
+        stats = mean_sd(fleet_rows, ["window", "world", "variant", "fleet"])
         windows = sorted(set(zip(rows["start"], rows["end"])))
         hours = (clock_to_seconds(windows[0][1]) - clock_to_seconds(windows[0][0])) / 3600.0
         self.add(
@@ -28,21 +29,21 @@ class TrafficSections:
             f"Day {', '.join(sorted(rows['date'].unique()))}; window {', '.join(f'{a}–{b}' for a, b in windows)}; seed {rows['seed'].min()}.",
             "",
         )
-        self.add(stats_table(stats, ["world", "variant", "fleet"]), "")
+        self.add(stats_table(stats, ["window", "world", "variant", "fleet"]), "")
         counts = ["served", "late_pickups", "late_dropoffs"]  # float in a table that has missing runs
         promises = (
-            fleet_rows[["world", "variant", *counts, "plan_end_error_p50_s"]]
+            fleet_rows[["window", "world", "variant", *counts, "plan_end_error_p50_s", "plan_end_error_p90_s"]]
             .astype({c: "Int64" for c in counts})
             .assign(variant=fleet_rows["variant"].map(label))
         )
         self.add(
-            "Promises under each scenario's traffic (late = after the latest pickup / drop-off the planner promised; plan end: realised − planned end of completed plans, median):",
+            "Promises under each scenario's traffic (late = after the latest pickup / drop-off the planner promised; plan end: realised − planned end of completed plans, median and 90th percentile):",
             "",
         )
         self.add(
-            promises.rename(columns={"plan_end_error_p50_s": "plan end error p50 [s]"}).to_markdown(
-                index=False, floatfmt=".1f"
-            ),
+            promises.rename(
+                columns={"plan_end_error_p50_s": "plan end error p50 [s]", "plan_end_error_p90_s": "p90 [s]"}
+            ).to_markdown(index=False, floatfmt=".1f"),
             "",
         )
         self.realised_vs_data(rows[rows["background_trips"].notna()])
