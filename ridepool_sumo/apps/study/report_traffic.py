@@ -32,7 +32,9 @@ class TrafficSections:
         self.add(stats_table(stats, ["window", "world", "variant", "fleet"]), "")
         counts = ["served", "late_pickups", "late_dropoffs"]  # float in a table that has missing runs
         promises = (
-            fleet_rows[["window", "world", "variant", *counts, "plan_end_error_p50_s", "plan_end_error_p90_s"]]
+            fleet_rows.reindex(  # rows committed before p90 was collected have none
+                columns=["window", "world", "variant", *counts, "plan_end_error_p50_s", "plan_end_error_p90_s"]
+            )
             .astype({c: "Int64" for c in counts})
             .assign(variant=fleet_rows["variant"].map(label))
         )
