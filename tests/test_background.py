@@ -955,7 +955,7 @@ def test_a_closure_is_respected_by_every_route(closed_background_run):
                 assert not pairs & set(zip(path[:-1], path[1:]))
 
 
-def test_the_study_table_matches_a_background_run_against_the_data_as_by_hand(closed_background_run):
+def test_the_study_table_matches_a_background_run_against_the_data_as_by_hand(closed_background_run, tmp_path):
     """The report's realised-vs-data row of a run (``collect.realised_vs_data``) against the obvious
     computation from its edgeData: per hour, the routes' realised (free flow where nobody drove)
     over data time, and the edges' ratio weighted by the vehicles that entered them."""
@@ -980,6 +980,11 @@ def test_the_study_table_matches_a_background_run_against_the_data_as_by_hand(cl
     assert median == pytest.approx(np.median(per_route)) and p10 <= median <= p90
     assert (p10, p90) == pytest.approx(tuple(np.quantile(per_route, [0.1, 0.9])))
     assert e10 <= e50 <= e90 and e50 == pytest.approx(edge_median)
+    # SUMO closing after a drain may write a last interval of one second with no edge in it
+    closed = tmp_path / "edgedata.xml"
+    text = (out / "edgedata.xml").read_text().replace("</meandata>", "")
+    closed.write_text(text + '    <interval begin="7200.00" end="7201.00" id="traffic"/>\n</meandata>\n')
+    assert realised_vs_data(closed, sc, lambda hour: routes) == by_hour
 
 
 def test_a_drive_observed_on_a_route_that_changed_starts_over(closed_background_run):

@@ -272,6 +272,8 @@ def realised_vs_data(
 
     net, out = scenario.network, {}
     for begin, (realised, entered, _) in read_edgedata(edgedata, scenario.sumo_edge_ids).items():
+        if not entered.any():  # the last second SUMO writes as an interval when it closes after a drain
+            continue
         hour = int(begin // 3600) % 24
         m = match_of(realised, entered, net.hourly_time_s(hour), free_flow_times(scenario), routes_of(hour))
         out[f"{hour:02d}"] = [*m.routes, *m.edges]
