@@ -232,3 +232,38 @@ def test_the_live_correction_sees_a_jam_the_profile_does_not_know(grid, tmp_path
     assert later[fading] - data[fading] == pytest.approx((now[fading] - data[fading]) / 6.0, rel=1e-9)
     others = np.setdiff1d(np.arange(net.n_edges), jammed)
     assert np.median(now[others] / data[others]) < 1.3
+
+
+def test_a_stack_rebuild_keeps_what_did_not_move_and_builds_what_did_as_a_fresh_table(grid, tmp_path):
+    """Links that moved by at most 5 % keep their times and their layer is not rebuilt; a layer with
+    a link moved by 50 % is rebuilt, and every installed layer equals the all-pairs table of its
+    link times built from scratch; sliding by a slot keeps the shared layers and builds the new one
+    (and the one whose link goes back to the profile)."""
+    from ridepool_sumo.forecast.profile import no_profile
+    from ridepool_sumo.processes import worker_pool
+
+    net = background_grid(grid, {1: 1.3, 2: 1.6}).planning_network
+    profile = no_profile(net)
+    base = TravelTimes(net, use_cache=False)
+    stack = ForecastStack.for_profile(base, profile)
+    with worker_pool(1) as pool:
+
+        def rebuild(t: float, wanted: np.ndarray) -> StackRebuild:
+            job = StackRebuild(pool, net, stack, stack.starts_at(t), wanted, 0.05, str(tmp_path / f"t{int(t)}"))
+            job.install(stack)
+            return job
+
+        starts = stack.starts_at(3600.0)
+        first = rebuild(3600.0, forecast_edge_times(profile, starts, 3600.0, None))
+        assert first.tables == stack.n_layers
+        wanted = stack.layer_edge_times * 1.04
+        wanted[3, 7] *= 1.5 / 1.04
+        again = rebuild(3600.0, wanted)
+        assert again.tables == 1
+        assert (stack.layer_edge_times[[0, 1, 2, 4]] == first.edge_times[[0, 1, 2, 4]]).all()
+        assert stack.layer_edge_times[3, 7] == pytest.approx(first.edge_times[3, 7] * 1.5)
+        slid = rebuild(4500.0, forecast_edge_times(profile, stack.starts_at(4500.0), 4500.0, None))
+        assert slid.tables == 2 and stack.layer_start_s == 4500.0  # the new slot, and the 50 % link set back
+        for k in range(stack.n_layers):
+            fresh = TravelTimes(net, stack.layer_edge_times[k], use_cache=False).time_s
+            assert np.array_equal(stack.time_layers[k], fresh), k
