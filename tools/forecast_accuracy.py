@@ -21,7 +21,7 @@ import numpy as np
 
 from ridepool_sumo.forecast.live import deviation_from
 from ridepool_sumo.forecast.profile import PROFILE_EDGEDATA_FILE, load_profile, no_profile, profile_folder
-from ridepool_sumo.forecast.stack import MIN_FACTOR
+from ridepool_sumo.forecast.stack import forecast_edge_times
 from ridepool_sumo.scenario import build_scenario
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import weighted_quantiles
@@ -57,7 +57,7 @@ def main() -> None:
         if before is None:
             continue
         deviation = deviation_from(before, profile.edge_times(measured_at))
-        live = np.maximum(profile.edge_times(begin) + deviation, MIN_FACTOR * profile.edge_times(begin))
+        live = forecast_edge_times(profile, np.array([begin]), begin, deviation)[0]  # the planner's, lead 0
         held = profile.edge_times(measured_at) + deviation
         forecasts = (data.edge_times(begin), profile.edge_times(begin), live, held)
         for source, forecast in zip(SOURCES, forecasts):

@@ -130,7 +130,10 @@ def _proxy_hour(job: tuple[np.ndarray, int, np.ndarray, VolumeSettings, float]) 
         measured = simulate_hours(_world, volumes, range(hour, hour + 1), speeds, settings, proxy_volume, Path(tmp))
     n = _world.scenario.network.n_edges
     hour_data = measured.get(hour)  # none: no car in the hour, nothing measured
-    realised, entered = (np.full(n, np.nan), np.zeros(n)) if hour_data is None else hour_data[:2]
+    if hour_data is None:
+        realised, entered = np.full(n, np.nan), np.zeros(n)
+    else:
+        realised, entered = hour_data.travel_time_s, hour_data.entered
     return realised, entered, time.perf_counter() - wall0
 
 
