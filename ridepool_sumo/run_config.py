@@ -119,6 +119,14 @@ class RunConfig(BaseModel):
         option="--tt",
         applies="sumo",
     )
+    margin: float = _field(
+        0.0,
+        "plan insertions as if every time from now on took 1 + this as long (the promises stay): SUMO's "
+        "times are forecasts",
+        applies="sumo",
+        ge=0,
+        le=1,
+    )
     tt_refresh_min: float = _field(5.0, "minutes between travel-time refreshes from SUMO", applies="sumo", gt=0)
     sumo_hourly_speeds: bool = _field(False, "set link speeds from the data's hourly times every hour", applies="sumo")
     traffic_factor: float = _field(
@@ -179,8 +187,9 @@ class RunConfig(BaseModel):
         return f"{self.date}_{window}_{self.backend}{world}_{self.variant}_f{self.fleet}_s{self.seed}"
 
     def planning_name(self) -> str:
-        """A SUMO run's planning times in a folder name, unless the default: ``_tt-forecast``."""
-        return f"_tt-{self.plan_times}" if self.backend == "sumo" and self.plan_times != "sumo" else ""
+        """A SUMO run's planning times and margin in a folder name, unless the defaults: ``_tt-forecast_margin0.2``."""
+        times = f"_tt-{self.plan_times}" if self.backend == "sumo" and self.plan_times != "sumo" else ""
+        return times + (f"_margin{self.margin:g}" if self.margin else "")
 
     def what_if_name(self) -> str:
         """The what-ifs in a folder name: ``_traffic1.2``, ``_traffic17x1.3``, ``_closed-NAME``."""

@@ -18,7 +18,7 @@ from ridepool_sumo.forecast.profile import (
     load_profile,
     save_profile,
 )
-from ridepool_sumo.forecast.stack import FADE_S, MIN_FACTOR, ForecastStack, forecast_edge_times
+from ridepool_sumo.forecast.stack import ForecastStack, forecast_edge_times
 from ridepool_sumo.network import TravelTimes
 from ridepool_sumo.policies import make_policy
 from ridepool_sumo.sim.controller import Controller
@@ -65,23 +65,29 @@ def test_the_profile_learner_reproduces_by_hand_averages_of_a_tiny_edgedata_file
         load_profile(tmp_path / "profile", background_grid(grid, {8: 1.6}).planning_network, "learn it")
 
 
-def test_the_live_deviation_fades_over_the_horizon_by_hand(grid):
-    """Layers at 0, 900, 1800 s ahead get the deviation x 1, 0.5, 0; none below the floor."""
+def test_the_forecast_holds_the_measurement_shrunk_to_each_layers_profile_by_hand(grid):
+    """A link driven 3 times at 40 s keeps (3 x 40 + profile) / 4 in every layer, towards that
+    layer's profile; a link driven faster than its profile, and a link nobody drove, is each
+    layer's profile; no measurement: the profiles."""
     from ridepool_sumo.forecast.profile import no_profile
+    from ridepool_sumo.sumo_io.outputs import EdgeInterval
 
-    net = background_grid(grid).planning_network
+    net = background_grid(grid, {1: 1.0, 2: 2.0}).planning_network
     profile = no_profile(net)
-    deviation = np.zeros(net.n_edges)
-    deviation[0], deviation[1] = 30.0, -1000.0
-    t = 3600.0
-    times = forecast_edge_times(profile, np.array([3600.0, 4500.0, 5400.0]), t, deviation)
-    base = net.hourly_time_s(1)
-    assert times[0, 0] == pytest.approx(base[0] + 30.0)
-    assert times[1, 0] == pytest.approx(base[0] + 30.0 * (1 - 900.0 / FADE_S))
-    assert times[2, 0] == pytest.approx(base[0])
-    assert times[0, 1] == pytest.approx(MIN_FACTOR * base[1])
-    assert (times[:, 2:] == base[2:]).all()
-    assert (forecast_edge_times(profile, np.array([3600.0]), t, None)[0] == base).all()
+    n = net.n_edges
+    travel, sampled = np.full(n, np.nan), np.zeros(n)
+    travel[0], sampled[0] = 40.0, 120.0
+    travel[1], sampled[1] = 1.0, 5.0  # five traversals of a second each
+    measured = EdgeInterval(travel, np.zeros(n), sampled)
+    starts = np.array([3600.0, 6300.0, 7200.0])  # the slots of 01:00, 01:45 and 02:00
+    times = forecast_edge_times(profile, starts, measured)
+    at_1, at_2 = net.hourly_time_s(1), net.hourly_time_s(2)
+    assert at_2[0] != at_1[0], "the hours' profiles differ"
+    assert times[0, 0] == pytest.approx((120.0 + PRIOR_TRAVERSALS * at_1[0]) / (3 + PRIOR_TRAVERSALS))
+    assert times[1, 0] == times[0, 0], "held, not faded, within the hour"
+    assert times[2, 0] == pytest.approx((120.0 + PRIOR_TRAVERSALS * at_2[0]) / (3 + PRIOR_TRAVERSALS))
+    assert (times[0, 1:] == at_1[1:]).all() and (times[2, 1:] == at_2[1:]).all()
+    assert (forecast_edge_times(profile, starts, None) == np.stack([at_1, at_1, at_2])).all()
 
 
 def central_links(net) -> np.ndarray:
@@ -163,7 +169,7 @@ def test_a_planted_jam_is_learned_and_foreseen_where_the_last_periods_times_acce
         now = 4500.0
         starts = stack.starts_at(now)
         StackRebuild(
-            pool, net, stack, starts, forecast_edge_times(profile, starts, now, None), 0.05, str(out / "t")
+            pool, net, stack, starts, forecast_edge_times(profile, starts, None), 0.05, str(out / "t")
         ).install(stack)
     u = int(net.edge_from[jammed[np.argmax(profile.traversals[1, jammed])]])
     params = ServiceParams()
@@ -212,8 +218,8 @@ def test_a_run_planning_with_the_stack_keeps_its_books_and_slides_the_stack(
 def test_the_live_correction_sees_a_jam_the_profile_does_not_know(grid, tmp_path):
     """Slow, ~10 s. Planning with the data's times corrected live, a jam planted at 01:15 on every
     link into a central node is in the stack forecast at 01:20 from SUMO's 01:15-01:20 interval
-    (swapped in at 01:25): those links' times of now are well above the data's, and the deviation
-    fades in the layers ahead by hand (the layer at 01:45, 25 min ahead: 1/6 of it); other links stay."""
+    (swapped in at 01:25): those links' times of now are well above the data's, and held in the
+    layers ahead (01:45: the same hour's data as prior); other links stay near the data's."""
     from ridepool_sumo.forecast.profile import no_profile
 
     sc = background_grid(grid)
@@ -228,8 +234,7 @@ def test_the_live_correction_sees_a_jam_the_profile_does_not_know(grid, tmp_path
     driven = now[jammed] != data[jammed]
     assert driven.sum() >= 2
     assert (now[jammed[driven]] > 2.0 * data[jammed[driven]]).all()
-    fading = jammed[driven]
-    assert later[fading] - data[fading] == pytest.approx((now[fading] - data[fading]) / 6.0, rel=1e-9)
+    assert (later[jammed] == now[jammed]).all()
     others = np.setdiff1d(np.arange(net.n_edges), jammed)
     assert np.median(now[others] / data[others]) < 1.3
 
@@ -254,7 +259,7 @@ def test_a_stack_rebuild_keeps_what_did_not_move_and_builds_what_did_as_a_fresh_
             return job
 
         starts = stack.starts_at(3600.0)
-        first = rebuild(3600.0, forecast_edge_times(profile, starts, 3600.0, None))
+        first = rebuild(3600.0, forecast_edge_times(profile, starts, None))
         assert first.tables == stack.n_layers
         wanted = stack.layer_edge_times * 1.04
         wanted[3, 7] *= 1.5 / 1.04
@@ -262,7 +267,7 @@ def test_a_stack_rebuild_keeps_what_did_not_move_and_builds_what_did_as_a_fresh_
         assert again.tables == 1
         assert (stack.layer_edge_times[[0, 1, 2, 4]] == first.edge_times[[0, 1, 2, 4]]).all()
         assert stack.layer_edge_times[3, 7] == pytest.approx(first.edge_times[3, 7] * 1.5)
-        slid = rebuild(4500.0, forecast_edge_times(profile, stack.starts_at(4500.0), 4500.0, None))
+        slid = rebuild(4500.0, forecast_edge_times(profile, stack.starts_at(4500.0), None))
         assert slid.tables == 2 and stack.layer_start_s == 4500.0  # the new slot, and the 50 % link set back
         for k in range(stack.n_layers):
             fresh = TravelTimes(net, stack.layer_edge_times[k], use_cache=False).time_s

@@ -364,3 +364,30 @@ def test_a_requests_direct_time_is_stop_to_stop():
     expected = [leg(int(a), True, int(b), 0.0) for a, b in zip(o, d)]
     assert search.direct_times(0.0, o, d) == pytest.approx(expected, abs=1e-3)
     assert not np.allclose(expected, [leg(int(a), False, int(b), 0.0) for a, b in zip(o, d)])  # from the node differs
+
+
+def test_a_margin_plans_against_promises_tightened_by_the_time_left_but_rejects_by_the_promise():
+    """A vehicle 570 s from a request with 600 s to its latest pickup: feasible without margin and
+    with 5 % (600 / 1.05 = 571 s), not with 10 % (545 s). In the compiled step loop that request
+    stays pending, not rejected, while its true latest pickup is more than a step away; the
+    insertion found without margin has the same cost (the margin is for feasibility only)."""
+    from ridepool_sumo.core.choice_rules import least_cost_increase
+    from ridepool_sumo.core.match_step import REJECTED_NOW, STILL_PENDING, TAKEN
+
+    tt = line_graph_tt() * 1.9  # node 0 to node 3: 570 s
+    book = make_book([3], [0], [0.0], tt)
+
+    def search(margin: float, now: float = 0.0):
+        fleet = FleetState.create(np.array([0]), 6, now)
+        s = InsertionSearch(one_layer(tt), BASE, PAX, margin=margin)
+        return s, fleet, s.for_request(now, 0, fleet, book, CostWeights())
+
+    free, tight = search(0.0)[2], search(0.05)[2]
+    assert len(free) == 1 and len(tight) == 1
+    assert tight.cost_after[0] == free.cost_after[0]
+    assert len(search(0.1)[2]) == 0
+    for now, outcome in ((0.0, STILL_PENDING), (580.0, REJECTED_NOW)):
+        s, fleet, _ = search(0.1, now)
+        s.open_step(now)
+        m = s.match_step(now, 30.0, np.array([0]), fleet, book, CostWeights(), least_cost_increase())
+        assert int(m.outcome[0]) == outcome != TAKEN

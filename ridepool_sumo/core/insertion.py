@@ -53,6 +53,13 @@ class InsertionSearch:
     :class:`~ridepool_sumo.network.hourly.HourlyTravelTimes` stack; it and the backend's
     ``stop_model`` are read at every search, so refreshed tables are used at once.
 
+    ``margin`` plans against promises tightened in proportion to the time left: a deadline ``dl``
+    still ahead of ``now`` counts as ``now + (dl - now) / (1 + margin)``, as if every planned time
+    from now on took ``1 + margin`` times as long (for the feasibility test only: the cost, the
+    promises made and the rejections keep the true times and deadlines). 0 (the default) plans
+    against the promises themselves: where planned times are what is driven (the static
+    simulator) a margin only costs service.
+
     Between :meth:`open_step` and the next step each vehicle's old route is computed once
     (:class:`~ridepool_sumo.core.insertion_kernel.RouteCache`); whoever changes a vehicle's plan
     in the step says so with :meth:`forget`. A search at another time than the open step's, or
@@ -60,9 +67,16 @@ class InsertionSearch:
     """
 
     def __init__(
-        self, travel_times, dwell_base_s: float, dwell_per_passenger_s: float, stop_model: StopModel | None = None
+        self,
+        travel_times,
+        dwell_base_s: float,
+        dwell_per_passenger_s: float,
+        stop_model: StopModel | None = None,
+        margin: float = 0.0,
     ):
         self.travel_times = travel_times
+        self.margin = float(margin)
+        self._planned_promises: tuple[tuple, np.ndarray, np.ndarray] | None = None
         self.dwell_base_s = float(dwell_base_s)
         self.dwell_per_passenger_s = float(dwell_per_passenger_s)
         self.stop_model = stop_model or StopModel.at_nodes(travel_times.time_s.shape[0])
@@ -82,6 +96,7 @@ class InsertionSearch:
         """Plans change only through :meth:`forget` until the next step: old routes are kept."""
         self._step_s = float(now)
         self._cache.valid[:] = False
+        self._planned_promises = None
 
     def forget(self, v: int) -> None:
         """Vehicle ``v``'s plan changed within the step."""
@@ -105,6 +120,20 @@ class InsertionSearch:
             self._cache.valid[:] = False
             self._weights = weights
         return self._cache
+
+    def _promises(self, now: float, book: RequestBook) -> tuple[np.ndarray, np.ndarray]:
+        """(latest pickups, latest drop-offs) the feasibility test plans against at ``now`` (see
+        the class docstring), made once per step (a step books its new deadlines before it opens)."""
+        if self.margin == 0.0:
+            return book.latest_pickup, book.latest_dropoff
+        key = (now, id(book))
+        if self._planned_promises is None or self._planned_promises[0] != key:
+            lp, ld = (
+                np.where(dl > now, now + (dl - now) / (1.0 + self.margin), dl)
+                for dl in (book.latest_pickup, book.latest_dropoff)
+            )
+            self._planned_promises = (key, lp, ld)
+        return self._planned_promises[1], self._planned_promises[2]
 
     def _row_tables(self) -> tuple[np.ndarray, np.ndarray, bool]:
         """(the table of times *to* each node, the row buffer, one layer?) for :func:`fill_rows`.
@@ -140,6 +169,7 @@ class InsertionSearch:
     def _state(self, now: float, fleet: FleetState, book: RequestBook, weights: CostWeights) -> tuple:
         """The kernel's arguments after the request's: fleet, book, times, weights, stops, cache."""
         sm, tt = self.stop_model, self.travel_times
+        latest_pickup, latest_dropoff = self._promises(now, book)
         return (
             fleet.pos_node,
             fleet.pos_time,
@@ -152,8 +182,8 @@ class InsertionSearch:
             fleet.stop_kind,
             fleet.stop_req,
             book.t_submit,
-            book.latest_pickup,
-            book.latest_dropoff,
+            latest_pickup,
+            latest_dropoff,
             book.t_pickup,
             tt.time_layers,
             float(tt.layer_start_s),
@@ -238,7 +268,7 @@ class InsertionSearch:
                 book.dest,
                 book.t_submit,
                 book.latest_pickup,
-                book.latest_dropoff,
+                *self._promises(now, book),
                 book.state,
                 book.vehicle,
                 book.t_assign,
@@ -274,13 +304,14 @@ class InsertionSearch:
 
     def for_request(self, now: float, r: int, fleet: FleetState, book: RequestBook, weights: CostWeights) -> Candidates:
         """An offer of request row ``r`` (booked in the offer log)."""
+        latest_pickup, latest_dropoff = self._promises(now, book)
         return self.search(
             now,
             book.origin[r],
             book.dest[r],
             book.t_submit[r],
-            book.latest_pickup[r],
-            book.latest_dropoff[r],
+            latest_pickup[r],
+            latest_dropoff[r],
             fleet,
             book,
             weights,

@@ -94,7 +94,8 @@ def _match_step(
     dest,
     t_submit,
     latest_pickup,
-    latest_dropoff,
+    plan_pickup,
+    plan_dropoff,
     state,
     assigned_to,
     t_assign,
@@ -121,7 +122,9 @@ def _match_step(
     record,
 ):
     """Offer ``pending`` in order; returns how many were offered: all, or fewer when the next one's
-    vehicle has no room for two more stops (the caller widens the stop lists and goes on there)."""
+    vehicle has no room for two more stops (the caller widens the stop lists and goes on there).
+    Insertions are planned against ``plan_pickup`` / ``plan_dropoff`` (the promises less the
+    planner's margin); a request is rejected by its ``latest_pickup``."""
     out_v, out_i, out_j, out_cb, out_ca, out_enb, out_etb, out_ena, out_eta = outs
     valid = search_state[-2].valid  # the route cache's
     for k in range(len(pending)):
@@ -133,7 +136,7 @@ def _match_step(
         if since > -2:
             fill_rows(rows, to_table, layer0, leave_node, o, d, one)
             count = _insertion_search(
-                now, o, d, t_submit[r], latest_pickup[r], latest_dropoff[r], rows, since, *search_state, *outs
+                now, o, d, t_submit[r], plan_pickup[r], plan_dropoff[r], rows, since, *search_state, *outs
             )
         if count == 0:
             if now + step_s > latest_pickup[r]:

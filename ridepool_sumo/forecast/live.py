@@ -1,10 +1,9 @@
-"""The live correction's measurement: SUMO's own edgeData of every vehicle (background cars and
+"""The forecast's live measurement: SUMO's own edgeData of every vehicle (background cars and
 taxis) over the last refresh period, read as SUMO writes it.
 
 It is the same estimator the profile is learned with (:mod:`ridepool_sumo.forecast.profile`), so
-a link's deviation from its profile compares like with like: the taxis' own traversal times count
-junction passages and stop approaches that edgeData leaves out, and a deviation measured from them
-would be a bias, not news. SUMO flushes each interval as it ends; the reader keeps its place in the
+the measurement and the profile it is shrunk towards compare like with like: the taxis' own
+traversal times count junction passages and stop approaches that edgeData leaves out. SUMO flushes each interval as it ends; the reader keeps its place in the
 file and parses only the intervals written since its last read.
 """
 
@@ -13,12 +12,8 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import numpy as np
-
-from ridepool_sumo.forecast.profile import PRIOR_TRAVERSALS
 from ridepool_sumo.sumo_io.outputs import EdgeInterval, edge_interval
 
-LIVE_EDGEDATA_FILE = "edgedata-live.xml"
 LIVE_ATTRIBUTES = "sampledSeconds traveltime entered"
 """Only what the correction reads: the file of a day holds a few hundred intervals."""
 
@@ -39,7 +34,6 @@ class LiveEdgeData:
         self._index = {e: k for k, e in enumerate(sumo_edge_ids)}
         self._offset = 0
         self.newest: EdgeInterval | None = None
-        self.newest_begin_s: float | None = None
 
     def read(self) -> EdgeInterval | None:
         """The newest interval written so far (None before the first)."""
@@ -56,15 +50,5 @@ class LiveEdgeData:
         start = chunk.find("<interval")
         for interval in ET.fromstring(f"<chunk>{chunk[start:]}</chunk>").iter("interval"):
             self.newest = edge_interval(interval, self._index)
-            self.newest_begin_s = float(interval.get("begin"))
         return self.newest
 
-
-def deviation_from(interval: EdgeInterval | None, profile_s: np.ndarray) -> np.ndarray:
-    """Each link's measured time minus its profile time, the measurement with
-    :data:`PRIOR_TRAVERSALS` traversals at the profile (a link nobody drove: 0)."""
-    if interval is None:
-        return np.zeros_like(profile_s)
-    traversals = interval.traversals
-    seconds = np.where(traversals > 0, interval.sampled_s, 0.0)  # traversals x their time
-    return (seconds + PRIOR_TRAVERSALS * profile_s) / (traversals + PRIOR_TRAVERSALS) - profile_s

@@ -71,9 +71,20 @@ class TravelTimeProfile:
 
     def edge_times(self, t: float) -> np.ndarray:
         """The links' times of the slot of time ``t`` (s past the service day's midnight)."""
-        slot = int(t // self.slot_s) % int(round(DAY_S / self.slot_s))
+        slot = slot_of_day(t, self.slot_s)
         hit = np.flatnonzero(self.slots == slot)
         return self.time_s[hit[0]] if len(hit) else prior_times(self.network, slot * self.slot_s)
+
+
+def slot_of_day(t: float, slot_s: float) -> int:
+    """The slot of the day that time ``t`` (s past a midnight) falls in."""
+    return int(t // slot_s) % int(round(DAY_S / slot_s))
+
+
+def shrunk_times(seconds_s: np.ndarray, traversals: np.ndarray, prior_s: np.ndarray) -> np.ndarray:
+    """Mean time per traversal, with :data:`PRIOR_TRAVERSALS` traversals at ``prior_s``:
+    ``seconds_s`` is what the traversals took together (a link nobody drove: the prior)."""
+    return (seconds_s + PRIOR_TRAVERSALS * prior_s) / (traversals + PRIOR_TRAVERSALS)
 
 
 def prior_times(network: RoadNetwork, t: float) -> np.ndarray:
@@ -99,7 +110,7 @@ def learn_profile(
     per_slot: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for run in runs:
         for begin, interval in run.items():
-            slot = int(begin // slot_s) % int(round(DAY_S / slot_s))
+            slot = slot_of_day(begin, slot_s)
             traversals = interval.traversals
             total, count = per_slot.setdefault(slot, (np.zeros(network.n_edges), np.zeros(network.n_edges)))
             total += np.where(traversals > 0, interval.sampled_s, 0.0)  # traversals x their time
@@ -109,8 +120,7 @@ def learn_profile(
     traversals = np.empty((len(slots), network.n_edges))
     for k, slot in enumerate(slots.tolist()):
         total, count = per_slot[slot]
-        prior = prior_times(network, slot * slot_s)
-        time_s[k] = (total + PRIOR_TRAVERSALS * prior) / (count + PRIOR_TRAVERSALS)
+        time_s[k] = shrunk_times(total, count, prior_times(network, slot * slot_s))
         traversals[k] = count
     return TravelTimeProfile(network, float(slot_s), slots, time_s, traversals, tuple(sources))
 
@@ -126,7 +136,6 @@ def save_profile(profile: TravelTimeProfile, folder: Path, provenance: dict) -> 
             time_s=profile.time_s.astype(np.float32),
             traversals=profile.traversals.astype(np.float32),
         )
-    tmp.replace(folder / PROFILE_FILE)
     manifest = {
         "network_key": network_key(profile.network),
         "slot_s": profile.slot_s,
@@ -134,7 +143,10 @@ def save_profile(profile: TravelTimeProfile, folder: Path, provenance: dict) -> 
         "sources": list(profile.sources),
         **provenance,
     }
-    (folder / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp_manifest = folder / f".{MANIFEST_FILE}"
+    tmp_manifest.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.replace(folder / PROFILE_FILE)  # both written before either is replaced
+    tmp_manifest.replace(folder / MANIFEST_FILE)
 
 
 def load_profile(folder: Path, network: RoadNetwork, relearn: str) -> TravelTimeProfile:

@@ -1,17 +1,17 @@
 """The planner's forecast: a stack of all-pairs layers, one per profile slot from now to two hours
-ahead, each the profile's link times of its slot plus the live deviation, fading with lead time.
+ahead, each the last measurement of every vehicle held, shrunk towards the layer's profile slot.
 
 A leg is planned with the layer of the time it departs at (the kernel's layer lookup, as with the
-static simulator's clock hours). Layer ``k`` starts at ``start_k``; at a refresh at time ``t`` its
-link times are
+static simulator's clock hours). At a refresh layer ``k``'s link times are
 
-    forecast_k = profile_k + w_k * (measured - profile_now),   w_k = max(0, 1 - max(0, start_k - t) / FADE_S)
+    forecast_k = (measured seconds + PRIOR_TRAVERSALS * profile_k) / (measured traversals + PRIOR_TRAVERSALS)
 
-floored at :data:`MIN_FACTOR` x ``profile_k``: the deviation a link showed over the last period
-(:mod:`ridepool_sumo.forecast.live`) holds now and fades to the profile over :data:`FADE_S`. The deviation is added, not multiplied:
-a queue costs seconds whatever the link's typical time, and a ratio from a short link scaled onto a
-congested slot's time would overshoot. Without a learned profile the profile is the data's hourly
-times; without live correction (``live=False``) ``w`` is 0.
+(:func:`~ridepool_sumo.forecast.profile.shrunk_times`): a link driven in the last period
+(:mod:`ridepool_sumo.forecast.live`) keeps what it measured in every layer, a link nobody drove
+follows its profile. The measurement is held, not faded and not shifted by the profile's change
+from slot to slot: SUMO's link times persist far better than they recur from one day to the next
+(docs/forecast.md has the measurement). Without a learned profile the profile is the data's hourly
+times; without live correction the layers are the profile's.
 """
 
 from __future__ import annotations
@@ -20,28 +20,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ridepool_sumo.forecast.profile import TravelTimeProfile
+from ridepool_sumo.forecast.profile import TravelTimeProfile, shrunk_times
 from ridepool_sumo.network.travel_times import TravelTimes
+from ridepool_sumo.sumo_io.outputs import EdgeInterval
 
 HORIZON_S = 7200.0
 """The stack reaches this far ahead of now: no plan reaches further (latest drop-off <= submission
 + 25 min + the direct ride)."""
-FADE_S = 1800.0
-"""The live deviation fades to the profile over this lead time."""
-MIN_FACTOR = 0.8
-"""No link is forecast faster than this x its profile time (as the live measurement's clip)."""
 
 
 def forecast_edge_times(
-    profile: TravelTimeProfile, starts_s: np.ndarray, t: float, deviation_s: np.ndarray | None
+    profile: TravelTimeProfile, starts_s: np.ndarray, measured: EdgeInterval | None
 ) -> np.ndarray:
     """(layers, edges) link times of the layers starting at ``starts_s``, by the module formula
-    (``deviation_s``: measured - profile now, None without live correction)."""
+    (``measured``: the last period's edgeData, None without live correction)."""
     out = np.empty((len(starts_s), profile.network.n_edges))
+    if measured is not None:
+        traversals = measured.traversals
+        seconds = np.where(traversals > 0, measured.sampled_s, 0.0)  # traversals x their time
     for k, start in enumerate(starts_s.tolist()):
         base = profile.edge_times(start)
-        weight = 0.0 if deviation_s is None else max(0.0, 1.0 - max(0.0, start - t) / FADE_S)
-        out[k] = base if weight == 0.0 else np.maximum(base + weight * deviation_s, MIN_FACTOR * base)
+        out[k] = base if measured is None else np.maximum(shrunk_times(seconds, traversals, base), base)
     return out
 
 

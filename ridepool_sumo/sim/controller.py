@@ -88,6 +88,7 @@ class Controller:
         node_zone: np.ndarray,
         rebalancer: Rebalancer | None = None,
         rebalance_every_s: float = 30.0,
+        margin: float = 0.0,
     ):
         self.backend = backend
         self.policy = policy
@@ -95,7 +96,7 @@ class Controller:
         self.rebalance_every_s = rebalance_every_s
         self.params = params
         self.search = InsertionSearch(
-            travel_times, params.dwell_base_s, params.dwell_per_passenger_s, backend.stop_model
+            travel_times, params.dwell_base_s, params.dwell_per_passenger_s, backend.stop_model, margin
         )
         self.search.changed_only_on_retry = backend.keeps_plans_on_fixed_times
         self.node_zone = node_zone

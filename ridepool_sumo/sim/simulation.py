@@ -121,6 +121,7 @@ class PreparedRun:
             self.inputs.zones.node_zone,
             self.rebalancer,
             self.config.rebalance_every_s,
+            self.config.margin,
         )
 
     def simulate(self, backend, progress: bool, drain: bool = True, stop: Callable[[float], bool] | None = None):

@@ -88,6 +88,7 @@ def run_name(config: RunConfig) -> str:
         "fleet",
         "seed",
         "plan_times",
+        "margin",
         *(["scenario", "traffic_factor", "traffic_factor_by_hour", "closures"] if scenario else []),
     }
     default = config_identity(RunConfig(date=config.date))

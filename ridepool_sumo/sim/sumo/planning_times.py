@@ -13,11 +13,12 @@ in one refresh period later, with the targets of the hour it is swapped in.
 
 Forecast planning (``plan_times`` in :data:`STACKED`): the planner reads a stack of layers, one
 per profile slot over the next two hours (:mod:`ridepool_sumo.forecast.stack`): the data's hourly
-times (``hourly``), the profile learned from earlier runs (``profile``), or the profile plus the
-deviation every vehicle showed over the last period (SUMO's live edgeData,
-:mod:`ridepool_sumo.forecast.live`), fading with lead time (``forecast``). The
-layers whose link times moved are rebuilt in the worker and swapped in one period later, as above;
-SUMO routes, and the stop model plans stop links, with the layer of now.
+times (``hourly``), the profile learned from earlier runs (``profile``), or every vehicle's last
+period held (SUMO's live edgeData, :mod:`ridepool_sumo.forecast.live`), shrunk towards the profile
+(``forecast``). The layers whose link times moved are rebuilt in the worker and swapped in one
+period later, as above; SUMO routes, and the stop model plans stop links, with the layer of now.
+The taxis' drives are measured only for ``sumo``; the legs (the per-leg term) in every mode but
+``static``.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 
 from ridepool_sumo.calibration.store import Calibration
 from ridepool_sumo.core.stops import StopModel
-from ridepool_sumo.forecast.live import LiveEdgeData, deviation_from, live_edgedata_xml
+from ridepool_sumo.forecast.live import LiveEdgeData, live_edgedata_xml
 from ridepool_sumo.forecast.profile import (
     TravelTimeProfile,
     has_profile,
@@ -38,6 +39,7 @@ from ridepool_sumo.forecast.profile import (
     load_profile,
     no_profile,
     profile_folder,
+    shrunk_times,
 )
 from ridepool_sumo.forecast.stack import ForecastStack, forecast_edge_times
 from ridepool_sumo.network import TravelTimes
@@ -46,6 +48,7 @@ from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sim.sumo.drives import Drives, RouteIndices
 from ridepool_sumo.sim.sumo.rebuild import Rebuild
 from ridepool_sumo.sim.sumo.stack_rebuild import StackRebuild
+from ridepool_sumo.sumo_io.outputs import EdgeInterval
 
 log = logging.getLogger(__name__)
 MAX_CONGESTION_FACTOR = 10.0
@@ -112,10 +115,9 @@ class PlanningTimes:
         }
 
     @property
-    def live(self) -> bool:
-        """Whether the planning times are refreshed during the run (every mode but ``static``): the
-        taxis' drives and legs are measured (the per-leg term, and ``sumo``'s link times)."""
-        return self._pool is not None
+    def measures_drives(self) -> bool:
+        """Whether the taxis' drives are measured: ``sumo``'s link times come from them."""
+        return self.plan_times == "sumo"
 
     def start(self, t0: float, t_end: float, n_vehicles: int) -> None:
         """Speeds and planning times of time ``t0``, sent to SUMO; the measurement of the fleet's drives starts."""
@@ -126,7 +128,7 @@ class PlanningTimes:
         self.set_speeds(t0)
         self._pool = worker_pool(1) if self.plan_times != "static" else None
         if self.stack is not None:
-            self._stack_rebuild(t0, t0, None).install(self.stack)
+            self._stack_rebuild(t0, None).install(self.stack)
             self.edge_time = self.stack.layer_edge_times[0]
         else:
             self.edge_time = self._targets_at(t0).copy()
@@ -230,13 +232,8 @@ class PlanningTimes:
             self._swap_at = t + self.refresh_s
             self._update_leg_overhead()
             if self.stack is not None:
-                deviation = None
-                self._measured_edge_times(self.edge_time)  # the taxis' accumulators start over
-                if self._live is not None:
-                    interval = self._live.read()
-                    if interval is not None:
-                        deviation = deviation_from(interval, self.profile.edge_times(self._live.newest_begin_s))
-                stack = self._stack_rebuild(t, self._swap_at, deviation)
+                measured = self._live.read() if self._live is not None else None
+                stack = self._stack_rebuild(self._swap_at, measured)
                 self._pending_refresh = stack if stack.changes else None
                 return
             measured = self._measured_edge_times(self._targets_at(self._swap_at))
@@ -260,11 +257,11 @@ class PlanningTimes:
         self._live = LiveEdgeData(path, self.scenario.sumo_edge_ids)
         return live_edgedata_xml(path, t0, self.refresh_s)
 
-    def _stack_rebuild(self, t: float, swap_at: float, deviation_s: np.ndarray | None) -> StackRebuild:
-        """The stack of time ``swap_at``, forecast at time ``t``, queued on the worker."""
+    def _stack_rebuild(self, swap_at: float, measured: EdgeInterval | None) -> StackRebuild:
+        """The stack of time ``swap_at``, with the last ``measured`` period held, queued on the worker."""
         starts = self.stack.starts_at(swap_at)
-        wanted = forecast_edge_times(self.profile, starts, t, deviation_s)
-        tag = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(t)}")
+        wanted = forecast_edge_times(self.profile, starts, measured)
+        tag = os.path.join(_RAM_DIR, f"ridepool-tt-{os.getpid()}-{int(swap_at)}")
         stack = StackRebuild(
             self._pool, self.scenario.planning_network, self.stack, starts, wanted, REFRESH_DEADBAND, tag
         )
@@ -316,6 +313,5 @@ def realised_edge_times(
     times of the period (``planning_s``) said those covered parts take, so ``planned_s / planning_s``
     counts traversals. An edge nobody drove gets its target; clipped to [0.8, 10] x target.
     """
-    traversals = planned_s / planning_s
-    estimate = (real_s + target_s) / (traversals + 1.0)
+    estimate = shrunk_times(real_s, planned_s / planning_s, target_s)
     return np.clip(estimate, MIN_CONGESTION_FACTOR * target_s, MAX_CONGESTION_FACTOR * target_s)

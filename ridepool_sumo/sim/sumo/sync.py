@@ -197,7 +197,7 @@ class StateSync:
         f.pos_node[parked] = node[parked]
         f.pos_time[parked] = t + remaining + np.where(here, 0.0, rest[parked])
         f.dwell_node[parked] = np.where(here, node[parked], -1)
-        if self.times.live:
+        if self.times.measures_drives:
             served = np.zeros(f.n_vehicles, np.bool_)
             served[list(self._served_now)] = True
             self.times.observe_drives(moving, vids, edge, lane_pos, route_index.astype(np.int64), t, served)
