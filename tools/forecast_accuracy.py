@@ -1,8 +1,8 @@
 """How well each planning-time source forecasts the link times SUMO realises: a background run's own
 edgeData per 15-min slot (every vehicle) against the data's hourly times, the learned profile, and
-the planner's forecast from the measurement ``--lead`` slots earlier (held, shrunk towards the
-profile: :mod:`ridepool_sumo.forecast.stack`; at 15-min resolution: a run's 5-min live intervals
-are not kept).
+the measurement ``--lead`` slots earlier held (shrunk towards the profile), and the planner's
+forecast from it (also floored at the profile: :mod:`ridepool_sumo.forecast.stack`); at 15-min
+resolution (a run's 5-min live intervals are not kept).
 
     python tools/forecast_accuracy.py RUN_DIR --hours 17 --lead 1 --figure results/congestion/figures/forecast_vs_realised.png
 
@@ -19,13 +19,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ridepool_sumo.forecast.profile import PROFILE_EDGEDATA_FILE, load_profile, no_profile, profile_folder
+from ridepool_sumo.forecast.profile import (
+    PROFILE_EDGEDATA_FILE,
+    load_profile,
+    no_profile,
+    profile_folder,
+    shrunk_times,
+)
 from ridepool_sumo.forecast.stack import forecast_edge_times
 from ridepool_sumo.scenario import build_scenario
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import weighted_quantiles
 
-SOURCES = ("data's hourly times", "learned profile", "forecast: measurement held")
+SOURCES = ("data's hourly times", "learned profile", "measurement held, no floor", "forecast (held, floored)")
 
 
 def main() -> None:
@@ -55,8 +61,10 @@ def main() -> None:
         before = realised.get(measured_at)
         if before is None:
             continue
-        held = forecast_edge_times(profile, np.array([begin]), before)[0]
-        forecasts = (data.edge_times(begin), profile.edge_times(begin), held)
+        seconds = np.where(before.traversals > 0, before.sampled_s, 0.0)
+        held = shrunk_times(seconds, before.traversals, profile.edge_times(begin))
+        forecast = forecast_edge_times(profile, np.array([begin]), before)[0]
+        forecasts = (data.edge_times(begin), profile.edge_times(begin), held, forecast)
         for source, forecast in zip(SOURCES, forecasts):
             ratios[source].append(forecast[seen] / now.travel_time_s[seen])
             errors[source].append(np.abs(forecast[seen] - now.travel_time_s[seen]))
@@ -83,7 +91,7 @@ def draw(first, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     begin, real, forecasts, w = first
-    fig, axes = plt.subplots(1, len(SOURCES), figsize=(13, 4.4), sharex=True, sharey=True)
+    fig, axes = plt.subplots(1, len(SOURCES), figsize=(17, 4.4), sharex=True, sharey=True)
     lo, hi = 1.0, float(np.quantile(real, 0.995)) * 1.5
     for ax, source, forecast in zip(axes, SOURCES, forecasts):
         ax.scatter(real, forecast, s=2 + 3 * np.sqrt(w), alpha=0.25, color="tab:blue", linewidths=0)

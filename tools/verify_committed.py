@@ -41,6 +41,20 @@ def _unmeasured(value) -> bool:
     return value is None or (isinstance(value, float) and value != value)
 
 
+def merged(before: dict | None, entry: dict) -> dict:
+    """One backend's evidence: a verification of other scenarios' rows on the same day adds to it
+    (each scenario has its own digest); one that re-stamps rows it stamped replaces it."""
+    if before is None or before.get("date") != entry["date"] or set(before["new_digest"]) & set(entry["old_digests"]):
+        return entry
+    return {
+        "date": entry["date"],
+        "rows": before["rows"] + entry["rows"],
+        "old_digests": sorted({*before["old_digests"], *entry["old_digests"]}),
+        "new_digest": sorted({*before["new_digest"], *entry["new_digest"]}),
+        "re_run": before["re_run"] + entry["re_run"],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("study", type=Path)
@@ -91,13 +105,14 @@ def main(argv: list[str] | None = None) -> int:
     write_table(study.folder, table)
     path = study.folder / VERIFICATION_FILE
     doc = json.loads(path.read_text()) if path.is_file() else {}
-    doc[args.backend] = {
+    entry = {
         "date": dt.date.today().isoformat(),
         "rows": len(names),
         "old_digests": old,
         "new_digest": sorted(set(digests.values())),
         "re_run": evidence,
     }
+    doc[args.backend] = merged(doc.get(args.backend), entry)
     path.write_text(json.dumps(doc, indent=2) + "\n")
     print(f"{len(names)} {args.backend} rows re-stamped; evidence in {path}")
     return 0

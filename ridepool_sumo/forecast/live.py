@@ -51,4 +51,3 @@ class LiveEdgeData:
         for interval in ET.fromstring(f"<chunk>{chunk[start:]}</chunk>").iter("interval"):
             self.newest = edge_interval(interval, self._index)
         return self.newest
-

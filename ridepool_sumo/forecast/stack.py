@@ -29,9 +29,7 @@ HORIZON_S = 7200.0
 + 25 min + the direct ride)."""
 
 
-def forecast_edge_times(
-    profile: TravelTimeProfile, starts_s: np.ndarray, measured: EdgeInterval | None
-) -> np.ndarray:
+def forecast_edge_times(profile: TravelTimeProfile, starts_s: np.ndarray, measured: EdgeInterval | None) -> np.ndarray:
     """(layers, edges) link times of the layers starting at ``starts_s``, by the module formula
     (``measured``: the last period's edgeData, None without live correction)."""
     out = np.empty((len(starts_s), profile.network.n_edges))

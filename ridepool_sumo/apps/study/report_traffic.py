@@ -180,7 +180,7 @@ class TrafficSections:
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)  # below the axes: no line hidden
         fig.tight_layout()
         path = self.figures / "background_by_hour.png"
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=110, bbox_inches="tight")  # the legend below the axes is as wide as its labels
         plt.close(fig)
         self.figure(path, "mean background trip by departure hour")
 
