@@ -3,8 +3,9 @@ taxis) over the last refresh period, read as SUMO writes it.
 
 It is the same estimator the profile is learned with (:mod:`ridepool_sumo.forecast.profile`), so
 the measurement and the profile it is shrunk towards compare like with like: the taxis' own
-traversal times count junction passages and stop approaches that edgeData leaves out. SUMO flushes each interval as it ends; the reader keeps its place in the
-file and parses only the intervals written since its last read.
+traversal times count junction passages and stop approaches that edgeData leaves out. SUMO flushes
+each interval as it ends; the reader keeps its place in the file and parses only the intervals
+written since its last read.
 """
 
 from __future__ import annotations

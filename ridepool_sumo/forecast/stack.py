@@ -4,11 +4,12 @@ ahead, each the last measurement of every vehicle held, shrunk towards the layer
 A leg is planned with the layer of the time it departs at (the kernel's layer lookup, as with the
 static simulator's clock hours). At a refresh layer ``k``'s link times are
 
-    forecast_k = (measured seconds + PRIOR_TRAVERSALS * profile_k) / (measured traversals + PRIOR_TRAVERSALS)
+    forecast_k = max(profile_k, (measured seconds + PRIOR_TRAVERSALS * profile_k) / (measured traversals + PRIOR_TRAVERSALS))
 
-(:func:`~ridepool_sumo.forecast.profile.shrunk_times`): a link driven in the last period
-(:mod:`ridepool_sumo.forecast.live`) keeps what it measured in every layer, a link nobody drove
-follows its profile. The measurement is held, not faded and not shifted by the profile's change
+(:func:`~ridepool_sumo.forecast.profile.shrunk_times`): a link driven slower than its profile in
+the last period (:mod:`ridepool_sumo.forecast.live`) keeps what it measured in every layer, a link
+nobody drove, or faster, follows its profile (unfloored, the planner's shortest paths pick the
+links a short interval happened to measure fast: docs/forecast.md). The measurement is held, not faded and not shifted by the profile's change
 from slot to slot: SUMO's link times persist far better than they recur from one day to the next
 (docs/forecast.md has the measurement). Without a learned profile the profile is the data's hourly
 times; without live correction the layers are the profile's.
