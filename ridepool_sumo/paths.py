@@ -177,8 +177,7 @@ def atomic_folder(target: Path, overwrite: bool = True) -> Iterator[Path]:
 def restore_interrupted(target: Path) -> None:
     """Put back the old ``target`` of a replacement that was killed between its two renames (the
     old folder moved aside, the new one not yet in place), so that no reader sees it missing for
-    longer than the next look. Called by :func:`atomic_folder` and by readers of stores that are
-    replaced while other processes may die (the background calibration)."""
+    longer than the next look. Called by :func:`atomic_folder`."""
     target = Path(target)
     if target.exists():
         return

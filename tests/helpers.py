@@ -311,7 +311,7 @@ def svg_data_artists(path: Path) -> list[int]:
 
 def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tuple[int, ...] = ()):
     """The grid with background traffic; the data's hour h takes
-    ``slowdowns[h]`` x the free-flow link times (the target the volumes are calibrated to)."""
+    ``slowdowns[h]`` x the free-flow link times (which the background volumes follow)."""
     net = grid.network
     hourly = np.repeat(net.time_s[:, None], 24, axis=1)
     for hour, slowdown in (slowdowns or {}).items():
@@ -324,15 +324,15 @@ def background_grid(grid, slowdowns: dict[int, float] | None = None, closed: tup
         grid,
         network=network,
         traffic="background",
-        background=BackgroundSpec(vtype_file=BACKGROUND_VTYPES, fleet_proxy=0),
+        background=BackgroundSpec(vtype_file=BACKGROUND_VTYPES),
         closed_edges=closed_idx,
     )
     return scenario
 
 
 def calibrated(scenario):
-    """The scenario with the speeds a background run drives at calibrated (its free-flow hour's), as
-    ``scenario calibrate`` would store them: a run never calibrates."""
+    """The scenario with the speeds a background run drives at calibrated (every clock hour's where
+    the hours differ), as ``scenario calibrate`` would store them: a run never calibrates."""
     from ridepool_sumo.traffic.world import free_flow_hour
 
     ensure_calibration(scenario, hourly=free_flow_hour(scenario) is not None)

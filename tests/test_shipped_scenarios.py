@@ -1,5 +1,5 @@
-"""Every shipped scenario runs from what is committed: its calibrations are in the repository,
-found by the key of their inputs, and a run whose inputs changed stops with one line naming them.
+"""Every shipped scenario runs from what is committed: its speed calibration is in the repository,
+found by the key of its inputs, and a run whose inputs changed stops with one line naming them.
 (``tools/bench/fresh_start.py`` times a fresh clone's start on each.)"""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from ridepool_sumo.calibration.store import calibration_dir, require_calibration
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.paths import PROJECT_ROOT
 from ridepool_sumo.scenario import SCENARIOS_DIR, build_scenario
-from ridepool_sumo.traffic.volumes import background_dir, calibrated_volumes
+from ridepool_sumo.traffic.volumes import background_volumes
 
 SHIPPED = sorted(p.parent.name for p in SCENARIOS_DIR.glob("*/scenario.toml"))
 
@@ -30,20 +30,14 @@ def tracked(path) -> bool:
 def test_every_shipped_scenario_runs_on_its_committed_calibration(manhattan, name):
     sc = build_scenario(name, manhattan.data_dir)
     by_hour = bool(np.ptp(sc.network.hourly_by_column_s, axis=1).any())  # a city without hourly times: daily only
-    cal = require_calibration(
-        sc, hourly=by_hour
-    )  # the imposed world's --sumo-hourly-speeds, the background's free flow
+    cal = require_calibration(sc, hourly=by_hour)  # the imposed world's --sumo-hourly-speeds, the background's
     folder = calibration_dir(sc)
     assert tracked(folder / "speeds.parquet") and tracked(folder / "calibration.json"), folder
     assert (
         cal.hourly == by_hour and cal.info["inputs"] == json.loads((folder / "calibration.json").read_text())["inputs"]
     )
-    if sc.background is None:
-        return
-    hours = list(sc.background.calibration_fleet.window_hours())
-    volumes = calibrated_volumes(sc, hours)
-    assert tracked(background_dir(sc) / "volumes.json")
-    assert (volumes[hours] > 5000).all() and (volumes[[h for h in range(24) if h not in hours]] == 0).all()
+    if sc.background is not None:  # volumes need no calibration: every hour has one
+        assert (background_volumes(sc) > 0).all()
 
 
 def test_a_run_on_changed_inputs_names_them_and_the_command(manhattan):
@@ -57,14 +51,6 @@ def test_a_run_on_changed_inputs_names_them_and_the_command(manhattan):
     assert message.endswith("python -m ridepool_sumo.scenario calibrate manhattan --hourly"), message
 
 
-def test_background_volumes_on_a_changed_od_model_name_it(manhattan):
-    sc = build_scenario("manhattan-background", manhattan.data_dir)
-    other = dataclasses.replace(sc, background=dataclasses.replace(sc.background, tau_s=600.0))
-    with pytest.raises(UsageError, match=r"background tau_s \(900\.0 -> 600\.0\)") as err:
-        calibrated_volumes(other, [17])
-    assert "calibrate manhattan-background --hours 17-18 --with-fleet" in str(err.value)
-
-
 def test_a_traffic_factor_scales_the_committed_volumes_and_needs_background(manhattan, tmp_path):
     from ridepool_sumo.apps.run import main
     from ridepool_sumo.scenario import with_traffic_factors
@@ -73,7 +59,7 @@ def test_a_traffic_factor_scales_the_committed_volumes_and_needs_background(manh
     scaled = with_traffic_factors(sc, 1.2, {17: 1.5})
     factors = scaled.background.hour_factors()
     assert factors[16] == pytest.approx(1.2) and factors[17] == pytest.approx(1.8)
-    assert background_dir(scaled) == background_dir(sc), "a what-if on the same calibration"
+    assert np.array_equal(background_volumes(scaled), background_volumes(sc)), "a what-if on the same volumes"
     argv = ["--backend", "sumo", "--scenario", "manhattan", "--traffic-factor", "1.2", "--date", "2024-02-22"]
     assert main([*argv, "--out", str(tmp_path / "run"), "--data-dir", str(manhattan.data_dir)]) == 2
     assert not (tmp_path / "run").exists()

@@ -696,7 +696,7 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
         .splitlines()
         if line.startswith("| manhattan-background")
     ]
-    assert drove == [["manhattan-background", "16,000", "20,400", "other volumes than the committed calibration's"]]
+    assert drove == [["manhattan-background", "16,000", "20,400", "no"]]  # not the scenario's base volumes
 
 
 def cells(line: str) -> list[str]:

@@ -249,7 +249,7 @@ def _city_scenario(spec: ScenarioSpec, extra: ClosureSpec, closures: Path | None
     city = spec.city
     if spec.traffic == "background":
         raise UsageError(
-            f"{spec.file}: [traffic] mode = background calibrates background volumes to Manhattan's data; "
+            f"{spec.file}: [traffic] mode = background draws its trips from Manhattan's OD model (TLC zones, bridge and tunnel portals); "
             "a city runs imposed (its link times, or free flow)"
         )
     net = load_sumo_network(city.net_file, city.link_times)

@@ -11,7 +11,6 @@ SUMO net and speed calibration are computed once.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import tomllib
 from dataclasses import dataclass, field
@@ -22,29 +21,6 @@ from ridepool_sumo.paths import own_scenarios_dir, scenario_folder
 from ridepool_sumo.scenario.tables import FIELDS, FILE_FIELDS, SUMO_HOME_PREFIX, TABLES, BackgroundTable, checked
 
 _INHERITED = ("network", "netconvert", "sumo", "traffic", "background", "zones", "demand")
-JAM_RULE = "stall"
-"""How every vehicle's jam ends (:mod:`ridepool_sumo.traffic.gridlock`): keyed into the background calibration."""
-
-
-@dataclass(frozen=True)
-class CalibrationFleet:
-    """The fleet on the road while ``calibrate --with-fleet`` refines the background volumes: the
-    controller itself, this many taxis of this policy serving this day's demand."""
-
-    size: int
-    policy: str
-    date: str
-    window: tuple[int, int] | None = (
-        None  # clock hours [start, end) run as one: each hour carries the last one's queues
-    )
-
-    def as_dict(self) -> dict:
-        """What a stored hour records of its fleet (no ``window`` key without one, as hours stored before it existed)."""
-        doc = {"size": self.size, "policy": self.policy, "date": self.date}
-        return doc if self.window is None else {**doc, "window": list(self.window)}
-
-    def window_hours(self) -> range | None:
-        return None if self.window is None else range(*self.window)
 
 
 @dataclass(frozen=True)
@@ -52,25 +28,13 @@ class BackgroundSpec:
     vtype_file: Path
     tau_s: float = 900.0
     portal_share: float = 0.25
-    fleet_proxy: int = 2000
+    peak_trips_per_km: float = 9.0
     factor: float = 1.0
     factor_by_hour: dict[int, float] = field(default_factory=dict)
-    calibration_fleet: CalibrationFleet | None = None
 
     def hour_factors(self) -> list[float]:
         """The volume factor of each clock hour 0..23."""
         return [self.factor * self.factor_by_hour.get(h, 1.0) for h in range(24)]
-
-    def calibration_identity(self) -> dict:
-        """What the calibrated volumes depend on (the factors do not: they scale the result), with
-        the jam rule every vehicle follows (:mod:`ridepool_sumo.traffic.gridlock`)."""
-        return {
-            "vtypes": hashlib.sha256(self.vtype_file.read_bytes()).hexdigest()[:16],
-            "tau_s": self.tau_s,
-            "portal_share": self.portal_share,
-            "fleet_proxy": self.fleet_proxy,
-            "jam_relief": JAM_RULE,
-        }
 
 
 @dataclass(frozen=True)
@@ -279,15 +243,11 @@ def _checked(name: str, file: Path, where: str, merged: dict[str, dict], own: di
 
 
 def _background(bg: BackgroundTable) -> BackgroundSpec:
-    fleet = bg.calibration_fleet
     return BackgroundSpec(
         vtype_file=Path(bg.vtypes),
         tau_s=float(bg.tau_s),
         portal_share=float(bg.portal_share),
-        fleet_proxy=bg.fleet_proxy,
+        peak_trips_per_km=float(bg.peak_trips_per_km),
         factor=float(bg.factor),
         factor_by_hour={int(h): float(f) for h, f in bg.factor_by_hour.items()},
-        calibration_fleet=None
-        if fleet is None
-        else CalibrationFleet(fleet.size, fleet.policy, fleet.date, fleet.window),
     )

@@ -12,8 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, FilePath, ValidationError, fi
 
 from ridepool_sumo.data.roads import DAY_TYPES
 from ridepool_sumo.errors import UsageError
-from ridepool_sumo.policies import POLICIES
-from ridepool_sumo.run_config import ServiceDate, WholeNumber
+from ridepool_sumo.run_config import WholeNumber
 
 TRAFFIC_MODES = ("imposed", "background")
 NETWORK_SOURCES = ("data:manhattan", "net")
@@ -73,26 +72,11 @@ class TrafficTable(_Table):
     mode: Literal[TRAFFIC_MODES] = "imposed"
 
 
-class CalibrationFleetTable(_Table):
-    size: WholeNumber = Field(ge=1)
-    policy: Literal[tuple(sorted(POLICIES))]
-    date: ServiceDate
-    window: tuple[WholeNumber, WholeNumber] | None = None
-
-    @field_validator("window")
-    @classmethod
-    def _hours(cls, window: tuple[int, int] | None) -> tuple[int, int] | None:
-        if window is not None and not 0 <= window[0] < window[1] <= 24:
-            raise ValueError(f"must be [START, END] clock hours with 0 <= START < END <= 24, got {list(window)}")
-        return window
-
-
 class BackgroundTable(_Table):
     vtypes: FilePath
     tau_s: Positive = 900.0
     portal_share: float = Field(0.25, ge=0.0, le=1.0)
-    fleet_proxy: WholeNumber = Field(2000, ge=0)
-    calibration_fleet: CalibrationFleetTable | None = None
+    peak_trips_per_km: Positive = 9.0
     factor: Positive = 1.0
     factor_by_hour: dict[Annotated[int, Field(ge=0, le=23)], Positive] = {}
 
@@ -151,7 +135,7 @@ def checked(where: str, table: str, values: dict) -> _Table:
         field = ".".join(str(part) for part in first["loc"] if part != "[key]")
         message = str(first["msg"]).removeprefix("Value error, ")
         if first["type"] == "extra_forbidden":
-            known = ", ".join(sorted(FIELDS[table] if len(first["loc"]) == 1 else CalibrationFleetTable.model_fields))
+            known = ", ".join(sorted(FIELDS[table]))
             raise UsageError(f"{where}: [{table}] unknown field {field!r}; known: {known}") from None
         shown = "" if first["type"] in ("value_error", "missing") else f", got {first['input']!r}"
         raise UsageError(f"{where}: [{table}] {field}: {message}{shown}") from None

@@ -4,8 +4,7 @@
 (:func:`prepare_run` does all but the backend), runs the controller, checks the books and writes
 the folder (events, summary, manifest) atomically; a run that stops on an error leaves what it did
 until then in ``<out>.failed/`` (:func:`failed_run_folder`). The ``run`` command, studies and learning all
-call it; :func:`fleet_traffic` runs the same up to the window's end on given background volumes,
-for the traffic alone (the rounds of ``calibrate --with-fleet``).
+call it.
 """
 
 from __future__ import annotations
@@ -14,7 +13,6 @@ import logging
 import shutil
 import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,9 +122,9 @@ class PreparedRun:
             self.config.margin,
         )
 
-    def simulate(self, backend, progress: bool, drain: bool = True, stop: Callable[[float], bool] | None = None):
+    def simulate(self, backend, progress: bool):
         """Run the controller on ``backend`` over the window (shared tables back to the daily mean
-        after a SUMO run); ``stop``: see :meth:`Controller.run`."""
+        after a SUMO run)."""
         start_s, end_s = self.config.window_s()
         try:
             return self.controller(backend).run(
@@ -136,8 +134,6 @@ class PreparedRun:
                 end_s,
                 progress=progress,
                 positions_period_s=self.config.positions_period_s,
-                drain=drain,
-                stop=stop,
             )
         finally:
             if self.config.backend == "sumo":
@@ -220,25 +216,6 @@ def write_failed_run(out: Path, exc: RunAborted, run: PreparedRun, backend, stag
     folder = write_run(failed_run_folder(out), exc.output.tables, summary, manifest, overwrite=True, extra=extra)
     log.error("the run stopped at t=%.0f s: %s; what it did until then is in %s", exc.clock_s, exc, folder)
     return folder
-
-
-def fleet_traffic(
-    config: RunConfig,
-    folder: Path,
-    background_volumes: np.ndarray,
-    inputs: Inputs | None = None,
-    stop: Callable[[float], bool] | None = None,
-) -> dict:
-    """The SUMO traffic of ``config``'s fleet in its window on these 24 base background volumes
-    (instead of the calibrated ones): the rounds of ``calibrate --with-fleet``. Stops at the
-    window's end (no drain, no books) or where ``stop(t)`` says so; SUMO's edgeData goes to
-    ``folder /`` :data:`~ridepool_sumo.traffic.match.EDGEDATA_FILE`; returns the run's timings."""
-    run = prepare_run(config, inputs)
-    backend = make_backend(config, run.inputs, run.params, Path(folder), config.window_s()[0], background_volumes)
-    wall0 = time.perf_counter()
-    run.simulate(backend, progress=False, drain=False, stop=stop)
-    info = backend.run_info()
-    return {"wall_s": time.perf_counter() - wall0, "sumo": info.timings, "traffic": info.traffic}
 
 
 def validate(config: RunConfig) -> None:
@@ -345,7 +322,6 @@ def make_backend(
     params: ServiceParams,
     sumo_output: Path,
     start_s: float,
-    background_volumes: np.ndarray | None = None,
 ):
     """The static-link-time simulator (daily-mean or clock-hour link times) or the SUMO backend, as the config asks."""
     if config.backend == "static":
@@ -369,7 +345,6 @@ def make_backend(
         refresh_s=60.0 * config.tt_refresh_min,
         seed=config.seed,
         hourly_speeds=config.sumo_hourly_speeds,
-        background_volumes=background_volumes,
     )
 
 

@@ -29,14 +29,6 @@ class Match:
     edges_seen: int
     free_flow_route_median: float
 
-    def as_dict(self) -> dict:
-        return {
-            "edges_p10_median_p90": list(self.edges),
-            "routes_p10_median_p90": list(self.routes),
-            "edges_seen": self.edges_seen,
-            "free_flow_route_median": self.free_flow_route_median,
-        }
-
 
 def weighted_quantiles(
     values: np.ndarray, weights: np.ndarray, q: tuple[float, ...] = (0.1, 0.5, 0.9)

@@ -80,10 +80,3 @@ class BackgroundWorld:
             seed,
             self.scenario.open_edge_mask(),
         )
-
-    def fleet_proxy_volume(self, n_vehicles: int) -> float:
-        """Trips per hour that keep ``n_vehicles`` always driving the OD model's trips."""
-        if n_vehicles == 0:
-            return 0.0
-        o, d = self.model.sample(2000, self.time_s, np.random.default_rng(5))
-        return n_vehicles * 3600.0 / float(self.time_s[o, d].mean())

@@ -3,9 +3,9 @@
 Clones this checkout's HEAD into a temporary folder (no build, no cache: what a new user has) and,
 in a fresh process there per scenario, times everything a SUMO run does before SUMO's first step:
 loading the inputs and demand, building the SUMO net and the planner's tables, reading the
-committed calibration (speeds, leg model, background volumes), writing the background trips and
-starting SUMO. Prints one line per scenario with the seconds and the calibration folders the run
-used (goal: <= 60 s each; a run never calibrates). The first step of a background run simulates its
+committed calibration (speeds, leg model), writing the background trips (their volumes need no
+calibration) and starting SUMO. Prints one line per scenario with the seconds and the calibration
+folder the run used (goal: <= 60 s each; a run never calibrates). The first step of a background run simulates its
 30 min warm-up of traffic before the window (about 2 min here at the evening peak).
 
     python tools/bench/fresh_start.py [--fleet 2000] [--start 17:00] [--scenario NAME ...]
@@ -60,7 +60,7 @@ started = time.perf_counter() - t0
 manifest = backend.run_info().manifest
 libsumo.close()
 print(json.dumps({"seconds": started, "calibration": manifest["calibration_folder"],
-                  "background": manifest["background_calibration_folder"]}))
+                  "background_trips": manifest["background_trips"]}))
 """
 
 
@@ -100,7 +100,9 @@ def main() -> None:
                 )
                 continue
             out = json.loads(res.stdout.strip().splitlines()[-1])
-            used = out["calibration"] + (f" + {out['background']}" if out["background"] else "")
+            used = out["calibration"] + (
+                f", {out['background_trips']:,} background trips" if out["background_trips"] else ""
+            )
             print(f"{name:34s} {out['seconds']:6.1f} s to SUMO's first step   ({used})")
 
 

@@ -216,12 +216,11 @@ class TrafficSections:
         self.add(pd.DataFrame(out).sort_values(["world", "run", "hour"]).to_markdown(index=False, floatfmt=".0f"), "")
 
     def background_volumes(self, bg: pd.DataFrame) -> None:
-        """The background volumes each world's runs drove (from their manifests), and the committed
-        calibration they came from (``sumo_scenarios/<name>/calibration/``), where it still holds them."""
-        from ridepool_sumo.paths import shown_path
+        """The background volumes each world's runs drove (from their manifests), and whether they
+        are the scenario's volumes now (:func:`~ridepool_sumo.traffic.volumes.background_volumes`)."""
         from ridepool_sumo.scenario import build_scenario
         from ridepool_sumo.traffic.trips import window_hours
-        from ridepool_sumo.traffic.volumes import background_dir, calibrated_volumes
+        from ridepool_sumo.traffic.volumes import background_volumes
 
         if "background_volumes" not in bg:
             return
@@ -236,30 +235,29 @@ class TrafficSections:
             }
             if not drove:
                 continue
-            scenario = build_scenario(r["scenario"])
-            store = background_dir(scenario)
             try:
-                now = calibrated_volumes(scenario, hours)[hours]
+                now = background_volumes(build_scenario(r["scenario"]))[hours]
             except UsageError:
                 now = None
             base = {tuple(np.round(np.asarray(v)[hours], 1)) for v in g["background_volumes"] if isinstance(v, list)}
-            if now is not None and base == {tuple(np.round(now, 1))}:
-                where = f"`{shown_path(store)}/`"
-            else:
-                where = "other volumes than the committed calibration's" if now is not None else "no calibration here"
+            same = now is not None and base == {tuple(np.round(now, 1))}
             out += [
-                {"world": name, **{f"{h:02d} h": f"{v:,.0f}" for h, v in zip(hours, volumes)}, "calibration": where}
+                {
+                    "world": name,
+                    **{f"{h:02d} h": f"{v:,.0f}" for h, v in zip(hours, volumes)},
+                    "the scenario's now": "yes" if same else "no",
+                }
                 for volumes in sorted(drove)
             ]
         if not out:
             return
         self.add(
-            "Background trips an hour the runs drove (their manifests: the calibrated volume times the what-if factors), and the committed calibration they came from:",
+            "Background trips an hour the runs drove (their manifests: the scenario's volume times the what-if factors), and whether the scenario gives those base volumes now:",
             "",
         )
         table = pd.DataFrame(out)
         self.add(
-            table[["world", *sorted(c for c in table if c.endswith(" h")), "calibration"]]
+            table[["world", *sorted(c for c in table if c.endswith(" h")), "the scenario's now"]]
             .fillna("")
             .to_markdown(index=False, disable_numparse=True),
             "",

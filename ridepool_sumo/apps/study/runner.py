@@ -3,8 +3,8 @@
 A run folder is reused when its manifest has the same config (less the data directory), the
 same code digest (:func:`ridepool_sumo.results.code_digest`: the code and its own scenario's
 files, so that a scenario added to a study keeps the runs of the others) and, for a run with background
-traffic, the background volumes calibrated now for its window (an input that is in neither: a
-recalibration makes the run stale). A run that fails leaves
+traffic, the background volumes its scenario gives now (they follow the data's hourly link times,
+an input that is in neither: new data makes the run stale). A run that fails leaves
 ``runs/<name>.failed.json`` (config, error, traceback), and its outputs until the error in
 ``runs/<name>.failed/``, and the others go on; the next ``study run`` tries it again.
 """
@@ -50,7 +50,7 @@ def failure_file(runs_dir: Path, name: str) -> Path:
 
 
 VolumesOf = Callable[[RunConfig], "np.ndarray | None"]
-"""The 24 base background volumes a run of this config would drive now (None: not calibrated)."""
+"""The 24 base background volumes a run of this config would drive now (None: its scenario does not build here)."""
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class RunRecord:
             return False
         if self.traffic != "background":
             return True
-        used, now = self.background_volumes, (volumes_of or calibrated_volumes_of)(config)
+        used, now = self.background_volumes, (volumes_of or background_volumes_of)(config)
         hours = window_hours(*config.window_s())
         return used is not None and now is not None and all(used[h] == now[h] for h in hours)
 
@@ -87,12 +87,13 @@ def is_reusable(folder: Path, config: RunConfig, digest: str, volumes_of: Volume
     return same_config and RunRecord.of_manifest(manifest).is_current(config, digest, volumes_of)
 
 
-def calibrated_volumes_of(config: RunConfig) -> np.ndarray | None:
+def background_volumes_of(config: RunConfig) -> np.ndarray | None:
+    """The base volumes a run of ``config`` would drive now (a scenario edit changes them)."""
     from ridepool_sumo.scenario import build_scenario
-    from ridepool_sumo.traffic.volumes import calibrated_volumes
+    from ridepool_sumo.traffic.volumes import background_volumes
 
     try:
-        return calibrated_volumes(build_scenario(config.scenario, config.data_dir), window_hours(*config.window_s()))
+        return background_volumes(build_scenario(config.scenario, config.data_dir))
     except UsageError:
         return None
 

@@ -43,7 +43,6 @@ from ridepool_sumo.sim.sumo.sync import SUBSCRIBED, StateSync
 from ridepool_sumo.sim.sumo.taxi_state import at_stop, counts_a_pickup, describe_taxi
 from ridepool_sumo.sumo_io.outputs import FCD_FILE, FCD_SUMO_FILE, fcd_to_parquet
 from ridepool_sumo.traffic.gridlock import StallWatch
-from ridepool_sumo.traffic.volumes import background_dir
 from ridepool_sumo.traffic.world import free_flow_hour
 
 
@@ -70,10 +69,11 @@ class SumoBackend(StateSync):
             raise ValueError(f"plan_times must be one of {PLAN_TIMES}, got {plan_times!r}")
         self.scenario, self.params = scenario, params
         self.output_dir = Path(output_dir)
-        self.plan_times, self.refresh_s, self.seed, self.hourly_speeds = plan_times, refresh_s, seed, hourly_speeds
+        self.plan_times, self.refresh_s, self.seed = plan_times, refresh_s, seed
         self.background = scenario.traffic == "background"
-        ff_hour = free_flow_hour(scenario) if self.background else None
-        self.calibration = calibration or require_calibration(scenario, hourly=hourly_speeds or ff_hour is not None)
+        # background traffic drives the clock hour's speeds (the daily ones on a net whose hours are alike)
+        self.hourly_speeds = hourly_speeds or (self.background and free_flow_hour(scenario) is not None)
+        self.calibration = calibration or require_calibration(scenario, hourly=self.hourly_speeds)
         self.background_volumes = background_volumes
         self.background_base: list[float] | None = (
             None  # the 24 base volumes a background run drove (before the factors)
@@ -93,9 +93,7 @@ class SumoBackend(StateSync):
             self.calibration,
             plan_times,
             refresh_s,
-            hourly_speeds,
-            self.background,
-            ff_hour,
+            self.hourly_speeds,
             profile if profile is not None else planning_profile(scenario, plan_times),
         )
         self.travel_times = self.times.planner_times  # what the controller plans with
@@ -353,7 +351,6 @@ class SumoBackend(StateSync):
             "taxis_held_at_last_stop": self.taxis_held_at_last_stop,
             "calibration": self.calibration.key,
             "calibration_folder": shown_path(calibration_dir(sc)),
-            "background_calibration_folder": shown_path(background_dir(sc)) if sc.background else None,
             "leg_overhead_calibrated_s": self.calibration.leg_overhead_s,
             "leg_overhead_final_s": self.stop_model.leg_overhead_s,
             "scenario": sc.name,

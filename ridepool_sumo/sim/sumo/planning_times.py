@@ -88,8 +88,6 @@ class PlanningTimes:
         plan_times: str,
         refresh_s: float,
         hourly_speeds: bool,
-        background: bool,
-        free_flow_hour: int | None,
         profile: TravelTimeProfile | None = None,
     ) -> None:
         """``travel_times``: the network's table; with a stacked mode, the planner reads
@@ -102,7 +100,7 @@ class PlanningTimes:
         self._live: LiveEdgeData | None = None
         self.stop_model, self.calibration = stop_model, calibration
         self.plan_times, self.refresh_s = plan_times, refresh_s
-        self.hourly_speeds, self.background, self.free_flow_hour = hourly_speeds, background, free_flow_hour
+        self.hourly_speeds = hourly_speeds
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
 
     def provenance(self) -> dict:
@@ -132,7 +130,7 @@ class PlanningTimes:
             self.edge_time = self.stack.layer_edge_times[0]
         else:
             self.edge_time = self._targets_at(t0).copy()
-            if (self.hourly_speeds or self.background) and self.plan_times == "sumo":
+            if self.hourly_speeds and self.plan_times == "sumo":
                 self.travel_times.refresh(self.edge_time)
         self._set_planning_times(self.edge_time)
         n_edges = self.scenario.network.n_edges
@@ -283,19 +281,13 @@ class PlanningTimes:
 
     def _targets_at(self, t: float) -> np.ndarray:
         """The planner's prior for a link nobody drove lately: what a lone taxi realises at time t
-        (the daily-mean link times, or the clock hour's); with background traffic, the clock
-        hour's data times, which the background volumes are calibrated to. Closed links: closed."""
+        (the daily-mean link times, or with hourly speeds the clock hour's). Closed links: closed."""
         net = self.scenario.planning_network
-        hourly = self.hourly_speeds or self.free_flow_hour is not None
-        return net.hourly_time_s(int(t // 3600) % 24) if hourly else net.time_s
+        return net.hourly_time_s(int(t // 3600) % 24) if self.hourly_speeds else net.time_s
 
     def set_speeds(self, t: float) -> None:
-        """The calibrated speeds of the daily targets, or of the clock hour (changed on the hour);
-        with background traffic, the free-flow hour's at all times."""
-        if self.background:
-            hour = self.free_flow_hour
-        else:
-            hour = int(t // 3600) % 24 if self.hourly_speeds else None
+        """The calibrated speeds of the daily targets, or of the clock hour (changed on the hour)."""
+        hour = int(t // 3600) % 24 if self.hourly_speeds else None
         if self._speeds_of == (hour,):
             return
         speeds = self.calibration.speeds_for(hour)

@@ -13,8 +13,8 @@ from ridepool_sumo.scenario import SumoScenario
 from ridepool_sumo.sumo_io.command import NO_JUMPS, TAXI_DEVICE, sumo_command
 from ridepool_sumo.sumo_io.outputs import FCD_SUMO_FILE, STATISTICS_FILE, STOPINFO_FILE, TRIPINFO_FILE
 from ridepool_sumo.traffic.match import EDGEDATA_FILE
-from ridepool_sumo.traffic.trips import window_hours, with_warmup, write_trips
-from ridepool_sumo.traffic.volumes import calibrated_volumes
+from ridepool_sumo.traffic.trips import with_warmup, write_trips
+from ridepool_sumo.traffic.volumes import background_volumes
 from ridepool_sumo.traffic.world import BackgroundWorld
 
 TAXI_SPACE_M = 7.5
@@ -99,11 +99,9 @@ class BackgroundTrips:
 def write_background(
     scenario: SumoScenario, volumes: np.ndarray | None, begin: float, t0: float, t_end: float, out: Path, seed: int
 ) -> BackgroundTrips:
-    """The background trips of [begin, t_end): the calibrated volumes (or ``volumes``) x the
+    """The background trips of [begin, t_end): the scenario's volumes (or ``volumes``) x the
     scenario's factors (the warm-up before t0 at the window's first hour's), seeded by ``seed``."""
-    base = np.asarray(
-        calibrated_volumes(scenario, window_hours(t0, t_end)) if volumes is None else volumes, dtype=float
-    )
+    base = np.asarray(background_volumes(scenario) if volumes is None else volumes, dtype=float)
     hourly = with_warmup(base * np.asarray(scenario.background.hour_factors()), begin, t0)
     trips = BackgroundWorld.of(scenario).trips(hourly, begin, t_end, seed)
     return BackgroundTrips(
