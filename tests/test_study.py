@@ -786,3 +786,31 @@ def test_the_realised_vs_data_section_with_no_measured_run_is_empty_not_an_error
         report.realised_vs_data(rows)
         assert sum("| 17" in str(line) or "17 " in str(line) for line in report.lines) >= expect
         assert bool(report.lines) == bool(expect)
+
+
+def test_a_day_of_measured_hours_gets_the_by_hour_figure(tmp_path):
+    """A run whose edgeData covers a whole day is drawn hour by hour (routes and links, each with
+    its band); a run of one hour is not."""
+    from helpers import assert_drawn_png
+
+    from ridepool_sumo.apps.study.report_traffic import TrafficSections
+
+    class Lines(TrafficSections):
+        def __init__(self):
+            self.lines, self.figures, self.drawn = [], tmp_path, []
+
+        def add(self, *lines):
+            self.lines += lines
+
+        def figure(self, path, caption):
+            self.drawn.append((path, caption))
+
+    columns = {"world": ["manhattan-background"] * 2, "variant": ["myopic"] * 2, "fleet": [2000] * 2}
+    day = {f"{h:02d}": [0.95, 1.0 + h / 100, 1.05, 0.9, 1.01, 1.1] for h in range(24)}
+    rows = pd.DataFrame({**columns, "realised_vs_data": [day, {"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]})
+    report = Lines()
+    report.realised_vs_data(rows.iloc[1:])
+    assert report.drawn == []
+    report.realised_vs_data(rows)
+    assert [p.name for p, _ in report.drawn] == ["match_by_hour.png"]
+    assert_drawn_png(tmp_path / "match_by_hour.png")

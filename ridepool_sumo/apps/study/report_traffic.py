@@ -11,6 +11,9 @@ from ridepool_sumo.apps.study.report_parts import change_pct, label, mean_sd, st
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.run_config import clock_to_seconds
 
+DAY_HOURS = 12
+"""A run whose edgeData covers this many clock hours gets the by-hour figure."""
+
 
 class TrafficSections:
     """Sections of :class:`~ridepool_sumo.apps.study.report.Report` (``self.add``, ``self.figure``, ``self.table``, ``self.study``)."""
@@ -291,3 +294,30 @@ class TrafficSections:
                 ),
                 "",
             )
+        days = rows[measured][rows[measured]["realised_vs_data"].map(len) >= DAY_HOURS]
+        if len(days):
+            self.match_by_hour(days)
+
+    def match_by_hour(self, days: pd.DataFrame) -> None:
+        """The runs measured over most of a day: realised / data by clock hour, routes and links,
+        median with its p10-p90 band, against the goal (routes within 5 %, links within 10 %)."""
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+        for ax, k, title, tol in ((axes[0], 0, "routes", 0.05), (axes[1], 3, "links, flow-weighted", 0.10)):
+            for _, r in days.iterrows():
+                hours = sorted(r["realised_vs_data"], key=int)
+                q = np.array([r["realised_vs_data"][h][k : k + 3] for h in hours])
+                x = [int(h) for h in hours]
+                (line,) = ax.plot(x, q[:, 1], marker="o", label=f"{r['world']}: {label(r['variant'])}, {r['fleet']:,}")
+                ax.fill_between(x, q[:, 0], q[:, 2], color=line.get_color(), alpha=0.15)
+            ax.axhspan(1 - tol, 1 + tol, color="grey", alpha=0.15, lw=0)
+            ax.axhline(1.0, color="grey", lw=0.8)
+            ax.set_xticks(range(0, 24, 2))
+            ax.set_xlabel("clock hour")
+            ax.set_title(f"{title}: median, p10-p90 (grey: within {tol:.0%})")
+        axes[0].set_ylabel("SUMO realised / data")
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        path = self.figures / "match_by_hour.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        self.figure(path, "SUMO's realised link times over the data's by clock hour")
