@@ -1,7 +1,7 @@
 """Benchmark: how long a fresh clone takes to start simulating each shipped scenario.
 
 Clones this checkout's HEAD into a temporary folder (no build, no cache: what a new user has) and,
-in a fresh process there per scenario, times everything a SUMO run does before SUMO's first step:
+in a fresh process there per scenario (a city scenario on a day of its trips), times everything a SUMO run does before SUMO's first step:
 loading the inputs and demand, building the SUMO net and the planner's tables, reading the
 committed calibration (speeds, leg model), writing the background trips (their volumes need no
 calibration) and starting SUMO. Prints one line per scenario with the seconds and the calibration
@@ -64,6 +64,20 @@ print(json.dumps({"seconds": started, "calibration": manifest["calibration_folde
 """
 
 
+def date_for(name: str, default: str) -> str:
+    """``default``, or for a city scenario whose trips file has no trips that day its last day."""
+    import pandas as pd
+
+    from ridepool_sumo.scenario import SCENARIOS_DIR
+    from ridepool_sumo.scenario.spec import read_spec
+
+    city = read_spec(name, SCENARIOS_DIR).city
+    if city is None or city.trips_file.suffix != ".parquet":
+        return default
+    days = pd.read_parquet(city.trips_file, columns=["date"])["date"].astype(str)
+    return default if (days == default).any() else str(days.max())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fleet", type=int, default=2000)
@@ -80,7 +94,7 @@ def main() -> None:
         data = os.environ.get("RIDEPOOL_DATA") or str(ROOT.parent / "shared" / "data")
         print(f"fresh clone of {ROOT} at HEAD, an empty cache each; window {args.start}-{end}, {args.fleet} taxis")
         for name in names:
-            config = {"date": args.date, "start": args.start, "end": end, "fleet": args.fleet}
+            config = {"date": date_for(name, args.date), "start": args.start, "end": end, "fleet": args.fleet}
             config.update(backend="sumo", scenario=name)
             env = {
                 **os.environ,
