@@ -6,8 +6,8 @@ lone car does not meet: queues behind other cars at junctions and stops, spill-b
 to closures and to more traffic. Its volume follows the data's congestion: proportional to how much
 slower the hour's links are than at free flow (at least ``MIN_SLOWDOWN``), ``[background]
 peak_trips_per_km`` trips an hour per km of link at the slowest hour. That number is chosen by
-measurement (docs/calibration.md): the most traffic at which SUMO with the fleet still realises
-the data's times, route by route and link by link.
+measurement (docs/calibration.md): SUMO with the fleet must still realise the data's times, route
+by route and link by link, with room for a what-if of more traffic.
 """
 
 from __future__ import annotations
