@@ -27,8 +27,8 @@ from ridepool_sumo.apps.study.paired_trips import TRIPINFO, paired_record
 from ridepool_sumo.apps.study.runner import RunRecord, failure_file
 from ridepool_sumo.apps.study.table import STRUCTURED, read_table
 from ridepool_sumo.audit import failed_checks
-from ridepool_sumo.metrics import summarize
-from ridepool_sumo.results import code_digest, read_run
+from ridepool_sumo.metrics import kpis_by_hour, summarize
+from ridepool_sumo.results import code_digest, read_run, read_tables
 from ridepool_sumo.run_config import RunConfig, clock_to_seconds
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import EDGEDATA_FILE, match_of
@@ -58,6 +58,8 @@ KPIS = (
 FLEET_FOR_BLOCK = "fleet-for"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
 STALE = "stale"
+DAY_BLOCKS = "traffic-day"
+"""Blocks whose runs keep their KPIs per clock hour in the table (the report's day by hour)."""
 """A committed row of older code whose run folder is not here: kept in the table, left out of the
 report's numbers, run again by ``study run`` (or re-stamped by ``tools/verify_committed.py``)."""
 NO_FLEET = 1
@@ -122,6 +124,8 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "values": Path(config.values).name if config.values else "shipped",
         }
         columns = run_columns(study.runs_dir, name, config, recompute)
+        if columns["status"] == "ok" and any(b.startswith(DAY_BLOCKS) for b in blocks[name]):
+            columns["kpis_by_hour"] = hourly_kpis(study.runs_dir / name)
         if columns.get("traffic") == "background":
             columns["background_paired"] = _paired_with_no_fleet(
                 study.runs_dir, name, config, no_fleet.get(_trips_key(config))
@@ -194,6 +198,13 @@ def committed_rows(folder: Path) -> dict[str, dict]:
     if table is None:
         return {}
     return {r["run"]: r for r in table[table["status"].isin(["ok", STALE])].to_dict("records")}
+
+
+def hourly_kpis(folder: Path) -> dict[str, dict[str, float]]:
+    """A run's KPIs per clock hour of submission (:func:`~ridepool_sumo.metrics.kpis_by_hour`), as
+    the study table keeps them: {"HH": {kpi: value}}."""
+    table = kpis_by_hour(read_tables(folder, ("requests", "legs")))
+    return {f"{int(h):02d}": {k: float(v) for k, v in row.items()} for h, row in table.iterrows()}
 
 
 def record_of(row: dict) -> RunRecord:

@@ -52,6 +52,8 @@ class TrafficSections:
             "",
         )
         self.realised_vs_data(rows[rows["background_trips"].notna()])
+        if "kpis_by_hour" in rows:
+            self.day_by_hour(rows[rows["kpis_by_hour"].map(lambda x: isinstance(x, dict) and len(x) > 0)])
         bg = rows[rows["background_trips"].notna()].copy()
         if len(bg):
             cols = {
@@ -297,6 +299,49 @@ class TrafficSections:
         days = rows[measured][rows[measured]["realised_vs_data"].map(len) >= DAY_HOURS]
         if len(days):
             self.match_by_hour(days)
+
+    def day_by_hour(self, days: pd.DataFrame) -> None:
+        """The runs of a day, hour by hour of submission: service and late promises (share of the
+        hour's served), world beside world."""
+        if not len(days):
+            return
+        shown = {"service_rate": "served", "late_pickup_share": "late pickups", "late_dropoff_share": "late drop-offs"}
+        out = []
+        for _, r in days.sort_values(["world", "variant"]).iterrows():
+            for hour, k in sorted(r["kpis_by_hour"].items()):
+                out.append(
+                    {"world": r["world"], "run": label(r["variant"]), "hour": hour, "requests": int(k["requests"])}
+                    | {name: f"{100 * k[key]:.1f}" for key, name in shown.items()}
+                )
+        self.add(
+            "A day hour by hour (by the hour the request was submitted; late: share of that hour's served, %):", ""
+        )
+        table = pd.DataFrame(out).pivot_table(
+            index="hour", columns=["world", "run"], values=list(shown.values()), aggfunc="first"
+        )
+        table = table[list(shown.values())]  # served, then the late shares, each world beside world
+        table.columns = [f"{what}: {world}, {run}" for what, world, run in table.columns]
+        self.add(table.reset_index().to_markdown(index=False, disable_numparse=True), "")
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharex=True)
+        for _, r in days.sort_values(["world", "variant"]).iterrows():
+            hours = sorted(r["kpis_by_hour"], key=int)
+            for ax, (key, name) in zip(axes, shown.items()):
+                ax.plot(
+                    [int(h) for h in hours],
+                    [100 * r["kpis_by_hour"][h][key] for h in hours],
+                    marker=".",
+                    label=f"{r['world']}: {label(r['variant'])}",
+                )
+                ax.set_title(f"{name} [%]")
+        for ax in axes:
+            ax.set_xticks(range(0, 24, 3))
+            ax.set_xlabel("hour of submission")
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        path = self.figures / "day_by_hour.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        self.figure(path, "a day hour by hour: service and late promises")
 
     def match_by_hour(self, days: pd.DataFrame) -> None:
         """The runs measured over most of a day: realised / data by clock hour, routes and links,

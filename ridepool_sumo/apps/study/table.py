@@ -20,6 +20,7 @@ STRUCTURED = (
     "background_volumes",
     "background_factors",
     "realised_vs_data",
+    "kpis_by_hour",
 )
 """Columns whose value is a list or a mapping."""
 KEY_COLUMNS = {"run", "status", "backend", "code_digest"}
