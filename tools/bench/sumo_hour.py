@@ -1,6 +1,6 @@
 """Benchmark: one SUMO hour (17:00-18:00, 2024-02-22, 2,000 taxis, myopic, micro 1 s) vs static.
 
-Prints the wall-time split (SUMO stepping, controller planning, dispatch calls, travel-time
+Prints the wall-time split (SUMO stepping and its vehicle updates per second, controller planning, dispatch calls, travel-time
 refresh, state sync, output writing), the target ratio (controller + dispatch + refresh + sync
 over SUMO stepping, <= 25 %), the wall time per simulated hour (the window, the drain after it and,
 with background traffic, the warm-up before it; goal with background traffic: <= 5 min) and the
@@ -15,6 +15,7 @@ import argparse
 import json
 import tempfile
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 
@@ -38,6 +39,7 @@ def main() -> None:
     from ridepool_sumo.run_config import RunConfig
     from ridepool_sumo.sim.simulation import execute_run
     from ridepool_sumo.sim.sumo.session import BACKGROUND_WARMUP_S
+    from ridepool_sumo.sumo_io.outputs import STATISTICS_FILE
 
     inputs = load_inputs()
     common = dict(date=args.date, start=args.start, end=args.end, fleet=args.fleet, policy=args.policy)
@@ -56,6 +58,8 @@ def main() -> None:
         )
         wall = time.perf_counter() - t0
         calls = json.loads((root / "sumo" / "manifest.json").read_text())["sumo"]["dispatch_calls"]
+        performance = ET.parse(root / "sumo" / "sumo" / STATISTICS_FILE).getroot().find("performance")
+        updates = float(performance.get("vehicleUpdatesPerSecond"))
     tm, sm = sumo["timings"], sumo["timings"]["sumo"]
     controller = tm["matching_s"]
     overhead = controller + sm["dispatch_s"] + sm["refresh_s"] + sm["sync_s"]
@@ -68,7 +72,9 @@ def main() -> None:
     print(
         f"simulated {simulated_h:.2f} h (window and drain) + {warmup_h:.1f} h warm-up: {wall / 60.0 / (simulated_h + warmup_h):.1f} min wall per simulated hour"
     )
-    print(f"  SUMO stepping        {sm['stepping_s']:8.1f} s")
+    print(
+        f"  SUMO stepping        {sm['stepping_s']:8.1f} s ({updates:,.0f} vehicle updates per second, SUMO's statistics)"
+    )
     print(f"  state sync           {sm['sync_s']:8.1f} s")
     print(f"  controller planning  {controller:8.1f} s")
     print(
