@@ -793,44 +793,20 @@ def test_a_day_of_measured_hours_gets_the_by_hour_figure(tmp_path):
     its band); a run of one hour is not."""
     from helpers import assert_drawn_png
 
-    from ridepool_sumo.apps.study.report_traffic import TrafficSections
-
-    class Lines(TrafficSections):
-        def __init__(self):
-            self.lines, self.figures, self.drawn = [], tmp_path, []
-
-        def add(self, *lines):
-            self.lines += lines
-
-        def figure(self, path, caption):
-            self.drawn.append((path, caption))
-
     columns = {"world": ["manhattan-background"] * 2, "variant": ["myopic"] * 2, "fleet": [2000] * 2}
     day = {f"{h:02d}": [0.95, 1.0 + h / 100, 1.05, 0.9, 1.01, 1.1] for h in range(24)}
     rows = pd.DataFrame({**columns, "realised_vs_data": [day, {"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]})
-    report = Lines()
+    report = sections_in(tmp_path)
     report.realised_vs_data(rows.iloc[1:])
     assert report.drawn == []
     report.realised_vs_data(rows)
-    assert [p.name for p, _ in report.drawn] == ["match_by_hour.png"]
+    assert report.drawn == ["match_by_hour.png"]
     assert_drawn_png(tmp_path / "match_by_hour.png")
 
 
 def test_a_day_by_hour_puts_the_worlds_side_by_side(tmp_path):
     """Each world's hourly service and late shares in one row per hour, in per cent, and a figure."""
     from helpers import assert_drawn_png
-
-    from ridepool_sumo.apps.study.report_traffic import TrafficSections
-
-    class Lines(TrafficSections):
-        def __init__(self):
-            self.lines, self.figures, self.drawn = [], tmp_path, []
-
-        def add(self, *lines):
-            self.lines += lines
-
-        def figure(self, path, caption):
-            self.drawn.append(path.name)
 
     def hours(late: float) -> dict:
         return {
@@ -850,10 +826,27 @@ def test_a_day_by_hour_puts_the_worlds_side_by_side(tmp_path):
             "kpis_by_hour": [hours(0.01), hours(0.0)],
         }
     )
-    report = Lines()
+    report = sections_in(tmp_path)
     report.day_by_hour(rows)
     table = next(line for line in report.lines if "late pickups: manhattan-background, Myopic" in str(line))
     row17 = next(line for line in table.splitlines() if line.startswith("| 17"))
     assert [c.strip() for c in row17.strip("|").split("|")][1:] == ["100.0", "100.0", "1.0", "0.0", "2.0", "0.0"]
     assert report.drawn == ["day_by_hour.png"]
     assert_drawn_png(tmp_path / "day_by_hour.png")
+
+
+def sections_in(folder):
+    """The traffic sections writing figures into ``folder``, recording lines and figure names."""
+    from ridepool_sumo.apps.study.report_traffic import TrafficSections
+
+    class Recording(TrafficSections):
+        def __init__(self):
+            self.lines, self.figures, self.drawn = [], folder, []
+
+        def add(self, *lines):
+            self.lines += lines
+
+        def figure(self, path, caption):
+            self.drawn.append(path.name)
+
+    return Recording()

@@ -337,11 +337,14 @@ class TrafficSections:
             ax.set_xticks(range(0, 24, 3))
             ax.set_xlabel("hour of submission")
         axes[0].legend(fontsize=7)
+        self._save(fig, "day_by_hour.png", "a day hour by hour: service and late promises")
+
+    def _save(self, fig, name: str, caption: str) -> None:
         fig.tight_layout()
-        path = self.figures / "day_by_hour.png"
+        path = self.figures / name
         fig.savefig(path, dpi=110)
         plt.close(fig)
-        self.figure(path, "a day hour by hour: service and late promises")
+        self.figure(path, caption)
 
     def match_by_hour(self, days: pd.DataFrame) -> None:
         """The runs measured over most of a day: realised / data by clock hour, routes and links,
@@ -361,8 +364,4 @@ class TrafficSections:
             ax.set_title(f"{title}: median, p10-p90 (grey: within {tol:.0%})")
         axes[0].set_ylabel("SUMO realised / data")
         axes[0].legend(fontsize=7)
-        fig.tight_layout()
-        path = self.figures / "match_by_hour.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        self.figure(path, "SUMO's realised link times over the data's by clock hour")
+        self._save(fig, "match_by_hour.png", "SUMO's realised link times over the data's by clock hour")
