@@ -789,13 +789,19 @@ def test_the_realised_vs_data_section_with_no_measured_run_is_empty_not_an_error
 
 
 def test_a_day_of_measured_hours_gets_the_by_hour_figure(tmp_path):
-    """A run whose edgeData covers a whole day is drawn hour by hour (routes and links, each with
-    its band); a run of one hour is not."""
+    """A run of a day (kept by clock hour) is drawn hour by hour (routes and links, each with its
+    band); a run of one hour is not."""
     from helpers import assert_drawn_png
 
     columns = {"world": ["manhattan-background"] * 2, "variant": ["myopic"] * 2, "fleet": [2000] * 2}
     day = {f"{h:02d}": [0.95, 1.0 + h / 100, 1.05, 0.9, 1.01, 1.1] for h in range(24)}
-    rows = pd.DataFrame({**columns, "realised_vs_data": [day, {"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]})
+    rows = pd.DataFrame(
+        {
+            **columns,
+            "realised_vs_data": [day, {"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}],
+            "kpis_by_hour": [{h: {"requests": 1.0} for h in day}, None],  # a traffic-day run, a peak-hour one
+        }
+    )
     report = sections_in(tmp_path)
     report.realised_vs_data(rows.iloc[1:])
     assert report.drawn == []

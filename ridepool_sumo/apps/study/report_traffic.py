@@ -11,8 +11,12 @@ from ridepool_sumo.apps.study.report_parts import change_pct, label, mean_sd, st
 from ridepool_sumo.errors import UsageError
 from ridepool_sumo.run_config import clock_to_seconds
 
-DAY_HOURS = 12
-"""A run whose edgeData covers this many clock hours gets the by-hour figure."""
+
+def of_a_day(rows: pd.DataFrame) -> pd.Series:
+    """The runs the table keeps by clock hour (:data:`~ridepool_sumo.apps.study.collect.DAY_BLOCKS`)."""
+    if "kpis_by_hour" not in rows:
+        return pd.Series(False, index=rows.index)
+    return rows["kpis_by_hour"].map(lambda x: isinstance(x, dict) and len(x) > 0).astype(bool)
 
 
 class TrafficSections:
@@ -52,8 +56,7 @@ class TrafficSections:
             "",
         )
         self.realised_vs_data(rows[rows["background_trips"].notna()])
-        if "kpis_by_hour" in rows:
-            self.day_by_hour(rows[rows["kpis_by_hour"].map(lambda x: isinstance(x, dict) and len(x) > 0)])
+        self.day_by_hour(rows[of_a_day(rows)])
         bg = rows[rows["background_trips"].notna()].copy()
         if len(bg):
             cols = {
@@ -296,7 +299,7 @@ class TrafficSections:
                 ),
                 "",
             )
-        days = rows[measured][rows[measured]["realised_vs_data"].map(len) >= DAY_HOURS]
+        days = rows[measured & of_a_day(rows)]
         if len(days):
             self.match_by_hour(days)
 
