@@ -1,4 +1,4 @@
-"""Background traffic and what-if scenarios: the scenario file, closures, the volume calibration and
+"""Background traffic and what-if scenarios: the scenario file, closures, the volumes and
 a run with background traffic, with the real libsumo on the generated 6x6 grid."""
 
 from __future__ import annotations
