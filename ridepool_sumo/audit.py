@@ -88,7 +88,7 @@ def loads(stops: pd.DataFrame, legs: pd.DataFrame, capacity: int) -> dict:
 
 
 def sumo_stop_times(requests: pd.DataFrame, sumo_dir: Path) -> dict:
-    """Booked pickup / drop-off vs the SUMO stop that performed it (see :func:`_performing_stop`)."""
+    """Booked pickup / drop-off vs the SUMO stop that performed it (see :func:`_performing_stops`)."""
     stops = _taxi_stops(read_stopinfo(sumo_dir / STOPINFO_FILE))
     rides = read_rides(sumo_dir / TRIPINFO_FILE)
     served = requests[requests["status"] == "served"]
@@ -102,14 +102,14 @@ def sumo_stop_times(requests: pd.DataFrame, sumo_dir: Path) -> dict:
             continue
         taxi = ride.taxi
         for act, when, booked in (("pickup", ride.boarded_s, t_pickup), ("dropOff", ride.left_s, t_dropoff)):
-            sumo_t = _performing_stop(stops.get(taxi), act, f"p{rid}", when)
-            if taxi != int(vehicle) or sumo_t is None or abs(sumo_t - booked) > SUMO_TIME_TOL_S:
+            starts = _performing_stops(stops.get(taxi), act, f"p{rid}", when)
+            if taxi != int(vehicle) or not any(abs(t - booked) <= SUMO_TIME_TOL_S for t in starts):
                 rows.append(
                     {
                         "request_id": int(rid),
                         "act": act,
                         "booked_s": float(booked),
-                        "sumo_stop_started_s": sumo_t,
+                        "sumo_stop_started_s": starts[0] if starts else None,
                         "sumo_vehicle": taxi,
                     }
                 )
@@ -173,17 +173,25 @@ def _taxi_stops(stops: pd.DataFrame) -> dict[int, list[tuple]]:
     return {v: sorted(rows, key=lambda r: r[0]) for v, rows in per.items()}
 
 
-def _performing_stop(stops: list[tuple] | None, act: str, person: str, when: float) -> float | None:
+def _performing_stops(stops: list[tuple] | None, act: str, person: str, when: float) -> list[float]:
     """``started`` of the stop that performed ``act`` for ``person``: the latest stop up to ``when``
     (the ride's depart for a pickup, when the taxi left with the person; its arrival for a
     drop-off) that lists the act and (un)loaded someone; else (a passenger SUMO let board early at
     a stop for another) the latest stop up to ``when`` that (un)loaded more people than it lists
-    acts for (a stop that only did its own listed acts cannot have been this person's)."""
+    acts for (a stop that only did its own listed acts cannot have been this person's). When SUMO
+    restarted that stop in place (the next one started within a second of the last one's end, both
+    qualifying), SUMO's outputs do not say which part performed the act: every part's ``started``
+    is returned."""
     if not stops:
-        return None
+        return []
     moved = 3 if act == "pickup" else 4
-    done = [s for s in stops if s[0] <= when + 1e-9 and s[moved] > 0]
-    listed = [s for s in done if f"{act} {person}" in s[2]]
-    early = [s for s in done if s[moved] > sum(a.startswith(f"{act} ") for a in s[2])]
+    done = [i for i, s in enumerate(stops) if s[0] <= when + 1e-9 and s[moved] > 0]
+    listed = [i for i in done if f"{act} {person}" in stops[i][2]]
+    early = [i for i in done if stops[i][moved] > sum(a.startswith(f"{act} ") for a in stops[i][2])]
     best = listed or early
-    return best[-1][0] if best else None
+    if not best:
+        return []
+    parts = [best[-1]]
+    while parts[-1] - 1 in best and stops[parts[-1]][0] - stops[parts[-1] - 1][1] <= SUMO_TIME_TOL_S:
+        parts.append(parts[-1] - 1)
+    return [stops[i][0] for i in parts]

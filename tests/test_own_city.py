@@ -301,15 +301,34 @@ def test_a_passenger_who_boarded_early_is_found_at_the_stop_that_loaded_more_tha
     """Seen on a city's SUMO run: a taxi's stop for a drop-off let a waiting passenger board early
     (loaded 1, listing no pickup); the controller then merged the next plan into a new stop at the
     same place that picked up someone else. The early boarder's stop is the first, not the later one."""
-    from ridepool_sumo.audit import _performing_stop
+    from ridepool_sumo.audit import _performing_stops
 
     stops = [
         (48022.0, 48030.0, {"dropOff p1"}, 1, 0),
         (48031.0, 48081.0, {"dropOff p1", "pickup p2"}, 1, 1),
     ]
-    assert _performing_stop(stops, "pickup", "p3", 48081.0) == 48022.0
-    assert _performing_stop(stops, "pickup", "p2", 48081.0) == 48031.0
-    assert _performing_stop(stops, "dropOff", "p1", 48081.0) == 48031.0
+    assert _performing_stops(stops, "pickup", "p3", 48081.0) == [48022.0]
+    assert _performing_stops(stops, "pickup", "p2", 48081.0) == [48031.0]
+    assert _performing_stops(stops, "dropOff", "p1", 48081.0) == [48031.0]
+
+
+def test_two_early_boarders_at_a_stop_restarted_in_place_may_be_booked_at_either_part():
+    """Seen on Manhattan's imposed day (taxi 469): a drop-off stop let one waiting passenger board
+    early (loaded 1, 3 s), SUMO restarted it in place a second later, and the restart let a second
+    one board and did the drop-off. SUMO's outputs do not say who boarded in which part, so either
+    part's start is the booking; a stop before the restart is not."""
+    from ridepool_sumo.audit import _performing_stops
+
+    stops = [
+        (69416.0, 69476.0, {"pickup p9"}, 1, 0),
+        (69777.0, 69780.0, {"dropOff p9"}, 1, 0),
+        (69781.0, 69810.0, {"dropOff p9"}, 1, 1),
+    ]
+    assert sorted(_performing_stops(stops, "pickup", "p5", 69810.0)) == [69777.0, 69781.0]
+    assert _performing_stops(stops, "dropOff", "p9", 69810.0) == [69781.0]
+    assert _performing_stops(stops[:2] + [(69790.0, 69810.0, {"dropOff p9"}, 1, 1)], "pickup", "p5", 69810.0) == [
+        69790.0
+    ]
 
 
 def test_driving_around_a_block_skips_an_exit_taxis_may_not_take():

@@ -111,10 +111,9 @@ def learn_profile(
     for run in runs:
         for begin, interval in run.items():
             slot = slot_of_day(begin, slot_s)
-            traversals = interval.traversals
             total, count = per_slot.setdefault(slot, (np.zeros(network.n_edges), np.zeros(network.n_edges)))
-            total += np.where(traversals > 0, interval.sampled_s, 0.0)  # traversals x their time
-            count += traversals
+            total += interval.traversal_seconds
+            count += interval.traversals
     slots = np.array(sorted(per_slot), np.int64)
     time_s = np.empty((len(slots), network.n_edges))
     traversals = np.empty((len(slots), network.n_edges))

@@ -35,8 +35,7 @@ def forecast_edge_times(profile: TravelTimeProfile, starts_s: np.ndarray, measur
     (``measured``: the last period's edgeData, None without live correction)."""
     out = np.empty((len(starts_s), profile.network.n_edges))
     if measured is not None:
-        traversals = measured.traversals
-        seconds = np.where(traversals > 0, measured.sampled_s, 0.0)  # traversals x their time
+        traversals, seconds = measured.traversals, measured.traversal_seconds
     for k, start in enumerate(starts_s.tolist()):
         base = profile.edge_times(start)
         out[k] = base if measured is None else np.maximum(shrunk_times(seconds, traversals, base), base)

@@ -152,6 +152,11 @@ class EdgeInterval(NamedTuple):
         seen = np.isfinite(self.travel_time_s) & (self.travel_time_s > 0) & (self.sampled_s > 0)
         return np.where(seen, self.sampled_s / np.where(seen, self.travel_time_s, 1.0), 0.0)
 
+    @property
+    def traversal_seconds(self) -> np.ndarray:
+        """The vehicle-seconds of the :attr:`traversals` (traversals x their time; 0 where none)."""
+        return np.where(self.traversals > 0, self.sampled_s, 0.0)
+
 
 def read_edgedata(path: Path, sumo_edge_ids: list[str]) -> dict[float, EdgeInterval]:
     """Per interval begin (s), the interval's :class:`EdgeInterval`. A file SUMO is still writing
