@@ -779,8 +779,8 @@ def test_the_realised_vs_data_section_with_no_measured_run_is_empty_not_an_error
         def add(self, *lines):
             self.lines += lines
 
-    columns = {"world": ["manhattan-background"], "variant": ["myopic"], "fleet": [2000]}
-    measured = pd.DataFrame({**columns, "realised_vs_data": [{"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]})
+    columns = {"world": ["manhattan-background"], "variant": ["myopic"], "fleet": [2000], "start": ["17:00"]}
+    measured = pd.DataFrame({**columns, "end": ["18:00"], "realised_vs_data": [{"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]})
     for rows, expect in ((measured.iloc[:0], 0), (measured.assign(realised_vs_data=[float("nan")]), 0), (measured, 1)):
         report = Lines()
         report.realised_vs_data(rows)
@@ -798,8 +798,9 @@ def test_a_day_of_measured_hours_gets_the_by_hour_figure(tmp_path):
     rows = pd.DataFrame(
         {
             **columns,
+            "start": ["00:00", "17:00"],
+            "end": ["24:00", "18:00"],
             "realised_vs_data": [day, {"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}],
-            "kpis_by_hour": [{h: {"requests": 1.0} for h in day}, None],  # a traffic-day run, a peak-hour one
         }
     )
     report = sections_in(tmp_path)
@@ -810,35 +811,44 @@ def test_a_day_of_measured_hours_gets_the_by_hour_figure(tmp_path):
     assert_drawn_png(tmp_path / "match_by_hour.png")
 
 
-def test_a_day_by_hour_puts_the_worlds_side_by_side(tmp_path):
-    """Each world's hourly service and late shares in one row per hour, in per cent, and a figure."""
+def test_a_window_by_hour_puts_the_runs_side_by_side(tmp_path):
+    """Each run's hourly service and late shares in one cell per hour, in per cent, a run that did
+    not cover an hour left blank, and a figure named by the window."""
     from helpers import assert_drawn_png
 
-    def hours(late: float) -> dict:
+    def hours(late: float, first: int) -> dict:
         return {
             f"{h:02d}": {
                 "requests": 100 + h,
-                "service_rate": 1.0,
+                "service_rate": 1.0 - late,
                 "late_pickup_share": late,
                 "late_dropoff_share": 2 * late,
             }
-            for h in range(24)
+            for h in range(first, 20)
         }
 
     rows = pd.DataFrame(
         {
-            "world": ["manhattan-background", "static"],
-            "variant": ["myopic", "myopic"],
-            "kpis_by_hour": [hours(0.01), hours(0.0)],
+            "world": ["static", "manhattan-background"],
+            "variant": ["myopic", "nm-rl"],
+            "kpis_by_hour": [hours(0.0, 16), hours(0.01, 17)],
         }
     )
     report = sections_in(tmp_path)
-    report.day_by_hour(rows)
-    table = next(line for line in report.lines if "late pickups: manhattan-background, Myopic" in str(line))
-    row17 = next(line for line in table.splitlines() if line.startswith("| 17"))
-    assert [c.strip() for c in row17.strip("|").split("|")][1:] == ["100.0", "100.0", "1.0", "0.0", "2.0", "0.0"]
-    assert report.drawn == ["day_by_hour.png"]
-    assert_drawn_png(tmp_path / "day_by_hour.png")
+    report.window_by_hour(rows, "16:00", "20:00")
+    table = next(line for line in report.lines if "manhattan-background, NM-RL" in str(line))
+    header, _, *body = table.splitlines()
+    assert [c.strip() for c in header.strip("|").split("|")] == [
+        "hour",
+        "manhattan-background, NM-RL",
+        "static, Myopic",
+    ]
+    cells = {r.strip("|").split("|")[0].strip(): [c.strip() for c in r.strip("|").split("|")[1:]] for r in body}
+    assert cells["17"] == ["99.0 / 1.0 / 2.0", "100.0 / 0.0 / 0.0"]
+    assert cells["16"] == ["", "100.0 / 0.0 / 0.0"]
+    assert list(cells) == ["16", "17", "18", "19"]
+    assert report.drawn == ["by_hour_1600-2000.png"]
+    assert_drawn_png(tmp_path / "by_hour_1600-2000.png")
 
 
 def sections_in(folder):
@@ -856,3 +866,16 @@ def sections_in(folder):
             self.drawn.append(path.name)
 
     return Recording()
+
+
+def test_the_table_keeps_by_hour_the_traffic_runs_of_two_hours_or_more():
+    from ridepool_sumo.apps.study.collect import by_hour
+    from ridepool_sumo.run_config import RunConfig
+
+    def window(start: str, end: str) -> RunConfig:
+        return RunConfig(date="2024-02-22", start=start, end=end)
+
+    evening, peak = window("16:00", "20:00"), window("17:00", "18:00")
+    assert by_hour(evening, ["traffic-plus-20"]) and by_hour(window("00:00", "24:00"), ["traffic-day"])
+    assert not by_hour(peak, ["traffic-planning"]), "one hour: its row says it all"
+    assert not by_hour(evening, ["twin"]), "not a traffic block"

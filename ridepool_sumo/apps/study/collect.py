@@ -58,8 +58,9 @@ KPIS = (
 FLEET_FOR_BLOCK = "fleet-for"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
 STALE = "stale"
-DAY_BLOCKS = "traffic-day"
-"""Blocks whose runs keep their KPIs per clock hour in the table (the report's day by hour)."""
+BY_HOUR_BLOCKS = "traffic"
+"""Blocks whose runs of two clock hours or more keep their KPIs per hour in the table (the
+report's hour by hour: late promises pile up over an afternoon, not evenly)."""
 """A committed row of older code whose run folder is not here: kept in the table, left out of the
 report's numbers, run again by ``study run`` (or re-stamped by ``tools/verify_committed.py``)."""
 NO_FLEET = 1
@@ -124,7 +125,7 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "values": Path(config.values).name if config.values else "shipped",
         }
         columns = run_columns(study.runs_dir, name, config, recompute)
-        if columns["status"] == "ok" and any(b.startswith(DAY_BLOCKS) for b in blocks[name]):
+        if columns["status"] == "ok" and by_hour(config, blocks[name]):
             columns["kpis_by_hour"] = hourly_kpis(study.runs_dir / name)
         if columns.get("traffic") == "background":
             columns["background_paired"] = _paired_with_no_fleet(
@@ -198,6 +199,12 @@ def committed_rows(folder: Path) -> dict[str, dict]:
     if table is None:
         return {}
     return {r["run"]: r for r in table[table["status"].isin(["ok", STALE])].to_dict("records")}
+
+
+def by_hour(config: RunConfig, blocks: list[str]) -> bool:
+    """Whether the table keeps a run's KPIs by hour (:data:`BY_HOUR_BLOCKS`)."""
+    hours = (clock_to_seconds(config.end) - clock_to_seconds(config.start)) / 3600.0
+    return hours >= 2 and any(b.startswith(BY_HOUR_BLOCKS) for b in blocks)
 
 
 def hourly_kpis(folder: Path) -> dict[str, dict[str, float]]:

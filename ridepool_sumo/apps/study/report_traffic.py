@@ -12,11 +12,16 @@ from ridepool_sumo.errors import UsageError
 from ridepool_sumo.run_config import clock_to_seconds
 
 
-def of_a_day(rows: pd.DataFrame) -> pd.Series:
-    """The runs the table keeps by clock hour (:data:`~ridepool_sumo.apps.study.collect.DAY_BLOCKS`)."""
+def kept_by_hour(rows: pd.DataFrame) -> pd.Series:
+    """The runs the table keeps by clock hour (:func:`~ridepool_sumo.apps.study.collect.by_hour`)."""
     if "kpis_by_hour" not in rows:
         return pd.Series(False, index=rows.index)
     return rows["kpis_by_hour"].map(lambda x: isinstance(x, dict) and len(x) > 0).astype(bool)
+
+
+def of_a_day(rows: pd.DataFrame) -> pd.Series:
+    """The runs of a whole day."""
+    return (rows["start"] == "00:00") & (rows["end"] == "24:00")
 
 
 class TrafficSections:
@@ -56,7 +61,8 @@ class TrafficSections:
             "",
         )
         self.realised_vs_data(rows[rows["background_trips"].notna()])
-        self.day_by_hour(rows[of_a_day(rows)])
+        for (start, end), runs in fleet_rows[kept_by_hour(fleet_rows)].groupby(["start", "end"]):
+            self.window_by_hour(runs, start, end)
         bg = rows[rows["background_trips"].notna()].copy()
         if len(bg):
             cols = {
@@ -303,44 +309,38 @@ class TrafficSections:
         if len(days):
             self.match_by_hour(days)
 
-    def day_by_hour(self, days: pd.DataFrame) -> None:
-        """The runs of a day, hour by hour of submission: service and late promises (share of the
-        hour's served), world beside world."""
-        if not len(days):
-            return
+    def window_by_hour(self, runs: pd.DataFrame, start: str, end: str) -> None:
+        """The runs of one window, hour by hour of submission: service and late promises (shares
+        of the hour's served), run beside run, and a figure of the three."""
         shown = {"service_rate": "served", "late_pickup_share": "late pickups", "late_dropoff_share": "late drop-offs"}
-        out = []
-        for _, r in days.sort_values(["world", "variant"]).iterrows():
-            for hour, k in sorted(r["kpis_by_hour"].items()):
-                out.append(
-                    {"world": r["world"], "run": label(r["variant"]), "hour": hour, "requests": int(k["requests"])}
-                    | {name: f"{100 * k[key]:.1f}" for key, name in shown.items()}
-                )
+        runs = runs.sort_values(["world", "variant"])
+        names = [f"{r['world']}, {label(r['variant'])}" for _, r in runs.iterrows()]
+        hours = sorted({h for k in runs["kpis_by_hour"] for h in k}, key=int)
+
+        def cell(k: dict | None) -> str:
+            return " / ".join(f"{100 * k[key]:.1f}" for key in shown) if k else ""
+
+        table = pd.DataFrame(
+            {name: [cell(k.get(h)) for h in hours] for name, k in zip(names, runs["kpis_by_hour"])},
+            index=pd.Index(hours, name="hour"),
+        )
         self.add(
-            "A day hour by hour (by the hour the request was submitted; late: share of that hour's served, %):", ""
+            f"{start}–{end} hour by hour (by the hour the request was submitted): served (% of the hour's requests) / late pickups / late drop-offs (% of its served):",
+            "",
         )
-        table = pd.DataFrame(out).pivot_table(
-            index="hour", columns=["world", "run"], values=list(shown.values()), aggfunc="first"
-        )
-        table = table[list(shown.values())]  # served, then the late shares, each world beside world
-        table.columns = [f"{what}: {world}, {run}" for what, world, run in table.columns]
         self.add(table.reset_index().to_markdown(index=False, disable_numparse=True), "")
         fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharex=True)
-        for _, r in days.sort_values(["world", "variant"]).iterrows():
-            hours = sorted(r["kpis_by_hour"], key=int)
-            for ax, (key, name) in zip(axes, shown.items()):
-                ax.plot(
-                    [int(h) for h in hours],
-                    [100 * r["kpis_by_hour"][h][key] for h in hours],
-                    marker=".",
-                    label=f"{r['world']}: {label(r['variant'])}",
-                )
-                ax.set_title(f"{name} [%]")
+        for name, k in zip(names, runs["kpis_by_hour"]):
+            mine = sorted(k, key=int)
+            for ax, (key, what) in zip(axes, shown.items()):
+                ax.plot([int(h) for h in mine], [100 * k[h][key] for h in mine], marker=".", label=name)
+                ax.set_title(f"{what} [%]")
         for ax in axes:
-            ax.set_xticks(range(0, 24, 3))
+            ax.set_xticks([int(h) for h in hours][:: max(1, len(hours) // 8)])
             ax.set_xlabel("hour of submission")
         axes[0].legend(fontsize=7)
-        self._save(fig, "day_by_hour.png", "a day hour by hour: service and late promises")
+        window = f"{start}-{end}".replace(":", "")
+        self._save(fig, f"by_hour_{window}.png", f"{start}–{end} hour by hour: service and late promises")
 
     def _save(self, fig, name: str, caption: str) -> None:
         fig.tight_layout()
