@@ -780,7 +780,9 @@ def test_the_realised_vs_data_section_with_no_measured_run_is_empty_not_an_error
             self.lines += lines
 
     columns = {"world": ["manhattan-background"], "variant": ["myopic"], "fleet": [2000], "start": ["17:00"]}
-    measured = pd.DataFrame({**columns, "end": ["18:00"], "realised_vs_data": [{"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]})
+    measured = pd.DataFrame(
+        {**columns, "end": ["18:00"], "realised_vs_data": [{"17": [0.9, 1.0, 1.1, 0.8, 0.95, 1.2]}]}
+    )
     for rows, expect in ((measured.iloc[:0], 0), (measured.assign(realised_vs_data=[float("nan")]), 0), (measured, 1)):
         report = Lines()
         report.realised_vs_data(rows)
