@@ -58,11 +58,11 @@ KPIS = (
 FLEET_FOR_BLOCK = "fleet-for"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
 STALE = "stale"
+"""A committed row of older code whose run folder is not here: kept in the table, left out of the
+report's numbers, run again by ``study run`` (or re-stamped by ``tools/verify_committed.py``)."""
 BY_HOUR_BLOCKS = "traffic"
 """Blocks whose runs of two clock hours or more keep their KPIs per hour in the table (the
 report's hour by hour: late promises pile up over an afternoon, not evenly)."""
-"""A committed row of older code whose run folder is not here: kept in the table, left out of the
-report's numbers, run again by ``study run`` (or re-stamped by ``tools/verify_committed.py``)."""
 NO_FLEET = 1
 """The fleet of a study's run without the fleet (one taxi: a run needs one), its traffic's baseline."""
 
