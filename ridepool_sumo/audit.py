@@ -174,24 +174,38 @@ def _taxi_stops(stops: pd.DataFrame) -> dict[int, list[tuple]]:
 
 
 def _performing_stops(stops: list[tuple] | None, act: str, person: str, when: float) -> list[float]:
-    """``started`` of the stop that performed ``act`` for ``person``: the latest stop up to ``when``
-    (the ride's depart for a pickup, when the taxi left with the person; its arrival for a
-    drop-off) that lists the act and (un)loaded someone; else (a passenger SUMO let board early at
-    a stop for another) the latest stop up to ``when`` that (un)loaded more people than it lists
-    acts for (a stop that only did its own listed acts cannot have been this person's). When SUMO
-    restarted that stop in place (the next one started within a second of the last one's end, both
-    qualifying), SUMO's outputs do not say which part performed the act: every part's ``started``
-    is returned."""
+    """``started`` of the stops that may have performed ``act`` for ``person``. A stop SUMO restarted
+    in place (the next one started within a second of the last one's end: a re-dispatch while the
+    taxi stood) is one stop in parts, and SUMO's outputs do not say which part performed an act.
+    The stop is the latest one up to ``when`` (the ride's depart for a pickup, when the taxi left
+    with the person; its arrival for a drop-off) that lists the act and (un)loaded someone; else (a
+    passenger SUMO let board or alight early at a stop for another) the latest one up to ``when``
+    that (un)loaded more people than it lists acts for (a stop that only did its own listed acts
+    cannot have been this person's). Returned: the starts of its parts up to ``when`` that
+    (un)loaded someone."""
     if not stops:
         return []
     moved = 3 if act == "pickup" else 4
-    done = [i for i, s in enumerate(stops) if s[0] <= when + 1e-9 and s[moved] > 0]
-    listed = [i for i in done if f"{act} {person}" in stops[i][2]]
-    early = [i for i in done if stops[i][moved] > sum(a.startswith(f"{act} ") for a in stops[i][2])]
-    best = listed or early
-    if not best:
-        return []
-    parts = [best[-1]]
-    while parts[-1] - 1 in best and stops[parts[-1]][0] - stops[parts[-1] - 1][1] <= SUMO_TIME_TOL_S:
-        parts.append(parts[-1] - 1)
-    return [stops[i][0] for i in parts]
+    done = []  # (parts up to when that moved someone, listed, early), one per stop in parts
+    for first, last in _in_place(stops):
+        if stops[first][0] > when + 1e-9:
+            break
+        parts = range(first, last + 1)
+        acts = set().union(*(stops[i][2] for i in parts))
+        moving = [i for i in parts if stops[i][0] <= when + 1e-9 and stops[i][moved] > 0]
+        if moving:
+            count = sum(stops[i][moved] for i in parts)
+            done.append((moving, f"{act} {person}" in acts, count > sum(a.startswith(f"{act} ") for a in acts)))
+    best = [m for m, listed, _ in done if listed] or [m for m, _, early in done if early]
+    return [stops[i][0] for i in best[-1]] if best else []
+
+
+def _in_place(stops: list[tuple]) -> list[tuple[int, int]]:
+    """(first, last) index of each stop with its in-place restarts (see :func:`_performing_stops`)."""
+    out = []
+    for i in range(len(stops)):
+        if out and stops[i][0] - stops[i - 1][1] <= SUMO_TIME_TOL_S:
+            out[-1] = (out[-1][0], i)
+        else:
+            out.append((i, i))
+    return out

@@ -299,24 +299,27 @@ def test_an_od_matrix_is_checked_row_by_row(city, tmp_path):
 
 def test_a_passenger_who_boarded_early_is_found_at_the_stop_that_loaded_more_than_it_listed():
     """Seen on a city's SUMO run: a taxi's stop for a drop-off let a waiting passenger board early
-    (loaded 1, listing no pickup); the controller then merged the next plan into a new stop at the
-    same place that picked up someone else. The early boarder's stop is the first, not the later one."""
+    (loaded 1, listing no pickup). A stop that did only its own listed acts is not the early
+    boarder's; a stop that loaded more than it lists is."""
     from ridepool_sumo.audit import _performing_stops
 
     stops = [
-        (48022.0, 48030.0, {"dropOff p1"}, 1, 0),
-        (48031.0, 48081.0, {"dropOff p1", "pickup p2"}, 1, 1),
+        (47000.0, 47060.0, {"pickup p2"}, 1, 0),
+        (48022.0, 48081.0, {"dropOff p1"}, 1, 1),
     ]
     assert _performing_stops(stops, "pickup", "p3", 48081.0) == [48022.0]
-    assert _performing_stops(stops, "pickup", "p2", 48081.0) == [48031.0]
-    assert _performing_stops(stops, "dropOff", "p1", 48081.0) == [48031.0]
+    assert _performing_stops(stops, "pickup", "p2", 48081.0) == [47000.0]
+    assert _performing_stops(stops, "dropOff", "p1", 48081.0) == [48022.0]
+    assert _performing_stops(stops[:1], "pickup", "p3", 48081.0) == [], "a stop that did only its own act"
 
 
-def test_two_early_boarders_at_a_stop_restarted_in_place_may_be_booked_at_either_part():
-    """Seen on Manhattan's imposed day (taxi 469): a drop-off stop let one waiting passenger board
-    early (loaded 1, 3 s), SUMO restarted it in place a second later, and the restart let a second
-    one board and did the drop-off. SUMO's outputs do not say who boarded in which part, so either
-    part's start is the booking; a stop before the restart is not."""
+def test_a_stop_restarted_in_place_is_one_stop_in_parts():
+    """Seen on Manhattan's runs. A re-dispatch while a taxi stood restarts its stop a second later,
+    and SUMO's outputs do not say who boarded or alighted in which part, so any part up to the
+    person's ride that (un)loaded someone is the booking. Taxi 469 (imposed day): the first part
+    let one early boarder on, the restart a second one and did the drop-off. Taxi 6 (+20 %): an
+    early drop-off in the first part, the listed one in the restart, each part listing only the
+    listed one."""
     from ridepool_sumo.audit import _performing_stops
 
     stops = [
@@ -324,11 +327,18 @@ def test_two_early_boarders_at_a_stop_restarted_in_place_may_be_booked_at_either
         (69777.0, 69780.0, {"dropOff p9"}, 1, 0),
         (69781.0, 69810.0, {"dropOff p9"}, 1, 1),
     ]
-    assert sorted(_performing_stops(stops, "pickup", "p5", 69810.0)) == [69777.0, 69781.0]
+    assert _performing_stops(stops, "pickup", "p5", 69810.0) == [69777.0, 69781.0]
     assert _performing_stops(stops, "dropOff", "p9", 69810.0) == [69781.0]
-    assert _performing_stops(stops[:2] + [(69790.0, 69810.0, {"dropOff p9"}, 1, 1)], "pickup", "p5", 69810.0) == [
-        69790.0
+    apart = stops[:2] + [(69790.0, 69810.0, {"dropOff p9"}, 1, 1)]
+    assert _performing_stops(apart, "pickup", "p5", 69810.0) == [69790.0], "ten seconds apart: two stops"
+    alighting = [
+        (63372.0, 63434.0, {"pickup p4", "pickup p8"}, 2, 0),
+        (63545.0, 63600.0, {"dropOff p8"}, 0, 1),
+        (63601.0, 63617.0, {"dropOff p8"}, 0, 1),
     ]
+    assert _performing_stops(alighting, "dropOff", "p7", 63594.0) == [63545.0]
+    assert _performing_stops(alighting, "dropOff", "p8", 63617.0) == [63545.0, 63601.0]
+    assert _performing_stops(alighting[:2], "dropOff", "p7", 63594.0) == [], "the stop did only its own act"
 
 
 def test_driving_around_a_block_skips_an_exit_taxis_may_not_take():
