@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from helpers import line_network
 
-from ridepool_sumo.core.stops import StopModel, stop_links
+from ridepool_sumo.core.stops import StopModel, stop_hosts, stop_links
 from ridepool_sumo.network import TravelTimes
 
 
@@ -78,3 +78,26 @@ def test_an_uncalibrated_leg_is_leave_path_approach():
     model = StopModel.on_stop_links(net, net.time_s)
     leg = model.leg_times(TravelTimes(net), 0.0, np.array([1]), np.array([True]), np.array([2]))
     assert leg[0] == pytest.approx(1.75 + 4.0 + 25.0 / 70.0 * 4.0)
+
+
+def test_a_node_without_a_link_for_a_stop_has_the_stop_of_the_node_next_door():
+    """Nodes 0-1-2-3 on a line; 0 <-> 1 is 1 m (0.05 s), 1 <-> 2 60 m (3 s), 2 <-> 3 40 m (2 s). Node
+    0 has no link of 20 m: its stop is node 1's, 25 m into 1 -> 2, reached over 0 -> 1 (approach
+    0.05 + 25/60 x 3 s), and a taxi standing there is at node 1. Where the node next door has no
+    such link either, a node keeps its own longest link (and without ``next_door`` every node)."""
+    net = line_network(1.0, 4)
+    length = {(0, 1): 1.0, (1, 0): 1.0, (1, 2): 60.0, (2, 1): 60.0, (2, 3): 40.0, (3, 2): 40.0}
+    lengths = np.array([length[(a, b)] for a, b in zip(net.edge_from.tolist(), net.edge_to.tolist())])
+    net = dataclasses.replace(net, length_m=lengths, time_s=lengths / 20.0)
+    link = {(a, b): k for k, (a, b) in enumerate(zip(net.edge_from.tolist(), net.edge_to.tolist()))}
+    model = StopModel.on_stop_links(net, net.time_s)
+    assert model.stop_edge[0] == model.stop_edge[1] == link[(1, 2)] and model.stop_pos_m[0] == 25.0
+    assert model.approach_s[0] == pytest.approx(0.05 + 25.0 / 60.0 * 3.0)
+    assert model.approach_s[1] == pytest.approx(25.0 / 60.0 * 3.0)
+    assert model.leave_node[0] == 2 and model.leave_s[0] == pytest.approx(35.0 / 60.0 * 3.0)
+    assert model.position_nodes(net, np.array([link[(1, 2)]]), np.array([10.0])).tolist() == [1]
+    own = StopModel.on_stop_links(net, net.time_s, next_door=False)
+    assert own.stop_edge[0] == link[(0, 1)] and own.approach_s[0] == pytest.approx(0.025)
+
+    short = dataclasses.replace(net, length_m=np.ones(net.n_edges), time_s=np.full(net.n_edges, 0.05))
+    assert stop_hosts(short, stop_links(short)[0]).node.tolist() == [0, 1, 2, 3]

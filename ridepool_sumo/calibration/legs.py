@@ -86,7 +86,8 @@ def fit_leg_model(
 ) -> LegModel:
     """Drive ``n`` stop-to-stop legs at ``speeds`` and fit the leg model against ``travel_times``."""
     rng = np.random.default_rng([seed, 7])
-    model = StopModel.on_stop_links(scenario.network, travel_times.edge_times_s)
+    # the stop links as the calibration key has them (stop_links), each node on its own
+    model = StopModel.on_stop_links(scenario.network, travel_times.edge_times_s, next_door=False)
     routes, starts, ends = leg_routes(scenario, travel_times, model, n, rng, scenario.turns())
     planned = model.leg_times(travel_times, 0.0, starts, True, ends)
     realised = np.full(n, np.nan)

@@ -2,10 +2,12 @@
 
 The static simulator serves a stop at the node itself. SUMO cannot stop on a junction: a stop for
 node ``n`` sits ``pos`` metres into ``n``'s *stop link* (its quickest outgoing link, see
-:func:`stop_links`). A taxi reaching the stop drives from the node into the link (``approach_s``),
-and one leaving it drives on to the link's head (``leave_node``, ``leave_s``) before it can turn
-anywhere. Every driven leg that ends at a stop also costs ``leg_overhead_s`` (braking into the
-stop and pulling out of the previous one, calibrated from SUMO). So the planned time of a leg is
+:func:`stop_links`; for the few nodes with no link long enough, the stop link of the node next
+door, reached by a link that ``approach_s`` includes: :func:`stop_hosts`). A taxi reaching the
+stop drives from the node into the link (``approach_s``), and one leaving it drives on to the
+link's head (``leave_node``, ``leave_s``) before it can turn anywhere. Every driven leg that
+ends at a stop also costs ``leg_overhead_s`` (braking into the stop and pulling out of the
+previous one, calibrated from SUMO). So the planned time of a leg is
 
 - from a stop at ``a`` to a stop at ``b``: 0 if ``a == b`` (one SUMO stop), else
   ``leave_s[a] + time[leave_node[a], b] + approach_s[b] + leg_overhead_s``;
@@ -45,14 +47,23 @@ class StopModel:
     leg_overhead_s: float = 0.0
     stop_edge: np.ndarray | None = None  # int64 (N,) stop link per node (None: stops at nodes)
     stop_pos_m: np.ndarray | None = None  # float64 (N,)
+    via_edge: np.ndarray | None = None  # int64 (N,) the link to the node hosting the stop, -1: none
 
     @classmethod
     def at_nodes(cls, n_nodes: int, leg_overhead_s: float = 0.0) -> StopModel:
         return cls(np.arange(n_nodes, dtype=np.int32), np.zeros(n_nodes), np.zeros(n_nodes), float(leg_overhead_s))
 
     @classmethod
-    def on_stop_links(cls, network: RoadNetwork, edge_times_s: np.ndarray, leg_overhead_s: float = 0.0) -> StopModel:
+    def on_stop_links(
+        cls, network: RoadNetwork, edge_times_s: np.ndarray, leg_overhead_s: float = 0.0, next_door: bool = True
+    ) -> StopModel:
+        """Stops on each node's stop link (:func:`stop_links`); with ``next_door``, a node without a
+        link long enough for a stop has the stop of the node next door (:func:`stop_hosts`)."""
         edge, pos = stop_links(network)
+        via = None
+        if next_door:
+            hosts = stop_hosts(network, edge)
+            edge, pos, via = edge[hosts.node], pos[hosts.node], hosts.via
         model = cls(
             network.edge_to[edge].astype(np.int32),
             np.zeros(network.n_nodes),
@@ -60,6 +71,7 @@ class StopModel:
             float(leg_overhead_s),
             edge,
             pos,
+            via,
         )
         model.set_edge_times(network, edge_times_s)
         return model
@@ -69,8 +81,11 @@ class StopModel:
         if self.stop_edge is None:
             return
         frac = self.stop_pos_m / network.length_m[self.stop_edge]
-        t = np.asarray(edge_times_s, dtype=np.float64)[self.stop_edge]
+        times = np.asarray(edge_times_s, dtype=np.float64)
+        t = times[self.stop_edge]
         self.approach_s[:] = frac * t
+        if self.via_edge is not None:
+            self.approach_s[:] += np.where(self.via_edge >= 0, times[np.maximum(self.via_edge, 0)], 0.0)
         self.leave_s[:] = (1.0 - frac) * t
 
     def position_nodes(self, network: RoadNetwork, edge: np.ndarray, pos_m: np.ndarray) -> np.ndarray:
@@ -133,6 +148,33 @@ def stop_links(network: RoadNetwork) -> tuple[np.ndarray, np.ndarray]:
     if (edge < 0).any():
         raise ValueError(f"node {int(np.flatnonzero(edge < 0)[0])} has no outgoing link for a stop")
     return edge, np.minimum(STOP_OFFSET_M, 0.5 * network.length_m[edge])
+
+
+@dataclass(frozen=True)
+class StopHosts:
+    """Per node the node whose stop link holds its stop (``node``) and the link that leads there
+    from it (``via``; -1 where a node hosts its own stop)."""
+
+    node: np.ndarray
+    via: np.ndarray
+
+
+def stop_hosts(network: RoadNetwork, stop_edge: np.ndarray) -> StopHosts:
+    """A node hosts its own stop, unless none of its outgoing links is ``MIN_STOP_LINK_M`` long
+    and one leads to a node whose stop link is: then that node (by the quickest such link) hosts
+    it. Such nodes are wide junctions split into nodes a metre apart: a taxi stopped on a link of
+    1 m filled it and could not pull out again, and the queue behind it spilled back over three
+    links (Manhattan with background traffic: 30 of a day's 43 legs that stood over 20 min,
+    ``results/congestion/findings.md``)."""
+    long_enough = network.length_m[stop_edge] >= MIN_STOP_LINK_M
+    node, via = np.arange(network.n_nodes), np.full(network.n_nodes, -1, np.int64)
+    for n in np.flatnonzero(~long_enough).tolist():
+        out = np.flatnonzero(network.edge_from == n)
+        nextdoor = out[long_enough[network.edge_to[out]]]
+        if len(nextdoor):
+            via[n] = nextdoor[np.argmin(network.time_s[nextdoor])]
+            node[n] = network.edge_to[via[n]]
+    return StopHosts(node, via)
 
 
 @numba.njit(cache=True, inline="always")
