@@ -85,6 +85,7 @@ class SumoBackend(StateSync):
         self.edge_index = {e: k for k, e in enumerate(scenario.sumo_edge_ids)}
         self.stop_model = StopModel.on_stop_links(net, net.time_s, self.calibration.leg_overhead_s)
         self._stop_edge = self.stop_model.stop_edge
+        self._stands_at = net.edge_from[self._stop_edge]  # per node: where a taxi at its stop is (a host's)
         self.times = PlanningTimes(
             self.traci,
             scenario,

@@ -77,13 +77,14 @@ class StateSync:
         current = traci.vehicle.getStops(vid, 1)
         arrival = current[0].arrival if current and current[0].arrival >= 0 else t
         odo = traci.vehicle.getDistance(vid)
+        here = int(self._stands_at[node])
         legs.append(
-            LegRecord(v, self._leg_t[v], arrival, self._leg_from[v], node, int(f.load[v]), odo - self._leg_odo[v], True)
+            LegRecord(v, self._leg_t[v], arrival, self._leg_from[v], here, int(f.load[v]), odo - self._leg_odo[v], True)
         )
         stops.append(StopRecord(v, -1, RELOCATE, arrival, node, int(f.load[v]), False))
         f.stop_node[v, 0], f.stop_kind[v, 0], f.stop_req[v, 0] = -1, -1, -1
         f.n_stops[v] = 0
-        self._leg_t[v], self._leg_from[v], self._leg_odo[v], self._idle_since[v] = math.nan, node, odo, arrival
+        self._leg_t[v], self._leg_from[v], self._leg_odo[v], self._idle_since[v] = math.nan, here, odo, arrival
         self._last_act.pop(v, None)
         self._relocating.pop(v, None)
         self._served_now.add(v)
@@ -130,17 +131,18 @@ class StateSync:
                 and prev.edge == edge
                 and (arrival == prev.arrival_s or arrival <= prev_end + self.scenario.step_length)
             )
-            if not same_place and (drove > DIST_TOL_M or node != self._leg_from[v]):
+            here = int(self._stands_at[node])  # legs run between where taxis stand (a stop's host)
+            if not same_place and (drove > DIST_TOL_M or here != self._leg_from[v]):
                 # drove to another SUMO stop (not: a second act of one stop, or of the stop SUMO restarted there)
                 start = min(self._leg_t[v] if math.isnan(prev_end) else prev_end, arrival)
-                legs.append(LegRecord(v, start, arrival, self._leg_from[v], node, int(f.load[v]), drove, False))
+                legs.append(LegRecord(v, start, arrival, self._leg_from[v], here, int(f.load[v]), drove, False))
                 self.times.observe_leg(start, arrival, int(self._leg_from[v]), node)
                 self._leg_odo[v] = odo
             f.load[v] += 1 if kind == PICKUP else -1
             stops.append(
                 StopRecord(v, r, kind, arrival, node, int(f.load[v]), k != rank)
             )  # a stop planned earlier is still open
-            self._leg_t[v], self._last_act[v], self._leg_from[v] = arrival, LastAct(key, edge, arrival), node
+            self._leg_t[v], self._last_act[v], self._leg_from[v] = arrival, LastAct(key, edge, arrival), here
             if kind == DROPOFF:
                 self._waiting.discard(r)
         n = int(f.n_stops[v])
