@@ -406,3 +406,25 @@ def test_a_ride_that_never_moved_is_found_at_its_one_stop(tmp_path):
     )
     assert sumo_stop_times(served, tmp_path)["violations"] == 0
     assert sumo_stop_times(served.assign(t_pickup_s=70900.0), tmp_path)["violations"] == 1
+
+
+def test_a_stop_next_door_is_where_its_legs_end_in_a_real_city(tmp_path):
+    """Adlershof (an OSM net) has nodes with no link long enough for a stop: their stops sit on the
+    stop link of the node next door. An hour of 25 taxis there stops at such nodes, books the legs
+    to those stops as ending where the taxi stands (the host), and its books hold."""
+    from ridepool_sumo.core.stops import stop_hosts, stop_links
+    from ridepool_sumo.run_config import RunConfig
+    from ridepool_sumo.scenario import build_scenario
+    from ridepool_sumo.sim.simulation import execute_run
+
+    config = RunConfig(backend="sumo", scenario="adlershof", date="2025-06-08", start="08:00", end="09:00", fleet=25)
+    folder, summary = execute_run(config, tmp_path / "run", progress=False)
+    assert summary["checks"]["passed"], summary["checks"]
+    net = build_scenario("adlershof").network
+    host = stop_hosts(net, stop_links(net)[0]).node
+    stops = pd.read_parquet(folder / "events" / "stops.parquet")
+    legs = pd.read_parquet(folder / "events" / "legs.parquet")
+    next_door = stops[host[stops["node"]] != stops["node"]]
+    assert len(next_door) > 0, "the hour stops next door"
+    arriving = next_door.merge(legs, left_on=["vehicle", "t_s"], right_on=["vehicle", "t_arrive_s"])
+    assert len(arriving) > 0 and (arriving["to_node"] == host[arriving["node"]]).all()
