@@ -163,9 +163,8 @@ def stop_hosts(network: RoadNetwork, stop_edge: np.ndarray) -> StopHosts:
     """A node hosts its own stop, unless none of its outgoing links is ``MIN_STOP_LINK_M`` long
     and one leads to a node whose stop link is: then that node (by the quickest such link) hosts
     it. Such nodes are wide junctions split into nodes a metre apart: a taxi stopped on a link of
-    1 m filled it and could not pull out again, and the queue behind it spilled back over three
-    links (Manhattan with background traffic: 30 of a day's 43 legs that stood over 20 min,
-    ``results/congestion/findings.md``)."""
+    1 m filled it and could not pull out again, and the queue behind it spilled back over the
+    links before it (``results/congestion/findings.md``)."""
     long_enough = network.length_m[stop_edge] >= MIN_STOP_LINK_M
     node, via = np.arange(network.n_nodes), np.full(network.n_nodes, -1, np.int64)
     for n in np.flatnonzero(~long_enough).tolist():
