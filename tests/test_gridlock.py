@@ -19,7 +19,6 @@ from ridepool_sumo.traffic.gridlock import (
     STALL_M,
     BackgroundStalls,
     StallWatch,
-    blocked_ahead,
     clear_for_drain,
     let_in,
     release,
@@ -348,33 +347,3 @@ def test_a_background_car_in_a_gridlock_gets_room_as_a_taxi_would(jam):
     assert nearest not in libsumo.vehicle.getIDList() and stalls.marks["bgx"][1] == t
     libsumo.simulationStep(t + 30)
     assert libsumo.vehicle.getRoadID("bgx") == e2
-
-
-def test_an_empty_link_of_a_metre_is_no_room_the_link_after_it_decides():
-    """Seen at Manhattan's node 2146, whose exits are links of 1 m: a taxi at the front of its link
-    (2 m left) with an empty 1-m link next stood there 20 min, for the relief took the empty link
-    for room. The room it needs (7.5 m) is looked for through the 1-m link: a car whose tail is 3 m
-    into the link after it blocks (6.5 m are needed there), one 7 m in does not; a car on the 1-m
-    link blocks that link."""
-    from types import SimpleNamespace
-
-    def ahead(tails: dict[str, float]):
-        lengths = {"here_0": 100.0, "short_0": 1.0, "far_0": 50.0, "beyond_0": 80.0}
-        on = {edge: [edge + "-car"] if edge in tails else [] for edge in ("short", "far", "beyond")}
-        traci = SimpleNamespace(
-            vehicle=SimpleNamespace(
-                getLaneID=lambda v: "here_0",
-                getLanePosition=lambda v: 98.0 if v == "v0" else tails[v.split("-")[0]] + 5.0,
-                getLength=lambda v: 5.0,
-                getRoute=lambda v: ["here", "short", "far", "beyond"],
-                getRouteIndex=lambda v: 0,
-            ),
-            lane=SimpleNamespace(getLength=lambda lane: lengths[lane]),
-            edge=SimpleNamespace(getLastStepVehicleIDs=lambda edge: on[edge]),
-        )
-        return blocked_ahead(traci, "v0", SPACE_M)
-
-    assert ahead({"far": 3.0}) == "far"
-    assert ahead({"far": 7.0}) is None
-    assert ahead({"short": 0.2}) == "short"
-    assert ahead({}) is None

@@ -92,8 +92,8 @@ def next_link(traci, vid: str) -> str | None:
 def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
     """Get taxi ``vid``, stalled (:class:`StallWatch`), out of a gridlock: ``"stopped_short"`` (its
     next stop, ahead on its link, served where it stands), ``"removed"`` (a background car left the
-    entry of the link ahead that leaves it no room, :func:`blocked_ahead`), ``"rerouted"`` (another
-    way), or None (not at the front of its link, room ahead, or no other way)."""
+    next link's entry, which had less than ``space_m`` free), ``"rerouted"`` (another way), or None
+    (not at the front of its link, room ahead, or no other way)."""
     lane, pos = traci.vehicle.getLaneID(vid), traci.vehicle.getLanePosition(vid)
     stop = traci.vehicle.getStops(vid, 1)
     if stop and stop[0].lane == lane and stop[0].startPos > pos:
@@ -109,28 +109,19 @@ def relieve_gridlock(traci, vid: str, space_m: float) -> str | None:
     now = traci.simulation.getTime()
     traci.vehicle.setAdaptedTraveltime(vid, blocked, BLOCKED_LINK_S, now, now + GRIDLOCK_S)
     traci.vehicle.rerouteTraveltime(vid, False)  # False: keep the routing weights the planner set
-    return "rerouted" if blocked_ahead(traci, vid, space_m) != blocked else None
+    return "rerouted" if next_link(traci, vid) not in (None, blocked) else None
 
 
 def blocked_ahead(traci, vid: str, space_m: float) -> str | None:
-    """The link ahead of vehicle ``vid`` that leaves it no room, when it stands at the front of
-    its link: its next link if that link's entry has less than ``space_m`` free, or, through next
-    links shorter than that (a wide junction split into nodes a metre apart), the first one that
-    leaves less than the rest; else None (queued behind others: the front decides; on its route's
-    last link: nothing ahead to wait for; room ahead: it waits for right of way, which comes). An
-    empty link of 1 m is no room for a car."""
+    """The next link of vehicle ``vid`` when it stands at the front of its link and that link's
+    entry has less than ``space_m`` free; else None (queued behind others: the front decides; on
+    its route's last link: nothing ahead to wait for; room at the entry: it waits for right of
+    way, which comes)."""
     lane = traci.vehicle.getLaneID(vid)
     if not lane or lane.startswith(":") or traci.lane.getLength(lane) - traci.vehicle.getLanePosition(vid) >= space_m:
         return None
-    route, index = traci.vehicle.getRoute(vid), traci.vehicle.getRouteIndex(vid)
-    need = space_m
-    for edge in route[index + 1 :] if index >= 0 else []:
-        if not entry_free(traci, edge, need):
-            return edge
-        need -= traci.lane.getLength(f"{edge}_0")
-        if need <= 0:
-            return None
-    return None
+    blocked = next_link(traci, vid)
+    return None if blocked is None or entry_free(traci, blocked, space_m) else blocked
 
 
 def remove_entry_car(traci, edge: str, gone: set[str] | None = None) -> str | None:
