@@ -15,9 +15,8 @@ import numpy as np
 import pandas as pd
 
 from ridepool_sumo.scenario import build_scenario
+from ridepool_sumo.sim.sumo.session import FCD_PERIOD_S
 from ridepool_sumo.sumo_io.outputs import FCD_FILE
-
-FCD_PERIOD_S = 30.0
 
 
 def stuck_legs(run: Path, min_s: float, max_mps: float) -> pd.DataFrame:
