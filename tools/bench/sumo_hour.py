@@ -7,6 +7,11 @@ with background traffic, the warm-up before it; goal with background traffic: <=
 KPIs of the SUMO run beside the static-link-time baseline.
 
     python tools/bench/sumo_hour.py [--fleet 2000] [--start 17:00 --end 18:00] [--tt sumo|static] [--scenario manhattan-background]
+        [--sumo-option=--threads --sumo-option=2]
+
+``--sumo-option`` appends to SUMO's command line of this benchmark only (e.g. ``--threads 2``, which
+SUMO's maintainers call experimental): a way to measure an option before a scenario adopts it in
+its ``[sumo] options``, where it becomes part of the build's key.
 """
 
 from __future__ import annotations
@@ -31,7 +36,10 @@ def main() -> None:
         "--scenario", default="manhattan", help="the SUMO scenario (e.g. manhattan-background: calibrated hours only)"
     )
     parser.add_argument("--keep", type=Path, default=None, help="keep the two run folders under this directory")
+    parser.add_argument("--sumo-option", action="append", default=[], help="appended to SUMO's command line")
     args = parser.parse_args()
+    if args.sumo_option:
+        _append_sumo_options(args.sumo_option)
 
     from ridepool_sumo.core.params import ServiceParams
     from ridepool_sumo.inputs import load_inputs
@@ -57,7 +65,9 @@ def main() -> None:
             inputs=inputs,
         )
         wall = time.perf_counter() - t0
-        calls = json.loads((root / "sumo" / "manifest.json").read_text())["sumo"]["dispatch_calls"]
+        manifest = json.loads((root / "sumo" / "manifest.json").read_text())
+        calls = manifest["sumo"]["dispatch_calls"]
+        events = manifest["event_digests"]["stops"][:16]
         performance = ET.parse(root / "sumo" / "sumo" / STATISTICS_FILE).getroot().find("performance")
         updates = float(performance.get("vehicleUpdatesPerSecond"))
     tm, sm = sumo["timings"], sumo["timings"]["sumo"]
@@ -68,7 +78,7 @@ def main() -> None:
     print(
         f"\nSUMO {args.scenario} {args.date} {args.start}-{args.end}, {args.fleet} taxis, {args.policy}, planning with {args.tt} times"
     )
-    print(f"wall time {wall:.1f} s (incl. drain after the window and writing)")
+    print(f"wall time {wall:.1f} s (incl. drain after the window and writing); stop events digest {events}")
     print(
         f"simulated {simulated_h:.2f} h (window and drain) + {warmup_h:.1f} h warm-up: {wall / 60.0 / (simulated_h + warmup_h):.1f} min wall per simulated hour"
     )
@@ -88,6 +98,14 @@ def main() -> None:
     )
     print()
     print(kpi_table({"static": static, "sumo": sumo}))
+
+
+def _append_sumo_options(extra: list[str]) -> None:
+    """SUMO's command line of this process's runs with ``extra`` at its end."""
+    from ridepool_sumo.sim.sumo import session
+
+    command = session.sumo_command
+    session.sumo_command = lambda *args, **kwargs: [*command(*args, **kwargs), *extra]
 
 
 if __name__ == "__main__":
