@@ -20,6 +20,7 @@ docs/design.md ("The event books"): the event books are the truth, so they must 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -160,20 +161,48 @@ def failed_checks(audit: dict) -> list[str]:
     return [f"{name}: {c['violations']}" for name, c in audit["checks"].items() if c["violations"]]
 
 
-def _taxi_stops(stops: pd.DataFrame) -> dict[int, list[tuple]]:
-    """Per taxi: its SUMO stops (started, ended, acts, loaded, unloaded), by start."""
-    per: dict[int, list] = {}
+class SumoStop(NamedTuple):
+    """One taxi stop of SUMO's stop output, as the book check reads it."""
+
+    started: float
+    ended: float
+    acts: set[str]  # the acts it lists ("pickup p7")
+    loaded: int
+    unloaded: int
+    place: tuple[str, float]  # lane and position
+
+
+class _StopInParts(NamedTuple):
+    """A SUMO stop with its in-place restarts, for one act of one person (:func:`_performing_stops`)."""
+
+    moving: list[float]  # starts of its parts up to the act's time that (un)loaded someone
+    listed: bool  # it lists the act and (un)loaded someone
+    early: bool  # it (un)loaded more people than it lists acts for
+    place: tuple[str, float]
+
+
+def _taxi_stops(stops: pd.DataFrame) -> dict[int, list[SumoStop]]:
+    """Per taxi: its SUMO stops, by start."""
+    per: dict[int, list[SumoStop]] = {}
     taxis = stops[stops["id"].str.startswith("v")]
-    for vid, started, ended, act_type, loaded, unloaded in zip(
-        taxis["id"], taxis["started"], taxis["ended"], taxis["act_type"], taxis["loaded"], taxis["unloaded"]
+    for vid, lane, pos, started, ended, act_type, loaded, unloaded in zip(
+        taxis["id"],
+        taxis["lane"],
+        taxis["pos"],
+        taxis["started"],
+        taxis["ended"],
+        taxis["act_type"],
+        taxis["loaded"],
+        taxis["unloaded"],
     ):
-        per.setdefault(int(vid[1:]), []).append(
-            (float(started), float(ended), stop_acts(act_type), int(loaded), int(unloaded))
+        stop = SumoStop(
+            float(started), float(ended), stop_acts(act_type), int(loaded), int(unloaded), (lane, float(pos))
         )
-    return {v: sorted(rows, key=lambda r: r[0]) for v, rows in per.items()}
+        per.setdefault(int(vid[1:]), []).append(stop)
+    return {v: sorted(rows, key=lambda r: r.started) for v, rows in per.items()}
 
 
-def _performing_stops(stops: list[tuple] | None, act: str, person: str, when: float) -> list[float]:
+def _performing_stops(stops: list[SumoStop] | None, act: str, person: str, when: float) -> list[float]:
     """``started`` of the stops that may have performed ``act`` for ``person``. A stop SUMO restarted
     in place (the next one started within a second of the last one's end: a re-dispatch while the
     taxi stood) is one stop in parts, and SUMO's outputs do not say which part performed an act.
@@ -181,30 +210,42 @@ def _performing_stops(stops: list[tuple] | None, act: str, person: str, when: fl
     with the person; its arrival for a drop-off) that lists the act and (un)loaded someone; else (a
     passenger SUMO let board or alight early at a stop for another) the latest one up to ``when``
     that (un)loaded more people than it lists acts for (a stop that only did its own listed acts
-    cannot have been this person's). Returned: the starts of its parts up to ``when`` that
-    (un)loaded someone."""
+    cannot have been this person's), with the stops of that kind just before it at the same place
+    (a stop ended by a re-dispatch and begun again there after the taxi stood a while: which of
+    them let whom on or off, SUMO's outputs do not say). Returned: the starts of their parts up to
+    ``when`` that (un)loaded someone."""
     if not stops:
         return []
-    moved = 3 if act == "pickup" else 4
-    done = []  # (parts up to when that moved someone, listed, early), one per stop in parts
+    moved = "loaded" if act == "pickup" else "unloaded"
+    groups: list[_StopInParts] = []
     for first, last in _in_place(stops):
-        if stops[first][0] > when + 1e-9:
+        if stops[first].started > when + 1e-9:
             break
-        parts = range(first, last + 1)
-        acts = set().union(*(stops[i][2] for i in parts))
-        moving = [i for i in parts if stops[i][0] <= when + 1e-9 and stops[i][moved] > 0]
-        if moving:
-            count = sum(stops[i][moved] for i in parts)
-            done.append((moving, f"{act} {person}" in acts, count > sum(a.startswith(f"{act} ") for a in acts)))
-    best = [m for m, listed, _ in done if listed] or [m for m, _, early in done if early]
-    return [stops[i][0] for i in best[-1]] if best else []
+        parts = stops[first : last + 1]
+        acts = set().union(*(p.acts for p in parts))
+        moving = [p.started for p in parts if p.started <= when + 1e-9 and getattr(p, moved) > 0]
+        early = sum(getattr(p, moved) for p in parts) > sum(a.startswith(f"{act} ") for a in acts)
+        listed = bool(moving) and f"{act} {person}" in acts
+        groups.append(_StopInParts(moving, listed, bool(moving) and early, parts[-1].place))
+    listing = [g.moving for g in groups if g.listed]
+    if listing:
+        return listing[-1]
+    latest = max((k for k, g in enumerate(groups) if g.early), default=None)
+    if latest is None:
+        return []
+    found: list[float] = []
+    for group in reversed(groups[: latest + 1]):
+        if group.place != groups[latest].place:
+            break
+        found = (group.moving if group.early else []) + found
+    return found
 
 
-def _in_place(stops: list[tuple]) -> list[tuple[int, int]]:
+def _in_place(stops: list[SumoStop]) -> list[tuple[int, int]]:
     """(first, last) index of each stop with its in-place restarts (see :func:`_performing_stops`)."""
     out = []
     for i in range(len(stops)):
-        if out and stops[i][0] - stops[i - 1][1] <= SUMO_TIME_TOL_S:
+        if out and stops[i].started - stops[i - 1].ended <= SUMO_TIME_TOL_S:
             out[-1] = (out[-1][0], i)
         else:
             out.append((i, i))

@@ -80,11 +80,13 @@ def read_rides(path: Path) -> dict[int, Ride]:
 
 
 def read_stopinfo(path: Path) -> pd.DataFrame:
-    """SUMO's stop output, one row per stop: id, started, ended (inf while open), act_type,
-    initial, loaded, unloaded (persons)."""
+    """SUMO's stop output, one row per stop: id, lane, pos (the stop's place), started, ended (inf
+    while open), act_type, initial, loaded, unloaded (persons)."""
     rows = [
         (
             el.get("id", ""),
+            el.get("lane", ""),
+            float(el.get("pos", "nan")),
             float(el.get("started")),
             float(el.get("ended", "inf")),
             el.get("actType", ""),
@@ -94,7 +96,9 @@ def read_stopinfo(path: Path) -> pd.DataFrame:
         )
         for el in ET.parse(path).getroot().iter("stopinfo")
     ]
-    return pd.DataFrame(rows, columns=["id", "started", "ended", "act_type", "initial", "loaded", "unloaded"])
+    return pd.DataFrame(
+        rows, columns=["id", "lane", "pos", "started", "ended", "act_type", "initial", "loaded", "unloaded"]
+    )
 
 
 def stop_acts(act_type: str) -> set[str]:
