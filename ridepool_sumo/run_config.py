@@ -28,6 +28,10 @@ times, or a stack of layers by departure time (docs/forecast.md): the data's hou
 scenario's learned profile, the profile corrected by the last period's deviation."""
 POLICY_NAMES = tuple(sorted(POLICIES))
 DEFAULT_SCENARIO = "manhattan"
+SUMO_MARGIN = 0.05
+"""The planner's margin in SUMO runs unless one is given: SUMO's times are forecasts, and in a
+saturated fleet's plans, packed up to their promises, their errors add up along the plan
+(docs/forecast.md, "The margin"). The static simulator drives the planned times exactly: 0."""
 
 
 def clock_to_seconds(text: str) -> float:
@@ -88,9 +92,13 @@ HourFactors = Annotated[
 ]
 
 
-def _field(default: Any, help: str, option: str | None = None, applies: str | None = None, **domain) -> Any:
-    """A field with its help text, its option (default ``--field-name``) and where it applies."""
-    return Field(default, description=help, json_schema_extra={"option": option, "applies": applies}, **domain)
+def _field(
+    default: Any, help: str, option: str | None = None, applies: str | None = None, shown: str | None = None, **domain
+) -> Any:
+    """A field with its help text, its option (default ``--field-name``), where it applies and, where
+    the default depends on the backend, the default the help shows."""
+    extra = {"option": option, "applies": applies, "shown": shown}
+    return Field(default, description=help, json_schema_extra=extra, **domain)
 
 
 class RunConfig(BaseModel):
@@ -124,6 +132,7 @@ class RunConfig(BaseModel):
         "plan insertions as if every time from now on took 1 + this as long (the promises stay): SUMO's "
         "times are forecasts",
         applies="sumo",
+        shown=f"{SUMO_MARGIN:g} in SUMO runs",
         ge=0,
         le=1,
     )
@@ -159,6 +168,14 @@ class RunConfig(BaseModel):
         None, "input data directory (default: $RIDEPOOL_DATA, else ../shared/data beside the checkout)"
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _backend_defaults(cls, data: Any) -> Any:
+        """A SUMO run not given a margin plans with :data:`SUMO_MARGIN`."""
+        if isinstance(data, dict) and data.get("backend") == "sumo" and data.get("margin") is None:
+            return {**data, "margin": SUMO_MARGIN}
+        return data
+
     @model_validator(mode="after")
     def _window_and_scope(self) -> RunConfig:
         self.window_s()
@@ -188,8 +205,9 @@ class RunConfig(BaseModel):
 
     def planning_name(self) -> str:
         """A SUMO run's planning times and margin in a folder name, unless the defaults: ``_tt-forecast_margin0.2``."""
-        times = f"_tt-{self.plan_times}" if self.backend == "sumo" and self.plan_times != "sumo" else ""
-        return times + (f"_margin{self.margin:g}" if self.margin else "")
+        sumo = self.backend == "sumo"
+        times = f"_tt-{self.plan_times}" if sumo and self.plan_times != "sumo" else ""
+        return times + (f"_margin{self.margin:g}" if self.margin != (SUMO_MARGIN if sumo else 0.0) else "")
 
     def what_if_name(self) -> str:
         """The what-ifs in a folder name: ``_traffic1.2``, ``_traffic17x1.3``, ``_closed-NAME``."""

@@ -115,7 +115,7 @@ def add_config_options(parser: argparse.ArgumentParser, defaults: dict | None = 
 
     defaults = defaults or {}
     for name, info in RunConfig.model_fields.items():
-        default = defaults.get(name, info.default)
+        default = defaults.get(name, (info.json_schema_extra or {}).get("shown") or info.default)
         shown = "" if default is None or default is ... or default == {} else f" (default {default})"
         choices = typing.get_args(info.annotation) if typing.get_origin(info.annotation) is typing.Literal else ()
         kwargs = {"dest": name, "default": None, "help": (info.description or "") + shown}
