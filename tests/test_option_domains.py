@@ -74,3 +74,21 @@ def test_a_value_outside_a_field_s_domain_is_one_line_exit_2(name, tmp_path_fact
         assert not out.exists()
 
     check()
+
+
+def test_a_sumo_run_plans_with_the_sumo_margin_unless_given_one():
+    """SUMO's times are forecasts, the static simulator's are driven exactly: a SUMO run not given a
+    margin plans with ``SUMO_MARGIN``, a static one with none, and a folder name shows a margin
+    only where it is not its backend's default."""
+    from pydantic import ValidationError
+
+    from ridepool_sumo.run_config import SUMO_MARGIN
+
+    sumo = RunConfig(date="2024-02-22", backend="sumo")
+    assert sumo.margin == SUMO_MARGIN > 0 and "_margin" not in sumo.folder_name()
+    none = RunConfig(date="2024-02-22", backend="sumo", margin=0.0)
+    assert none.margin == 0.0 and "_margin0_" in none.folder_name()
+    assert RunConfig(date="2024-02-22").margin == 0.0
+    with pytest.raises(ValidationError, match="--margin applies to --backend sumo only"):
+        RunConfig(date="2024-02-22", margin=SUMO_MARGIN)
+    assert RunConfig.model_validate(none.model_dump()).margin == 0.0, "a manifest's margin stays what it was"
