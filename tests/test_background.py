@@ -4,6 +4,7 @@ a run with background traffic, with the real libsumo on the generated 6x6 grid."
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -242,6 +243,22 @@ def test_an_hours_trips_depend_on_its_own_volume_only(grid):
     assert hour(base, 8) == hour(more, 8) and hour(base, 10) == hour(more, 10) and hour(base, 9) != hour(more, 9)
     alone = sample_trips(model, volume, 8.5 * 3600, 10 * 3600, net, time_s, seed=4)
     assert hour(alone, 9) == hour(base, 9) and len(hour(alone, 8)[0]) > 0
+
+
+def test_each_day_is_its_own_draw_of_the_background(grid):
+    """Two weekdays share their volumes, not their trips: a profile learned on one has not seen the
+    other's traffic. The same day and seed give the same trips."""
+    net = grid.network
+    time_s = TravelTimes(net, use_cache=False).time_s
+    model = ODModel(even_weights(net.n_nodes), 900.0)
+    volume = np.full(24, 400.0)
+    monday, tuesday = dt.date(2024, 2, 19).toordinal(), dt.date(2024, 2, 20).toordinal()
+    first = sample_trips(model, volume, 8 * 3600, 9 * 3600, net, time_s, seed=0, day=monday)
+    again = sample_trips(model, volume, 8 * 3600, 9 * 3600, net, time_s, seed=0, day=monday)
+    other = sample_trips(model, volume, 8 * 3600, 9 * 3600, net, time_s, seed=0, day=tuesday)
+    assert np.array_equal(first.depart_s, again.depart_s) and np.array_equal(first.origin, again.origin)
+    same = min(len(first), len(other))
+    assert not np.array_equal(first.origin[:same], other.origin[:same])
 
 
 def test_background_volumes_follow_the_hours_slowdown_by_hand(grid):

@@ -345,6 +345,7 @@ def make_backend(
         refresh_s=60.0 * config.tt_refresh_min,
         seed=config.seed,
         hourly_speeds=config.sumo_hourly_speeds,
+        day=parse_date(config.date).toordinal(),
     )
 
 

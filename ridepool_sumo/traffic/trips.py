@@ -5,8 +5,10 @@ window), departures uniform within it; an origin node's trip starts on one of it
 links, a destination's ends on one of its open incoming links (both drawn). SUMO computes each
 route when the vehicle departs, on the network as it is then (closed links excluded).
 
-Each clock-hour piece draws from its own random stream, keyed on the seed and the piece's start:
-an hour's trips depend on its own volume only, so a calibration that changes one hour's volume
+Each clock-hour piece draws from its own random stream, keyed on the seed, the day and the
+piece's start. Each day is its own draw of the model: two weekdays share their volumes, not their
+trips (so a travel-time profile learned on one day has not seen the other's). An hour's trips
+depend on its own volume only, so a calibration that changes one hour's volume
 leaves every other hour's trips as they were (with one stream for the window, 47 % of the trips
 before 17:00 changed links when 19 h's volume changed 10 %), and an hour run alone after its
 warm-up gets the same trips as that hour in a run over the whole window.
@@ -75,9 +77,10 @@ def sample_trips(
     time_s: np.ndarray,
     seed: int,
     open_edge: np.ndarray | None = None,
+    day: int = 0,
 ) -> Trips:
-    """The background trips departing in [t0, t1), sorted by departure (reproducible per seed; a
-    piece's trips depend only on the seed, the piece and its hour's volume)."""
+    """The background trips departing in [t0, t1) of ``day`` (a date's ordinal), sorted by
+    departure (a piece's trips depend only on the seed, the day, the piece and its hour's volume)."""
     volume_per_hour = np.asarray(volume_per_hour, dtype=float)
     if volume_per_hour.shape != (24,) or (volume_per_hour < 0).any():
         raise ValueError("volume_per_hour must be 24 non-negative numbers")
@@ -88,7 +91,7 @@ def sample_trips(
     sampler = model.sampler(time_s, allowed=can_end)  # the N x N matrix once, not once per hour
     parts = []
     for start, end, hour in hour_pieces(t0, t1):
-        rng = np.random.default_rng([seed, 77, int(round(start))])
+        rng = np.random.default_rng([seed, 77, day, int(round(start))])
         o, d = sampler.draw(int(rng.poisson(volume_per_hour[hour] * (end - start) / 3600.0)), rng)
         o, d = o.astype(np.int64), d.astype(np.int64)
         parts.append((rng.uniform(start, end, len(o)), o, d, out_links.draw(o, rng), in_links.draw(d, rng)))

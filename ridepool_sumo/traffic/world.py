@@ -69,7 +69,7 @@ class BackgroundWorld:
         free = free_flow_times(scenario)
         return cls(scenario, od_model(scenario, data_dir), free, TravelTimes(scenario.planning_network, free).time_s)
 
-    def trips(self, volume_per_hour: np.ndarray, t0: float, t1: float, seed: int) -> Trips:
+    def trips(self, volume_per_hour: np.ndarray, t0: float, t1: float, seed: int, day: int = 0) -> Trips:
         return sample_trips(
             self.model,
             volume_per_hour,
@@ -79,4 +79,5 @@ class BackgroundWorld:
             self.time_s,
             seed,
             self.scenario.open_edge_mask(),
+            day,
         )

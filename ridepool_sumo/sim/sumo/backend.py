@@ -63,13 +63,15 @@ class SumoBackend(StateSync):
         calibration: Calibration | None = None,
         background_volumes: np.ndarray | None = None,
         profile: TravelTimeProfile | None = None,
+        day: int = 0,
     ):
-        """``profile``: what ``--tt profile`` and ``forecast`` plan with (default: the scenario's learned one)."""
+        """``profile``: what ``--tt profile`` and ``forecast`` plan with (default: the scenario's
+        learned one); ``day``: the date's ordinal, which the background trips are drawn for."""
         if plan_times not in PLAN_TIMES:
             raise ValueError(f"plan_times must be one of {PLAN_TIMES}, got {plan_times!r}")
         self.scenario, self.params = scenario, params
         self.output_dir = Path(output_dir)
-        self.plan_times, self.refresh_s, self.seed = plan_times, refresh_s, seed
+        self.plan_times, self.refresh_s, self.seed, self.day = plan_times, refresh_s, seed, day
         self.background = scenario.traffic == "background"
         # background traffic drives the clock hour's speeds (the daily ones on a net whose hours are alike)
         self.hourly_speeds = hourly_speeds or (self.background and free_flow_hour(scenario) is not None)
@@ -116,7 +118,9 @@ class SumoBackend(StateSync):
         begin = begin_of(sc, t0)
         routes = None
         if self.background:
-            trips = write_background(sc, self.background_volumes, begin, t0, t_end, self.output_dir, self.seed)
+            trips = write_background(
+                sc, self.background_volumes, begin, t0, t_end, self.output_dir, self.seed, self.day
+            )
             self.background_base, self.background_trips, routes = trips.base_volumes, trips.count, trips.path
         traci.start(run_command(sc, self.output_dir, begin, t0, self.seed, routes, self.times.live_edgedata(t0)))
         close_edges(traci, sc)

@@ -97,13 +97,21 @@ class BackgroundTrips:
 
 
 def write_background(
-    scenario: SumoScenario, volumes: np.ndarray | None, begin: float, t0: float, t_end: float, out: Path, seed: int
+    scenario: SumoScenario,
+    volumes: np.ndarray | None,
+    begin: float,
+    t0: float,
+    t_end: float,
+    out: Path,
+    seed: int,
+    day: int,
 ) -> BackgroundTrips:
-    """The background trips of [begin, t_end): the scenario's volumes (or ``volumes``) x the
-    scenario's factors (the warm-up before t0 at the window's first hour's), seeded by ``seed``."""
+    """The background trips of [begin, t_end) of ``day`` (a date's ordinal): the scenario's volumes
+    (or ``volumes``) x the scenario's factors (the warm-up before t0 at the window's first hour's),
+    seeded by ``seed``."""
     base = np.asarray(background_volumes(scenario) if volumes is None else volumes, dtype=float)
     hourly = with_warmup(base * np.asarray(scenario.background.hour_factors()), begin, t0)
-    trips = BackgroundWorld.of(scenario).trips(hourly, begin, t_end, seed)
+    trips = BackgroundWorld.of(scenario).trips(hourly, begin, t_end, seed, day)
     return BackgroundTrips(
         base.tolist(), len(trips), write_trips(trips, scenario.sumo_edge_ids, out / "background.rou.xml")
     )
