@@ -5,6 +5,8 @@ link is full of taxis."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import libsumo
 import numpy as np
 import pytest
@@ -20,6 +22,7 @@ from ridepool_sumo.traffic.gridlock import (
     BackgroundStalls,
     StallWatch,
     clear_for_drain,
+    drive_around,
     let_in,
     release,
     relieve_gridlock,
@@ -347,3 +350,37 @@ def test_a_background_car_in_a_gridlock_gets_room_as_a_taxi_would(jam):
     assert nearest not in libsumo.vehicle.getIDList() and stalls.marks["bgx"][1] == t
     libsumo.simulationStep(t + 30)
     assert libsumo.vehicle.getRoadID("bgx") == e2
+
+
+def test_driving_around_a_block_skips_an_exit_taxis_may_not_take():
+    """A real net's junction has exits a taxi may not use (bus and cycle links): SUMO's router
+    refuses them; the jam rule takes the next exit instead of ending the run."""
+
+    class Refused(Exception):
+        pass
+
+    routes = {}
+
+    def find_route(start, end, vType):
+        if start == "bus":
+            raise Refused("not allowed to depart on any lane")
+        return SimpleNamespace(edges=[start, "x", end], travelTime=30.0)
+
+    traci = SimpleNamespace(
+        TraCIException=Refused,
+        vehicle=SimpleNamespace(
+            getRoadID=lambda v: "here",
+            getRoute=lambda v: ["here", "blocked", "after"],
+            getRouteIndex=lambda v: 0,
+            getLaneID=lambda v: "here_1",
+            getTypeID=lambda v: "taxi",
+            setRoute=lambda v, edges: routes.update({v: edges}),
+        ),
+        lane=SimpleNamespace(
+            getLinks=lambda lane: [("bus_0",), ("road_1",)], getEdgeID=lambda lane: lane.split("_")[0]
+        ),
+        edge=SimpleNamespace(getLastStepVehicleIDs=lambda edge: []),
+        simulation=SimpleNamespace(findRoute=find_route),
+    )
+    assert drive_around(traci, "v1", "blocked", 10.0)
+    assert routes["v1"] == ["here", "road", "x", "blocked", "after"]
