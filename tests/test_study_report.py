@@ -14,6 +14,39 @@ from ridepool_sumo.apps.study.report import write_report
 from ridepool_sumo.run_config import RunConfig
 
 
+def table_row(**fields) -> dict:
+    """A study table row of a finished static run (700 vehicles, 16:00-20:00), with ``fields`` set."""
+    row = {
+        "run": "run",
+        "blocks": "main",
+        "status": "ok",
+        "date": "2024-02-22",
+        "start": "16:00",
+        "end": "20:00",
+        "backend": "static",
+        "variant": "myopic",
+        "fleet": 700,
+        "seed": 0,
+        "rebalance_every_s": 30.0,
+        "values": "shipped",
+        "service_rate": 0.9,
+        "mean_wait_s": 300.0,
+        "mean_in_vehicle_s": 1200.0,
+        "vmt_per_passenger_min": 8.0,
+        "relocation_vehicle_minutes": 0.0,
+        "served": 100,
+        "late_pickups": 0,
+        "late_dropoffs": 0,
+        "rejections_by_hour": json.dumps([0] * 24),
+        "checks_failed": "",
+        "wall_time_s": 1.0,
+        "code_digest": "x",
+    }
+    unknown = set(fields) - set(row)
+    assert not unknown, unknown
+    return {**row, **fields}
+
+
 def test_report_headlines_are_computed_from_the_table(tmp_path):
     """NM-RL serving 0.90 vs myopic 0.80 is +12.5 % of myopic (the paper's +8.4 % at 700 beside it,
     diff +4.1); R-RL's wait of 240 s vs NM-RL's 300 s is -20.0 %."""
@@ -22,32 +55,15 @@ def test_report_headlines_are_computed_from_the_table(tmp_path):
     for variant, service, wait in (("myopic", 0.80, 330.0), ("nm-rl", 0.90, 300.0), ("nm-rl+rl", 0.95, 240.0)):
         for date in ("2024-02-22", "2024-02-23"):
             rows.append(
-                {
-                    "run": f"{variant}-{date}",
-                    "blocks": "main",
-                    "status": "ok",
-                    "date": date,
-                    "start": "00:00",
-                    "end": "24:00",
-                    "backend": "static",
-                    "variant": variant,
-                    "fleet": 700,
-                    "seed": 0,
-                    "rebalance_every_s": 30.0,
-                    "values": "shipped",
-                    "service_rate": service,
-                    "mean_wait_s": wait,
-                    "mean_in_vehicle_s": 1200.0,
-                    "vmt_per_passenger_min": 8.0,
-                    "relocation_vehicle_minutes": 0.0,
-                    "served": 100,
-                    "late_pickups": 0,
-                    "late_dropoffs": 0,
-                    "rejections_by_hour": json.dumps([0] * 24),
-                    "checks_failed": "",
-                    "wall_time_s": 1.0,
-                    "code_digest": "x",
-                }
+                table_row(
+                    run=f"{variant}-{date}",
+                    date=date,
+                    start="00:00",
+                    end="24:00",
+                    variant=variant,
+                    service_rate=service,
+                    mean_wait_s=wait,
+                )
             )
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
     matching = report.split("### NM-RL vs myopic")[1].split("###")[0]
@@ -71,32 +87,16 @@ def test_report_twin_and_value_sections_from_the_table(tmp_path):
         ("sumo", "nm-rl", "sumo-table", 0.61, "sumo-values"),
     ):
         rows.append(
-            {
-                "run": f"{backend}-{variant}-{values}",
-                "blocks": block,
-                "status": "ok",
-                "date": "2024-02-22",
-                "start": "16:00",
-                "end": "20:00",
-                "backend": backend,
-                "variant": variant,
-                "fleet": 700,
-                "seed": 0,
-                "rebalance_every_s": 30.0,
-                "values": values,
-                "service_rate": service,
-                "mean_wait_s": 300.0,
-                "mean_in_vehicle_s": 1200.0,
-                "vmt_per_passenger_min": 8.0,
-                "relocation_vehicle_minutes": 0.0,
-                "served": 100,
-                "late_pickups": 1,
-                "late_dropoffs": 2,
-                "rejections_by_hour": json.dumps([0] * 24),
-                "checks_failed": "",
-                "wall_time_s": 1.0,
-                "code_digest": "x",
-            }
+            table_row(
+                run=f"{backend}-{variant}-{values}",
+                blocks=block,
+                backend=backend,
+                variant=variant,
+                values=values,
+                service_rate=service,
+                late_pickups=1,
+                late_dropoffs=2,
+            )
         )
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
     gain = next(
