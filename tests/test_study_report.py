@@ -15,7 +15,7 @@ from ridepool_sumo.run_config import RunConfig
 
 
 def table_row(**fields) -> dict:
-    """A study table row of a finished static run (700 vehicles, 16:00-20:00), with ``fields`` set."""
+    """A study table row of a finished static run (700 vehicles, 16:00-20:00), with ``fields`` set or added."""
     row = {
         "run": "run",
         "blocks": "main",
@@ -42,8 +42,6 @@ def table_row(**fields) -> dict:
         "wall_time_s": 1.0,
         "code_digest": "x",
     }
-    unknown = set(fields) - set(row)
-    assert not unknown, unknown
     return {**row, **fields}
 
 
@@ -133,64 +131,50 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
             for h, d in zip((16, 17), by_hour)
         }
         rows.append(
-            {
-                "run": f"bg-{fleet}",
-                "blocks": block,
-                "status": "ok",
-                "date": "2024-02-22",
-                "start": "16:00",
-                "end": "18:00",
-                "backend": "sumo",
-                "scenario": "manhattan-background",
-                "variant": variant,
-                "fleet": fleet,
-                "seed": 0,
-                "rebalance_every_s": 30.0,
-                "values": "shipped",
-                "service_rate": 0.9,
-                "mean_wait_s": 300.0,
-                "mean_in_vehicle_s": 1200.0,
-                "vmt_per_passenger_min": 8.0,
-                "relocation_vehicle_minutes": 0.0,
-                "served": 100,
-                "late_pickups": 0,
-                "late_dropoffs": 0,
-                "plan_end_error_p50_s": 0.0,
-                "rejections_by_hour": [0] * 24,
-                "checks_failed": "",
-                "wall_time_s": 60.0,
-                "code_digest": "x",
-                "background_trips": 200,
-                "background_finished": 180,
-                "background_removed": 8,
-                "background_never_entered": 3 * fleet,
-                "background_mean_duration_s": mean,
-                "background_median_duration_s": median,
-                "background_mean_time_loss_s": 0.0,
-                "background_by_hour": hours,
-                "teleports": 0,
-                "gridlock_stopped_short": 0,
-                "gridlock_removed": 0,
-                "gridlock_removed_for_background": 0,
-                "gridlock_rerouted": 0,
-                "gridlock_let_in": 0,
-                "sumo_stepping_s": 30.0,
-                "traffic": "background",
-                "background_volumes": base.tolist(),
-                "background_factors": factors,
-                "background_paired": None
-                if fleet == 1
-                else {
-                    "16": {
-                        "both": 85,
-                        "mean change [s]": 30.4,
-                        "median change [s]": 12.0,
-                        "mean change, both within 1 h [s]": 8.0,
-                        "base only": 5,
-                        "run only": 2,
-                    }
+            table_row(
+                run=f"bg-{fleet}",
+                blocks=block,
+                end="18:00",
+                backend="sumo",
+                scenario="manhattan-background",
+                variant=variant,
+                fleet=fleet,
+                plan_end_error_p50_s=0.0,
+                rejections_by_hour=[0] * 24,
+                wall_time_s=60.0,
+                **{
+                    "background_trips": 200,
+                    "background_finished": 180,
+                    "background_removed": 8,
+                    "background_never_entered": 3 * fleet,
+                    "background_mean_duration_s": mean,
+                    "background_median_duration_s": median,
+                    "background_mean_time_loss_s": 0.0,
+                    "background_by_hour": hours,
+                    "teleports": 0,
+                    "gridlock_stopped_short": 0,
+                    "gridlock_removed": 0,
+                    "gridlock_removed_for_background": 0,
+                    "gridlock_rerouted": 0,
+                    "gridlock_let_in": 0,
+                    "sumo_stepping_s": 30.0,
+                    "traffic": "background",
+                    "background_volumes": base.tolist(),
+                    "background_factors": factors,
+                    "background_paired": None
+                    if fleet == 1
+                    else {
+                        "16": {
+                            "both": 85,
+                            "mean change [s]": 30.4,
+                            "median change [s]": 12.0,
+                            "mean change, both within 1 h [s]": 8.0,
+                            "base only": 5,
+                            "run only": 2,
+                        }
+                    },
                 },
-            }
+            )
         )
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
     paired = [
