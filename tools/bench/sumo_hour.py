@@ -1,8 +1,9 @@
 """Benchmark: one SUMO hour (17:00-18:00, 2024-02-22, 2,000 taxis, myopic, micro 1 s) vs static.
 
-Prints the wall-time split (SUMO stepping and its vehicle updates per second, controller planning, dispatch calls, travel-time
-refresh, state sync, output writing), the target ratio (controller + dispatch + refresh + sync
-over SUMO stepping, <= 25 %), the wall time per simulated hour (the window, the drain after it and,
+Prints the wall-time split (SUMO stepping and its vehicle updates per second, controller
+planning, dispatch calls, travel-time refresh, state sync, output writing), the target ratio
+(controller + dispatch + refresh + sync over SUMO stepping: <= 25 % in the imposed world, <= 10 %
+with background traffic), the wall time per simulated hour (the window, the drain after it and,
 with background traffic, the warm-up before it; goal with background traffic: <= 5 min) and the
 KPIs of the SUMO run beside the static-link-time baseline.
 
@@ -74,7 +75,9 @@ def main() -> None:
     controller = tm["matching_s"]
     overhead = controller + sm["dispatch_s"] + sm["refresh_s"] + sm["sync_s"]
     simulated_h = tm["steps"] * ServiceParams().step_s / 3600.0  # the window and the drain
-    warmup_h = BACKGROUND_WARMUP_S / 3600.0 if "sumo_traffic" in sumo and "background" in sumo["sumo_traffic"] else 0.0
+    background = "sumo_traffic" in sumo and "background" in sumo["sumo_traffic"]
+    warmup_h = BACKGROUND_WARMUP_S / 3600.0 if background else 0.0
+    target = "10 %, with background traffic" if background else "25 %, in the imposed world"
     print(
         f"\nSUMO {args.scenario} {args.date} {args.start}-{args.end}, {args.fleet} taxis, {args.policy}, planning with {args.tt} times"
     )
@@ -94,7 +97,7 @@ def main() -> None:
     print(f"  adding persons       {sm['persons_s']:8.1f} s")
     print(f"  writing/other        {wall - tm['backend_s'] - tm['matching_s'] - tm['dispatch_s']:8.1f} s")
     print(
-        f"(controller + dispatch + refresh + sync) / SUMO stepping = {overhead / sm['stepping_s']:.1%} (target <= 25 %)"
+        f"(controller + dispatch + refresh + sync) / SUMO stepping = {overhead / sm['stepping_s']:.1%} (target <= {target})"
     )
     print()
     print(kpi_table({"static": static, "sumo": sumo}))
