@@ -22,7 +22,8 @@ from ridepool_sumo.apps.study.executors import (
 from ridepool_sumo.apps.study.fleet_for import bisect_fleet, fleet_configs
 from ridepool_sumo.apps.study.grid import StudyError, config_identity, load_study, run_name
 from ridepool_sumo.apps.study.report import write_report
-from ridepool_sumo.apps.study.runner import RunRecord, is_reusable, run_configs
+from ridepool_sumo.apps.study.runner import RunRecord, background_volumes_of, is_reusable, run_configs
+from ridepool_sumo.results import code_digest
 from ridepool_sumo.run_config import RunConfig
 from ridepool_sumo.scenario import PROJECT_ROOT
 
@@ -130,7 +131,7 @@ def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(
     assert kept["status"] == "stale" and kept["served"] == before.loc[gone, "served"], "kept, not dropped"
     assert gone not in set(current_committed_rows(study)), "run again by the next study run"
     report = write_report(study, collect(study)).read_text()
-    assert "1 stale (committed rows of older code" in report and "0 missing" in report
+    assert "1 stale (runs of older code" in report and "0 missing" in report
     rewritten = pd.read_csv(study.folder / "comparison.csv", dtype={"code_digest": str}).set_index("run")
     assert rewritten.loc[gone, "code_digest"] == "0123456789abcdef", "a report keeps the stale row's record"
     assert record_of({"backend": "sumo", "code_digest": "abc"}) == RunRecord(None, None, None)
@@ -138,6 +139,38 @@ def test_a_run_whose_folder_is_gone_keeps_its_committed_row_while_it_is_current(
     assert study_main(["report", str(study.folder)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "comparison.csv: not a study table" in err
+
+
+def test_a_run_folder_of_older_code_is_stale_unless_its_committed_row_was_re_stamped(tmp_path, monkeypatch):
+    """A run folder that ``study run`` would not reuse (here: made by other code) is out of the
+    report's numbers and run again, as a committed row of older code is; while its committed row
+    is current (re-stamped once a re-run gave the same results), that row stands for it and
+    nothing runs."""
+    monkeypatch.setattr(report_paper, "plot_panels", lambda stats, variants, path, title: path)
+    study = load_study(write_study(tmp_path / "s", TINY))
+    assert run_study(study, InThisProcess(), progress=False) == 0
+    old = sorted(study.runs)[0]
+    manifest_file = study.runs_dir / old / "manifest.json"
+    manifest = json.loads(manifest_file.read_text())
+    manifest_file.write_text(json.dumps({**manifest, "code_digest": "0123456789abcdef"}))
+
+    row = collect(study).set_index("run").loc[old]
+    assert row["status"] == "ok" and row["source"] == "committed table", "the re-stamped row stands for it"
+    again = run_configs(
+        study.runs, study.runs_dir, InThisProcess(), progress=False, committed=set(current_committed_rows(study))
+    )
+    assert again.committed == [old] and not again.ran
+
+    table = pd.read_csv(study.folder / "comparison.csv", dtype={"code_digest": str})
+    table.loc[table["run"] == old, "code_digest"] = "0123456789abcdef"
+    table.to_csv(study.folder / "comparison.csv", index=False)
+    row = collect(study).set_index("run").loc[old]
+    assert row["status"] == "stale" and row["source"] == "run folder"
+    assert "1 stale (runs of older code" in write_report(study, collect(study)).read_text()
+    again = run_configs(
+        study.runs, study.runs_dir, InThisProcess(), progress=False, committed=set(current_committed_rows(study))
+    )
+    assert again.ran == [old] and json.loads(manifest_file.read_text())["code_digest"] == manifest["code_digest"]
 
 
 def test_the_bisection_s_committed_rows_are_runs_of_the_study_without_their_folders(tmp_path):
@@ -235,11 +268,18 @@ def test_the_study_table_pairs_each_background_run_with_its_run_without_the_flee
         (2000, 1): [("bg0", t16, 100, "")],
     }
     names = {}
+    volumes = background_volumes_of(next(iter(study.runs.values())))  # the runs are current: collect pairs them
     for name, config in study.runs.items():
         folder = study.runs_dir / name
         folder.mkdir(parents=True)
         (folder / "manifest.json").write_text(
-            json.dumps({"config": config_identity(config), "code_digest": "x", "sumo": {"traffic": "background"}})
+            json.dumps(
+                {
+                    "config": config_identity(config),
+                    "code_digest": code_digest(config.scenario, "sumo"),
+                    "sumo": {"traffic": "background", "background_volumes": volumes.tolist()},
+                }
+            )
         )
         (folder / "summary.json").write_text("{}")
         write_tripinfo(folder, trips[config.fleet, config.seed])

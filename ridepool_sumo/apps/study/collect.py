@@ -5,8 +5,12 @@ or, with ``recompute=True``, :func:`ridepool_sumo.metrics.summarize` of its even
 KPI code changed after the runs. The table holds everything the report says of a run, so that a
 run whose folder is not on this machine (run folders are not committed) keeps its row from the
 committed ``comparison.csv`` while that row is current (same code digest and background volumes,
-:class:`~ridepool_sumo.apps.study.runner.RunRecord`); its ``source`` says so. Failed and missing runs
-appear as rows with their status.
+:class:`~ridepool_sumo.apps.study.runner.RunRecord`); its ``source`` says so. A run folder that
+``study run`` would not reuse (older code, another config under the same name, other background
+volumes) is stale like a committed row of older code: its numbers stay in the table and out of
+the report until it is run again, unless its committed row is current (re-stamped by
+``tools/verify_committed.py``), which then stands for it. Failed and missing runs appear as rows
+with their status.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import pandas as pd
 from ridepool_sumo.apps.study.fleet_for import fleet_configs
 from ridepool_sumo.apps.study.grid import Study, variant_of
 from ridepool_sumo.apps.study.paired_trips import TRIPINFO, paired_record
-from ridepool_sumo.apps.study.runner import RunRecord, failure_file
+from ridepool_sumo.apps.study.runner import RunRecord, failure_file, is_reusable
 from ridepool_sumo.apps.study.table import STRUCTURED, read_table
 from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.metrics import kpis_by_hour, summarize
@@ -58,8 +62,9 @@ KPIS = (
 FLEET_FOR_BLOCK = "fleet-for"
 RUN_FOLDER, COMMITTED_TABLE = "run folder", "committed table"  # a row's source
 STALE = "stale"
-"""A committed row of older code whose run folder is not here: kept in the table, left out of the
-report's numbers, run again by ``study run`` (or re-stamped by ``tools/verify_committed.py``)."""
+"""A run of older code (a committed row whose run folder is not here, or a folder ``study run``
+would not reuse): kept in the table, left out of the report's numbers, run again by ``study run``
+(a committed row may instead be re-stamped by ``tools/verify_committed.py``)."""
 BY_HOUR_BLOCKS = "traffic"
 """Blocks whose runs of two clock hours or more keep their KPIs per hour in the table (the
 report's hour by hour: late promises pile up over an afternoon, not evenly)."""
@@ -105,6 +110,7 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
     configs, blocks = study_runs(study)
     carried, measured = current_committed_rows(study), committed_rows(study.folder)
     no_fleet = {_trips_key(c): name for name, c in configs.items() if c.backend == "sumo" and c.fleet == NO_FLEET}
+    digests: dict[tuple[str, str], str] = {}
     rows = []
     for name, config in configs.items():
         row = {
@@ -125,13 +131,12 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "values": Path(config.values).name if config.values else "shipped",
         }
         columns = run_columns(study.runs_dir, name, config, recompute)
-        if columns["status"] == "ok" and by_hour(config, blocks[name]):
-            columns["kpis_by_hour"] = hourly_kpis(study.runs_dir / name)
-        if columns.get("traffic") == "background":
-            columns["background_paired"] = _paired_with_no_fleet(
-                study.runs_dir, name, config, no_fleet.get(_trips_key(config))
-            )
-        if columns["status"] == "missing" and name in carried:
+        key = (config.scenario, config.backend)
+        if key not in digests:
+            digests[key] = code_digest(*key)
+        if columns["status"] == "ok" and not is_reusable(study.runs_dir / name, config, digests[key]):
+            columns["status"] = STALE  # a folder ``study run`` would run again
+        if columns["status"] in ("missing", STALE) and name in carried:  # a current row (re-stamped) stands for it
             columns = {k: v for k, v in carried[name].items() if k not in row} | {
                 "status": "ok",
                 "source": COMMITTED_TABLE,
@@ -141,6 +146,13 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
                 "status": STALE,
                 "source": COMMITTED_TABLE,
             }
+        elif columns["status"] == "ok":
+            if by_hour(config, blocks[name]):
+                columns["kpis_by_hour"] = hourly_kpis(study.runs_dir / name)
+            if columns.get("traffic") == "background":
+                columns["background_paired"] = _paired_with_no_fleet(
+                    study.runs_dir, name, config, no_fleet.get(_trips_key(config))
+                )
         rows.append({**row, **as_json_values(columns)})
     table = pd.DataFrame(rows)
     for column in ("code_digest", "wall_time_s", "checks_failed", "source"):  # a study whose runs all failed has none

@@ -111,9 +111,9 @@ def plot_panels(stats: pd.DataFrame, variants: tuple[str, ...], path: Path, titl
 
 
 def stale_note(table: pd.DataFrame) -> str:
-    """How many committed rows are of older code (kept in the table, not in the numbers)."""
+    """How many rows are runs of older code (kept in the table, not in the numbers)."""
     n = int((table["status"] == STALE).sum())
-    return f", {n} stale (committed rows of older code, kept in `comparison.csv` until run again)" if n else ""
+    return f", {n} stale (runs of older code, kept in `comparison.csv` until run again)" if n else ""
 
 
 def committed_note(ok: pd.DataFrame) -> str:

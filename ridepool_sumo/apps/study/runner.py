@@ -106,9 +106,10 @@ def run_configs(
     progress: bool = True,
     committed: Collection[str] = (),
 ) -> Progress:
-    """Make sure ``runs_dir/<name>`` is a finished run of each config, unless it has no folder and
-    is in ``committed`` (the runs whose rows in the study's committed table are current); returns
-    what it did."""
+    """Make sure ``runs_dir/<name>`` is a finished run of each config, unless it is in
+    ``committed`` (the runs whose rows in the study's committed table are current: a run whose
+    folder is not here, or is of older code whose results ``tools/verify_committed.py`` found
+    unchanged); returns what it did."""
     runs_dir = Path(runs_dir)
     runs_dir.mkdir(parents=True, exist_ok=True)
     keys = sorted({(c.scenario, c.backend) for c in configs.values()})
@@ -119,7 +120,7 @@ def run_configs(
         folder, digest = runs_dir / name, digests[config.scenario, config.backend]
         if is_reusable(folder, config, digest):
             done.reused.append(name)
-        elif not folder.exists() and name in committed:
+        elif name in committed:  # no folder here, or one of older code whose row was re-stamped
             done.committed.append(name)
         else:
             todo.append((name, RunTask(config, str(folder), overwrite=True)))
