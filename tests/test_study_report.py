@@ -111,7 +111,8 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
     (-10.0 %); over the window 840 s vs 800 s: 5.0 % longer, and the median 714 s vs 700 s: 2.0 %.
     The table's pairing of the fleet run with it is the paired table's one row (no-fleet: none).
     The volumes the runs drove (base x factor, the table's copy of their manifests), and no copy of
-    a calibration that is not stored here."""
+    a calibration that is not stored here. A run of the day is not compared with the window's run
+    without the fleet."""
     folder = write_study(tmp_path / "s", TINY)
     base, factors = np.arange(24) * 1000.0, [1.0] * 17 + [1.2] * 7
     rows = []
@@ -176,7 +177,11 @@ def test_report_background_by_hour_against_the_run_without_the_fleet(tmp_path):
                 },
             )
         )
+    day = {**rows[1], "run": "bg-day", "variant": "myopic", "start": "00:00", "end": "24:00", "background_paired": None}
+    rows.append({**day, "background_mean_duration_s": 500.0, "background_median_duration_s": 450.0})
     report = write_report(load_study(folder), pd.DataFrame(rows)).read_text()
+    said = [line for line in report.splitlines() if line.endswith("than without the fleet.")]
+    assert len(said) == 1 and said[0].startswith("- manhattan-background, 16:00–18:00: NM-RL"), "not the day's run"
     paired = [
         cells(line)
         for line in report.split("paired trip by trip")[1].split("Background trips an hour")[0].splitlines()

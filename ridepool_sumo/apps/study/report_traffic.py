@@ -104,8 +104,8 @@ class TrafficSections:
                 table.rename(columns=cols).sort_values(["world", "fleet"]).to_markdown(index=False, floatfmt=".1f"),
                 "",
             )
-            for scenario, g in bg.groupby("world"):
-                alone = g[g["fleet"] == NO_FLEET]
+            for (scenario, start, end, _, _), g in bg.groupby(["world", "start", "end", "date", "seed"]):
+                alone = g[g["fleet"] == NO_FLEET]  # the same trips without the fleet
                 for _, r in g[g["fleet"] > NO_FLEET].iterrows():
                     if len(alone):
                         said = [
@@ -117,7 +117,7 @@ class TrafficSections:
                             if pd.notna(r.get(column)) and alone[column].notna().all()
                         ]
                         self.add(
-                            f"- {scenario}: {label(r['variant'])} with {r['fleet']:,} taxis makes {' and '.join(said)} than without the fleet."
+                            f"- {scenario}, {start}–{end}: {label(r['variant'])} with {r['fleet']:,} taxis makes {' and '.join(said)} than without the fleet."
                         )
             self.add("")
             self.background_by_hour(bg)
