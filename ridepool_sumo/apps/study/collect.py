@@ -28,11 +28,11 @@ import pandas as pd
 from ridepool_sumo.apps.study.fleet_for import fleet_configs
 from ridepool_sumo.apps.study.grid import Study, variant_of
 from ridepool_sumo.apps.study.paired_trips import TRIPINFO, paired_record
-from ridepool_sumo.apps.study.runner import RunRecord, failure_file, is_reusable
+from ridepool_sumo.apps.study.runner import RunRecord, code_digests, failure_file, is_reusable
 from ridepool_sumo.apps.study.table import STRUCTURED, read_table
 from ridepool_sumo.audit import failed_checks
 from ridepool_sumo.metrics import kpis_by_hour, summarize
-from ridepool_sumo.results import code_digest, read_run, read_tables
+from ridepool_sumo.results import read_run, read_tables
 from ridepool_sumo.run_config import RunConfig, clock_to_seconds
 from ridepool_sumo.sumo_io.outputs import read_edgedata
 from ridepool_sumo.traffic.match import EDGEDATA_FILE, match_of
@@ -110,7 +110,7 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
     configs, blocks = study_runs(study)
     carried, measured = current_committed_rows(study), committed_rows(study.folder)
     no_fleet = {_trips_key(c): name for name, c in configs.items() if c.backend == "sumo" and c.fleet == NO_FLEET}
-    digests: dict[tuple[str, str], str] = {}
+    digests = code_digests(configs.values())
     rows = []
     for name, config in configs.items():
         row = {
@@ -131,10 +131,8 @@ def collect(study: Study, recompute: bool = False) -> pd.DataFrame:
             "values": Path(config.values).name if config.values else "shipped",
         }
         columns = run_columns(study.runs_dir, name, config, recompute)
-        key = (config.scenario, config.backend)
-        if key not in digests:
-            digests[key] = code_digest(*key)
-        if columns["status"] == "ok" and not is_reusable(study.runs_dir / name, config, digests[key]):
+        digest = digests[config.scenario, config.backend]
+        if columns["status"] == "ok" and not is_reusable(study.runs_dir / name, config, digest):
             columns["status"] = STALE  # a folder ``study run`` would run again
         if columns["status"] in ("missing", STALE) and name in carried:  # a current row (re-stamped) stands for it
             columns = {k: v for k, v in carried[name].items() if k not in row} | {
@@ -190,15 +188,13 @@ def _paired_with_no_fleet(runs_dir: Path, name: str, config: RunConfig, base: st
 def current_committed_rows(study: Study) -> dict[str, dict]:
     """The committed rows of the study's runs that are still current (the code digest and the
     background volumes a run of their config would have now): a run without its folder here keeps
-    its row, and ``study run`` does not run it again."""
+    its row (as does one whose folder here is of older code), and ``study run`` does not run it again."""
     configs, _ = study_runs(study)
-    digests: dict[tuple[str, str], str] = {}
+    digests = code_digests(configs.values())
     current = {}
     for name, row in committed_rows(study.folder).items():
         config = configs.get(name)
-        if config is not None and record_of(row).is_current(
-            config, digests.setdefault((config.scenario, config.backend), code_digest(config.scenario, config.backend))
-        ):
+        if config is not None and record_of(row).is_current(config, digests[config.scenario, config.backend]):
             current[name] = row
     return current
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,6 +98,11 @@ def background_volumes_of(config: RunConfig) -> np.ndarray | None:
         return None
 
 
+def code_digests(configs: Iterable[RunConfig]) -> dict[tuple[str, str], str]:
+    """The code digest a run of each (scenario, backend) among ``configs`` would have now."""
+    return {key: code_digest(*key) for key in sorted({(c.scenario, c.backend) for c in configs})}
+
+
 def run_configs(
     configs: Mapping[str, RunConfig],
     runs_dir: Path,
@@ -112,8 +117,7 @@ def run_configs(
     unchanged); returns what it did."""
     runs_dir = Path(runs_dir)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    keys = sorted({(c.scenario, c.backend) for c in configs.values()})
-    digests = {key: code_digest(*key) for key in keys}
+    digests = code_digests(configs.values())
     done = Progress()
     todo: list[tuple[str, RunTask]] = []
     for name, config in configs.items():
