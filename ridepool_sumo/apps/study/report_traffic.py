@@ -24,6 +24,10 @@ def of_a_day(rows: pd.DataFrame) -> pd.Series:
     return (rows["start"] == "00:00") & (rows["end"] == "24:00")
 
 
+POLICY_LINES = {"myopic": "-", "nm-rl": "--"}
+"""Line styles of the by-hour figure's policies (any other: dotted)."""
+
+
 class TrafficSections:
     """Sections of :class:`~ridepool_sumo.apps.study.report.Report` (``self.add``, ``self.figure``, ``self.table``, ``self.study``)."""
 
@@ -330,10 +334,12 @@ class TrafficSections:
         )
         self.add(table.reset_index().to_markdown(index=False, disable_numparse=True), "")
         fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharex=True)
-        for name, k in zip(names, runs["kpis_by_hour"]):
+        worlds = list(dict.fromkeys(runs["world"]))  # a colour per world, a line style per policy
+        for world, variant, name, k in zip(runs["world"], runs["variant"], names, runs["kpis_by_hour"]):
             mine = sorted(k, key=int)
+            style = {"color": plt.cm.tab10(worlds.index(world) % 10), "linestyle": POLICY_LINES.get(variant, ":")}
             for ax, (key, what) in zip(axes, shown.items()):
-                ax.plot([int(h) for h in mine], [100 * k[h][key] for h in mine], marker=".", label=name)
+                ax.plot([int(h) for h in mine], [100 * k[h][key] for h in mine], marker=".", label=name, **style)
                 ax.set_title(f"{what} [%]")
         for ax in axes:
             ax.set_xticks([int(h) for h in hours][:: max(1, len(hours) // 8)])
